@@ -1,0 +1,232 @@
+"""Push-T in MJX with a fixed scene camera and a tool-mounted camera.
+
+The task of the diffusion-policy / LeRobot Push-T benchmark, scaled to metres
+(1 px = 1 mm): a round tool tip, position-controlled in the table plane,
+pushes a T-shaped block into the T drawn on the table at the goal pose
+(0, 0, pi/4). Control runs at 10 Hz over 300 steps (30 s), physics at 200 Hz.
+
+Cameras follow the Push-T setup of "DINOv2 diffusion policy OOD" (Sec. III-A):
+``scene`` oversees the workspace; ``tool`` sits 30 cm up the tool's bar and
+looks down ahead of the tip, so the block stays in view while it is pushed.
+
+Success follows that paper's margin: block within 2 cm and 10 deg of the goal.
+The benchmark's coverage (overlap of block and goal areas) is reported too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from envs.pusht import geometry
+from mjxrobust import render as render_lib
+
+XML_PATH = pathlib.Path(__file__).with_name("pusht.xml")
+GOAL_POSE = (0.0, 0.0, float(np.pi / 4))
+CAMERA_NAMES = ("scene", "tool")
+WORKSPACE = 0.256  # half side of the 512 mm square workspace
+
+
+@dataclasses.dataclass(frozen=True)
+class PushTConfig:
+    """Push-T settings.
+
+    Attributes:
+      obs_mode: "image" gives only camera frames; "hybrid" adds the TCP (x, y).
+      render: render camera frames into the observation (off for physics-only
+        rollouts such as demonstration collection).
+      height: camera image height in pixels.
+      width: camera image width in pixels.
+      control_dt: seconds per env step (the benchmark's 10 Hz).
+      episode_steps: control steps per episode (the benchmark's 300).
+      success_pos_tol: success margin on the block position, metres.
+      success_rot_tol: success margin on the block yaw, radians (10 deg).
+      block_range: half side of the square the block's initial position is drawn from.
+      tool_range: half side of the square the tool's initial position is drawn from.
+      min_init_error: initial block poses closer to the goal than this normalised
+        SE(3) distance are redrawn, so no episode starts solved.
+    """
+
+    obs_mode: Literal["image", "hybrid"] = "hybrid"
+    render: bool = True
+    height: int = 96
+    width: int = 96
+    control_dt: float = 0.1
+    episode_steps: int = 300
+    success_pos_tol: float = 0.02
+    success_rot_tol: float = float(np.deg2rad(10.0))
+    block_range: float = 0.15
+    tool_range: float = 0.20
+    min_init_error: float = 2.0
+
+    def validate(self) -> None:
+        """Raises ValueError on settings that cannot work."""
+        if self.obs_mode not in ("image", "hybrid"):
+            raise ValueError(f"obs_mode must be 'image' or 'hybrid', got {self.obs_mode!r}")
+        if self.height < 1 or self.width < 1:
+            raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
+        if self.block_range + geometry.RADIUS > WORKSPACE:
+            raise ValueError("block_range puts the block outside the 0.256 m workspace")
+        if self.obs_mode == "image" and not self.render:
+            raise ValueError("obs_mode='image' needs render=True: the observation would be empty")
+
+
+def default_config() -> PushTConfig:
+    """The benchmark's settings with 96x96 cameras and hybrid observations."""
+    return PushTConfig()
+
+
+class PushT(Env):
+    """Push-T as a brax ``Env`` over an MJX model (unbatched; vmap it or use brax wrappers)."""
+
+    def __init__(self, config: PushTConfig | None = None):
+        self.config = config or default_config()
+        self.config.validate()
+        self.mj_model = mujoco.MjModel.from_xml_path(str(XML_PATH))
+        sim_dt = float(self.mj_model.opt.timestep)
+        self.n_substeps = round(self.config.control_dt / sim_dt)
+        if abs(self.n_substeps * sim_dt - self.config.control_dt) > 1e-9:
+            raise ValueError(f"control_dt must be a multiple of the physics step {sim_dt}")
+        self.model = mjx.put_model(self.mj_model)
+        self._qadr = {
+            name: int(self.mj_model.jnt_qposadr[self.mj_model.joint(name).id])
+            for name in ("block_x", "block_y", "block_yaw", "tool_x", "tool_y")
+        }
+        self.camera_names = CAMERA_NAMES
+        self.cameras = (
+            render_lib.make_cameras(
+                self.mj_model, CAMERA_NAMES, self.config.height, self.config.width
+            )
+            if self.config.render
+            else None
+        )
+        self.goal_pose = jnp.asarray(GOAL_POSE, jnp.float32)
+
+    # -- brax Env API -----------------------------------------------------------------
+
+    @property
+    def observation_size(self) -> dict[str, tuple[int, ...]]:
+        sizes: dict[str, tuple[int, ...]] = {}
+        if self.config.render:
+            sizes["rgb"] = (len(CAMERA_NAMES), self.config.height, self.config.width, 3)
+        if self.config.obs_mode == "hybrid":
+            sizes["proprio"] = (2,)
+        return sizes
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        """Draws block and tool poses (distributions in ``sample_init``) and renders."""
+        key_init, key_var = jax.random.split(rng)
+        block_pose, tool_pos = self.sample_init(key_init)
+        qpos = self.qpos_from(block_pose, tool_pos)
+        data = mjx.make_data(self.model).replace(qpos=qpos, ctrl=tool_pos)
+        data = mjx.forward(self.model, data)
+        info = {
+            "variation": self.default_variation(key_var),
+            "target_pose": self.goal_pose,
+            "block_pose": block_pose,
+            "tool_pos": tool_pos,
+            "step": jnp.zeros((), jnp.int32),
+        }
+        return self._finish(data, info, done=jnp.zeros(()))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Sets the tool's position target to ``action`` (x, y in metres) for one control step."""
+        ctrl = jnp.clip(action, -WORKSPACE, WORKSPACE)
+        data = state.pipeline_state.replace(ctrl=ctrl)
+
+        def substep_body(d, _):
+            return mjx.step(self.model, d), None
+
+        data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
+        info = dict(state.info, step=state.info["step"] + 1)
+        info["block_pose"] = self.block_pose(data.qpos)
+        info["tool_pos"] = self.tool_pos(data.qpos)
+        return self._finish(data, info, done=state.done)
+
+    # -- pieces -----------------------------------------------------------------------
+
+    def sample_init(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Initial block pose [3] and tool position [2].
+
+        block xy ~ U(-block_range, block_range)^2, yaw ~ U(-pi, pi), redrawn (8
+        candidates, first acceptable kept) while within ``min_init_error`` of the
+        goal; tool xy ~ U(-tool_range, tool_range)^2, redrawn while it overlaps
+        the block (signed distance < tool radius + 1 cm).
+        """
+        k_block, k_yaw, k_tool = jax.random.split(key, 3)
+        num = 8
+        c = self.config
+        xy = jax.random.uniform(k_block, (num, 2), minval=-c.block_range, maxval=c.block_range)
+        yaw = jax.random.uniform(k_yaw, (num, 1), minval=-jnp.pi, maxval=jnp.pi)
+        blocks = jnp.concatenate([xy, yaw], -1)
+        err = self.normalised_error(blocks, self.goal_pose)
+        block = blocks[jnp.argmax(err > c.min_init_error)]
+        tools = jax.random.uniform(k_tool, (num, 2), minval=-c.tool_range, maxval=c.tool_range)
+        sd = geometry.signed_distance(geometry.to_local(block, tools))
+        tool = tools[jnp.argmax(sd > 0.015 + 0.01)]
+        return block, tool
+
+    def qpos_from(self, block_pose: jax.Array, tool_pos: jax.Array) -> jax.Array:
+        """Generalised positions for a block pose [3] and tool position [2]."""
+        q = jnp.zeros(self.mj_model.nq)
+        idx = [self._qadr[n] for n in ("block_x", "block_y", "block_yaw", "tool_x", "tool_y")]
+        return q.at[jnp.asarray(idx)].set(jnp.concatenate([block_pose, tool_pos]))
+
+    def block_pose(self, qpos: jax.Array) -> jax.Array:
+        """(x, y, yaw) [3] of the block, yaw wrapped to (-pi, pi]."""
+        a = self._qadr
+        pose = qpos[jnp.asarray([a["block_x"], a["block_y"], a["block_yaw"]])]
+        return pose.at[2].set(geometry.wrap_angle(pose[2]))
+
+    def tool_pos(self, qpos: jax.Array) -> jax.Array:
+        """(x, y) [2] of the tool tip (the TCP)."""
+        return qpos[jnp.asarray([self._qadr["tool_x"], self._qadr["tool_y"]])]
+
+    def normalised_error(self, block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
+        """max(|dp| / pos_tol, |dyaw| / rot_tol): < 1 inside the success margin."""
+        dp = jnp.linalg.norm(block_pose[..., :2] - goal_pose[..., :2], axis=-1)
+        dr = jnp.abs(geometry.wrap_angle(block_pose[..., 2] - goal_pose[..., 2]))
+        return jnp.maximum(dp / self.config.success_pos_tol, dr / self.config.success_rot_tol)
+
+    def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:
+        """The training look: colours of the MJCF, default light, no camera offsets."""
+        del key  # the nominal look is deterministic; perturbation suites sample their own
+        return render_lib.default_variation(self.mj_model, len(CAMERA_NAMES))
+
+    def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
+        """Observation dict of the design: ``rgb`` [C, H, W, 3] uint8 and ``proprio`` [2]."""
+        obs: dict[str, jax.Array] = {}
+        if self.config.render:
+            frames = render_lib.render(self.model, data, self.cameras, info["variation"])
+            obs["rgb"] = frames.rgb
+        if self.config.obs_mode == "hybrid":
+            obs["proprio"] = info["tool_pos"]
+        return obs
+
+    def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
+        # mjx.step leaves geom/camera poses at the pre-integration qpos: refresh
+        # them so the rendered frames match the reported poses.
+        data = mjx.kinematics(self.model, data) if self.config.render else data
+        err = self.normalised_error(info["block_pose"], info["target_pose"])
+        cov = geometry.coverage(info["block_pose"], info["target_pose"])
+        success = (err < 1.0).astype(jnp.float32)
+        metrics = {"success": success, "coverage": cov, "pose_error": err}
+        # Reward is the benchmark's: coverage / 0.95, clipped to 1.
+        reward = jnp.clip(cov / 0.95, 0.0, 1.0)
+        return State(data, self.observe(data, info), reward, done, metrics, info)
