@@ -209,6 +209,13 @@ class PushT(Env):
         del key  # the nominal look is deterministic; perturbation suites sample their own
         return render_lib.default_variation(self.mj_model, len(CAMERA_NAMES))
 
+    def render_qpos(self, qpos: jax.Array, variation: Any) -> render_lib.Frames:
+        """Renders the cameras at generalised positions ``qpos`` (e.g. stored demo states)."""
+        if self.cameras is None:
+            raise ValueError("this env was built with render=False; build it with render=True")
+        data = self._refresh_poses(mjx.make_data(self.model).replace(qpos=qpos))
+        return render_lib.render(self.model, data, self.cameras, variation)
+
     def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
         """Observation dict of the design: ``rgb`` [C, H, W, 3] uint8 and ``proprio`` [2]."""
         obs: dict[str, jax.Array] = {}
@@ -219,10 +226,14 @@ class PushT(Env):
             obs["proprio"] = info["tool_pos"]
         return obs
 
+    def _refresh_poses(self, data: mjx.Data) -> mjx.Data:
+        """Geom and camera poses at ``data.qpos`` (what the cameras must see)."""
+        return mjx.camlight(self.model, mjx.kinematics(self.model, data))
+
     def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
         # mjx.step leaves geom/camera poses at the pre-integration qpos: refresh
         # them so the rendered frames match the reported poses.
-        data = mjx.kinematics(self.model, data) if self.config.render else data
+        data = self._refresh_poses(data) if self.config.render else data
         err = self.normalised_error(info["block_pose"], info["target_pose"])
         cov = geometry.coverage(info["block_pose"], info["target_pose"])
         success = (err < 1.0).astype(jnp.float32)

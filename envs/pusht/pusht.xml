@@ -50,11 +50,11 @@ Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden.
       <geom name="tool_tip" type="sphere" size="0.015" mass="1.0" contype="2" conaffinity="1"
             group="0" material="tool"/>
       <!-- The 30 cm bar that carries the tool camera (visual only). -->
-      <geom name="tool_bar" type="capsule" fromto="0 0 0.015 0 0 0.30" size="0.006" material="bar"/>
-      <camera name="tool" pos="0 -0.10 0.30" xyaxes="1 0 0 0 0.5 0.866" fovy="70"/>
+      <geom name="tool_bar" type="capsule" fromto="0 0 0.015 0 0 0.30" size="0.004" material="bar"/>
+      <camera name="tool" pos="0 -0.10 0.30" xyaxes="1 0 0 0 0.866 0.5" fovy="60"/>
     </body>
 
-    <camera name="scene" pos="0 -0.42 0.62" xyaxes="1 0 0 0 0.83 0.56" fovy="48"/>
+    <camera name="scene" pos="0 -0.42 0.62" xyaxes="1 0 0 0 0.83 0.56" fovy="42"/>
     <light name="top" pos="0 0 1.5" dir="0 0 -1"/>
   </worldbody>
 

@@ -1,0 +1,83 @@
+"""Task registry: one place that maps a task name to its env, config and expert."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from brax.envs.base import Env
+
+from envs.pusht import env as pusht_env
+from envs.pusht import expert as pusht_expert
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """How to build a task.
+
+    Attributes:
+      config_cls: the env's frozen config dataclass.
+      env_cls: the env class, constructed from a config.
+      expert_config_cls: the scripted expert's config dataclass.
+      make_expert: ``(env, expert_config) -> expert(state, key) -> action``.
+      stl_interval: recorded steps per STL sampling interval (1 s at the task's rate).
+      stl_inputs: step infos [E, T, ...] -> (pos, rot, target_pos, target_rot,
+        rot_kind) of the object the STL metrics follow.
+    """
+
+    config_cls: type
+    env_cls: Callable[[Any], Env]
+    expert_config_cls: type
+    make_expert: Callable[[Env, Any], Callable]
+    stl_interval: int
+    stl_inputs: Callable[[dict], tuple]
+
+
+def _pusht_stl_inputs(info: dict) -> tuple:
+    block, target = info["block_pose"], info["target_pose"][:, 0]
+    return block[..., :2], block[..., 2], target[:, :2], target[:, 2], "yaw"
+
+
+TASKS: dict[str, TaskSpec] = {
+    "pusht": TaskSpec(
+        config_cls=pusht_env.PushTConfig,
+        env_cls=pusht_env.PushT,
+        expert_config_cls=pusht_expert.ExpertConfig,
+        make_expert=lambda env, cfg: pusht_expert.make_expert(env.goal_pose, cfg),
+        stl_interval=10,
+        stl_inputs=_pusht_stl_inputs,
+    ),
+}
+
+
+def names() -> list[str]:
+    """Registered task names."""
+    return sorted(TASKS)
+
+
+def spec(name: str) -> TaskSpec:
+    """The task's spec; ValueError naming the known tasks for an unknown name."""
+    if name not in TASKS:
+        raise ValueError(f"unknown env {name!r}; known envs: {', '.join(names())}")
+    return TASKS[name]
+
+
+def _build(cls: type, overrides: dict[str, Any], what: str) -> Any:
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown {what} field(s) {unknown}; valid fields: {sorted(fields)}")
+    return cls(**overrides)
+
+
+def make(name: str, **overrides: Any) -> Env:
+    """Builds task ``name`` with config fields overridden by keyword."""
+    s = spec(name)
+    return s.env_cls(_build(s.config_cls, overrides, f"{name} config"))
+
+
+def make_expert(name: str, env: Env, **overrides: Any) -> Callable:
+    """The task's scripted expert ``(state, key) -> action`` for ``env``."""
+    s = spec(name)
+    return s.make_expert(env, _build(s.expert_config_cls, overrides, f"{name} expert config"))

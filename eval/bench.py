@@ -1,0 +1,172 @@
+"""Benchmarks, results written as JSON: ``python -m eval.bench env ...``.
+
+``env`` measures, on the current default device, for every pair of env count
+and resolution asked for:
+
+- physics: MJX physics steps/s and control (env) steps/s with rendering off;
+- env: env steps/s with the cameras rendered into every observation, and the
+  camera frames/s that implies (env steps/s x cameras);
+- render: camera frames/s of the renderer alone on fixed states.
+
+Each figure is the best of ``--repeats`` timed calls of one jitted function,
+after a warm-up call that compiles it. Example::
+
+    python -m eval.bench env --env pusht --num-envs 1024 4096 --resolution 64 96
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import tyro
+
+from envs import registry
+from mjxrobust import render as render_lib
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvBench:
+    """Env throughput benchmark.
+
+    Attributes:
+      env: registered task name.
+      num_envs: env batch sizes to measure.
+      resolution: square camera resolutions to measure.
+      steps: control steps per timed call.
+      repeats: timed calls per measurement (the best is kept).
+      out: JSON file to write.
+      skip_render: measure physics only.
+    """
+
+    env: str = "pusht"
+    num_envs: tuple[int, ...] = (4096,)
+    resolution: tuple[int, ...] = (96,)
+    steps: int = 20
+    repeats: int = 3
+    out: pathlib.Path = pathlib.Path("bench_results/env.json")
+    skip_render: bool = False
+
+
+def _time(fn: Callable[[], Any], repeats: int) -> tuple[float, float]:
+    """(compile + first call seconds, best seconds of ``repeats`` calls)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def _stepper(env: Any, num_envs: int, steps: int) -> Callable[[], Any]:
+    """A call running ``steps`` random-action steps of ``num_envs`` envs from fixed states.
+
+    The reset is jitted and run once outside; only the steps are timed.
+    """
+    key = jax.random.key(0)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(key, num_envs))
+
+    @jax.jit
+    def run(state, key):
+        def step_body(s, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-0.2, maxval=0.2)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.reward
+
+        state, rewards = jax.lax.scan(step_body, state, jax.random.split(key, steps))
+        return rewards.sum()
+
+    return lambda: run(state, key)
+
+
+def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[str, float]:
+    """Env and MJX physics steps/s with rendering off."""
+    env = registry.make(name, render=False)
+    compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
+    env_steps = num_envs * steps / best
+    return {
+        "env_steps_per_s": env_steps,
+        "physics_steps_per_s": env_steps * env.n_substeps,
+        "substeps": env.n_substeps,
+        "compile_s": compile_s,
+    }
+
+
+def bench_env_render(name: str, num_envs: int, res: int, steps: int, repeats: int) -> dict:
+    """Env steps/s with every camera rendered into each observation."""
+    env = registry.make(name, render=True, height=res, width=res)
+    compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
+    env_steps = num_envs * steps / best
+    cams = len(env.camera_names)
+    return {
+        "env_steps_per_s": env_steps,
+        "camera_frames_per_s": env_steps * cams,
+        "compile_s": compile_s,
+    }
+
+
+def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
+    """Camera frames/s of the renderer alone, on fixed states."""
+    env = registry.make(name, render=True, height=res, width=res)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
+    data, var = states.pipeline_state, states.info["variation"]
+
+    def checksum(d, v):
+        return render_lib.render(env.model, d, env.cameras, v).rgb.sum(dtype=jnp.int32)
+
+    render = jax.jit(jax.vmap(checksum))
+    _, best = _time(lambda: render(data, var), repeats)
+    frames = num_envs * len(env.camera_names)
+    return {"camera_frames_per_s": frames / best, "seconds_per_batch": best}
+
+
+def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
+    """Runs every measurement of ``cfg`` and returns the JSON-ready results."""
+    results: dict[str, Any] = {
+        "benchmark": "env",
+        "env": cfg.env,
+        "device": jax.devices()[0].device_kind,
+        "backend": jax.default_backend(),
+        "num_devices": jax.device_count(),
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "steps": cfg.steps,
+        "runs": [],
+    }
+    for n in cfg.num_envs:
+        run = {"num_envs": n, "physics": bench_physics(cfg.env, n, cfg.steps, cfg.repeats)}
+        print(json.dumps(run), flush=True)
+        results["runs"].append(run)
+        if cfg.skip_render:
+            continue
+        for res in cfg.resolution:
+            run = {
+                "num_envs": n,
+                "resolution": res,
+                "env_with_render": bench_env_render(cfg.env, n, res, cfg.steps, cfg.repeats),
+                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats),
+            }
+            print(json.dumps(run), flush=True)
+            results["runs"].append(run)
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    cfg.out.write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+def main() -> None:
+    cfg = tyro.extras.subcommand_cli_from_dict({"env": EnvBench})
+    run_env_bench(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""Pictures a person opens: grids of camera frames."""
+
+from __future__ import annotations
+
+import pathlib
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def save_camera_grid(
+    path: pathlib.Path,
+    frames: np.ndarray,
+    row_titles: Sequence[str],
+    camera_names: Sequence[str],
+    scale: float = 1.6,
+) -> pathlib.Path:
+    """Writes a PNG with one row per sample and one column per camera.
+
+    Args:
+      path: PNG file to write (parent directories are created).
+      frames: [N, C, H, W, 3] uint8 images.
+      row_titles: [N] label of each row.
+      camera_names: [C] label of each column.
+      scale: inches per image side.
+
+    Returns:
+      The path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = np.asarray(frames)
+    if frames.ndim != 5 or frames.shape[-1] != 3:
+        raise ValueError(f"frames must be [N, C, H, W, 3], got shape {frames.shape}")
+    n, c = frames.shape[:2]
+    if len(row_titles) != n or len(camera_names) != c:
+        raise ValueError(
+            f"need {n} row titles and {c} camera names, got {len(row_titles)} and {len(camera_names)}"
+        )
+    fig, axes = plt.subplots(n, c, figsize=(scale * c, scale * n), squeeze=False)
+    for i in range(n):
+        for j in range(c):
+            ax = axes[i, j]
+            ax.imshow(frames[i, j], interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_title(camera_names[j], fontsize=9)
+            if j == 0:
+                ax.set_ylabel(row_titles[i], fontsize=8)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

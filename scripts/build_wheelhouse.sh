@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Build an offline wheelhouse for a GPU host without internet access.
+#
+#   scripts/build_wheelhouse.sh [DEST] [PYTHON_VERSION]
+#
+# Downloads binary wheels of mjxrobust's dependencies for CPython
+# PYTHON_VERSION (default 3.12) on x86-64 Linux into DEST (default
+# ./wheelhouse). Packages the host already provides with its CUDA build of
+# JAX (jax, jaxlib, numpy, scipy, ml_dtypes, opt_einsum and the CUDA plugins)
+# are left out by default, so the host's own builds stay in charge; set
+# KEEP_ALL=1 to keep them. On the host:
+#
+#   pip install --no-index --no-deps --target /tmp/site DEST/*.whl
+#   export PYTHONPATH=/tmp/site:$PWD
+set -euo pipefail
+dest=${1:-wheelhouse}
+pyver=${2:-3.12}
+mkdir -p "$dest"
+platforms=()
+for n in 17 24 27 28 31 34 35; do platforms+=(--platform "manylinux_2_${n}_x86_64"); done
+platforms+=(--platform manylinux2014_x86_64 --platform manylinux1_x86_64 --platform any)
+python3 -m pip download --only-binary=:all: --python-version "$pyver" --implementation cp \
+  "${platforms[@]}" -d "$dest" \
+  "mujoco>=3.3,<4" "mujoco-mjx>=3.3,<4" "brax>=0.12" flax optax orbax-checkpoint \
+  tyro tqdm tensorboardx matplotlib imageio
+if [ "${KEEP_ALL:-0}" != 1 ]; then
+  for p in jax jaxlib numpy scipy ml_dtypes opt_einsum jax_cuda12_plugin jax_cuda12_pjrt \
+           jax_cuda13_plugin jax_cuda13_pjrt; do
+    rm -f "$dest"/${p}-*.whl
+  done
+fi
+ls "$dest" | wc -l | xargs echo "wheels in $dest:"

@@ -1,0 +1,213 @@
+"""Collect scripted-expert demonstrations in batch: ``python -m train.collect``.
+
+Example::
+
+    python -m train.collect --env pusht --episodes 200 --out data/pusht
+
+Every batch of episodes is one jitted rollout (vmap over envs, scan over
+steps) on the default device; the episodes are appended to a demonstration
+store (``mjxrobust.data``) that becomes visible only once complete. Next to the
+store's arrays the command writes ``summary.json``, ``report.md`` and
+``views.png`` (the cameras at the first and last step of a few episodes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from typing import Any
+
+import jax
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+from envs import registry
+from mjxrobust import metrics as metrics_lib
+from mjxrobust import viz
+from mjxrobust.data import StoreWriter, load_store
+from mjxrobust.rollout import default_record, episode_keys, make_rollout
+
+# Host memory one batch of rendered frames may take.
+FRAME_BYTES_PER_BATCH = 2 * 2**30
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    """Demonstration collection.
+
+    Attributes:
+      env: registered task name.
+      episodes: number of episodes to collect.
+      out: directory of the demonstration store to write.
+      seed: experiment seed; episodes use the "train" split of it.
+      batch_size: episodes per jitted rollout; 0 picks 4096 on an accelerator, 100 on CPU.
+      frames: also store the rendered camera frames (uint8) of every step.
+      resolution: camera image side in pixels (square images).
+      steps: control steps per episode; 0 keeps the env's episode length.
+      overwrite: replace an existing store at ``out``.
+      views: episodes shown in ``views.png`` (0 for none).
+    """
+
+    env: str = "pusht"
+    episodes: int = 200
+    out: pathlib.Path = pathlib.Path("data/pusht")
+    seed: int = 0
+    batch_size: int = 0
+    frames: bool = False
+    resolution: int = 96
+    steps: int = 0
+    overwrite: bool = False
+    views: int = 4
+
+
+def _batch_size(cfg: CollectConfig, env: Any, steps: int) -> int:
+    size = cfg.batch_size or (100 if jax.default_backend() == "cpu" else 4096)
+    if cfg.frames:
+        per_episode = steps * int(np.prod(env.observation_size["rgb"]))
+        size = min(size, max(1, FRAME_BYTES_PER_BATCH // per_episode))
+    return min(size, cfg.episodes)
+
+
+def _flat(tree: Any) -> dict[str, np.ndarray]:
+    """A variation pytree as a flat dict of arrays named by their field paths."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    out = {}
+    for path, leaf in leaves:
+        name = ".".join(str(getattr(p, "name", getattr(p, "key", p))) for p in path)
+        out[name or "value"] = np.asarray(leaf)
+    return out
+
+
+def episode_summary(name: str, records: dict, final: Any) -> dict[str, np.ndarray]:
+    """Per-episode flags and STL metrics [E] from step records [E, T, ...] and final states."""
+    spec = registry.spec(name)
+    info = jax.tree.map(
+        lambda r, f: np.concatenate([r, np.asarray(f)[:, None]], 1),
+        records["info"],
+        {k: v for k, v in final.info.items() if k in records["info"]},
+    )
+    pos, rot, tpos, trot, rot_kind = spec.stl_inputs(info)
+    stl = metrics_lib.stl_metrics(
+        pos, rot, tpos, trot, interval=spec.stl_interval, rot_kind=rot_kind
+    )
+    success = np.concatenate(
+        [records["metrics"]["success"], np.asarray(final.metrics["success"])[:, None]], 1
+    )
+    out = {k: np.asarray(v) for k, v in stl.items()}
+    out["success"] = success[:, -1] > 0
+    out["success_ever"] = success.max(-1) > 0
+    out["final_coverage"] = np.asarray(final.metrics["coverage"])
+    return out
+
+
+def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
+    """Runs the collection and returns the summary written to ``summary.json``."""
+    if cfg.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+    env = registry.make(cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution)
+    steps = cfg.steps or env.config.episode_steps
+    expert = registry.make_expert(cfg.env, env)
+
+    rollout = jax.jit(make_rollout(env, expert, steps, default_record))
+    batch = _batch_size(cfg, env, steps)
+    config = {"collect": {k: str(v) for k, v in dataclasses.asdict(cfg).items()}}
+    config["env_config"] = dataclasses.asdict(env.config)
+    start = time.perf_counter()
+    summaries = []
+    with StoreWriter(cfg.out, cfg.env, config=config, overwrite=cfg.overwrite) as writer:
+        bar = tqdm(total=cfg.episodes, unit="ep", desc=f"collect {cfg.env}", disable=not progress)
+        for first in range(0, cfg.episodes, batch):
+            count = min(batch, cfg.episodes - first)
+            keys = episode_keys(cfg.seed, "train", first, count)
+            init, final, records = rollout(keys)
+            records = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), records)
+            summary = episode_summary(cfg.env, records, final)
+            episodes = {
+                "variation": _flat(init.info["variation"]),
+                "index": np.arange(first, first + count, dtype=np.int64),
+                **summary,
+            }
+            writer.append(records, episodes)
+            summaries.append(summary)
+            bar.update(count)
+        bar.close()
+    elapsed = time.perf_counter() - start
+    merged = {k: np.concatenate([s[k] for s in summaries]) for k in summaries[0]}
+    result = summarize_run(cfg, merged, elapsed, steps)
+    write_reports(cfg, result)
+    if cfg.views:
+        write_views(cfg, env.config)
+    return result
+
+
+def summarize_run(cfg: CollectConfig, ep: dict, elapsed: float, steps: int) -> dict[str, Any]:
+    """Batch means of the per-episode results, plus what ran where."""
+    keys = ("mu1", "mu2t", "mu2r", "mu3", "success", "time_to_success")
+    stl = metrics_lib.summarize({k: ep[k] for k in keys})
+    return {
+        "env": cfg.env,
+        "episodes": int(cfg.episodes),
+        "steps_per_episode": steps,
+        "success_rate": float(np.mean(ep["success"])),
+        "success_ever_rate": float(np.mean(ep["success_ever"])),
+        "final_coverage": float(np.mean(ep["final_coverage"])),
+        "stl": stl,
+        "seconds": elapsed,
+        "episodes_per_second": cfg.episodes / elapsed,
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+    }
+
+
+def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
+    """``summary.json`` and a short ``report.md`` next to the store's arrays."""
+    out = pathlib.Path(cfg.out)
+    (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    stl = result["stl"]
+    lines = [
+        f"# Expert demonstrations: {result['env']}",
+        "",
+        f"{result['episodes']} episodes x {result['steps_per_episode']} steps, "
+        f"collected in {result['seconds']:.1f} s on {result['device']} ({result['backend']}).",
+        "",
+        "| metric | value |",
+        "| --- | --- |",
+        f"| success at the end of the episode | {result['success_rate']:.3f} |",
+        f"| success at any step | {result['success_ever_rate']:.3f} |",
+        f"| coverage at the end | {result['final_coverage']:.3f} |",
+        f"| mu1 (motion) | {stl['mu1']:.3f} |",
+        f"| mu2t (translation accuracy) | {stl['mu2t']:.3f} |",
+        f"| mu2r (rotation accuracy) | {stl['mu2r']:.3f} |",
+        f"| mu3 (time within target) | {stl['mu3']:.3f} |",
+        f"| mean steps to success | {stl['time_to_success']:.1f} |",
+        "",
+    ]
+    (out / "report.md").write_text("\n".join(lines))
+
+
+def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:
+    """``views.png``: every camera at the first and last step of the first episodes."""
+    store = load_store(cfg.out, cfg.env)
+    n = min(cfg.views, store.num_episodes)
+    env = registry.make(cfg.env, **(dataclasses.asdict(env_config) | {"render": True}))
+    qpos = np.asarray(store.steps["qpos"][:n])[:, [0, -1]]  # [n, 2, nq]
+    variation = env.default_variation(jax.random.key(0))
+    frames = jax.jit(jax.vmap(jax.vmap(lambda q: env.render_qpos(q, variation).rgb)))(qpos)
+    titles = [f"ep {i} {t}" for i in range(n) for t in ("start", "end")]
+    frames = np.asarray(frames).reshape((2 * n,) + frames.shape[2:])
+    return viz.save_camera_grid(
+        pathlib.Path(cfg.out) / "views.png", frames, titles, env.camera_names
+    )
+
+
+def main() -> None:
+    cfg = tyro.cli(CollectConfig)
+    result = collect(cfg)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
