@@ -28,6 +28,7 @@ from mujoco import mjx
 
 from envs.pusht import geometry
 from mjxrobust import render as render_lib
+from mjxrobust.metrics import wrap_angle
 
 XML_PATH = pathlib.Path(__file__).with_name("pusht.xml")
 GOAL_POSE = (0.0, 0.0, float(np.pi / 4))
@@ -192,7 +193,7 @@ class PushT(Env):
         """(x, y, yaw) [3] of the block, yaw wrapped to (-pi, pi]."""
         a = self._qadr
         pose = qpos[jnp.asarray([a["block_x"], a["block_y"], a["block_yaw"]])]
-        return pose.at[2].set(geometry.wrap_angle(pose[2]))
+        return pose.at[2].set(wrap_angle(pose[2]))
 
     def tool_pos(self, qpos: jax.Array) -> jax.Array:
         """(x, y) [2] of the tool tip (the TCP)."""
@@ -201,7 +202,7 @@ class PushT(Env):
     def normalised_error(self, block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
         """max(|dp| / pos_tol, |dyaw| / rot_tol): < 1 inside the success margin."""
         dp = jnp.linalg.norm(block_pose[..., :2] - goal_pose[..., :2], axis=-1)
-        dr = jnp.abs(geometry.wrap_angle(block_pose[..., 2] - goal_pose[..., 2]))
+        dr = jnp.abs(wrap_angle(block_pose[..., 2] - goal_pose[..., 2]))
         return jnp.maximum(dp / self.config.success_pos_tol, dr / self.config.success_rot_tol)
 
     def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:

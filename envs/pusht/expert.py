@@ -31,6 +31,7 @@ import numpy as np
 from brax.envs.base import State
 
 from envs.pusht import geometry
+from mjxrobust.metrics import wrap_angle
 
 TOOL_RADIUS = 0.015
 WORKSPACE = 0.256  # half side of the square the tool can reach
@@ -128,7 +129,7 @@ def desired_twist(block: jax.Array, goal: jax.Array) -> jax.Array:
     """xi* = (p*_c - p_c, rho * wrap(yaw* - yaw)) [3] for the T's centroid."""
     c = jnp.asarray(geometry.CENTROID)[None]
     dp = geometry.to_world(goal, c)[0] - geometry.to_world(block, c)[0]
-    dyaw = geometry.wrap_angle(goal[2] - block[2])
+    dyaw = wrap_angle(goal[2] - block[2])
     return jnp.concatenate([dp, (geometry.RHO * dyaw)[None]])
 
 
@@ -174,7 +175,7 @@ def _navigate(block, tool, goal_pt, clear, cfg: ExpertConfig) -> jax.Array:
     tangent = jnp.stack([-normal[1], normal[0]])
     centroid = geometry.to_world(block, jnp.asarray(geometry.CENTROID)[None])[0]
     rel, rel_g = tool - centroid, goal_pt - centroid
-    dang = geometry.wrap_angle(jnp.arctan2(rel_g[1], rel_g[0]) - jnp.arctan2(rel[1], rel[0]))
+    dang = wrap_angle(jnp.arctan2(rel_g[1], rel_g[0]) - jnp.arctan2(rel[1], rel[0]))
     sign = jnp.sign(_cross2(rel, tangent)) * jnp.sign(dang)
     sign = jnp.where(sign == 0, 1.0, sign)
     follow = tool + cfg.max_step * sign * tangent + (cfg.gap - gap) * normal
@@ -200,7 +201,7 @@ def expert_target(
     centroid = geometry.to_world(block, jnp.asarray(geometry.CENTROID)[None])[0]
     ang = jnp.arctan2(pre[:, 1] - centroid[1], pre[:, 0] - centroid[0])
     ang_tool = jnp.arctan2(tool[1] - centroid[1], tool[0] - centroid[0])
-    around = jnp.abs(geometry.wrap_angle(ang - ang_tool)) * geometry.RADIUS
+    around = jnp.abs(wrap_angle(ang - ang_tool)) * geometry.RADIUS
     travel = jnp.where(in_corridor, 0.0, dist + jnp.where(clear, 0.0, around))
     # A push whose start lies outside the workspace cannot be reached.
     unreachable = jnp.any(jnp.abs(pre) > WORKSPACE - TOOL_RADIUS, -1)

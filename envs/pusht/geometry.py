@@ -44,11 +44,6 @@ RHO = float(
 RADIUS = float(np.hypot(0.015, 0.120 - CENTROID[1]))
 
 
-def wrap_angle(a: jax.Array) -> jax.Array:
-    """Wraps angles to (-pi, pi]."""
-    return jnp.pi - jnp.mod(jnp.pi - a, 2 * jnp.pi)
-
-
 def rot2(yaw: jax.Array) -> jax.Array:
     """Planar rotation matrices [..., 2, 2] for yaw angles [...]."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
