@@ -6,7 +6,8 @@ and resolution asked for:
 - physics: MJX physics steps/s and control (env) steps/s with rendering off;
 - env: env steps/s with the cameras rendered into every observation, and the
   camera frames/s that implies (env steps/s x cameras);
-- render: camera frames/s of the renderer alone on fixed states.
+- render: camera frames/s of the renderer alone on fixed states, and of its
+  bare ``mjx.ray`` casts (the rest is normals, textures and shading).
 
 Each figure is the best of ``--repeats`` timed calls of one jitted function,
 after a warm-up call that compiles it. Example::
@@ -17,6 +18,7 @@ after a warm-up call that compiles it. Example::
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import pathlib
 import platform
@@ -26,7 +28,9 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import tyro
+from mujoco import mjx
 
 from envs import registry
 from mjxrobust import render as render_lib
@@ -130,6 +134,33 @@ def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
     return {"camera_frames_per_s": frames / best, "seconds_per_batch": best}
 
 
+def bench_ray_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
+    """Camera frames/s of the bare ``mjx.ray`` casts (no normals, textures, shading).
+
+    Set beside ``render_only`` it splits the renderer's time between ray casting
+    and the rest.
+    """
+    env = registry.make(name, render=True, height=res, width=res)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
+    data = states.pipeline_state
+    cams = env.cameras
+    ids = np.asarray(cams.cam_ids)
+
+    def cast(d):
+        def one_cam(pos, mat, rays):
+            vec = rays.reshape(-1, 3) @ mat.T
+            ray = functools.partial(mjx.ray, env.model, d, pos, geomgroup=cams.geomgroup)
+            dist, gid = jax.vmap(ray)(vec)
+            return jnp.sum(dist) + jnp.sum(gid)
+
+        mats = d.cam_xmat[ids]
+        return jnp.sum(jax.vmap(one_cam)(d.cam_xpos[ids], mats, cams.rays_cam))
+
+    fn = jax.jit(jax.vmap(cast))
+    _, best = _time(lambda: fn(data), repeats)
+    return {"camera_frames_per_s": num_envs * len(ids) / best, "seconds_per_batch": best}
+
+
 def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
     """Runs every measurement of ``cfg`` and returns the JSON-ready results."""
     results: dict[str, Any] = {
@@ -155,6 +186,7 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
                 "resolution": res,
                 "env_with_render": bench_env_render(cfg.env, n, res, cfg.steps, cfg.repeats),
                 "render_only": bench_render_only(cfg.env, n, res, cfg.repeats),
+                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats),
             }
             print(json.dumps(run), flush=True)
             results["runs"].append(run)
