@@ -109,6 +109,11 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
     env = registry.make(cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution)
     steps = cfg.steps or env.config.episode_steps
+    interval = registry.spec(cfg.env).stl_interval
+    if steps <= interval:
+        raise ValueError(
+            f"--steps must exceed {interval} (one STL sampling interval of {cfg.env}), got {steps}"
+        )
     expert = registry.make_expert(cfg.env, env)
 
     rollout = jax.jit(make_rollout(env, expert, steps, default_record))
@@ -205,7 +210,10 @@ def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:
 
 def main() -> None:
     cfg = tyro.cli(CollectConfig)
-    result = collect(cfg)
+    try:
+        result = collect(cfg)
+    except ValueError as err:  # bad flags, paths or data: say what to change, no traceback
+        raise SystemExit(f"error: {err}") from None
     print(json.dumps(result, indent=2))
 
 
