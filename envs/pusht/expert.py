@@ -219,9 +219,10 @@ def expert_target(
     dp = jnp.linalg.norm(xi[:2])
     dyaw = jnp.abs(xi[2]) / geometry.RHO
     done = (dp < cfg.done_pos) & (dyaw < cfg.done_rot)
-    # Let go: back off from the block along the local outward direction.
+    # Let go: back off from the block to a 3 cm gap, then hold still.
     away = tool + 0.02 * (tool - centroid) / jnp.maximum(jnp.linalg.norm(tool - centroid), 1e-9)
-    return jnp.where(done, away, target)
+    rest = jnp.where(_clearance(block, tool[None])[0] < 0.03, away, tool)
+    return jnp.where(done, rest, target)
 
 
 def _cross2(a: jax.Array, b: jax.Array) -> jax.Array:
