@@ -1,0 +1,82 @@
+"""Orbax checkpoints of train-state pytrees, with the JSON needed to rebuild them.
+
+A run directory keeps ``checkpoints/<step>/`` orbax step directories (the
+latest ``max_to_keep``; orbax writes each into a temporary directory and
+renames it, so a crash never leaves a half checkpoint that restores), each
+holding the train state and a small JSON item (e.g. normaliser stats). Runs
+resume by restoring the latest step into a freshly initialised state of the
+same structure.
+"""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+class Checkpointer:
+    """Saves and restores ``(state pytree, extra JSON)`` pairs by step.
+
+    Args:
+      directory: where the step directories live (created if missing).
+      max_to_keep: how many of the latest checkpoints to keep.
+    """
+
+    def __init__(self, directory: str | pathlib.Path, max_to_keep: int = 3):
+        if max_to_keep < 1:
+            raise ValueError(f"max_to_keep must be >= 1, got {max_to_keep}")
+        self.directory = pathlib.Path(directory).absolute()
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+        )
+        self._manager = ocp.CheckpointManager(
+            self.directory, options=options, item_names=("state", "extra")
+        )
+
+    @property
+    def latest_step(self) -> int | None:
+        """The newest complete checkpoint's step, or None."""
+        return self._manager.latest_step()
+
+    @property
+    def all_steps(self) -> list[int]:
+        """Steps of the kept checkpoints, oldest first."""
+        return sorted(self._manager.all_steps())
+
+    def save(self, step: int, state: Any, extra: dict[str, Any] | None = None) -> None:
+        """Writes ``state`` (a pytree of arrays) and ``extra`` (JSON) at ``step``, then waits."""
+        args = ocp.args.Composite(
+            state=ocp.args.StandardSave(state), extra=ocp.args.JsonSave(extra or {})
+        )
+        self._manager.save(step, args=args, force=True)
+        self._manager.wait_until_finished()
+
+    def restore(self, target: Any, step: int | None = None) -> tuple[Any, dict[str, Any], int]:
+        """Restores into the structure, shapes and dtypes of ``target``.
+
+        Args:
+          target: a pytree like the saved state (e.g. a freshly initialised one).
+          step: which checkpoint; the latest when None.
+
+        Returns:
+          (state, extra, step).
+
+        Raises:
+          FileNotFoundError: if there is no checkpoint to restore.
+        """
+        step = self.latest_step if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        args = ocp.args.Composite(
+            state=ocp.args.StandardRestore(abstract), extra=ocp.args.JsonRestore()
+        )
+        restored = self._manager.restore(step, args=args)
+        return restored["state"], dict(restored["extra"] or {}), step
+
+    def close(self) -> None:
+        """Releases orbax's resources."""
+        self._manager.close()
