@@ -1,4 +1,4 @@
-"""Pictures a person opens: grids of camera frames."""
+"""Pictures a person opens: grids of camera frames and episode animations."""
 
 from __future__ import annotations
 
@@ -56,4 +56,36 @@ def save_camera_grid(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return path
+
+
+def save_episode_gif(
+    path: pathlib.Path, frames: np.ndarray, fps: float = 10.0, upscale: int = 2
+) -> pathlib.Path:
+    """Writes an animated GIF of one episode with its cameras side by side.
+
+    Args:
+      path: GIF file to write (parent directories are created).
+      frames: [T, C, H, W, 3] uint8 camera images over time.
+      fps: frames per second of the animation.
+      upscale: integer pixel repetition, so small renders stay legible.
+
+    Returns:
+      The path written.
+    """
+    import imageio.v3 as iio
+
+    frames = np.asarray(frames)
+    if frames.ndim != 5 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise ValueError(f"frames must be [T, C, H, W, 3] uint8, got {frames.shape} {frames.dtype}")
+    t, c, h, w, _ = frames.shape
+    gap = np.full((t, h, 2, 3), 255, np.uint8)
+    tiles = []
+    for j in range(c):
+        tiles += [frames[:, j], gap] if j < c - 1 else [frames[:, j]]
+    strip = np.concatenate(tiles, axis=2)
+    strip = strip.repeat(upscale, axis=1).repeat(upscale, axis=2)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, list(strip), duration=1000.0 / fps, loop=0)
     return path

@@ -45,6 +45,7 @@ def test_collect_writes_a_valid_store(demo_dir):
     summary = json.loads((demo_dir / "summary.json").read_text())
     assert summary["episodes"] == 3 and 0.0 <= summary["success_rate"] <= 1.0
     assert (demo_dir / "views.png").stat().st_size > 1000
+    assert (demo_dir / "episode0.gif").stat().st_size > 1000
     assert "mu3" in (demo_dir / "report.md").read_text()
 
 

@@ -8,7 +8,8 @@ Every batch of episodes is one jitted rollout (vmap over envs, scan over
 steps) on the default device; the episodes are appended to a demonstration
 store (``mjxrobust.data``) that becomes visible only once complete. Next to the
 store's arrays the command writes ``summary.json``, ``report.md`` and
-``views.png`` (the cameras at the first and last step of a few episodes).
+``views.png`` (the cameras at the first and last step of a few episodes) and
+``episode0.gif`` (the first episode through both cameras, at double speed).
 """
 
 from __future__ import annotations
@@ -194,7 +195,8 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
 
 
 def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:
-    """``views.png``: every camera at the first and last step of the first episodes."""
+    """``views.png`` (every camera at the first and last step of the first episodes)
+    and ``episode0.gif``."""
     store = load_store(cfg.out, cfg.env)
     n = min(cfg.views, store.num_episodes)
     env = registry.make(cfg.env, **(dataclasses.asdict(env_config) | {"render": True}))
@@ -203,9 +205,12 @@ def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:
     frames = jax.jit(jax.vmap(jax.vmap(lambda q: env.render_qpos(q, variation).rgb)))(qpos)
     titles = [f"ep {i} {t}" for i in range(n) for t in ("start", "end")]
     frames = np.asarray(frames).reshape((2 * n,) + frames.shape[2:])
-    return viz.save_camera_grid(
-        pathlib.Path(cfg.out) / "views.png", frames, titles, env.camera_names
-    )
+    out = pathlib.Path(cfg.out)
+    # The first episode as an animation, every other step (5 Hz), to see the pushing.
+    episode = np.asarray(store.steps["qpos"][0, ::2])
+    movie = jax.jit(jax.vmap(lambda q: env.render_qpos(q, variation).rgb))(episode)
+    viz.save_episode_gif(out / "episode0.gif", np.asarray(movie), fps=10.0)
+    return viz.save_camera_grid(out / "views.png", frames, titles, env.camera_names)
 
 
 def main() -> None:
