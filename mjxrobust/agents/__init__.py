@@ -1,0 +1,1 @@
+"""Learners: imitation (BC, BESO-ACT, Diffusion Policy) and, later, reinforcement learning."""

@@ -1,0 +1,359 @@
+"""Configuration of the imitation policies: BC, BESO-ACT (EDM) and Diffusion Policy (DDPM).
+
+One frozen dataclass covers the three kinds; fields a kind does not use are
+ignored by it (the UNet sizes by the transformer kinds, the EDM settings by
+``dp_unet``, ...). ``validate`` checks the whole config at once and names every
+problem with the field to change. Presets are plain functions:
+``default_config(kind)`` gives the papers' sizes, ``tiny_config(kind)`` a model
+small enough for CPU tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import jax
+
+from mjxrobust.diffusion import ddpm, edm
+
+Kind = Literal["bc", "beso", "dp_unet"]
+Encoder = Literal["resnet18", "cnn"]
+Pool = Literal["spatial_softmax", "avg", "flatten"]
+Sampler = Literal["ddim", "euler", "euler_ancestral"]
+NoiseCond = Literal["add", "token"]
+
+KINDS = ("bc", "beso", "dp_unet")
+ENCODERS = ("resnet18", "cnn")
+SAMPLERS = ("ddim", "euler", "euler_ancestral")
+# Pooling heads each image encoder offers.
+POOLS = {"resnet18": ("spatial_softmax", "avg"), "cnn": ("spatial_softmax", "flatten")}
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Observation, network, diffusion and optimiser settings of one imitation policy.
+
+    Shapes follow Diffusion Policy's schema: an observation history of ``To``
+    steps of ``C`` cameras (``[B, To, C, H, W, 3]`` uint8) and optional
+    proprioception (``[B, To, Dp]``), and a predicted chunk ``[B, H, Da]`` of
+    which ``action[To-1 : To-1+Ta]`` is executed.
+    """
+
+    kind: Kind = "beso"
+    """Policy: "bc" (MSE chunk regression), "beso" (EDM score diffusion) or "dp_unet" (DDPM)."""
+    encoder: Encoder = "resnet18"
+    """Image encoder per camera: "resnet18" (GroupNorm) or the small "cnn"."""
+    encoder_pool: Pool = "spatial_softmax"
+    """Encoder head: "spatial_softmax" (Diffusion Policy), "avg" (resnet18) or "flatten" (cnn)."""
+    feature_dim: int = 64
+    """F, features per camera and step after the encoder's final Dense layer."""
+    num_keypoints: int = 32
+    """K of the spatial soft-argmax head (2K coordinates before the Dense layer)."""
+    resnet_widths: tuple[int, ...] = (64, 128, 256, 512)
+    """Channels of ResNet-18's four stages (multiples of 16; smaller ones for tests)."""
+    resnet_stem_pool: bool = True
+    """Keep ResNet-18's stem max-pool (drop it for small images)."""
+    cnn_filters: tuple[int, ...] = (32, 64, 128, 256)
+    """Output channels of each conv layer of the "cnn" encoder."""
+    cnn_strides: tuple[int, ...] = (2, 1, 1, 1)
+    """Stride of each conv layer of the "cnn" encoder (same length as ``cnn_filters``)."""
+    num_cams: int = 2
+    """C, cameras per observation step (0 = proprio-only)."""
+    image_size: int = 96
+    """Image height = width in pixels."""
+    proprio_dim: int = 0
+    """Dp, proprioceptive features per step (0 = image-only, > 0 = hybrid)."""
+    obs_horizon: int = 2
+    """To, observation steps the policy conditions on."""
+    pred_horizon: int = 16
+    """H, actions predicted per chunk."""
+    action_horizon: int = 8
+    """Ta, actions executed per chunk (``action[To-1 : To-1+Ta]``)."""
+    action_dim: int = 2
+    """Da, action dimensions."""
+    embed_dim: int = 256
+    """Transformer width D (bc, beso)."""
+    num_heads: int = 4
+    """Transformer attention heads (must divide ``embed_dim``)."""
+    num_encoder_layers: int = 4
+    """Transformer encoder blocks over the observation tokens."""
+    num_decoder_layers: int = 4
+    """Transformer decoder blocks over the action chunk."""
+    dropout: float = 0.1
+    """Transformer dropout rate (training only)."""
+    causal: bool = False
+    """Causal self-attention over the action chunk in the transformer decoder."""
+    noise_cond: NoiseCond = "token"
+    """How beso's noise level enters the decoder: "token" (BESO, prepended) or "add"."""
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    """UNet channels per level (dp_unet); H must be divisible by ``2 ** (levels - 1)``."""
+    kernel_size: int = 5
+    """UNet temporal kernel size."""
+    n_groups: int = 8
+    """UNet GroupNorm groups (must divide every entry of ``down_dims``)."""
+    step_embed_dim: int = 128
+    """UNet diffusion-step embedding size (even, >= 4)."""
+    sigma_data: float = 0.5
+    """EDM data standard deviation (beso)."""
+    sigma_min: float = 0.005
+    """EDM smallest noise level (sampling and log-logistic bound)."""
+    sigma_max: float = 1.0
+    """EDM largest noise level (sampling prior std and log-logistic bound)."""
+    rho: float = 5.0
+    """Warp of the Karras sampling schedule."""
+    sigma_density: str = "loglogistic"
+    """EDM training density of sigma: "loglogistic" (BESO) or "lognormal" (EDM)."""
+    num_sampling_steps: int = 3
+    """EDM denoising steps at inference (BESO: 3, >= 2)."""
+    sampler: Sampler = "ddim"
+    """EDM sampler: "ddim" (BESO), "euler" or "euler_ancestral"."""
+    num_train_timesteps: int = 100
+    """DDPM training steps T (Diffusion Policy: 100)."""
+    num_inference_steps: int = 10
+    """DDIM steps at inference for dp_unet (1 .. T)."""
+    lr: float = 1e-4
+    """Peak AdamW learning rate."""
+    weight_decay: float = 1e-6
+    """AdamW decoupled weight decay."""
+    adam_b1: float = 0.95
+    """AdamW first-moment decay (Diffusion Policy: 0.95)."""
+    adam_b2: float = 0.999
+    """AdamW second-moment decay."""
+    warmup_steps: int = 500
+    """Linear warm-up steps from 0 to ``lr``."""
+    total_steps: int = 100_000
+    """Steps of the warm-up + cosine schedule; the rate is 0 from here on."""
+    grad_clip: float = 1.0
+    """Clip gradients to this global norm."""
+    ema_decay: float = 0.999
+    """EMA decay d: ``ema <- d * ema + (1 - d) * params`` after every update."""
+    seed: int = 0
+    """Seed of ``jax.random.key`` for init, noise, dropout and batch sampling."""
+
+    @property
+    def num_obs_tokens(self) -> int:
+        """Transformer observation tokens: one per camera and step, plus one proprio per step."""
+        return self.obs_horizon * (self.num_cams + (self.proprio_dim > 0))
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Size of dp_unet's global condition: ``To * (C * F + Dp)``."""
+        return self.obs_horizon * (self.num_cams * self.feature_dim + self.proprio_dim)
+
+    def validate(self) -> PolicyConfig:
+        """Checks the config; returns it unchanged when valid.
+
+        Raises:
+          ValueError: listing every problem found, each naming the field(s) to change.
+        """
+        problems = (
+            _check_choices(self)
+            + _check_observations(self)
+            + _check_networks(self)
+            + _check_diffusion(self)
+            + _check_optimiser(self)
+        )
+        if problems:
+            raise ValueError("invalid PolicyConfig:\n  - " + "\n  - ".join(problems))
+        return self
+
+
+def _check_choices(c: PolicyConfig) -> list[str]:
+    out = []
+    if c.kind not in KINDS:
+        out.append(f"kind must be one of {KINDS}; got {c.kind!r}")
+    if c.encoder not in ENCODERS:
+        out.append(f"encoder must be one of {ENCODERS}; got {c.encoder!r}")
+    elif c.encoder_pool not in POOLS[c.encoder]:
+        out.append(
+            f"encoder_pool for {c.encoder!r} must be one of {POOLS[c.encoder]}; "
+            f"got {c.encoder_pool!r}"
+        )
+    if c.sampler not in SAMPLERS:
+        out.append(f"sampler must be one of {SAMPLERS}; got {c.sampler!r}")
+    if c.noise_cond not in ("add", "token"):
+        out.append(f"noise_cond must be 'add' or 'token'; got {c.noise_cond!r}")
+    return out
+
+
+def _check_observations(c: PolicyConfig) -> list[str]:
+    out = []
+    if c.num_cams < 0 or c.proprio_dim < 0:
+        out.append(f"num_cams and proprio_dim must be >= 0; got {c.num_cams}, {c.proprio_dim}")
+    elif c.num_cams < 1 and c.proprio_dim < 1:
+        out.append("the policy observes nothing: set num_cams >= 1 or proprio_dim >= 1")
+    if c.num_cams > 0 and c.image_size < 1:
+        out.append(f"image_size must be >= 1; got {c.image_size}")
+    if c.obs_horizon < 1 or c.action_horizon < 1 or c.action_dim < 1:
+        out.append(
+            "obs_horizon, action_horizon and action_dim must be >= 1; got "
+            f"{c.obs_horizon}, {c.action_horizon}, {c.action_dim}"
+        )
+    elif c.pred_horizon < c.obs_horizon - 1 + c.action_horizon:
+        out.append(
+            f"pred_horizon H={c.pred_horizon} must be >= obs_horizon - 1 + action_horizon = "
+            f"{c.obs_horizon - 1 + c.action_horizon}, so the executed actions "
+            "action[To-1 : To-1+Ta] lie inside the chunk"
+        )
+    return out
+
+
+def _check_networks(c: PolicyConfig) -> list[str]:
+    out = []
+    if c.feature_dim < 1 or c.num_keypoints < 1:
+        out.append(
+            f"feature_dim and num_keypoints must be >= 1; got {c.feature_dim}, {c.num_keypoints}"
+        )
+    if c.encoder == "resnet18" and (
+        len(c.resnet_widths) != 4 or any(w < 16 or w % 16 for w in c.resnet_widths)
+    ):
+        out.append(f"resnet_widths must be 4 multiples of 16; got {c.resnet_widths}")
+    if c.encoder == "cnn" and (not c.cnn_filters or len(c.cnn_filters) != len(c.cnn_strides)):
+        out.append(
+            f"cnn_filters and cnn_strides must be non-empty and of equal length; got "
+            f"{c.cnn_filters} and {c.cnn_strides}"
+        )
+    if c.kind in ("bc", "beso"):
+        if c.embed_dim < 1 or c.num_heads < 1 or c.embed_dim % c.num_heads:
+            out.append(f"num_heads={c.num_heads} must divide embed_dim={c.embed_dim} (both >= 1)")
+        if not 0.0 <= c.dropout < 1.0:
+            out.append(f"dropout must be in [0, 1); got {c.dropout}")
+    if c.kind == "dp_unet":
+        factor = 2 ** (len(c.down_dims) - 1)
+        if not c.down_dims:
+            out.append("down_dims must have at least one level")
+        elif c.pred_horizon % factor:
+            out.append(
+                f"pred_horizon H={c.pred_horizon} must be divisible by {factor}: the UNet with "
+                f"{len(c.down_dims)} down_dims halves the time axis {len(c.down_dims) - 1} times"
+            )
+        if c.n_groups < 1 or any(d % c.n_groups for d in c.down_dims):
+            out.append(f"n_groups={c.n_groups} must divide every down_dims entry {c.down_dims}")
+        if c.step_embed_dim < 4 or c.step_embed_dim % 2:
+            out.append(f"step_embed_dim must be even and >= 4; got {c.step_embed_dim}")
+    return out
+
+
+def _check_diffusion(c: PolicyConfig) -> list[str]:
+    out = []
+    if c.kind == "beso":
+        try:
+            edm_config(c)
+        except ValueError as err:
+            out.append(f"EDM settings (sigma_*, rho, sigma_density): {err}")
+        if c.num_sampling_steps < 2:
+            out.append(f"num_sampling_steps must be >= 2; got {c.num_sampling_steps}")
+    if c.kind == "dp_unet" and not 1 <= c.num_inference_steps <= c.num_train_timesteps:
+        out.append(
+            f"num_inference_steps must be in 1..num_train_timesteps={c.num_train_timesteps}; "
+            f"got {c.num_inference_steps}"
+        )
+    return out
+
+
+def _check_optimiser(c: PolicyConfig) -> list[str]:
+    out = []
+    if not (math.isfinite(c.lr) and c.lr > 0 and c.weight_decay >= 0 and c.grad_clip > 0):
+        out.append(
+            f"need lr > 0, weight_decay >= 0, grad_clip > 0; got {c.lr}, {c.weight_decay}, "
+            f"{c.grad_clip}"
+        )
+    if not (0 <= c.adam_b1 < 1 and 0 <= c.adam_b2 < 1):
+        out.append(f"adam_b1 and adam_b2 must be in [0, 1); got {c.adam_b1}, {c.adam_b2}")
+    if not 0 <= c.warmup_steps < c.total_steps:
+        out.append(f"need 0 <= warmup_steps < total_steps; got {c.warmup_steps}, {c.total_steps}")
+    if not 0.0 <= c.ema_decay < 1.0:
+        out.append(f"ema_decay must be in [0, 1); got {c.ema_decay}")
+    return out
+
+
+def edm_config(config: PolicyConfig) -> edm.EDMConfig:
+    """The EDM noise settings of a beso config.
+
+    Args:
+      config: policy config.
+
+    Returns:
+      ``edm.EDMConfig`` with its sigma_data, sigma_min, sigma_max, rho and density.
+    """
+    return edm.EDMConfig(
+        sigma_data=config.sigma_data,
+        sigma_min=config.sigma_min,
+        sigma_max=config.sigma_max,
+        rho=config.rho,
+        sigma_density=config.sigma_density,
+    )
+
+
+def ddpm_schedule(config: PolicyConfig) -> ddpm.DDPMSchedule:
+    """The ``squaredcos_cap_v2`` schedule of a dp_unet config (``num_train_timesteps`` steps).
+
+    Built as a constant even when called under ``jit`` (``make_schedule`` goes
+    through the host, which a tracer cannot).
+    """
+    with jax.ensure_compile_time_eval():
+        return ddpm.make_schedule(config.num_train_timesteps)
+
+
+def default_config(kind: Kind) -> PolicyConfig:
+    """Papers' sizes: ResNet-18 per camera; Push-T horizons To=2, H=16, Ta=8.
+
+    ``dp_unet`` follows Diffusion Policy's image UNet (spatial soft-argmax
+    ResNet-18, down_dims (256, 512, 1024)); ``bc`` and ``beso`` use the
+    BESO-ACT transformer with average-pooled ResNet-18 features.
+
+    Args:
+      kind: "bc", "beso" or "dp_unet".
+
+    Returns:
+      The validated config.
+    """
+    pool = "spatial_softmax" if kind == "dp_unet" else "avg"
+    return PolicyConfig(kind=kind, encoder_pool=pool).validate()
+
+
+def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
+    """A CPU-sized config for tests and smoke runs: 2 cameras of 16x16, To=2, H=8, Ta=4.
+
+    Small "cnn" encoders, F=16, a one-layer transformer of width 32, a two-level
+    UNet (16, 32), lr 1e-3 with a short warm-up.
+
+    Args:
+      kind: "bc", "beso" or "dp_unet".
+      **overrides: fields to replace (a misspelt name is a TypeError).
+
+    Returns:
+      The validated config.
+    """
+    base = PolicyConfig(
+        kind=kind,
+        encoder="cnn",
+        encoder_pool="spatial_softmax",
+        feature_dim=16,
+        num_keypoints=8,
+        cnn_filters=(8, 16),
+        cnn_strides=(2, 1),
+        num_cams=2,
+        image_size=16,
+        proprio_dim=3,
+        obs_horizon=2,
+        pred_horizon=8,
+        action_horizon=4,
+        action_dim=2,
+        embed_dim=32,
+        num_heads=2,
+        num_encoder_layers=1,
+        num_decoder_layers=1,
+        dropout=0.1,
+        down_dims=(16, 32),
+        kernel_size=3,
+        n_groups=4,
+        step_embed_dim=16,
+        lr=1e-3,
+        warmup_steps=10,
+        total_steps=1000,
+        ema_decay=0.9,
+    )
+    return dataclasses.replace(base, **overrides).validate()

@@ -1,0 +1,332 @@
+"""Imitation learners as pure functions: BC, BESO-ACT (EDM) and Diffusion Policy (DDPM).
+
+``init`` builds a ``TrainState``; ``update`` takes one AdamW step on a batch;
+``act`` samples a normalised action chunk; ``make_train_chunk`` scans many
+updates, drawing each batch inside the scan. Nothing here is jit-ed: the caller
+owns the one jit boundary, e.g.::
+
+    config = tiny_config("beso")
+    state = init(config, jax.random.key(config.seed))
+    train_chunk = jax.jit(make_train_chunk(config, sample_batch_fn, 100), donate_argnums=0)
+    state, metrics = train_chunk(state)
+    actions = jax.jit(functools.partial(act, config))(state.ema_params, obs, key)
+
+Batch contract (all arrays batch-first, shapes checked at trace time)::
+
+    batch = {
+        "obs": {
+            "rgb": [B, To, C, H, W, 3] uint8,      # absent when num_cams == 0
+            "proprio": [B, To, Dp] float32,        # normalised; absent when proprio_dim == 0
+        },
+        "action": [B, H, Da] float32,              # normalised to [-1, 1]
+    }
+
+``act`` takes the same ``obs`` dict. Other ``obs`` entries are ignored.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjxrobust.agents.imitation.config import PolicyConfig, ddpm_schedule, edm_config
+from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
+from mjxrobust.diffusion import ddpm, edm
+
+Batch = dict[str, Any]
+Metrics = dict[str, jax.Array]
+
+_EDM_SAMPLERS = {
+    "ddim": edm.sample_ddim,
+    "euler": edm.sample_euler,
+    "euler_ancestral": edm.sample_euler_ancestral,
+}
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Learner state, an immutable pytree; update with ``.replace(...)``."""
+
+    params: Any  # PolicyNet "params" collection, float32 leaves
+    ema_params: Any  # same tree as params: exponential moving average of params
+    opt_state: Any  # optax state of make_optimizer(config)
+    step: jax.Array  # [] int32, updates taken so far
+    key: jax.Array  # [] typed PRNG key (jax.random.key) for noise, dropout and batches
+
+
+def make_lr_schedule(config: PolicyConfig) -> optax.Schedule:
+    """Linear warm-up from 0 to ``lr`` over ``warmup_steps``, then cosine to 0 at ``total_steps``."""
+    return optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=config.lr,
+        warmup_steps=config.warmup_steps,
+        decay_steps=config.total_steps,
+        end_value=0.0,
+    )
+
+
+def make_optimizer(config: PolicyConfig) -> optax.GradientTransformation:
+    """Global-norm clipping, then AdamW with the warm-up + cosine schedule (Diffusion Policy).
+
+    Args:
+      config: policy config (lr, weight_decay, adam_b1/b2, warmup_steps,
+        total_steps, grad_clip).
+
+    Returns:
+      The optax transformation.
+    """
+    return optax.chain(
+        optax.clip_by_global_norm(config.grad_clip),
+        optax.adamw(
+            make_lr_schedule(config),
+            b1=config.adam_b1,
+            b2=config.adam_b2,
+            eps=1e-8,
+            weight_decay=config.weight_decay,
+        ),
+    )
+
+
+def _typed_key(key: jax.Array) -> jax.Array:
+    """Accepts a typed key, or wraps legacy ``uint32[2]`` key data into one."""
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return key
+    return jax.random.wrap_key_data(key)
+
+
+def init(config: PolicyConfig, key: jax.Array) -> TrainState:
+    """Initialises params (from zero dummy inputs of the configured shapes), EMA and optimiser.
+
+    Args:
+      config: policy config (validated here).
+      key: PRNG key, typically ``jax.random.key(config.seed)``.
+
+    Returns:
+      The state at step 0; ``ema_params`` starts as a copy of ``params``.
+    """
+    config.validate()
+    key_params, key_train = jax.random.split(_typed_key(key))
+    obs, actions, level = dummy_inputs(config)
+    params = PolicyNet(config).init({"params": key_params}, obs, actions, level, False)["params"]
+    return TrainState(
+        params=params,
+        # A copy, not an alias: callers donate the whole state to the train chunk.
+        ema_params=jax.tree.map(jnp.copy, params),
+        opt_state=make_optimizer(config).init(params),
+        step=jnp.zeros((), jnp.int32),
+        key=key_train,
+    )
+
+
+def _check_shape(name: str, x: Any, expected: tuple[int | str, ...]) -> None:
+    """Raises if ``x.shape`` differs from ``expected`` (a ``"B"`` entry matches any size)."""
+    shape = getattr(x, "shape", None)
+    ok = shape is not None and len(shape) == len(expected)
+    ok = ok and all(e == "B" or s == e for s, e in zip(shape, expected, strict=True))
+    if not ok:
+        want = "[" + ", ".join(str(e) for e in expected) + "]"
+        raise ValueError(f"{name} must be {want}; got {shape}")
+
+
+def check_obs(config: PolicyConfig, obs: dict[str, Any]) -> int:
+    """Checks an observation dict against the config; returns the batch size B.
+
+    Raises:
+      ValueError: naming the missing entry, or the expected and the received shape.
+    """
+    t = config.obs_horizon
+    expected = {}
+    if config.num_cams > 0:
+        size = config.image_size
+        expected["rgb"] = ("B", t, config.num_cams, size, size, 3)
+    if config.proprio_dim > 0:
+        expected["proprio"] = ("B", t, config.proprio_dim)
+    sizes = set()
+    for name, shape in expected.items():
+        if name not in obs:
+            raise ValueError(f"obs needs {name!r} {list(shape)}; got keys {sorted(obs)}")
+        _check_shape(f"obs[{name!r}]", obs[name], shape)
+        sizes.add(obs[name].shape[0])
+    if "rgb" in expected and not (
+        obs["rgb"].dtype == jnp.uint8 or jnp.issubdtype(obs["rgb"].dtype, jnp.floating)
+    ):
+        raise ValueError(f"obs['rgb'] must be uint8 (or float in [0, 1]); got {obs['rgb'].dtype}")
+    if len(sizes) != 1:
+        raise ValueError(f"obs entries disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop()
+
+
+def check_batch(config: PolicyConfig, batch: Batch) -> int:
+    """Checks a training batch (see the module docstring); returns B."""
+    if "obs" not in batch or "action" not in batch:
+        raise ValueError(f"batch needs 'obs' and 'action'; got keys {sorted(batch)}")
+    b = check_obs(config, batch["obs"])
+    _check_shape("batch['action']", batch["action"], (b, config.pred_horizon, config.action_dim))
+    return b
+
+
+def _denoiser(config: PolicyConfig, params: Any, cond: jax.Array, train: bool, rngs: dict):
+    """beso's ``D(x, sigma)``: EDM preconditioning around the EncoderDecoder ``F``."""
+
+    def model_fn(x_in, c_noise):
+        return PolicyNet(config).apply(
+            {"params": params}, cond, x_in, c_noise, train, rngs=rngs, method=PolicyNet.decode
+        )
+
+    return functools.partial(edm.denoise, model_fn, sigma_data=config.sigma_data)
+
+
+def _eps_predictor(config: PolicyConfig, params: Any, cond: jax.Array):
+    """dp_unet's ``eps(x_t, t)``: the UNet conditioned on the encoded observation."""
+
+    def eps_fn(x_t, t):
+        return PolicyNet(config).apply(
+            {"params": params}, cond, x_t, t, False, method=PolicyNet.decode
+        )
+
+    return eps_fn
+
+
+def loss_fn(
+    config: PolicyConfig, params: Any, batch: Batch, key: jax.Array
+) -> tuple[jax.Array, Metrics]:
+    """Training loss of ``config.kind`` on one batch.
+
+    * bc: ``mean ||pi(s) - a||^2`` over the normalised chunk (DisDP Sec. 4.1).
+    * beso: ``E[lambda(s) ||D(a + n; s) - a||^2]``, DisDP Eq. 9 with the EDM
+      preconditioning of the EncoderDecoder as ``D`` (``edm.score_matching_loss``).
+    * dp_unet: ``MSE(eps, eps_theta(O, A^k, k))``, DINOv2-DP Eq. 1
+      (``ddpm.epsilon_loss``).
+
+    Args:
+      config: policy config.
+      params: PolicyNet params.
+      batch: ``{"obs": ..., "action": [B, H, Da]}`` (module docstring).
+      key: PRNG key, split into dropout and diffusion-noise keys.
+
+    Returns:
+      ``(scalar loss, {"loss": loss})``.
+    """
+    check_batch(config, batch)
+    key_dropout, key_noise = jax.random.split(key)
+    rngs = {"dropout": key_dropout}
+    model, actions = PolicyNet(config), batch["action"].astype(jnp.float32)
+    if config.kind == "bc":
+        pred = model.apply({"params": params}, batch["obs"], None, None, True, rngs=rngs)
+        loss = jnp.mean((pred - actions) ** 2)
+        return loss, {"loss": loss}
+    cond = model.apply({"params": params}, batch["obs"], method=PolicyNet.encode)
+    if config.kind == "beso":
+        denoise_fn = _denoiser(config, params, cond, True, rngs)
+        loss = edm.score_matching_loss(denoise_fn, key_noise, actions, edm_config(config))
+    else:
+        eps_fn = _eps_predictor(config, params, cond)
+        loss = ddpm.epsilon_loss(eps_fn, key_noise, actions, ddpm_schedule(config))
+    return loss, {"loss": loss}
+
+
+def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[TrainState, Metrics]:
+    """One AdamW step on ``batch``, then ``ema <- d * ema + (1 - d) * params``.
+
+    Args:
+      config: policy config.
+      state: current state; its key is split into the loss key and the next key.
+      batch: training batch (module docstring).
+
+    Returns:
+      ``(next state, metrics)`` with scalar ``"train/loss"``, ``"train/grad_norm"``
+      (before clipping) and ``"train/lr"`` (the rate this step used).
+    """
+    key_loss, key_next = jax.random.split(state.key)
+    grad_fn = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)
+    (_, aux), grads = grad_fn(config, state.params, batch, key_loss)
+    updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    d = config.ema_decay
+    ema_params = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
+    metrics = {f"train/{name}": value for name, value in aux.items()}
+    metrics["train/grad_norm"] = optax.global_norm(grads)
+    metrics["train/lr"] = make_lr_schedule(config)(state.step)
+    new_state = state.replace(
+        params=params, ema_params=ema_params, opt_state=opt_state, step=state.step + 1, key=key_next
+    )
+    return new_state, metrics
+
+
+def act(config: PolicyConfig, params: Any, obs: dict[str, Any], key: jax.Array) -> jax.Array:
+    """Predicts a normalised action chunk (dropout off).
+
+    * bc: one forward pass.
+    * beso: ``config.sampler`` over ``karras_sigmas(num_sampling_steps,
+      sigma_min, sigma_max, rho)`` from ``N(0, sigma_max^2 I)``.
+    * dp_unet: deterministic DDIM with ``num_inference_steps`` steps (clipped x0).
+
+    The observation is encoded once; diffusion steps rerun only the head.
+
+    Args:
+      config: policy config.
+      params: PolicyNet params (usually ``state.ema_params``).
+      obs: observation dict (module docstring).
+      key: PRNG key of the sampler (unused by bc).
+
+    Returns:
+      [B, H, Da] actions clipped to [-1, 1]; execute ``[:, To-1 : To-1+Ta]``.
+    """
+    b = check_obs(config, obs)
+    model, shape = PolicyNet(config), (b, config.pred_horizon, config.action_dim)
+    if config.kind == "bc":
+        return jnp.clip(model.apply({"params": params}, obs, None, None, False), -1.0, 1.0)
+    cond = model.apply({"params": params}, obs, method=PolicyNet.encode)
+    if config.kind == "beso":
+        sigmas = edm.karras_sigmas(
+            config.num_sampling_steps, config.sigma_min, config.sigma_max, config.rho
+        )
+        sampler = _EDM_SAMPLERS[config.sampler]
+        chunk = sampler(_denoiser(config, params, cond, False, {}), key, shape, sigmas)
+    else:
+        eps_fn = _eps_predictor(config, params, cond)
+        chunk = ddpm.sample_ddim(
+            eps_fn, key, shape, ddpm_schedule(config), config.num_inference_steps
+        )
+    return jnp.clip(chunk, -1.0, 1.0)
+
+
+def make_train_chunk(
+    config: PolicyConfig, sample_batch_fn: Callable[[jax.Array], Batch], num_updates: int
+) -> Callable[[TrainState], tuple[TrainState, Metrics]]:
+    """Builds ``train_chunk(state) -> (state, metrics)``: ``num_updates`` updates in one scan.
+
+    Each update draws its batch as ``sample_batch_fn(key_batch)`` inside the scan,
+    so sampling (and any re-rendering of observations) is part of the same
+    compiled program. Jit the result once and donate the state::
+
+        train_chunk = jax.jit(make_train_chunk(config, sample_batch_fn, 100), donate_argnums=0)
+
+    Args:
+      config: policy config (validated here).
+      sample_batch_fn: pure ``key -> batch`` (module docstring for the batch).
+      num_updates: updates per call (>= 1).
+
+    Returns:
+      The chunk function; its metrics are the means over the chunk's updates.
+    """
+    config.validate()
+    if num_updates < 1:
+        raise ValueError(f"num_updates must be >= 1; got {num_updates}")
+
+    def train_body(state: TrainState, _) -> tuple[TrainState, Metrics]:
+        key_batch, key_state = jax.random.split(state.key)
+        batch = sample_batch_fn(key_batch)
+        return update(config, state.replace(key=key_state), batch)
+
+    def train_chunk(state: TrainState) -> tuple[TrainState, Metrics]:
+        state, metrics = jax.lax.scan(train_body, state, length=num_updates)
+        return state, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
+
+    return train_chunk

@@ -1,0 +1,252 @@
+"""Flax networks of the imitation policies: per-camera encoders and the three policy heads.
+
+``ObservationEncoder`` embeds every camera with its own encoder (separate
+parameters, as DisDP Sec. 3.3 and Diffusion Policy / DINOv2-DP Sec. III do):
+``rgb [B, To, C, H, W, 3] -> [B, To, C, F]``. ``PolicyNet`` joins it to the
+head of its kind:
+
+* ``bc`` and ``beso`` (DisDP Sec. 4.1): the ``To * C`` camera features, plus
+  one projected proprio token per step, are the observation tokens of
+  ``nets.EncoderDecoder``. ``bc`` decodes the chunk from learned queries;
+  ``beso`` is the raw EDM network ``F(c_in a, c_noise)`` that
+  ``edm.denoise`` preconditions.
+* ``dp_unet`` (DINOv2-DP Sec. II-A): camera features and the raw proprio of all
+  ``To`` steps are flattened into one global condition of
+  ``nets.ConditionalUnet1D``, which predicts the noise ``eps``.
+
+``PolicyNet.encode`` and ``PolicyNet.decode`` split the forward pass so a
+sampler encodes the observation once and runs only the head per denoising step
+(``model.apply(params, obs, method=PolicyNet.encode)``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from mjxrobust import nets
+from mjxrobust.agents.imitation.config import PolicyConfig
+
+Obs = dict[str, jax.Array]
+
+
+def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
+    """One camera's image encoder: ``[..., H, W, 3] -> [..., F]``.
+
+    Args:
+      config: policy config (encoder, encoder_pool, feature_dim and sizes).
+      name: submodule name.
+
+    Returns:
+      A ``nets.ResNet18`` or ``nets.ConvEncoder`` ending in a Dense layer to F.
+    """
+    if config.encoder == "resnet18":
+        return nets.ResNet18(
+            pool=config.encoder_pool,
+            out_dim=config.feature_dim,
+            stem_pool=config.resnet_stem_pool,
+            widths=config.resnet_widths,
+            num_keypoints=config.num_keypoints,
+            name=name,
+        )
+    if config.encoder == "cnn":
+        return nets.ConvEncoder(
+            filters=config.cnn_filters,
+            strides=config.cnn_strides,
+            head=config.encoder_pool,
+            num_keypoints=config.num_keypoints,
+            out_dim=config.feature_dim,
+            name=name,
+        )
+    raise ValueError(f"encoder must be 'resnet18' or 'cnn'; got {config.encoder!r}")
+
+
+class ObservationEncoder(nn.Module):
+    """Separate image encoder per camera, plus proprio handling.
+
+    Camera ``c`` is encoded by the submodule ``cam{c}``, so cameras share no
+    parameters. Proprio is projected to F by ``proprio_proj`` when
+    ``project_proprio`` (the transformer kinds need equal-width tokens) and
+    passed through unchanged otherwise (Diffusion Policy concatenates low-dim
+    observations raw).
+
+    Attributes:
+      config: policy config.
+      project_proprio: project proprio to F with a Dense layer.
+    """
+
+    config: PolicyConfig
+    project_proprio: bool = True
+
+    @nn.compact
+    def __call__(self, obs: Obs) -> tuple[jax.Array | None, jax.Array | None]:
+        """Encodes an observation history.
+
+        Args:
+          obs: ``{"rgb": [B, To, C, H, W, 3] uint8}`` (when num_cams > 0) and
+            ``{"proprio": [B, To, Dp] float32}`` (when proprio_dim > 0).
+
+        Returns:
+          ``(image_features [B, To, C, F] | None, proprio [B, To, F or Dp] | None)``.
+        """
+        cfg = self.config
+        image_features = proprio = None
+        if cfg.num_cams > 0:
+            rgb = obs["rgb"]
+            if rgb.ndim != 6 or rgb.shape[2] != cfg.num_cams:
+                raise ValueError(f"rgb must be [B, To, {cfg.num_cams}, H, W, 3]; got {rgb.shape}")
+            image_features = jnp.stack(
+                [make_image_encoder(cfg, f"cam{c}")(rgb[:, :, c]) for c in range(cfg.num_cams)],
+                axis=2,
+            )
+        if cfg.proprio_dim > 0:
+            proprio = obs["proprio"].astype(jnp.float32)
+            if self.project_proprio:
+                proprio = nn.Dense(cfg.feature_dim, name="proprio_proj")(proprio)
+        return image_features, proprio
+
+
+def observation_tokens(image_features: jax.Array | None, proprio: jax.Array | None) -> jax.Array:
+    """Transformer tokens, step-major: ``[B, To * (C + 1), F]`` (cameras, then proprio).
+
+    Args:
+      image_features: [B, To, C, F] or None.
+      proprio: [B, To, F] projected proprio or None.
+
+    Returns:
+      [B, N, F] tokens with ``N = To * (C + has_proprio)``.
+    """
+    parts = [] if image_features is None else [image_features]
+    if proprio is not None:
+        parts.append(proprio[:, :, None, :])
+    tokens = jnp.concatenate(parts, axis=2)
+    return tokens.reshape(tokens.shape[0], -1, tokens.shape[-1])
+
+
+def global_condition(image_features: jax.Array | None, proprio: jax.Array | None) -> jax.Array:
+    """dp_unet's global condition: all features of all steps, flattened to ``[B, Dc]``.
+
+    Args:
+      image_features: [B, To, C, F] or None.
+      proprio: [B, To, Dp] raw proprio or None.
+
+    Returns:
+      [B, To * (C * F + Dp)] condition, per step the cameras then the proprio.
+    """
+    parts = (
+        [] if image_features is None else [image_features.reshape(*image_features.shape[:2], -1)]
+    )
+    if proprio is not None:
+        parts.append(proprio)
+    cond = jnp.concatenate(parts, axis=-1)
+    return cond.reshape(cond.shape[0], -1)
+
+
+class PolicyNet(nn.Module):
+    """Observation encoder + the head of ``config.kind``.
+
+    Attributes:
+      config: policy config.
+    """
+
+    config: PolicyConfig
+
+    def setup(self):
+        cfg = self.config
+        transformer = cfg.kind in ("bc", "beso")
+        self.obs_encoder = ObservationEncoder(cfg, project_proprio=transformer)
+        if transformer:
+            self.head = nets.EncoderDecoder(
+                action_dim=cfg.action_dim,
+                horizon=cfg.pred_horizon,
+                max_obs_tokens=cfg.num_obs_tokens,
+                embed_dim=cfg.embed_dim,
+                num_heads=cfg.num_heads,
+                num_encoder_layers=cfg.num_encoder_layers,
+                num_decoder_layers=cfg.num_decoder_layers,
+                dropout=cfg.dropout,
+                causal=cfg.causal,
+                noise_cond=cfg.noise_cond,
+            )
+        elif cfg.kind == "dp_unet":
+            self.head = nets.ConditionalUnet1D(
+                down_dims=cfg.down_dims,
+                kernel_size=cfg.kernel_size,
+                n_groups=cfg.n_groups,
+                diffusion_step_embed_dim=cfg.step_embed_dim,
+            )
+        else:
+            raise ValueError(f"kind must be 'bc', 'beso' or 'dp_unet'; got {cfg.kind!r}")
+
+    def encode(self, obs: Obs) -> jax.Array:
+        """Observation -> condition: tokens [B, N, F] (bc, beso) or global condition [B, Dc]."""
+        image_features, proprio = self.obs_encoder(obs)
+        if self.config.kind == "dp_unet":
+            return global_condition(image_features, proprio)
+        return observation_tokens(image_features, proprio)
+
+    def decode(
+        self,
+        cond: jax.Array,
+        noisy_actions: jax.Array | None,
+        noise_level_or_timestep: jax.Array | None,
+        train: bool,
+    ) -> jax.Array:
+        """Runs the head on an encoded observation.
+
+        Args:
+          cond: output of ``encode``.
+          noisy_actions: [B, H, Da]: beso's ``c_in``-scaled noisy chunk, dp_unet's
+            ``x_t``; None for bc.
+          noise_level_or_timestep: [B]: beso's ``c_noise``, dp_unet's int step
+            ``t``; None for bc.
+          train: enables dropout (needs a "dropout" rng when dropout > 0).
+
+        Returns:
+          [B, H, Da]: bc's chunk, beso's raw ``F``, dp_unet's predicted ``eps``.
+        """
+        kind = self.config.kind
+        if kind == "bc" and (noisy_actions is not None or noise_level_or_timestep is not None):
+            raise ValueError("bc decodes from learned queries: pass None actions and noise level")
+        if kind != "bc" and (noisy_actions is None or noise_level_or_timestep is None):
+            raise ValueError(f"{kind} needs noisy actions and a noise level / timestep")
+        if kind == "dp_unet":
+            return self.head(noisy_actions, noise_level_or_timestep, cond)
+        return self.head(cond, noisy_actions, noise_level_or_timestep, train)
+
+    def __call__(
+        self,
+        obs: Obs,
+        noisy_actions: jax.Array | None,
+        noise_level_or_timestep: jax.Array | None,
+        train: bool,
+    ) -> jax.Array:
+        """``decode(encode(obs), ...)``; see ``decode`` for the arguments by kind."""
+        return self.decode(self.encode(obs), noisy_actions, noise_level_or_timestep, train)
+
+
+def dummy_inputs(config: PolicyConfig, batch_size: int = 1) -> tuple[Obs, Any, Any]:
+    """Zero inputs of the configured shapes, for ``PolicyNet.init``.
+
+    Args:
+      config: policy config.
+      batch_size: B.
+
+    Returns:
+      ``(obs, noisy_actions, noise_level_or_timestep)``, the last two None for bc.
+    """
+    b, t = batch_size, config.obs_horizon
+    obs = {}
+    if config.num_cams > 0:
+        size = config.image_size
+        obs["rgb"] = jnp.zeros((b, t, config.num_cams, size, size, 3), jnp.uint8)
+    if config.proprio_dim > 0:
+        obs["proprio"] = jnp.zeros((b, t, config.proprio_dim), jnp.float32)
+    if config.kind == "bc":
+        return obs, None, None
+    actions = jnp.zeros((b, config.pred_horizon, config.action_dim), jnp.float32)
+    level = jnp.zeros((b,), jnp.int32 if config.kind == "dp_unet" else jnp.float32)
+    return obs, actions, level
