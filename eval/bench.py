@@ -85,7 +85,9 @@ def _stepper(env: Any, num_envs: int, steps: int) -> Callable[[], Any]:
         def step_body(s, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-0.2, maxval=0.2)
             s = jax.vmap(env.step)(s, a)
-            return s, s.reward
+            # Read every observation, or XLA drops the unused camera renders.
+            seen = sum(jnp.mean(x, dtype=jnp.float32) for x in jax.tree.leaves(s.obs))
+            return s, jnp.sum(s.reward) + seen
 
         state, rewards = jax.lax.scan(step_body, state, jax.random.split(key, steps))
         return rewards.sum()

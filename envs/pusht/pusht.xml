@@ -9,7 +9,7 @@ Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden.
 -->
 <mujoco model="pusht">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="implicitfast" cone="pyramidal">
+  <option timestep="0.005" integrator="implicitfast" cone="pyramidal" iterations="4" ls_iterations="8">
     <flag gravity="disable"/>
   </option>
 
