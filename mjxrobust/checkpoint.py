@@ -3,7 +3,8 @@
 A run directory keeps ``checkpoints/<step>/`` orbax step directories (the
 latest ``max_to_keep``; orbax writes each into a temporary directory and
 renames it, so a crash never leaves a half checkpoint that restores), each
-holding the train state and a small JSON item (e.g. normaliser stats). Runs
+holding the train state and a small JSON item (e.g. normaliser stats); typed
+PRNG keys are written as their raw data and re-wrapped on restore. Runs
 resume by restoring the latest step into a freshly initialised state of the
 same structure.
 """
@@ -15,6 +16,24 @@ from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _keys_to_data(tree: Any) -> Any:
+    """Typed PRNG keys as their raw uint32 data (what orbax can write)."""
+    return jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+
+
+def _data_to_keys(tree: Any, like: Any) -> Any:
+    """Raw key data back into typed keys wherever ``like`` holds a typed key."""
+    return jax.tree.map(
+        lambda x, t: jax.random.wrap_key_data(x, impl=jax.random.key_impl(t)) if _is_key(t) else x,
+        tree,
+        like,
+    )
 
 
 class Checkpointer:
@@ -49,7 +68,8 @@ class Checkpointer:
     def save(self, step: int, state: Any, extra: dict[str, Any] | None = None) -> None:
         """Writes ``state`` (a pytree of arrays) and ``extra`` (JSON) at ``step``, then waits."""
         args = ocp.args.Composite(
-            state=ocp.args.StandardSave(state), extra=ocp.args.JsonSave(extra or {})
+            state=ocp.args.StandardSave(_keys_to_data(state)),
+            extra=ocp.args.JsonSave(extra or {}),
         )
         self._manager.save(step, args=args, force=True)
         self._manager.wait_until_finished()
@@ -70,12 +90,13 @@ class Checkpointer:
         step = self.latest_step if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _keys_to_data(target))
         args = ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract), extra=ocp.args.JsonRestore()
         )
         restored = self._manager.restore(step, args=args)
-        return restored["state"], dict(restored["extra"] or {}), step
+        state = _data_to_keys(restored["state"], target)
+        return state, dict(restored["extra"] or {}), step
 
     def close(self) -> None:
         """Releases orbax's resources."""

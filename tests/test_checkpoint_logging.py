@@ -17,6 +17,7 @@ class TinyState:
     params: dict  # {"w": [3, 2] f32, "b": [2] f32}
     step: jax.Array  # [] int32
     key: jax.Array  # [2] uint32 raw key
+    typed_key: jax.Array  # [] typed key
 
 
 def _state(seed: int) -> TinyState:
@@ -25,6 +26,7 @@ def _state(seed: int) -> TinyState:
         params={"w": jax.random.normal(k, (3, 2)), "b": jnp.arange(2.0)},
         step=jnp.asarray(seed, jnp.int32),
         key=jax.random.key_data(k),
+        typed_key=jax.random.fold_in(k, 1),
     )
 
 
@@ -34,7 +36,12 @@ def test_round_trip_restores_values_and_extra(tmp_path):
     ck.save(5, saved, {"normalizer": {"low": [0.0, 1.0]}})
     restored, extra, step = ck.restore(_state(0))
     assert step == 5 and extra == {"normalizer": {"low": [0.0, 1.0]}}
-    for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(restored), strict=True):
+    assert jax.dtypes.issubdtype(restored.typed_key.dtype, jax.dtypes.prng_key)
+    np.testing.assert_array_equal(
+        jax.random.key_data(saved.typed_key), jax.random.key_data(restored.typed_key)
+    )
+    plain = lambda s: jax.tree.leaves(s.replace(typed_key=None))  # noqa: E731
+    for a, b in zip(plain(saved), plain(restored), strict=True):
         np.testing.assert_array_equal(a, b)
         assert a.dtype == b.dtype
     assert isinstance(restored, TinyState)
