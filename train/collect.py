@@ -149,18 +149,24 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     return result
 
 
+def summarize_episodes(ep: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Batch means of per-episode results from ``episode_summary``."""
+    keys = ("mu1", "mu2t", "mu2r", "mu3", "success", "time_to_success")
+    return {
+        "success_rate": float(np.mean(ep["success"])),
+        "success_ever_rate": float(np.mean(ep["success_ever"])),
+        "final_coverage": float(np.mean(ep["final_coverage"])),
+        "stl": metrics_lib.summarize({k: ep[k] for k in keys}),
+    }
+
+
 def summarize_run(cfg: CollectConfig, ep: dict, elapsed: float, steps: int) -> dict[str, Any]:
     """Batch means of the per-episode results, plus what ran where."""
-    keys = ("mu1", "mu2t", "mu2r", "mu3", "success", "time_to_success")
-    stl = metrics_lib.summarize({k: ep[k] for k in keys})
     return {
         "env": cfg.env,
         "episodes": int(cfg.episodes),
         "steps_per_episode": steps,
-        "success_rate": float(np.mean(ep["success"])),
-        "success_ever_rate": float(np.mean(ep["success_ever"])),
-        "final_coverage": float(np.mean(ep["final_coverage"])),
-        "stl": stl,
+        **summarize_episodes(ep),
         "seconds": elapsed,
         "episodes_per_second": cfg.episodes / elapsed,
         "device": str(jax.devices()[0].device_kind),

@@ -1,0 +1,105 @@
+"""The imitation launcher: resume equivalence, determinism, run-dir checks, CLI smoke run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from mjxrobust.agents.imitation import learner
+from mjxrobust.checkpoint import Checkpointer
+from train import collect as collect_lib
+from train import imitation
+from train.configs.imitation import PRESETS, EvalConfig, TrainConfig
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "pusht"
+    collect_lib.collect(
+        collect_lib.CollectConfig(episodes=3, steps=24, out=out, views=0, resolution=16),
+        progress=False,
+    )
+    return out
+
+
+def _cfg(demos, run_dir, steps):
+    cfg = PRESETS["smoke"]()
+    return dataclasses.replace(
+        cfg,
+        run_dir=run_dir,
+        data=dataclasses.replace(cfg.data, demos=demos, num_demos=3),
+        train=TrainConfig(steps=steps, batch_size=4, chunk=2, checkpoint_every=2, keep=3),
+        eval=EvalConfig(episodes=0),
+    )
+
+
+def _params(run_dir, cfg):
+    template = learner.init(cfg.policy, jax.random.key(0))
+    state, extra, step = Checkpointer(run_dir / "checkpoints").restore(template)
+    return state, extra, step
+
+
+def test_resume_equals_straight_run_and_is_deterministic(demos, tmp_path):
+    straight = _cfg(demos, tmp_path / "a", 4)
+    imitation.train(straight, progress=False)
+    twice = _cfg(demos, tmp_path / "b", 2)
+    imitation.train(twice, progress=False)  # "killed" after 2 steps
+    imitation.train(dataclasses.replace(twice, train=straight.train), progress=False)  # resumed
+    again = _cfg(demos, tmp_path / "c", 4)
+    imitation.train(again, progress=False)
+
+    a, extra_a, step_a = _params(tmp_path / "a", straight)
+    b, _, step_b = _params(tmp_path / "b", straight)
+    c, _, _ = _params(tmp_path / "c", straight)
+    assert step_a == step_b == 4
+    for x, y, z in zip(
+        jax.tree.leaves(a.params), jax.tree.leaves(b.params), jax.tree.leaves(c.params), strict=True
+    ):
+        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)  # resume == straight
+        np.testing.assert_array_equal(x, z)  # same seed, same params
+    assert "action" in extra_a["normalizers"]
+    rows = [
+        json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert [r["step"] for r in rows] == [2, 4] and all(np.isfinite(r["train/loss"]) for r in rows)
+
+
+def test_run_dir_with_another_experiment_is_refused(demos, tmp_path):
+    cfg = _cfg(demos, tmp_path / "r", 2)
+    imitation.prepare_run_dir(cfg)
+    other = dataclasses.replace(cfg, seed=1)
+    with pytest.raises(ValueError, match="seed"):
+        imitation.prepare_run_dir(other)
+    # More steps (extending a run) is allowed.
+    imitation.prepare_run_dir(
+        dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=9))
+    )
+
+
+def test_too_few_demos_is_reported(demos, tmp_path):
+    cfg = _cfg(demos, tmp_path / "r", 2)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, num_demos=5))
+    with pytest.raises(ValueError, match="fewer than"):
+        imitation.load_demos(cfg)
+
+
+def test_smoke_preset_end_to_end_and_resume(tmp_path):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    args = [sys.executable, "-m", "train.imitation", "smoke", "--run-dir", str(tmp_path / "run"),
+            "--data.demos", str(tmp_path / "demos")]  # fmt: skip
+    proc = subprocess.run(args, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "run" / "eval.json").read_text())
+    assert result["episodes"] == 4 and 0.0 <= result["success_rate"] <= 1.0
+    assert "success" in (tmp_path / "run" / "report.md").read_text()
+    again = subprocess.run(args, capture_output=True, text=True, env=env)
+    assert again.returncode == 0 and "resuming" in again.stdout
+    bad = subprocess.run(args + ["--train.batchsize", "3"], capture_output=True, text=True, env=env)
+    assert bad.returncode != 0

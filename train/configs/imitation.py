@@ -1,0 +1,136 @@
+"""Imitation experiments: the config dataclasses and their named presets.
+
+A preset is a plain function returning an ``ExperimentConfig``; the launcher
+(``python -m train.imitation PRESET [--field value ...]``) overrides any field
+from the command line, and a misspelt field is an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Callable
+from typing import Literal
+
+from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
+
+ObsMode = Literal["image", "hybrid"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Where demonstrations come from.
+
+    Attributes:
+      env: registered task name.
+      demos: demonstration store directory; collected with the expert if absent.
+      num_demos: episodes used for training (the first ones of the store).
+      collect_if_missing: collect ``num_demos`` expert episodes when ``demos`` is absent.
+    """
+
+    env: str = "pusht"
+    demos: pathlib.Path = pathlib.Path("data/pusht")
+    num_demos: int = 200
+    collect_if_missing: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The training loop.
+
+    Attributes:
+      steps: total gradient steps.
+      batch_size: samples per step (split over devices).
+      chunk: gradient steps per jitted call (a ``lax.scan``).
+      checkpoint_every: steps between checkpoints (rounded up to whole chunks).
+      keep: checkpoints kept.
+    """
+
+    steps: int = 20_000
+    batch_size: int = 256
+    chunk: int = 100
+    checkpoint_every: int = 2_000
+    keep: int = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The evaluation after training.
+
+    Attributes:
+      episodes: evaluation episodes (drawn from the "eval" seed split); 0 skips it.
+      steps: env steps per episode; 0 keeps the env's episode length.
+      batch_size: episodes per jitted rollout.
+    """
+
+    episodes: int = 1000
+    steps: int = 0
+    batch_size: int = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """One imitation experiment: data, policy, training, evaluation.
+
+    Attributes:
+      name: the preset's name (the default run directory is ``runs/<name>``).
+      run_dir: run directory; re-running with the same one resumes.
+      seed: drives initialisation, batches and evaluation.
+      obs_mode: "image" (cameras only) or "hybrid" (cameras + TCP position).
+      policy: the policy and its optimiser.
+      data: demonstrations.
+      train: the training loop.
+      eval: the final evaluation.
+    """
+
+    name: str = "pusht-beso-image"
+    run_dir: pathlib.Path | None = None
+    seed: int = 0
+    obs_mode: ObsMode = "image"
+    policy: PolicyConfig = dataclasses.field(default_factory=lambda: default_config("beso"))
+    data: DataConfig = DataConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+
+    @property
+    def resolved_run_dir(self) -> pathlib.Path:
+        return self.run_dir or pathlib.Path("runs") / self.name
+
+
+def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
+    policy = default_config(kind)
+    policy = dataclasses.replace(
+        policy,
+        num_cams=2,
+        image_size=96,
+        proprio_dim=2 if obs_mode == "hybrid" else 0,
+        action_dim=2,
+        total_steps=TrainConfig().steps,
+    )
+    return ExperimentConfig(name=name, obs_mode=obs_mode, policy=policy)
+
+
+def smoke() -> ExperimentConfig:
+    """A run that finishes in about a minute on a CPU: tiny nets, a few demos and steps."""
+    policy = dataclasses.replace(
+        tiny_config("beso"), num_cams=2, image_size=16, proprio_dim=2, action_dim=2
+    )
+    policy = dataclasses.replace(policy, total_steps=40, warmup_steps=5)
+    return ExperimentConfig(
+        name="smoke",
+        obs_mode="hybrid",
+        policy=policy,
+        data=DataConfig(demos=pathlib.Path("data/pusht-smoke"), num_demos=4),
+        train=TrainConfig(steps=40, batch_size=8, chunk=20, checkpoint_every=20, keep=2),
+        eval=EvalConfig(episodes=4, steps=24, batch_size=4),
+    )
+
+
+PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
+    f"pusht-{kind.replace('_', '-')}-{mode}": (
+        lambda k=kind, m=mode: _pusht(f"pusht-{k.replace('_', '-')}-{m}", k, m)
+    )
+    for kind in ("bc", "beso", "dp_unet")
+    for mode in ("image", "hybrid")
+}
+PRESETS["smoke"] = smoke

@@ -1,0 +1,257 @@
+"""Train an imitation policy on expert demonstrations: ``python -m train.imitation PRESET``.
+
+Examples::
+
+    python -m train.imitation smoke
+    python -m train.imitation pusht-beso-image --train.steps 20000
+    python -m train.imitation pusht-dp-unet-hybrid --run-dir runs/dp1
+
+The run directory holds ``config.json``, ``metrics.jsonl``, TensorBoard events,
+orbax checkpoints (latest k), ``eval.json`` and ``report.md``. Re-running the
+same command resumes from the latest checkpoint. Camera frames are rendered
+from the stored demo states inside the jitted training step, so image
+datasets cost no disk; the final evaluation runs every episode of a batch as
+one jitted, receding-horizon rollout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+from envs import registry
+from mjxrobust import sharding
+from mjxrobust.agents.imitation import learner
+from mjxrobust.checkpoint import Checkpointer
+from mjxrobust.data import load_store
+from mjxrobust.data import normalize as norm_lib
+from mjxrobust.data import sequence as seq_lib
+from mjxrobust.data.batches import make_sample_batch_fn
+from mjxrobust.logging import JsonlLogger, ProgressBar, TensorBoardLogger, make_progress_fn
+from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
+from mjxrobust.rollout import episode_keys
+from train import collect as collect_lib
+from train.configs.imitation import PRESETS, ExperimentConfig
+
+# Fields that may change between a run and its resumption.
+RESUMABLE_CHANGES = ("train.steps", "eval")
+
+
+def _as_json(cfg: ExperimentConfig) -> dict[str, Any]:
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
+    """Creates the run directory, or checks that an existing one holds the same experiment."""
+    run_dir = cfg.resolved_run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "config.json"
+    new = _as_json(cfg)
+    if path.exists():
+        old = json.loads(path.read_text())
+        for d in (old, new):
+            d["train"].pop("steps", None)
+            d.pop("eval", None)
+        if old != new:
+            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            raise ValueError(
+                f"{run_dir} holds a different experiment (fields {diff} differ); "
+                "pass another --run-dir or delete it"
+            )
+    path.write_text(json.dumps(_as_json(cfg), indent=2) + "\n")
+    return run_dir
+
+
+def load_demos(cfg: ExperimentConfig):
+    """The first ``num_demos`` episodes of the store, collecting them first if asked to."""
+    d = cfg.data
+    if not (d.demos / "manifest.json").exists():
+        if not d.collect_if_missing:
+            raise ValueError(f"no demonstration store at {d.demos}; run `python -m train.collect`")
+        collect_lib.collect(
+            collect_lib.CollectConfig(env=d.env, episodes=d.num_demos, out=d.demos, views=1)
+        )
+    store = load_store(d.demos, d.env)
+    if store.num_episodes < d.num_demos:
+        raise ValueError(
+            f"{d.demos} has {store.num_episodes} episodes, fewer than --data.num-demos "
+            f"{d.num_demos}; collect more or lower it"
+        )
+    return store.select(slice(0, d.num_demos))
+
+
+def make_env(cfg: ExperimentConfig):
+    """The task env with the policy's cameras and observation mode."""
+    res = cfg.policy.image_size
+    return registry.make(cfg.data.env, obs_mode=cfg.obs_mode, height=res, width=res)
+
+
+def build_data(cfg: ExperimentConfig, store, env, mesh):
+    """Device arrays, normalisers and the jit-able ``sample_batch_fn``."""
+    p = cfg.policy
+    spec = seq_lib.SequenceSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
+    lowdim = {"proprio": "obs/proprio"} if cfg.obs_mode == "hybrid" else {}
+    keys = ["qpos", "action", *lowdim.values()]
+    arrays = seq_lib.to_device(store.steps, keys)
+    norms = {"action": norm_lib.fit_normalizer(arrays["action"], batch_ndim=2)}
+    if lowdim:
+        norms["proprio"] = norm_lib.fit_normalizer(arrays["obs"]["proprio"], batch_ndim=2)
+    index = jnp.asarray(seq_lib.make_index(store.num_episodes, store.num_steps, spec))
+    variation = env.default_variation(jax.random.key(0))
+
+    def render_fn(qpos):
+        return env.render_qpos(qpos, variation).rgb
+
+    sample = make_sample_batch_fn(
+        arrays, index, spec, norms, cfg.train.batch_size, lowdim, render_fn=render_fn
+    )
+    return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
+
+
+def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
+    """Trains (or resumes) the experiment, evaluates it and writes the report."""
+    cfg.policy.validate()
+    run_dir = prepare_run_dir(cfg)
+    mesh = sharding.make_mesh()
+    sharding.check_divisible(cfg.train.batch_size, mesh, "--train.batch-size")
+    env = make_env(cfg)
+    store = load_demos(cfg)
+    sample_batch_fn, norms = build_data(cfg, store, env, mesh)
+    policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
+    state = learner.init(policy, jax.random.key(cfg.seed))
+    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
+    if ckpt.latest_step is not None:
+        state, _, step = ckpt.restore(state)
+        print(f"resuming {run_dir} from step {step}")
+    state = sharding.replicate(state, mesh)
+    chunk = jax.jit(
+        learner.make_train_chunk(policy, sample_batch_fn, cfg.train.chunk), donate_argnums=0
+    )
+    state = run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress)
+    ckpt.close()
+    if cfg.eval.episodes == 0:
+        return {"step": int(state.step)}
+    result = evaluate(cfg, policy, env, state.ema_params, norms, mesh, progress)
+    write_report(run_dir, cfg, result)
+    return result
+
+
+def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
+    """Host loop over jitted chunks: log, guard against NaN, checkpoint."""
+    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
+    tb = TensorBoardLogger(run_dir / "tb")
+    step = int(state.step)
+    bar = ProgressBar(cfg.train.steps, initial=step, desc=cfg.name, disable=not progress)
+    progress_fn = make_progress_fn(jsonl, tb, bar)
+    extra = {"normalizers": norm_lib.to_dict(norms)}
+    last_saved = step
+    t0, s0 = time.perf_counter(), step
+    while step < cfg.train.steps:
+        state, metrics = chunk(state)
+        step = int(state.step)
+        rate = (step - s0) * cfg.train.batch_size / (time.perf_counter() - t0)
+        progress_fn(step, dict(metrics, **{"train/samples_per_s": rate}))
+        if step - last_saved >= cfg.train.checkpoint_every or step >= cfg.train.steps:
+            ckpt.save(step, state, extra)
+            last_saved = step
+    bar.close()
+    tb.close()
+    return state
+
+
+def make_act_fn(policy, params, norms, obs_mode: str):
+    """``act_fn(obs_history, key) -> actions [H, Da]`` in env units, for one env."""
+
+    def act_fn(history, key):
+        obs = {"rgb": history["rgb"][None]}
+        if obs_mode == "hybrid":
+            obs["proprio"] = norm_lib.normalize(norms["proprio"], history["proprio"])[None]
+        chunk = learner.act(policy, params, obs, key)[0]
+        return norm_lib.unnormalize(norms["action"], chunk)
+
+    return act_fn
+
+
+def evaluate(cfg, policy, env, params, norms, mesh, progress: bool) -> dict[str, Any]:
+    """Success, coverage and STL metrics over ``cfg.eval.episodes`` eval-split episodes."""
+    steps = cfg.eval.steps or env.config.episode_steps
+    spec = ChunkSpec(policy.obs_horizon, policy.pred_horizon, policy.action_horizon)
+    act_fn = make_act_fn(policy, params, norms, cfg.obs_mode)
+    rollout = jax.jit(make_chunk_rollout(env, act_fn, spec, steps))
+    batch = min(cfg.eval.batch_size, cfg.eval.episodes)
+    sharding.check_divisible(batch, mesh, "--eval.batch-size")
+    parts, t0 = [], time.perf_counter()
+    for first in range(0, cfg.eval.episodes, batch):
+        keys = sharding.shard_batch(episode_keys(cfg.seed, "eval", first, batch), mesh)
+        _, final, records = rollout(keys)
+        records = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), records)
+        parts.append(collect_lib.episode_summary(cfg.data.env, records, final))
+    seconds = time.perf_counter() - t0
+    ep = {k: np.concatenate([p[k] for p in parts])[: cfg.eval.episodes] for k in parts[0]}
+    summary = collect_lib.summarize_episodes(ep)
+    summary.update(
+        episodes=int(cfg.eval.episodes),
+        steps_per_episode=steps,
+        eval_seconds=seconds,
+        episodes_per_second=cfg.eval.episodes / seconds,
+        device=jax.devices()[0].device_kind,
+        num_devices=jax.device_count(),
+    )
+    return summary
+
+
+def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str, Any]) -> None:
+    """``eval.json`` and a short ``report.md``."""
+    (run_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    rows = jsonl_rate(run_dir)
+    stl = result["stl"]
+    lines = [
+        f"# {cfg.name}",
+        "",
+        f"{cfg.policy.kind} policy, {cfg.obs_mode} observations, {cfg.data.num_demos} demos, "
+        f"{cfg.train.steps} steps of batch {cfg.train.batch_size} "
+        f"({rows:.0f} samples/s at the end) on {result['device']}.",
+        "",
+        f"Evaluation: {result['episodes']} episodes of {result['steps_per_episode']} steps "
+        f"({result['episodes_per_second']:.1f} episodes/s).",
+        "",
+        "| metric | value |",
+        "| --- | --- |",
+        f"| success | {result['success_rate']:.3f} |",
+        f"| coverage at the end | {result['final_coverage']:.3f} |",
+        f"| mu1 | {stl['mu1']:.3f} |",
+        f"| mu2t | {stl['mu2t']:.3f} |",
+        f"| mu2r | {stl['mu2r']:.3f} |",
+        f"| mu3 | {stl['mu3']:.3f} |",
+        "",
+    ]
+    (run_dir / "report.md").write_text("\n".join(lines))
+
+
+def jsonl_rate(run_dir: pathlib.Path) -> float:
+    """The last logged training throughput (samples/s), or NaN."""
+    rows = JsonlLogger(run_dir / "metrics.jsonl").read()
+    return float(rows[-1].get("train/samples_per_s", float("nan"))) if rows else float("nan")
+
+
+def main() -> None:
+    cfg = tyro.extras.overridable_config_cli(
+        {name: (fn.__doc__ or name, fn()) for name, fn in PRESETS.items()}
+    )
+    try:
+        result = train(cfg)
+    except (ValueError, FloatingPointError) as err:
+        raise SystemExit(f"error: {err}") from None
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
