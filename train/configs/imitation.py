@@ -126,6 +126,47 @@ def smoke() -> ExperimentConfig:
     )
 
 
+def pusht_quick() -> ExperimentConfig:
+    """The README's default: collect 100 demos, train a small BESO-ACT, evaluate 100 episodes.
+
+    Sized to finish in about ten minutes on a 2-core CPU (32x32 cameras, small
+    CNN encoders, a 2+2-layer transformer of width 64, 3,000 steps); on a GPU
+    the full presets are the ones to run.
+    """
+    policy = PolicyConfig(
+        kind="beso",
+        encoder="cnn",
+        encoder_pool="spatial_softmax",
+        feature_dim=32,
+        num_keypoints=16,
+        cnn_filters=(16, 32, 32),
+        cnn_strides=(2, 1, 1),
+        num_cams=2,
+        image_size=32,
+        proprio_dim=2,
+        obs_horizon=2,
+        pred_horizon=16,
+        action_horizon=8,
+        action_dim=2,
+        embed_dim=64,
+        num_heads=4,
+        num_encoder_layers=2,
+        num_decoder_layers=2,
+        dropout=0.0,
+        lr=1e-3,
+        warmup_steps=200,
+        total_steps=3000,
+    ).validate()
+    return ExperimentConfig(
+        name="pusht-quick",
+        obs_mode="hybrid",
+        policy=policy,
+        data=DataConfig(demos=pathlib.Path("data/pusht"), num_demos=100),
+        train=TrainConfig(steps=3000, batch_size=64, chunk=100, checkpoint_every=1000),
+        eval=EvalConfig(episodes=100, batch_size=100),
+    )
+
+
 PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
     f"pusht-{kind.replace('_', '-')}-{mode}": (
         lambda k=kind, m=mode: _pusht(f"pusht-{k.replace('_', '-')}-{m}", k, m)
@@ -134,3 +175,4 @@ PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
     for mode in ("image", "hybrid")
 }
 PRESETS["smoke"] = smoke
+PRESETS["pusht-quick"] = pusht_quick
