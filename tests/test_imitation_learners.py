@@ -18,13 +18,15 @@ from mjxrobust.agents import imitation as im
 KINDS = ("bc", "beso", "dp_unet")
 B = 4  # contract batch
 B_LEARN = 16  # learning-run batch
-NUM_LEARN_UPDATES = 100  # per chunk; two chunks per kind
-# Shapes are tiny, so compile time dominates: compile without XLA's backend optimisations.
+NUM_LEARN_UPDATES = 150  # per chunk; two chunks per kind
+# Shapes are tiny, so compile time dominates: single steps compile without XLA's backend
+# optimisations; scans of many updates keep level 1 (unoptimised loops run ~10x slower).
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
+SCAN_COMPILE = {"xla_backend_optimization_level": 1}
 
 
-def _jit(fn, **kwargs):
-    return jax.jit(fn, compiler_options=FAST_COMPILE, **kwargs)
+def _jit(fn, compiler_options=FAST_COMPILE, **kwargs):
+    return jax.jit(fn, compiler_options=compiler_options, **kwargs)
 
 
 def _init(config: im.PolicyConfig, seed: int) -> im.TrainState:
@@ -124,9 +126,10 @@ def test_ema_after_one_update(compiled, kind):
         np.testing.assert_array_equal(a, b)
     for got, e0, p in zip(_leaves(c.state1.ema_params), ema0, p1, strict=True):
         np.testing.assert_allclose(got, d * e0 + (1.0 - d) * p, rtol=1e-6, atol=1e-8)
-        # strictly between where params moved: towards p1 by the fraction 1 - d
+        # where params moved, the EMA moved towards them
         moved = e0 != p
-        assert np.all(np.abs(got - e0)[moved] > 0.0)
+        assert np.any(moved)
+        assert np.all(np.sign(got - e0)[moved] == np.sign(p - e0)[moved])
 
 
 def test_lr_schedule_hand_numbers():
@@ -200,25 +203,35 @@ def test_separate_camera_encoders(compiled):
 
 
 def test_resnet18_encoder_wires_up():
+    """ResNet-18 (spatial soft-argmax, narrow stages) at 32x32: init + forward."""
     config = im.tiny_config(
         "beso",
+        num_cams=1,
         encoder="resnet18",
         encoder_pool="spatial_softmax",
         image_size=32,
-        resnet_widths=(16, 32, 32, 64),
+        resnet_widths=(16, 16, 32, 32),
         resnet_stem_pool=False,
     )
-    state = _init(config, 0)
-    cam0 = state.params["obs_encoder"]["cam0"]
-    assert "stage4_block2" in cam0 and "spatial_softmax" in cam0 and "out" in cam0
-    assert cam0["out"]["kernel"].shape == (2 * config.num_keypoints, config.feature_dim)
     obs = _random_obs(config, jax.random.key(1), 2)
-    model = im.PolicyNet(config)
     x = jnp.zeros((2, config.pred_horizon, config.action_dim))
-    out = _jit(lambda p: model.apply({"params": p}, obs, x, jnp.zeros((2,)), False))(state.params)
+    model = im.PolicyNet(config)
+    init_fn = functools.partial(model.init_with_output, train=False)
+    out, variables = _jit(init_fn)(jax.random.key(0), obs, x, jnp.zeros((2,)))
     assert out.shape == (2, config.pred_horizon, config.action_dim)
     assert np.all(np.isfinite(out))
-    assert nets.count_params(cam0) == nets.count_params(state.params["obs_encoder"]["cam1"])
+    encoders = variables["params"]["obs_encoder"]
+    assert sorted(encoders) == ["cam0", "proprio_proj"]
+    cam0 = encoders["cam0"]
+    assert {"stem_conv", "stage4_block2", "spatial_softmax", "out"} <= set(cam0)
+    assert cam0["out"]["kernel"].shape == (2 * config.num_keypoints, config.feature_dim)
+    # Trunk by hand (bias-free convs, GroupNorm scale + bias = 2C): a block c -> c is
+    # 2 * (9 c^2 + 2c); a strided or widening block adds a 1x1 shortcut c_in * c + 2c.
+    # stem 7*7*3*16 + 32 = 2384; stage1 2 * 4672 = 9344; stage2 (4672 + 288) + 4672 = 9632;
+    # stage3 (9*16*32 + 64 + 9*32*32 + 64 + 16*32 + 64) + 18560 = 33088;
+    # stage4 (18560 + 32*32 + 64) + 18560 = 38208; total 92656.
+    trunk = {k: v for k, v in cam0.items() if k.startswith(("stem", "stage"))}
+    assert nets.count_params(trunk) == 92656
 
 
 # ---------------------------------------------------------------------------
@@ -247,7 +260,7 @@ def _toy_sample_batch_fn(config: im.PolicyConfig):
 @pytest.mark.parametrize("kind", KINDS)
 def test_learning_signal(kind):
     """Hybrid config: two jitted chunks of updates halve the act error to the true chunk."""
-    config = im.tiny_config(kind)
+    config = im.tiny_config(kind, dropout=0.0)  # dropout is exercised by the contract tests
     sample_batch_fn = _toy_sample_batch_fn(config)
     eval_batch = sample_batch_fn(jax.random.key(123))
     act = _jit(functools.partial(im.act, config))
@@ -259,9 +272,8 @@ def test_learning_signal(kind):
 
     state = _init(config, config.seed)
     mse_before = act_mse(state.params)
-    train_chunk = _jit(
-        im.make_train_chunk(config, sample_batch_fn, NUM_LEARN_UPDATES), donate_argnums=0
-    )
+    chunk_fn = im.make_train_chunk(config, sample_batch_fn, NUM_LEARN_UPDATES)
+    train_chunk = _jit(chunk_fn, compiler_options=SCAN_COMPILE, donate_argnums=0)
     state, metrics_first = train_chunk(state)
     state, metrics_last = train_chunk(state)
     assert train_chunk._cache_size() == 1  # one compile for both chunks
@@ -271,7 +283,7 @@ def test_learning_signal(kind):
     assert float(metrics_last["train/loss"]) < float(metrics_first["train/loss"])
     mse_after = act_mse(state.params)
     assert mse_after < 0.5 * mse_before, (mse_before, mse_after)
-    if kind == "bc":  # the BC loss is the same MSE (no dropout at act time)
+    if kind == "bc":  # and the training loss itself halves between the chunk means
         assert float(metrics_last["train/loss"]) < 0.5 * float(metrics_first["train/loss"])
 
 
