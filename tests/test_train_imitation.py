@@ -35,7 +35,9 @@ def _cfg(demos, run_dir, steps):
         cfg,
         run_dir=run_dir,
         data=dataclasses.replace(cfg.data, demos=demos, num_demos=3),
-        train=TrainConfig(steps=steps, batch_size=4, chunk=2, checkpoint_every=2, keep=3),
+        train=TrainConfig(
+            steps=steps, batch_size=4, chunk=1, log_every=2, checkpoint_every=2, keep=3
+        ),
         eval=EvalConfig(episodes=0),
     )
 

@@ -35,7 +35,13 @@ from mjxrobust.data import load_store
 from mjxrobust.data import normalize as norm_lib
 from mjxrobust.data import sequence as seq_lib
 from mjxrobust.data.batches import make_sample_batch_fn
-from mjxrobust.logging import JsonlLogger, ProgressBar, TensorBoardLogger, make_progress_fn
+from mjxrobust.logging import (
+    JsonlLogger,
+    ProgressBar,
+    TensorBoardLogger,
+    check_finite,
+    make_progress_fn,
+)
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
 from train import collect as collect_lib
@@ -145,21 +151,28 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
 
 
 def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
-    """Host loop over jitted chunks: log, guard against NaN, checkpoint."""
+    """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
+    ``log_every`` steps, checkpoints every ``checkpoint_every``."""
     jsonl = JsonlLogger(run_dir / "metrics.jsonl")
     tb = TensorBoardLogger(run_dir / "tb")
     step = int(state.step)
     bar = ProgressBar(cfg.train.steps, initial=step, desc=cfg.name, disable=not progress)
-    progress_fn = make_progress_fn(jsonl, tb, bar)
+    log_fn = make_progress_fn(jsonl, tb, guard=False)
     extra = {"normalizers": norm_lib.to_dict(norms)}
-    last_saved = step
+    last_saved = last_logged = step
     t0, s0 = time.perf_counter(), step
     while step < cfg.train.steps:
         state, metrics = chunk(state)
         step = int(state.step)
+        check_finite(step, metrics)  # before any checkpoint: the last good one is kept
         rate = (step - s0) * cfg.train.batch_size / (time.perf_counter() - t0)
-        progress_fn(step, dict(metrics, **{"train/samples_per_s": rate}))
-        if step - last_saved >= cfg.train.checkpoint_every or step >= cfg.train.steps:
+        metrics = dict(metrics, **{"train/samples_per_s": rate})
+        bar(step, metrics)
+        done = step >= cfg.train.steps
+        if step - last_logged >= cfg.train.log_every or done:
+            log_fn(step, metrics)
+            last_logged = step
+        if step - last_saved >= cfg.train.checkpoint_every or done:
             ckpt.save(step, state, extra)
             last_saved = step
     bar.close()

@@ -41,7 +41,10 @@ class TrainConfig:
     Attributes:
       steps: total gradient steps.
       batch_size: samples per step (split over devices).
-      chunk: gradient steps per jitted call (a ``lax.scan``).
+      chunk: gradient steps per jitted call (a ``lax.scan``). On a CPU use 1:
+        XLA's CPU backend runs the convolutions of a scanned update about 20x
+        slower than those of a single jitted update.
+      log_every: steps between rows of ``metrics.jsonl`` and TensorBoard.
       checkpoint_every: steps between checkpoints (rounded up to whole chunks).
       keep: checkpoints kept.
     """
@@ -49,6 +52,7 @@ class TrainConfig:
     steps: int = 20_000
     batch_size: int = 256
     chunk: int = 100
+    log_every: int = 100
     checkpoint_every: int = 2_000
     keep: int = 3
 
@@ -121,7 +125,9 @@ def smoke() -> ExperimentConfig:
         obs_mode="hybrid",
         policy=policy,
         data=DataConfig(demos=pathlib.Path("data/pusht-smoke"), num_demos=4),
-        train=TrainConfig(steps=40, batch_size=8, chunk=20, checkpoint_every=20, keep=2),
+        train=TrainConfig(
+            steps=40, batch_size=8, chunk=1, log_every=10, checkpoint_every=20, keep=2
+        ),
         eval=EvalConfig(episodes=4, steps=24, batch_size=4),
     )
 
@@ -130,7 +136,7 @@ def pusht_quick() -> ExperimentConfig:
     """The README's default: collect 100 demos, train a small BESO-ACT, evaluate 100 episodes.
 
     Sized to finish in about ten minutes on a 2-core CPU (32x32 cameras, small
-    CNN encoders, a 2+2-layer transformer of width 64, 3,000 steps); on a GPU
+    CNN encoders, a 2+2-layer transformer of width 64, 1,500 steps of batch 32); on a GPU
     the full presets are the ones to run.
     """
     policy = PolicyConfig(
@@ -154,15 +160,15 @@ def pusht_quick() -> ExperimentConfig:
         num_decoder_layers=2,
         dropout=0.0,
         lr=1e-3,
-        warmup_steps=200,
-        total_steps=3000,
+        warmup_steps=100,
+        total_steps=1500,
     ).validate()
     return ExperimentConfig(
         name="pusht-quick",
         obs_mode="hybrid",
         policy=policy,
         data=DataConfig(demos=pathlib.Path("data/pusht"), num_demos=100),
-        train=TrainConfig(steps=3000, batch_size=64, chunk=100, checkpoint_every=1000),
+        train=TrainConfig(steps=1500, batch_size=32, chunk=1, checkpoint_every=500),
         eval=EvalConfig(episodes=100, batch_size=100),
     )
 

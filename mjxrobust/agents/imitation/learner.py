@@ -326,6 +326,8 @@ def make_train_chunk(
         return update(config, state.replace(key=key_state), batch)
 
     def train_chunk(state: TrainState) -> tuple[TrainState, Metrics]:
+        if num_updates == 1:  # no loop: XLA:CPU runs convolutions in loop bodies far slower
+            return train_body(state, None)
         state, metrics = jax.lax.scan(train_body, state, length=num_updates)
         return state, jax.tree.map(lambda m: jnp.mean(m, axis=0), metrics)
 
