@@ -121,10 +121,15 @@ def bench_env_render(name: str, num_envs: int, res: int, steps: int, repeats: in
     }
 
 
+def _reset_states(env: Any, num_envs: int) -> Any:
+    """Initial states of ``num_envs`` envs (fixed seed), the renderer's input."""
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
+
+
 def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
     """Camera frames/s of the renderer alone, on fixed states."""
     env = registry.make(name, render=True, height=res, width=res)
-    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
+    states = _reset_states(env, num_envs)
     data, var = states.pipeline_state, states.info["variation"]
 
     def checksum(d, v):
@@ -143,7 +148,7 @@ def bench_ray_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
     and the rest.
     """
     env = registry.make(name, render=True, height=res, width=res)
-    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
+    states = _reset_states(env, num_envs)
     data = states.pipeline_state
     cams = env.cameras
     ids = np.asarray(cams.cam_ids)

@@ -39,6 +39,15 @@ def test_t_area_and_centroid():
     assert geometry.RADIUS == pytest.approx(np.hypot(0.015, 0.12 - 0.040714), abs=1e-6)
 
 
+def test_centroid_follows_the_pose():
+    # Centroid (0, 40.714 mm) in the T frame; rotated by 90 deg it lies at (-40.714, 0) mm
+    # from the origin, then shifted by (0.1, 0.2).
+    poses = jnp.array([[0.0, 0.0, 0.0], [0.1, 0.2, jnp.pi / 2]])
+    np.testing.assert_allclose(
+        geometry.centroid(poses), [[0.0, 0.040714], [0.1 - 0.040714, 0.2]], atol=1e-6
+    )
+
+
 def test_inside_and_signed_distance_hand_points():
     pts = jnp.array(
         [

@@ -127,8 +127,7 @@ def make_expert(goal_pose, config: ExpertConfig | None = None):
 
 def desired_twist(block: jax.Array, goal: jax.Array) -> jax.Array:
     """xi* = (p*_c - p_c, rho * wrap(yaw* - yaw)) [3] for the T's centroid."""
-    c = jnp.asarray(geometry.CENTROID)[None]
-    dp = geometry.to_world(goal, c)[0] - geometry.to_world(block, c)[0]
+    dp = geometry.centroid(goal) - geometry.centroid(block)
     dyaw = wrap_angle(goal[2] - block[2])
     return jnp.concatenate([dp, (geometry.RHO * dyaw)[None]])
 
@@ -137,7 +136,7 @@ def push_twists(block: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """World contact points [K, 2], push directions [K, 2], unit predicted twists [K, 3]."""
     c_world = geometry.to_world(block, jnp.asarray(CONTACTS))
     u_world = jnp.asarray(PUSH_DIRS) @ geometry.rot2(block[2]).T
-    centroid = geometry.to_world(block, jnp.asarray(geometry.CENTROID)[None])[0]
+    centroid = geometry.centroid(block)
     r = c_world - centroid
     moment = r[:, 0] * u_world[:, 1] - r[:, 1] * u_world[:, 0]
     twist = jnp.concatenate([u_world, (moment / geometry.RHO)[:, None]], -1)
@@ -173,7 +172,7 @@ def _navigate(block, tool, goal_pt, clear, cfg: ExpertConfig) -> jax.Array:
     gap, grad = jax.value_and_grad(lambda p: _clearance(block, p[None])[0])(tool)
     normal = grad / jnp.maximum(jnp.linalg.norm(grad), 1e-9)
     tangent = jnp.stack([-normal[1], normal[0]])
-    centroid = geometry.to_world(block, jnp.asarray(geometry.CENTROID)[None])[0]
+    centroid = geometry.centroid(block)
     rel, rel_g = tool - centroid, goal_pt - centroid
     dang = wrap_angle(jnp.arctan2(rel_g[1], rel_g[0]) - jnp.arctan2(rel[1], rel[0]))
     sign = jnp.sign(_cross2(rel, tangent)) * jnp.sign(dang)
@@ -198,7 +197,7 @@ def expert_target(
     in_corridor = (lateral < cfg.corridor_width) & (along < cfg.gap + 0.004) & (along > -0.03)
     clear = _segment_clear(block, tool, pre, 0.002)
     dist = jnp.linalg.norm(rel, axis=-1)
-    centroid = geometry.to_world(block, jnp.asarray(geometry.CENTROID)[None])[0]
+    centroid = geometry.centroid(block)
     ang = jnp.arctan2(pre[:, 1] - centroid[1], pre[:, 0] - centroid[0])
     ang_tool = jnp.arctan2(tool[1] - centroid[1], tool[0] - centroid[0])
     around = jnp.abs(wrap_angle(ang - ang_tool)) * geometry.RADIUS

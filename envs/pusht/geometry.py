@@ -60,6 +60,12 @@ def to_local(pose: jax.Array, pts: jax.Array) -> jax.Array:
     return jnp.einsum("...ji,...nj->...ni", rot2(pose[..., 2]), pts - pose[..., None, :2])
 
 
+def centroid(pose: jax.Array) -> jax.Array:
+    """Table-frame position [..., 2] of the T's area centroid at ``pose`` [..., 3]."""
+    c = jnp.broadcast_to(jnp.asarray(CENTROID), pose.shape[:-1] + (1, 2))
+    return to_world(pose, c)[..., 0, :]
+
+
 def inside(local_pts: jax.Array) -> jax.Array:
     """Whether T-frame points [..., N, 2] lie inside the T (closed set) -> [..., N] bool."""
     r = jnp.asarray(RECTS)
