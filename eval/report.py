@@ -229,8 +229,11 @@ def plot_noise(path: pathlib.Path, result: dict) -> bool:
     return True
 
 
-def write_all(out_dir: pathlib.Path, result: dict, timing: dict) -> dict[str, pathlib.Path]:
-    """Writes results.json, timing.json, table.md, results.csv and the plots into ``out_dir``."""
+def write_all(
+    out_dir: pathlib.Path, result: dict, timing: dict, plots: bool = True
+) -> dict[str, pathlib.Path]:
+    """Writes results.json, timing.json, table.md, results.csv and (``plots``) the
+    PNG plots into ``out_dir``; without plots matplotlib is never imported."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {
@@ -238,12 +241,14 @@ def write_all(out_dir: pathlib.Path, result: dict, timing: dict) -> dict[str, pa
         "timing": out_dir / "timing.json",
         "table": out_dir / "table.md",
         "csv": out_dir / "results.csv",
-        "success_plot": out_dir / "success.png",
     }
     paths["results"].write_text(json.dumps(_json_safe(result), indent=2) + "\n")
     paths["timing"].write_text(json.dumps(_json_safe(timing), indent=2) + "\n")
     write_markdown(paths["table"], result)
     write_csv(paths["csv"], result)
+    if not plots:
+        return paths
+    paths["success_plot"] = out_dir / "success.png"
     plot_bars(paths["success_plot"], result, "success")
     if "final_coverage" in _metrics_present(result):
         paths["coverage_plot"] = out_dir / "coverage.png"

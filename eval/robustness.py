@@ -83,6 +83,7 @@ class RobustnessConfig:
       video: episodes per condition shown in a GIF grid (0 for none).
       video_conditions: conditions that get a video (default all).
       batch_size: episodes per jitted call; 0 runs all of a condition's episodes at once.
+      plots: write the PNG plots (needs matplotlib; the tables and JSON do not).
     """
 
     run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional]
@@ -96,6 +97,7 @@ class RobustnessConfig:
     video: int = 0
     video_conditions: tuple[str, ...] = ()
     batch_size: int = 0
+    plots: bool = True
 
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
@@ -418,7 +420,7 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
         "device": jax.devices()[0].device_kind,
         "num_devices": jax.device_count(),
     }
-    report.write_all(out_dir, result, timing)
+    report.write_all(out_dir, result, timing, plots=cfg.plots)
     print(f"{total_eps} episodes in {seconds:.1f} s, {compile_s:.1f} s of it compiling "
           f"({timing['episodes_per_s']:.1f} episodes/s, "
           f"{timing['episodes_per_s_after_compile']:.1f} after compiling); reports in {out_dir}")  # fmt: skip
