@@ -115,6 +115,14 @@ class ExperimentConfig:
 
 
 def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
+    """The papers' policy on Push-T, executing Ta = 4 of the H = 16 predicted actions.
+
+    Diffusion Policy executes Ta = 8 of human demonstrations; the scripted expert
+    moves the tool up to 4 cm per step, so 8 open-loop steps carry it a third of
+    the workspace. Imitating it with an MLP regressing the chunk from the state
+    (H = Ta, 200 DART demos, 20k steps) succeeded in 73% of 100 episodes at Ta = 4, 17% at
+    Ta = 8 and 60% at Ta = 1.
+    """
     policy = default_config(kind)
     policy = dataclasses.replace(
         policy,
@@ -122,6 +130,7 @@ def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
         image_size=96,
         proprio_dim=PROPRIO_DIM[obs_mode],
         action_dim=2,
+        action_horizon=4,
         total_steps=TrainConfig().steps,
     )
     return ExperimentConfig(name=name, obs_mode=obs_mode, policy=policy)
