@@ -1,5 +1,9 @@
 """Imitation policies: BC, BESO-ACT (EDM score diffusion) and Diffusion Policy (DDPM UNet).
 
+``representation="disentangled"`` gives DisBC / DisDP (shared and private
+camera embeddings, DisDP Sec. 3.3); ``camera_dropout`` the BESO-ACT-dropout
+baseline.
+
 ``PolicyConfig`` picks the kind; ``init``, ``update``, ``act`` and
 ``make_train_chunk`` are the pure learner functions (see ``learner``).
 """
@@ -15,32 +19,42 @@ from mjxrobust.agents.imitation.learner import (
     TrainState,
     act,
     check_batch,
+    check_camera_mask,
     check_obs,
+    disentanglement_losses,
     init,
     loss_fn,
     make_lr_schedule,
     make_optimizer,
     make_train_chunk,
+    sample_camera_mask,
     update,
 )
 from mjxrobust.agents.imitation.networks import (
+    DisentangleHeads,
     ObservationEncoder,
     PolicyNet,
+    disentangled_tokens,
     global_condition,
     make_image_encoder,
+    mask_cameras,
     observation_tokens,
 )
 
 __all__ = [
+    "DisentangleHeads",
     "ObservationEncoder",
     "PolicyConfig",
     "PolicyNet",
     "TrainState",
     "act",
     "check_batch",
+    "check_camera_mask",
     "check_obs",
     "ddpm_schedule",
     "default_config",
+    "disentangled_tokens",
+    "disentanglement_losses",
     "edm_config",
     "global_condition",
     "init",
@@ -49,7 +63,9 @@ __all__ = [
     "make_lr_schedule",
     "make_optimizer",
     "make_train_chunk",
+    "mask_cameras",
     "observation_tokens",
+    "sample_camera_mask",
     "tiny_config",
     "update",
 ]

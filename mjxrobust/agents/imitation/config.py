@@ -2,8 +2,11 @@
 
 One frozen dataclass covers the three kinds; fields a kind does not use are
 ignored by it (the UNet sizes by the transformer kinds, the EDM settings by
-``dp_unet``, ...). ``validate`` checks the whole config at once and names every
-problem with the field to change. Presets are plain functions:
+``dp_unet``, ...). ``representation="disentangled"`` turns the transformer
+kinds into DisDP's shared/private policies (DisDP Sec. 3.3: "beso" -> DisDP,
+"bc" -> DisBC); ``camera_dropout=0.1`` on a plain "beso" is the
+BESO-ACT-dropout baseline (Sec. 4.1). ``validate`` checks the whole config at
+once and names every problem with the field to change. Presets are plain functions:
 ``default_config(kind)`` gives the papers' sizes, ``tiny_config(kind)`` a model
 small enough for CPU tests.
 """
@@ -24,10 +27,12 @@ Pool = Literal["spatial_softmax", "avg", "flatten"]
 Sampler = Literal["ddim", "euler", "euler_ancestral"]
 NoiseCond = Literal["add", "token"]
 LrSchedule = Literal["cosine", "constant"]
+Representation = Literal["plain", "disentangled"]
 
 KINDS = ("bc", "beso", "dp_unet")
 ENCODERS = ("resnet18", "cnn")
 SAMPLERS = ("ddim", "euler", "euler_ancestral")
+REPRESENTATIONS = ("plain", "disentangled")
 # Pooling heads each image encoder offers.
 POOLS = {"resnet18": ("spatial_softmax", "avg"), "cnn": ("spatial_softmax", "flatten")}
 
@@ -132,13 +137,44 @@ class PolicyConfig:
     """Clip gradients to this global norm."""
     ema_decay: float = 0.999
     """EMA decay d: ``ema <- d * ema + (1 - d) * params`` after every update."""
+    representation: Representation = "plain"
+    """Observation tokens (bc, beso): "plain", one per camera feature, or
+    "disentangled", a shared ``v`` and a private ``u`` embedding per camera (DisDP
+    Eq. 5) trained with the losses of Eq. 10-14 (bc -> DisBC, beso -> DisDP)."""
+    disent_dim: int = 64
+    """D, width of the shared and the private embeddings (equal, for Eq. 13's inner
+    product) and so of every observation token, projected proprio included."""
+    lambda_disent: float = 1.0
+    """Weight of ``L_disent = L_shared + L_private`` (Eq. 12) in Eq. 14 (the paper gives
+    no value)."""
+    lambda_ortho: float = 1.0
+    """Weight of the orthogonality loss ``L_ortho`` (Eq. 13) in Eq. 14 (the paper gives
+    no value)."""
+    contrastive_temperature: float = 0.1
+    """InfoNCE temperature tau of Eq. 10-11 (cosine similarity / tau; not in the paper)."""
+    camera_dropout: float = 0.0
+    """Training-time camera dropout: each camera of each sample is dropped (its images
+    of all ``To`` steps zeroed, Eq. 2 with M = 0) with this probability, and one
+    dropped camera is restored when all would be (BESO-ACT-dropout: 0.1)."""
     seed: int = 0
     """Seed of ``jax.random.key`` for init, noise, dropout and batch sampling."""
 
     @property
+    def disentangled(self) -> bool:
+        """Whether the cameras give shared and private embeddings (DisDP, DisBC)."""
+        return self.representation == "disentangled"
+
+    @property
+    def token_dim(self) -> int:
+        """Width of the transformer's observation tokens: ``disent_dim`` or F."""
+        return self.disent_dim if self.disentangled else self.feature_dim
+
+    @property
     def num_obs_tokens(self) -> int:
-        """Transformer observation tokens: one per camera and step, plus one proprio per step."""
-        return self.obs_horizon * (self.num_cams + (self.proprio_dim > 0))
+        """Transformer observation tokens: per step one per camera (two, ``v`` and ``u``,
+        when disentangled), plus one proprio."""
+        per_cam = 2 if self.disentangled else 1
+        return self.obs_horizon * (per_cam * self.num_cams + (self.proprio_dim > 0))
 
     @property
     def global_cond_dim(self) -> int:
@@ -157,6 +193,7 @@ class PolicyConfig:
             + _check_networks(self)
             + _check_diffusion(self)
             + _check_optimiser(self)
+            + _check_representation(self)
         )
         if problems:
             raise ValueError("invalid PolicyConfig:\n  - " + "\n  - ".join(problems))
@@ -274,6 +311,40 @@ def _check_optimiser(c: PolicyConfig) -> list[str]:
     return out
 
 
+def _check_representation(c: PolicyConfig) -> list[str]:
+    out = []
+    if c.representation not in REPRESENTATIONS:
+        out.append(f"representation must be one of {REPRESENTATIONS}; got {c.representation!r}")
+    elif c.disentangled:
+        if c.kind not in ("bc", "beso"):
+            out.append(
+                "representation='disentangled' needs kind 'bc' (DisBC) or 'beso' (DisDP); "
+                f"got kind={c.kind!r}"
+            )
+        if c.num_cams < 2:
+            out.append(
+                "representation='disentangled' needs num_cams >= 2 (shared embeddings are "
+                f"contrasted across cameras); got num_cams={c.num_cams}"
+            )
+        if c.disent_dim < 1:
+            out.append(f"disent_dim must be >= 1; got {c.disent_dim}")
+    weights = {"lambda_disent": c.lambda_disent, "lambda_ortho": c.lambda_ortho}
+    for name, value in weights.items():
+        if not (math.isfinite(value) and value >= 0):
+            out.append(f"{name} must be finite and >= 0; got {value}")
+    tau = c.contrastive_temperature
+    if not (math.isfinite(tau) and tau > 0):
+        out.append(f"contrastive_temperature must be finite and > 0; got {tau}")
+    if not 0.0 <= c.camera_dropout < 1.0:
+        out.append(f"camera_dropout must be in [0, 1); got {c.camera_dropout}")
+    elif c.camera_dropout > 0 and c.num_cams < 2:
+        out.append(
+            f"camera_dropout={c.camera_dropout} needs num_cams >= 2 (one camera always "
+            f"stays, so a single camera is never dropped); got num_cams={c.num_cams}"
+        )
+    return out
+
+
 def edm_config(config: PolicyConfig) -> edm.EDMConfig:
     """The EDM noise settings of a beso config.
 
@@ -322,8 +393,9 @@ def default_config(kind: Kind) -> PolicyConfig:
 def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
     """A CPU-sized config for tests and smoke runs: 2 cameras of 16x16, To=2, H=8, Ta=4.
 
-    Small "cnn" encoders, F=16, a one-layer transformer of width 32, a two-level
-    UNet (16, 32), lr 1e-3 with a short warm-up.
+    Small "cnn" encoders, F=16 (and D=16 shared / private embeddings when
+    disentangled), a one-layer transformer of width 32, a two-level UNet
+    (16, 32), lr 1e-3 with a short warm-up.
 
     Args:
       kind: "bc", "beso" or "dp_unet".
@@ -360,5 +432,6 @@ def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
         warmup_steps=10,
         total_steps=1000,
         ema_decay=0.9,
+        disent_dim=16,
     )
     return dataclasses.replace(base, **overrides).validate()

@@ -22,6 +22,15 @@ Batch contract (all arrays batch-first, shapes checked at trace time)::
     }
 
 ``act`` takes the same ``obs`` dict. Other ``obs`` entries are ignored.
+
+Camera masks. ``act(..., camera_mask=M)`` takes an optional availability mask
+``[B, To, C]`` or ``[B, C]`` (one per episode, held over the ``To`` steps);
+entries > 0 keep a camera, 0 drops it by zeroing its images (DisDP Eq. 2 with
+M = 0, the zero image ``perturb.apply_reliability`` gives a dropped camera),
+so passing the mask and perturbing the pixels beforehand give the same chunk.
+In training, ``camera_dropout > 0`` samples such a mask per sample from the
+loss key (``sample_camera_mask``), and the disentangled losses leave the
+dropped cameras out.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ import optax
 from mjxrobust.agents.imitation.config import PolicyConfig, ddpm_schedule, edm_config
 from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
 from mjxrobust.diffusion import ddpm, edm
+from mjxrobust.representation import contrastive
 
 Batch = dict[str, Any]
 Metrics = dict[str, jax.Array]
@@ -200,6 +210,103 @@ def _eps_predictor(config: PolicyConfig, params: Any, cond: jax.Array):
     return eps_fn
 
 
+def sample_camera_mask(config: PolicyConfig, key: jax.Array, batch_size: int) -> jax.Array:
+    """Training camera dropout (BESO-ACT-dropout, DisDP Sec. 4.1): ``[B, To, C]`` float32.
+
+    Each camera of each sample is dropped (0) with probability ``p =
+    camera_dropout`` (``~ Bernoulli(p)`` independently) for all ``To`` steps,
+    as a failed camera stays failed; a sample whose cameras would all be
+    dropped keeps one of them (``~ U{0..C-1}``), so the expected fraction of
+    dropped cameras is ``p - p^C / C``.
+
+    Args:
+      config: policy config (camera_dropout, num_cams, obs_horizon).
+      key: PRNG key.
+      batch_size: B.
+
+    Returns:
+      [B, To, C] availability, 1 kept and 0 dropped.
+    """
+    key_drop, key_keep = jax.random.split(key)
+    shape = (batch_size, config.num_cams)
+    dropped = jax.random.bernoulli(key_drop, config.camera_dropout, shape)
+    rescued = jax.random.randint(key_keep, (batch_size,), 0, config.num_cams)
+    all_dropped = jnp.all(dropped, axis=-1, keepdims=True)
+    rescue = jnp.arange(config.num_cams) == rescued[:, None]
+    kept = ~dropped | (all_dropped & rescue)
+    mask = kept.astype(jnp.float32)[:, None, :]
+    return jnp.broadcast_to(mask, (batch_size, config.obs_horizon, config.num_cams))
+
+
+def disentanglement_losses(
+    config: PolicyConfig,
+    shared: jax.Array,
+    private: jax.Array,
+    camera_mask: jax.Array | None = None,
+) -> dict[str, jax.Array]:
+    """DisDP Eq. 10, 11 and 13 on ``[B, To, C, D]`` embeddings, per step, mean over To.
+
+    Each observation step ``t`` is its own contrastive problem over the ``B``
+    states of that step (the steps of one sample are nearly the same frame, so
+    they are neither positives nor negatives of each other); the three losses
+    are the means over ``t`` of ``contrastive.shared_contrastive_loss``,
+    ``private_contrastive_loss`` and ``orthogonality_loss``, with the dropped
+    cameras of ``camera_mask`` left out.
+
+    Args:
+      config: policy config (contrastive_temperature).
+      shared: [B, To, C, D] shared embeddings ``v``.
+      private: [B, To, C, D] private embeddings ``u``.
+      camera_mask: optional [B, To, C] availability (> 0 available).
+
+    Returns:
+      ``{"shared": L_shared, "private": L_private, "ortho": L_ortho}`` scalars.
+    """
+    if camera_mask is None:
+        camera_mask = jnp.ones(shared.shape[:3], jnp.float32)
+    tau = config.contrastive_temperature
+
+    def step_losses(v, u, m):  # [B, C, D], [B, C, D], [B, C]
+        return {
+            "shared": contrastive.shared_contrastive_loss(v, m, temperature=tau),
+            "private": contrastive.private_contrastive_loss(u, m, temperature=tau),
+            "ortho": contrastive.orthogonality_loss(v, u, m),
+        }
+
+    per_step = jax.vmap(step_losses, in_axes=1)(shared, private, camera_mask)
+    return {name: jnp.mean(value) for name, value in per_step.items()}
+
+
+def _policy_loss(
+    config: PolicyConfig,
+    params: Any,
+    batch: Batch,
+    camera_mask: jax.Array | None,
+    key: jax.Array,
+) -> tuple[jax.Array, tuple[jax.Array, jax.Array] | None]:
+    """The kind's own loss (bc MSE, beso Eq. 9, dp_unet eps-MSE) and the embeddings."""
+    key_dropout, key_noise = jax.random.split(key)
+    rngs = {"dropout": key_dropout}
+    model, actions = PolicyNet(config), batch["action"].astype(jnp.float32)
+    variables = {"params": params}
+    if config.kind == "bc" and not config.disentangled:
+        pred = model.apply(variables, batch["obs"], None, None, True, camera_mask, rngs=rngs)
+        return jnp.mean((pred - actions) ** 2), None
+    cond, embeddings = model.apply(
+        variables, batch["obs"], camera_mask, method=PolicyNet.encode_with_embeddings
+    )
+    if config.kind == "bc":
+        pred = model.apply(variables, cond, None, None, True, rngs=rngs, method=PolicyNet.decode)
+        loss = jnp.mean((pred - actions) ** 2)
+    elif config.kind == "beso":
+        denoise_fn = _denoiser(config, params, cond, True, rngs)
+        loss = edm.score_matching_loss(denoise_fn, key_noise, actions, edm_config(config))
+    else:
+        eps_fn = _eps_predictor(config, params, cond)
+        loss = ddpm.epsilon_loss(eps_fn, key_noise, actions, ddpm_schedule(config))
+    return loss, embeddings
+
+
 def loss_fn(
     config: PolicyConfig, params: Any, batch: Batch, key: jax.Array
 ) -> tuple[jax.Array, Metrics]:
@@ -210,32 +317,45 @@ def loss_fn(
       preconditioning of the EncoderDecoder as ``D`` (``edm.score_matching_loss``).
     * dp_unet: ``MSE(eps, eps_theta(O, A^k, k))``, DINOv2-DP Eq. 1
       (``ddpm.epsilon_loss``).
+    * disentangled (DisBC, DisDP): DisDP Eq. 14, ``L = L_policy + lambda_disent
+      (L_shared + L_private) + lambda_ortho L_ortho`` (``disentanglement_losses``).
+
+    With ``camera_dropout > 0`` the key first gives a camera key, from which
+    ``sample_camera_mask`` drops cameras of the batch (their images are zeroed,
+    and they are left out of the disentangled losses).
 
     Args:
       config: policy config.
       params: PolicyNet params.
       batch: ``{"obs": ..., "action": [B, H, Da]}`` (module docstring).
-      key: PRNG key, split into dropout and diffusion-noise keys.
+      key: PRNG key, split into dropout and diffusion-noise keys (after a camera
+        key when camera_dropout > 0).
 
     Returns:
-      ``(scalar loss, {"loss": loss})``.
+      ``(scalar loss, metrics)``: ``{"loss": loss}``; disentangled configs add
+      ``loss_policy``, ``loss_shared``, ``loss_private``, ``loss_disent`` and
+      ``loss_ortho``; camera dropout adds ``camera_dropped``, the fraction of
+      cameras dropped.
     """
-    check_batch(config, batch)
-    key_dropout, key_noise = jax.random.split(key)
-    rngs = {"dropout": key_dropout}
-    model, actions = PolicyNet(config), batch["action"].astype(jnp.float32)
-    if config.kind == "bc":
-        pred = model.apply({"params": params}, batch["obs"], None, None, True, rngs=rngs)
-        loss = jnp.mean((pred - actions) ** 2)
-        return loss, {"loss": loss}
-    cond = model.apply({"params": params}, batch["obs"], method=PolicyNet.encode)
-    if config.kind == "beso":
-        denoise_fn = _denoiser(config, params, cond, True, rngs)
-        loss = edm.score_matching_loss(denoise_fn, key_noise, actions, edm_config(config))
-    else:
-        eps_fn = _eps_predictor(config, params, cond)
-        loss = ddpm.epsilon_loss(eps_fn, key_noise, actions, ddpm_schedule(config))
-    return loss, {"loss": loss}
+    b = check_batch(config, batch)
+    camera_mask, metrics = None, {}
+    if config.camera_dropout > 0:
+        key, key_cameras = jax.random.split(key)
+        camera_mask = sample_camera_mask(config, key_cameras, b)
+        metrics["camera_dropped"] = 1.0 - jnp.mean(camera_mask)
+    loss, embeddings = _policy_loss(config, params, batch, camera_mask, key)
+    if config.disentangled:
+        terms = disentanglement_losses(config, *embeddings, camera_mask)
+        disent = terms["shared"] + terms["private"]  # Eq. 12
+        metrics.update(
+            loss_policy=loss,
+            loss_shared=terms["shared"],
+            loss_private=terms["private"],
+            loss_disent=disent,
+            loss_ortho=terms["ortho"],
+        )
+        loss = loss + config.lambda_disent * disent + config.lambda_ortho * terms["ortho"]
+    return loss, {"loss": loss, **metrics}
 
 
 def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[TrainState, Metrics]:
@@ -248,7 +368,8 @@ def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[Train
 
     Returns:
       ``(next state, metrics)`` with scalar ``"train/loss"``, ``"train/grad_norm"``
-      (before clipping) and ``"train/lr"`` (the rate this step used).
+      (before clipping) and ``"train/lr"`` (the rate this step used), plus
+      ``"train/<name>"`` for every further term of ``loss_fn``'s metrics.
     """
     key_loss, key_next = jax.random.split(state.key)
     grad_fn = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)
@@ -266,7 +387,32 @@ def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[Train
     return new_state, metrics
 
 
-def act(config: PolicyConfig, params: Any, obs: dict[str, Any], key: jax.Array) -> jax.Array:
+def check_camera_mask(config: PolicyConfig, camera_mask: Any, batch_size: int) -> jax.Array:
+    """An ``act`` camera mask as ``[B, To, C]``: ``[B, C]`` is held over the ``To`` steps.
+
+    Raises:
+      ValueError: if the config has no cameras or the mask has another shape.
+    """
+    if config.num_cams < 1:
+        raise ValueError("camera_mask given, but the config has no cameras (num_cams=0)")
+    mask = jnp.asarray(camera_mask)
+    b, t, c = batch_size, config.obs_horizon, config.num_cams
+    if mask.shape == (b, c):
+        mask = jnp.broadcast_to(mask[:, None, :], (b, t, c))
+    if mask.shape != (b, t, c):
+        raise ValueError(
+            f"camera_mask must be [B, To, C] = {[b, t, c]} or [B, C]; got {mask.shape}"
+        )
+    return mask
+
+
+def act(
+    config: PolicyConfig,
+    params: Any,
+    obs: dict[str, Any],
+    key: jax.Array,
+    camera_mask: jax.Array | None = None,
+) -> jax.Array:
     """Predicts a normalised action chunk (dropout off).
 
     * bc: one forward pass.
@@ -281,15 +427,21 @@ def act(config: PolicyConfig, params: Any, obs: dict[str, Any], key: jax.Array) 
       params: PolicyNet params (usually ``state.ema_params``).
       obs: observation dict (module docstring).
       key: PRNG key of the sampler (unused by bc).
+      camera_mask: optional availability ``[B, To, C]`` or ``[B, C]`` (> 0 kept,
+        0 dropped: its images are zeroed, DisDP Eq. 2; module docstring). None
+        keeps every camera.
 
     Returns:
       [B, H, Da] actions clipped to [-1, 1]; execute ``[:, To-1 : To-1+Ta]``.
     """
     b = check_obs(config, obs)
+    if camera_mask is not None:
+        camera_mask = check_camera_mask(config, camera_mask, b)
     model, shape = PolicyNet(config), (b, config.pred_horizon, config.action_dim)
     if config.kind == "bc":
-        return jnp.clip(model.apply({"params": params}, obs, None, None, False), -1.0, 1.0)
-    cond = model.apply({"params": params}, obs, method=PolicyNet.encode)
+        chunk = model.apply({"params": params}, obs, None, None, False, camera_mask)
+        return jnp.clip(chunk, -1.0, 1.0)
+    cond = model.apply({"params": params}, obs, camera_mask, method=PolicyNet.encode)
     if config.kind == "beso":
         sigmas = edm.karras_sigmas(
             config.num_sampling_steps, config.sigma_min, config.sigma_max, config.rho

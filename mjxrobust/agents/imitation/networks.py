@@ -14,9 +14,25 @@ head of its kind:
   ``To`` steps are flattened into one global condition of
   ``nets.ConditionalUnet1D``, which predicts the noise ``eps``.
 
+With ``representation="disentangled"`` (DisDP Sec. 3.3, Eq. 5) the per-camera
+features go through ``DisentangleHeads`` first: one shared head (the same
+parameters for every camera, so all ``v`` live in one space) and a private
+head per camera give ``v[c]`` and ``u[c]`` ``[B, To, C, D]``; the observation
+tokens are then, per step, ``v[0], u[0], v[1], u[1], ..., proprio`` (DisDP
+with "beso", DisBC with "bc").
+
 ``PolicyNet.encode`` and ``PolicyNet.decode`` split the forward pass so a
 sampler encodes the observation once and runs only the head per denoising step
-(``model.apply(params, obs, method=PolicyNet.encode)``).
+(``model.apply(params, obs, method=PolicyNet.encode)``);
+``PolicyNet.encode_with_embeddings`` also returns ``(v, u)`` for the losses.
+
+Every encode path takes an optional camera availability mask
+``camera_mask [B, To, C]`` (> 0 available, 0 dropped). A dropped camera's
+images are zeroed before its encoder: ``I * M`` of DisDP Eq. 2, the very input
+a policy sees at test time when ``perturb.apply_reliability`` drops that camera
+(M = 0), so a mask passed here and a mask applied to the pixels agree
+exactly. The mask does not add noise; noisy cameras (0 < M < 1) are
+``perturb``'s business.
 """
 
 from __future__ import annotations
@@ -105,8 +121,86 @@ class ObservationEncoder(nn.Module):
         if cfg.proprio_dim > 0:
             proprio = obs["proprio"].astype(jnp.float32)
             if self.project_proprio:
-                proprio = nn.Dense(cfg.feature_dim, name="proprio_proj")(proprio)
+                proprio = nn.Dense(cfg.token_dim, name="proprio_proj")(proprio)
         return image_features, proprio
+
+
+class DisentangleHeads(nn.Module):
+    """Shared and private embedding heads on per-camera features (DisDP Sec. 3.3, Eq. 5).
+
+    Each head is ``Dense(F) -> GELU -> Dense(D)``. ``shared_head`` has one set of
+    parameters applied to every camera, so the shared embeddings of all views
+    live in one space and can be compared (Eq. 10); camera ``c`` has its own
+    ``private_head{c}``.
+
+    Attributes:
+      config: policy config (feature_dim F, disent_dim D, num_cams C).
+    """
+
+    config: PolicyConfig
+
+    @nn.compact
+    def __call__(self, image_features: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``[B, To, C, F] -> (shared v [B, To, C, D], private u [B, To, C, D])``."""
+        cfg = self.config
+        if image_features.ndim != 4 or image_features.shape[2] != cfg.num_cams:
+            raise ValueError(
+                f"image_features must be [B, To, {cfg.num_cams}, F]; got {image_features.shape}"
+            )
+        shared = _embedding_head(cfg, "shared_head")(image_features)
+        private = jnp.stack(
+            [
+                _embedding_head(cfg, f"private_head{c}")(image_features[:, :, c])
+                for c in range(cfg.num_cams)
+            ],
+            axis=2,
+        )
+        return shared, private
+
+
+class _EmbeddingHead(nn.Module):
+    hidden_dim: int
+    out_dim: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        h = nn.gelu(nn.Dense(self.hidden_dim, name="hidden")(x))
+        return nn.Dense(self.out_dim, name="out")(h)
+
+
+def _embedding_head(config: PolicyConfig, name: str) -> nn.Module:
+    return _EmbeddingHead(config.feature_dim, config.disent_dim, name=name)
+
+
+def mask_cameras(rgb: jax.Array, camera_mask: jax.Array | None) -> jax.Array:
+    """Zeroes the images of unavailable cameras: ``I * M`` of DisDP Eq. 2 for binary M.
+
+    Args:
+      rgb: [B, To, C, H, W, 3] uint8 (or float) images.
+      camera_mask: [B, To, C] availability (> 0 available, keeps the image
+        unchanged; <= 0 dropped, zeroes it), or None for all available.
+
+    Returns:
+      ``rgb`` with the dropped cameras' images zeroed (same shape and dtype).
+    """
+    if camera_mask is None:
+        return rgb
+    if camera_mask.shape != rgb.shape[:3]:
+        raise ValueError(
+            f"camera_mask must be [B, To, C] = {rgb.shape[:3]}; got {camera_mask.shape}"
+        )
+    keep = (camera_mask > 0)[..., None, None, None]
+    return jnp.where(keep, rgb, jnp.zeros((), rgb.dtype))
+
+
+def disentangled_tokens(shared: jax.Array, private: jax.Array) -> jax.Array:
+    """Interleaves ``v`` and ``u`` per camera: ``[B, To, C, D] x 2 -> [B, To, 2C, D]``.
+
+    Camera ``c``'s shared embedding is token ``2c`` of its step and its private
+    embedding token ``2c + 1`` (the pairs of DisDP Eq. 5).
+    """
+    pairs = jnp.stack([shared, private], axis=3)  # [B, To, C, 2, D]
+    return pairs.reshape(*shared.shape[:2], -1, shared.shape[-1])
 
 
 def observation_tokens(image_features: jax.Array | None, proprio: jax.Array | None) -> jax.Array:
@@ -158,6 +252,12 @@ class PolicyNet(nn.Module):
         cfg = self.config
         transformer = cfg.kind in ("bc", "beso")
         self.obs_encoder = ObservationEncoder(cfg, project_proprio=transformer)
+        if cfg.disentangled:
+            if not transformer:
+                raise ValueError(
+                    f"representation='disentangled' needs kind 'bc' or 'beso'; got {cfg.kind!r}"
+                )
+            self.disentangle = DisentangleHeads(cfg)
         if transformer:
             self.head = nets.EncoderDecoder(
                 action_dim=cfg.action_dim,
@@ -181,12 +281,37 @@ class PolicyNet(nn.Module):
         else:
             raise ValueError(f"kind must be 'bc', 'beso' or 'dp_unet'; got {cfg.kind!r}")
 
-    def encode(self, obs: Obs) -> jax.Array:
-        """Observation -> condition: tokens [B, N, F] (bc, beso) or global condition [B, Dc]."""
+    def encode_with_embeddings(
+        self, obs: Obs, camera_mask: jax.Array | None = None
+    ) -> tuple[jax.Array, tuple[jax.Array, jax.Array] | None]:
+        """Observation -> ``(condition, embeddings)``.
+
+        Args:
+          obs: observation dict (``ObservationEncoder``).
+          camera_mask: optional [B, To, C] availability (module docstring): the
+            images of dropped cameras are zeroed before their encoders.
+
+        Returns:
+          ``(cond, (v, u))``: ``cond`` as ``encode`` returns it; the shared and
+          private embeddings ``[B, To, C, D]`` when disentangled, else None.
+        """
+        if camera_mask is not None and self.config.num_cams > 0:
+            obs = dict(obs, rgb=mask_cameras(obs["rgb"], camera_mask))
         image_features, proprio = self.obs_encoder(obs)
         if self.config.kind == "dp_unet":
-            return global_condition(image_features, proprio)
-        return observation_tokens(image_features, proprio)
+            return global_condition(image_features, proprio), None
+        if not self.config.disentangled:
+            return observation_tokens(image_features, proprio), None
+        shared, private = self.disentangle(image_features)
+        tokens = observation_tokens(disentangled_tokens(shared, private), proprio)
+        return tokens, (shared, private)
+
+    def encode(self, obs: Obs, camera_mask: jax.Array | None = None) -> jax.Array:
+        """Observation -> condition: tokens [B, N, D] (bc, beso) or global condition [B, Dc].
+
+        ``camera_mask`` [B, To, C] is optional (``encode_with_embeddings``).
+        """
+        return self.encode_with_embeddings(obs, camera_mask)[0]
 
     def decode(
         self,
@@ -223,9 +348,11 @@ class PolicyNet(nn.Module):
         noisy_actions: jax.Array | None,
         noise_level_or_timestep: jax.Array | None,
         train: bool,
+        camera_mask: jax.Array | None = None,
     ) -> jax.Array:
-        """``decode(encode(obs), ...)``; see ``decode`` for the arguments by kind."""
-        return self.decode(self.encode(obs), noisy_actions, noise_level_or_timestep, train)
+        """``decode(encode(obs, camera_mask), ...)``; see ``decode`` for the arguments."""
+        cond = self.encode(obs, camera_mask)
+        return self.decode(cond, noisy_actions, noise_level_or_timestep, train)
 
 
 def dummy_inputs(config: PolicyConfig, batch_size: int = 1) -> tuple[Obs, Any, Any]:
