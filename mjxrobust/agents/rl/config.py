@@ -1,0 +1,233 @@
+"""Configuration of the SAC family: SAC, DrQ, SVEA, PAD, DeepMDP, DBC and MVDeepMDP.
+
+One frozen dataclass covers every learner; ``objective`` picks the
+representation objective added to SAC (MVDeepMDP Sec. IV-C lists the
+baselines) and ``fusion`` how the per-modality Gaussian encoders (Sec. III-B)
+are joined. ``validate`` names every problem with the field to change.
+Presets are plain functions: ``default_config(objective)`` gives the paper's
+sizes, ``tiny_config(objective)`` a model small enough for CPU tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+Objective = Literal["none", "drq", "svea", "pad", "deepmdp", "dbc", "mvdeepmdp"]
+Fusion = Literal["concat", "poe", "gpoe"]
+StateFusion = Literal["separate", "concat"]
+
+OBJECTIVES = ("none", "drq", "svea", "pad", "deepmdp", "dbc", "mvdeepmdp")
+FUSIONS = ("concat", "poe", "gpoe")
+STATE_FUSIONS = ("separate", "concat")
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """Observation, network, objective, optimiser and collection settings of one agent.
+
+    Observations are dicts: every key of ``image_keys`` holds ``[C, H, W, 3]``
+    uint8 frames, one modality per camera; every key of ``state_keys`` a
+    ``[D_k]`` float vector, one modality each (``state_fusion="separate"``) or
+    one concatenated modality (``"concat"``, the Sec. IV-G ablation). Actions
+    are in ``[-1, 1]^A`` (tanh-squashed).
+    """
+
+    objective: Objective = "none"
+    """Representation objective: "none" (SAC), "drq", "svea", "pad", "deepmdp", "dbc",
+    "mvdeepmdp" (MVDeepMDP Eq. 9-11)."""
+    fusion: Fusion = "concat"
+    """Joining the per-modality posteriors: "concat" (latents side by side), "poe"
+    (Eq. 2-3) or "gpoe" (Eq. 5-6)."""
+    prior_expert: bool = False
+    """PoE/gPoE also multiply in the prior expert N(0, I) (Eq. 1's i = 0)."""
+    image_keys: tuple[str, ...] = ("rgb",)
+    """Observation keys holding [C, H, W, 3] uint8 camera frames (absent keys are skipped)."""
+    state_keys: tuple[str, ...] = ()
+    """Observation keys holding state vectors (pose, twist, force, ...), in this order."""
+    state_fusion: StateFusion = "separate"
+    """"separate": one encoder per state key (the paper); "concat": one encoder over the
+    concatenated state keys (Sec. IV-G ablation)."""
+    symlog: bool = False
+    """Apply ``sign(x) log(|x| + 1)`` to the state inputs (Sec. IV-G ablation)."""
+    latent_dim: int = 128
+    """D, size of each modality's Gaussian latent (Sec. III-B: 128)."""
+    sample_latent: bool = True
+    """Feed the critic a reparameterised sample of the latent (False: its mean). Acting
+    uses the mean when ``deterministic``."""
+    log_var_min: float = -10.0
+    """Soft lower bound of the encoders' and models' log-variances."""
+    log_var_max: float = 4.0
+    """Soft upper bound of the encoders' and models' log-variances."""
+    cnn_filters: tuple[int, ...] = (32, 64, 128, 256)
+    """Channels of the image encoder's conv layers (Sec. III-B: 32, 64, 128, 256)."""
+    cnn_strides: tuple[int, ...] = (2, 1, 1, 1)
+    """Stride of each conv layer (same length as ``cnn_filters``)."""
+    encoder_hidden_dims: tuple[int, ...] = (512, 512)
+    """Dense layers of the state encoders (Sec. III-B: 2 x 512, LayerNorm + SiLU)."""
+    model_hidden_dims: tuple[int, ...] = (512, 512)
+    """Dense layers of the transition, reward and inverse-dynamics models (LayerNorm + SiLU)."""
+    hidden_dims: tuple[int, ...] = (512, 512)
+    """Dense layers of the actor and of each critic (Sec. III-B: 2 x 512, ReLU)."""
+    log_std_min: float = -5.0
+    """Lower bound of the actor's pre-tanh log-std."""
+    log_std_max: float = 2.0
+    """Upper bound of the actor's pre-tanh log-std."""
+    discount: float = 0.99
+    """gamma of the TD target (and of DBC's bisimulation metric)."""
+    tau: float = 0.005
+    """Polyak rate: ``target <- (1 - tau) target + tau online`` after every update."""
+    init_temperature: float = 0.1
+    """Initial entropy temperature alpha."""
+    target_entropy: float | None = None
+    """Target entropy of the temperature loss; None: ``-|A|``."""
+    lr: float = 3e-4
+    """AdamW learning rate of encoder, critic, models and actor (Sec. IV-B: 3e-4)."""
+    weight_decay: float = 0.01
+    """AdamW decoupled weight decay (Sec. IV-B: 0.01)."""
+    temperature_lr: float = 3e-4
+    """Adam learning rate of log(alpha) (no weight decay: it would pull alpha to 1)."""
+    grad_clip: float = 0.0
+    """Clip each optimiser's gradients to this global norm (0: off)."""
+    rep_coef: float = 1.0
+    """Weight of the representation loss added to the critic's (encoder-side) loss."""
+    beta: float = 1.0
+    """beta of MVDeepMDP Eq. 11, the weight of the transition KL (paper: 1)."""
+    num_augmentations: int = 2
+    """DrQ's K = M: augmented copies averaged in the target and in the Q loss."""
+    image_pad: int = 4
+    """Random-shift range in pixels (DrQ, SVEA, PAD adaptation)."""
+    svea_alpha: float = 0.5
+    """SVEA weight of the Q loss on shifted (un-convolved) observations."""
+    svea_beta: float = 0.5
+    """SVEA weight of the Q loss on randomly convolved observations."""
+    pad_lr: float = 1e-4
+    """Adam learning rate of PAD's test-time encoder adaptation."""
+    pad_batch_size: int = 8
+    """Augmented copies of each observed transition in one PAD adaptation step."""
+    modality_dropout: float = 0.0
+    """Training-time probability of masking each modality (one always kept)."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    replay_capacity: int = 100_000
+    """Transitions the ring buffer holds."""
+    num_envs: int = 16
+    """E, environments stepped together by ``make_train_step``."""
+    updates_per_step: int = 1
+    """K, gradient updates after every step of the E environments."""
+    learning_starts: int = 1000
+    """Transitions collected with uniform random actions before updates start."""
+    episode_length: int = 1000
+    """Steps after which an episode is truncated (bootstrapped) and reset."""
+    seed: int = 0
+    """Seed of ``jax.random.key`` for init, collection and updates."""
+
+    @property
+    def uses_images(self) -> bool:
+        """Whether an image key is configured (shapes come from the observations)."""
+        return len(self.image_keys) > 0
+
+    def validate(self) -> SACConfig:
+        """Checks the config; returns it unchanged when valid.
+
+        Raises:
+          ValueError: listing every problem found, each naming the field(s) to change.
+        """
+        problems = _check_choices(self) + _check_sizes(self) + _check_rates(self)
+        if problems:
+            raise ValueError("invalid SACConfig:\n  - " + "\n  - ".join(problems))
+        return self
+
+
+def _check_choices(c: SACConfig) -> list[str]:
+    problems = []
+    if c.objective not in OBJECTIVES:
+        problems.append(f"objective must be one of {OBJECTIVES}; got {c.objective!r}")
+    if c.fusion not in FUSIONS:
+        problems.append(f"fusion must be one of {FUSIONS}; got {c.fusion!r}")
+    if c.state_fusion not in STATE_FUSIONS:
+        problems.append(f"state_fusion must be one of {STATE_FUSIONS}; got {c.state_fusion!r}")
+    if c.objective == "mvdeepmdp" and c.fusion == "concat":
+        problems.append("objective='mvdeepmdp' needs a joint posterior: set fusion='poe' or 'gpoe'")
+    if not c.image_keys and not c.state_keys:
+        problems.append("no modality: set image_keys and/or state_keys")
+    if set(c.image_keys) & set(c.state_keys):
+        problems.append("image_keys and state_keys overlap")
+    return problems
+
+
+def _check_sizes(c: SACConfig) -> list[str]:
+    problems = []
+    for name in ("latent_dim", "batch_size", "replay_capacity", "num_envs", "episode_length"):
+        if getattr(c, name) < 1:
+            problems.append(f"{name} must be >= 1; got {getattr(c, name)}")
+    if c.updates_per_step < 0:
+        problems.append(f"updates_per_step must be >= 0; got {c.updates_per_step}")
+    if len(c.cnn_filters) != len(c.cnn_strides) or not c.cnn_filters:
+        problems.append("cnn_filters and cnn_strides must be non-empty and of equal length")
+    for name in ("encoder_hidden_dims", "model_hidden_dims", "hidden_dims"):
+        if not getattr(c, name):
+            problems.append(f"{name} must name at least one layer")
+    if c.num_augmentations < 1:
+        problems.append(f"num_augmentations must be >= 1; got {c.num_augmentations}")
+    if c.image_pad < 0 or c.pad_batch_size < 1:
+        problems.append("image_pad must be >= 0 and pad_batch_size >= 1")
+    if c.replay_capacity < c.num_envs:
+        problems.append("replay_capacity must hold at least one step of num_envs transitions")
+    if not c.log_var_min < c.log_var_max or not c.log_std_min < c.log_std_max:
+        problems.append("need log_var_min < log_var_max and log_std_min < log_std_max")
+    return problems
+
+
+def _check_rates(c: SACConfig) -> list[str]:
+    problems = []
+    if not 0.0 <= c.discount <= 1.0:
+        problems.append(f"discount must be in [0, 1]; got {c.discount}")
+    if not 0.0 < c.tau <= 1.0:
+        problems.append(f"tau must be in (0, 1]; got {c.tau}")
+    if not c.init_temperature > 0.0:
+        problems.append(f"init_temperature must be > 0; got {c.init_temperature}")
+    for name in ("lr", "temperature_lr", "pad_lr"):
+        if not getattr(c, name) > 0.0:
+            problems.append(f"{name} must be > 0; got {getattr(c, name)}")
+    for name in ("weight_decay", "grad_clip", "rep_coef", "beta", "svea_alpha", "svea_beta"):
+        if getattr(c, name) < 0.0:
+            problems.append(f"{name} must be >= 0; got {getattr(c, name)}")
+    if not 0.0 <= c.modality_dropout < 1.0:
+        problems.append(f"modality_dropout must be in [0, 1); got {c.modality_dropout}")
+    return problems
+
+
+def default_config(objective: Objective = "none", **overrides) -> SACConfig:
+    """The paper's sizes (Sec. III-B, IV-B) for ``objective``.
+
+    ``"mvdeepmdp"`` defaults to gPoE fusion (MVDeepMDP-PoE: pass ``fusion="poe"``).
+
+    Args:
+      objective: representation objective.
+      **overrides: any other field (a misspelt name is a ``TypeError``).
+    """
+    fusion = "gpoe" if objective == "mvdeepmdp" else "concat"
+    fields = {"objective": objective, "fusion": fusion, **overrides}
+    return SACConfig(**fields).validate()
+
+
+def tiny_config(objective: Objective = "none", **overrides) -> SACConfig:
+    """A model small enough for CPU tests: 2-layer 8/8-filter CNN, 32-unit layers, D = 8."""
+    fields = {
+        "latent_dim": 8,
+        "cnn_filters": (8, 8),
+        "cnn_strides": (2, 1),
+        "encoder_hidden_dims": (32, 32),
+        "model_hidden_dims": (32, 32),
+        "hidden_dims": (32, 32),
+        "batch_size": 16,
+        "replay_capacity": 256,
+        "num_envs": 4,
+        "learning_starts": 16,
+        "episode_length": 20,
+        "pad_batch_size": 4,
+        "image_pad": 2,
+        **overrides,
+    }
+    return default_config(objective, **fields)
