@@ -27,6 +27,7 @@ from mjxrobust.agents.imitation.learner import (
     make_lr_schedule,
     make_optimizer,
     make_train_chunk,
+    param_counts,
     sample_camera_mask,
     update,
 )
@@ -63,6 +64,7 @@ __all__ = [
     "make_lr_schedule",
     "make_optimizer",
     "make_train_chunk",
+    "param_counts",
     "mask_cameras",
     "observation_tokens",
     "sample_camera_mask",

@@ -22,19 +22,23 @@ import jax
 from mjxrobust.diffusion import ddpm, edm
 
 Kind = Literal["bc", "beso", "dp_unet"]
-Encoder = Literal["resnet18", "cnn"]
-Pool = Literal["spatial_softmax", "avg", "flatten"]
+Encoder = Literal["resnet18", "cnn", "dinov2"]
+Pool = Literal["spatial_softmax", "avg", "flatten", "projection"]
 Sampler = Literal["ddim", "euler", "euler_ancestral"]
 NoiseCond = Literal["add", "token"]
 LrSchedule = Literal["cosine", "constant"]
 Representation = Literal["plain", "disentangled"]
 
 KINDS = ("bc", "beso", "dp_unet")
-ENCODERS = ("resnet18", "cnn")
+ENCODERS = ("resnet18", "cnn", "dinov2")
 SAMPLERS = ("ddim", "euler", "euler_ancestral")
 REPRESENTATIONS = ("plain", "disentangled")
 # Pooling heads each image encoder offers.
-POOLS = {"resnet18": ("spatial_softmax", "avg"), "cnn": ("spatial_softmax", "flatten")}
+POOLS = {
+    "resnet18": ("spatial_softmax", "avg"),
+    "cnn": ("spatial_softmax", "flatten"),
+    "dinov2": ("projection",),  # DINOv2-DP's spatial projection head (Fig. 2)
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,9 +54,11 @@ class PolicyConfig:
     kind: Kind = "beso"
     """Policy: "bc" (MSE chunk regression), "beso" (EDM score diffusion) or "dp_unet" (DDPM)."""
     encoder: Encoder = "resnet18"
-    """Image encoder per camera: "resnet18" (GroupNorm) or the small "cnn"."""
+    """Image encoder per camera: "resnet18" (GroupNorm), the small "cnn" or a frozen
+    "dinov2" ViT with a trainable spatial projection head (DINOv2-DP Sec. II-C)."""
     encoder_pool: Pool = "spatial_softmax"
-    """Encoder head: "spatial_softmax" (Diffusion Policy), "avg" (resnet18) or "flatten" (cnn)."""
+    """Encoder head: "spatial_softmax" (Diffusion Policy), "avg" (resnet18), "flatten"
+    (cnn) or "projection" (dinov2: bottleneck block + soft-argmax + Dense, Fig. 2)."""
     feature_dim: int = 64
     """F, features per camera and step after the encoder's final Dense layer."""
     num_keypoints: int = 32
@@ -65,6 +71,19 @@ class PolicyConfig:
     """Output channels of each conv layer of the "cnn" encoder."""
     cnn_strides: tuple[int, ...] = (2, 1, 1, 1)
     """Stride of each conv layer of the "cnn" encoder (same length as ``cnn_filters``)."""
+    vit_dim: int = 384
+    """dinov2: token width of the ViT (ViT-S/14: 384; the pretrained weights fix it)."""
+    vit_depth: int = 12
+    """dinov2: transformer blocks of the ViT (ViT-S/14: 12)."""
+    vit_heads: int = 6
+    """dinov2: attention heads of the ViT (ViT-S/14: 6)."""
+    vit_image_size: int = 0
+    """dinov2: side the images are resized to, a multiple of 14 (0: the nearest one, 96 -> 98)."""
+    dinov2_weights: str = ""
+    """dinov2: converted safetensors checkpoint; "" is ``$MJXROBUST_DINOV2`` or the cache
+    path of ``mjxrobust.nets.dinov2_weights.default_weights_path``."""
+    dinov2_pretrained: bool = True
+    """dinov2: load the pretrained backbone at init (False keeps it random: tests, ablations)."""
     num_cams: int = 2
     """C, cameras per observation step (0 = proprio-only)."""
     image_size: int = 96
@@ -257,6 +276,17 @@ def _check_networks(c: PolicyConfig) -> list[str]:
             f"cnn_filters and cnn_strides must be non-empty and of equal length; got "
             f"{c.cnn_filters} and {c.cnn_strides}"
         )
+    if c.encoder == "dinov2":
+        if c.vit_dim < 1 or c.vit_heads < 1 or c.vit_dim % c.vit_heads or c.vit_depth < 1:
+            out.append(
+                f"vit_heads={c.vit_heads} must divide vit_dim={c.vit_dim}, vit_depth >= 1; "
+                f"got depth {c.vit_depth}"
+            )
+        if c.vit_dim % 64:
+            # The head's bottleneck has vit_dim / 4 channels under GroupNorm(channels // 16).
+            out.append(f"vit_dim must be a multiple of 64; got {c.vit_dim}")
+        if c.vit_image_size < 0 or c.vit_image_size % 14:
+            out.append(f"vit_image_size must be 0 or a multiple of 14; got {c.vit_image_size}")
     if c.kind in ("bc", "beso"):
         if c.embed_dim < 1 or c.num_heads < 1 or c.embed_dim % c.num_heads:
             out.append(f"num_heads={c.num_heads} must divide embed_dim={c.embed_dim} (both >= 1)")

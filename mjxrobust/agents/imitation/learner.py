@@ -45,8 +45,9 @@ import jax.numpy as jnp
 import optax
 
 from mjxrobust.agents.imitation.config import PolicyConfig, ddpm_schedule, edm_config
-from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
+from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs, vit_config
 from mjxrobust.diffusion import ddpm, edm
+from mjxrobust.nets import dinov2_weights, projection
 from mjxrobust.representation import contrastive
 
 Batch = dict[str, Any]
@@ -98,7 +99,7 @@ def make_optimizer(config: PolicyConfig) -> optax.GradientTransformation:
     Returns:
       The optax transformation.
     """
-    return optax.chain(
+    opt = optax.chain(
         optax.clip_by_global_norm(config.grad_clip),
         optax.adamw(
             make_lr_schedule(config),
@@ -106,6 +107,16 @@ def make_optimizer(config: PolicyConfig) -> optax.GradientTransformation:
             b2=config.adam_b2,
             eps=1e-8,
             weight_decay=config.weight_decay,
+        ),
+    )
+    if config.encoder != "dinov2":
+        return opt
+    # The frozen ViT gets zero gradient already (stop_gradient); the mask also keeps
+    # AdamW's weight decay off it and keeps its moments out of the optimiser state.
+    return optax.multi_transform(
+        {"train": opt, "frozen": optax.set_to_zero()},
+        lambda params: jax.tree.map(
+            lambda t: "train" if t else "frozen", projection.trainable_mask(params)
         ),
     )
 
@@ -131,6 +142,11 @@ def init(config: PolicyConfig, key: jax.Array) -> TrainState:
     key_params, key_train = jax.random.split(_typed_key(key))
     obs, actions, level = dummy_inputs(config)
     params = PolicyNet(config).init({"params": key_params}, obs, actions, level, False)["params"]
+    if config.encoder == "dinov2" and config.dinov2_pretrained:
+        backbone = dinov2_weights.load_dinov2_params(
+            config.dinov2_weights or None, vit_config(config)
+        )
+        params = projection.with_pretrained_backbone(params, backbone)
     return TrainState(
         params=params,
         # A copy, not an alias: callers donate the whole state to the train chunk.
@@ -139,6 +155,12 @@ def init(config: PolicyConfig, key: jax.Array) -> TrainState:
         step=jnp.zeros((), jnp.int32),
         key=key_train,
     )
+
+
+def param_counts(params: Any) -> tuple[int, int]:
+    """Total and learnable parameters of a policy (DINOv2-DP Table I's P_T and P_L):
+    everything but a frozen DINOv2 backbone learns."""
+    return projection.count_params(params)
 
 
 def _check_shape(name: str, x: Any, expected: tuple[int | str, ...]) -> None:

@@ -45,6 +45,7 @@ import jax.numpy as jnp
 
 from mjxrobust import nets
 from mjxrobust.agents.imitation.config import PolicyConfig
+from mjxrobust.nets import projection, vit
 
 Obs = dict[str, jax.Array]
 
@@ -57,7 +58,8 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
       name: submodule name.
 
     Returns:
-      A ``nets.ResNet18`` or ``nets.ConvEncoder`` ending in a Dense layer to F.
+      A ``nets.ResNet18`` or ``nets.ConvEncoder`` ending in a Dense layer to F, or a
+      ``projection.FrozenDinoEncoder`` whose head ends in one.
     """
     if config.encoder == "resnet18":
         return nets.ResNet18(
@@ -77,7 +79,21 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
             out_dim=config.feature_dim,
             name=name,
         )
-    raise ValueError(f"encoder must be 'resnet18' or 'cnn'; got {config.encoder!r}")
+    if config.encoder == "dinov2":
+        return projection.FrozenDinoEncoder(
+            vit=vit_config(config),
+            head=projection.HeadConfig(out_dim=config.feature_dim),
+            image_size=config.vit_image_size or None,
+            name=name,
+        )
+    raise ValueError(f"encoder must be 'resnet18', 'cnn' or 'dinov2'; got {config.encoder!r}")
+
+
+def vit_config(config: PolicyConfig) -> vit.ViTConfig:
+    """The DINOv2 backbone's sizes (patch 14, DINOv2's 37x37 pre-training grid)."""
+    return vit.ViTConfig(
+        embed_dim=config.vit_dim, depth=config.vit_depth, num_heads=config.vit_heads
+    )
 
 
 class ObservationEncoder(nn.Module):
