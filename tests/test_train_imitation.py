@@ -105,3 +105,24 @@ def test_smoke_preset_end_to_end_and_resume(tmp_path):
     assert again.returncode == 0 and "resuming" in again.stdout
     bad = subprocess.run(args + ["--train.batchsize", "3"], capture_output=True, text=True, env=env)
     assert bad.returncode != 0
+
+
+def test_method_presets_differ_from_their_kind_only_where_the_papers_say():
+    """DisDP's five methods and DINOv2-DP's two encoders on Push-T, per observation mode."""
+    expected = {
+        "disbc": ("bc", {"representation": "disentangled"}),
+        "disdp": ("beso", {"representation": "disentangled"}),
+        "beso-dropout": ("beso", {"camera_dropout": 0.1}),
+        "dp-resnet": ("dp-unet", {}),
+        "dp-dinov2": ("dp-unet", {"encoder": "dinov2", "encoder_pool": "projection"}),
+    }
+    for method, (base, fields) in expected.items():
+        for mode in ("image", "hybrid"):
+            cfg, ref = PRESETS[f"pusht-{method}-{mode}"](), PRESETS[f"pusht-{base}-{mode}"]()
+            assert cfg.name == f"pusht-{method}-{mode}" and cfg.obs_mode == mode
+            got = dataclasses.asdict(cfg.policy)
+            diff = {k: v for k, v in got.items() if v != dataclasses.asdict(ref.policy)[k]}
+            assert diff == fields, method
+        assert f"pusht-{method}-state" not in PRESETS  # these need cameras
+    for make in PRESETS.values():
+        make().policy.validate()

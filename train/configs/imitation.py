@@ -195,12 +195,36 @@ def pusht_quick() -> ExperimentConfig:
     )
 
 
+# The robust-representation methods on top of a kind: (kind, PolicyConfig overrides).
+# DisDP Sec. 4.1's five methods are bc, disbc, beso, beso-dropout and disdp;
+# DINOv2-DP Table I compares dp-resnet (= dp-unet, ResNet-18 trained end to end) with
+# dp-dinov2 (frozen ViT-S/14, only the spatial projection head learns).
+METHODS: dict[str, tuple[str, dict]] = {
+    "bc": ("bc", {}),
+    "beso": ("beso", {}),
+    "dp-unet": ("dp_unet", {}),
+    "disbc": ("bc", {"representation": "disentangled"}),
+    "disdp": ("beso", {"representation": "disentangled"}),
+    "beso-dropout": ("beso", {"camera_dropout": 0.1}),
+    "dp-resnet": ("dp_unet", {}),
+    "dp-dinov2": ("dp_unet", {"encoder": "dinov2", "encoder_pool": "projection"}),
+}
+# Methods that need cameras (no "state" variant).
+_IMAGE_ONLY = ("disbc", "disdp", "beso-dropout", "dp-resnet", "dp-dinov2")
+
+
+def _method(method: str, obs_mode: ObsMode) -> ExperimentConfig:
+    kind, overrides = METHODS[method]
+    cfg = _pusht(f"pusht-{method}-{obs_mode}", kind, obs_mode)
+    policy = dataclasses.replace(cfg.policy, **overrides).validate()
+    return dataclasses.replace(cfg, policy=policy)
+
+
 PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
-    f"pusht-{kind.replace('_', '-')}-{mode}": (
-        lambda k=kind, m=mode: _pusht(f"pusht-{k.replace('_', '-')}-{m}", k, m)
-    )
-    for kind in ("bc", "beso", "dp_unet")
+    f"pusht-{method}-{mode}": (lambda m=method, o=mode: _method(m, o))
+    for method in METHODS
     for mode in ("image", "hybrid", "state")
+    if not (mode == "state" and method in _IMAGE_ONLY)
 }
 PRESETS["smoke"] = smoke
 PRESETS["pusht-quick"] = pusht_quick
