@@ -8,6 +8,8 @@ from typing import Any
 
 from brax.envs.base import Env
 
+from envs.insertion import env as insertion_env
+from envs.insertion import expert as insertion_expert
 from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
 
@@ -49,7 +51,20 @@ def _pusht_expert(env: pusht_env.PushT, cfg: pusht_expert.ExpertConfig) -> Calla
     return expert
 
 
+def _insertion_stl_inputs(info: dict) -> tuple:
+    tool, target = info["tool_pose"], info["target_pose"][:, 0]
+    return tool[..., :3], tool[..., 5], target[:, :3], target[:, 5], "yaw"
+
+
 TASKS: dict[str, TaskSpec] = {
+    "insertion": TaskSpec(
+        config_cls=insertion_env.InsertionConfig,
+        env_cls=insertion_env.Insertion,
+        expert_config_cls=insertion_expert.ExpertConfig,
+        make_expert=insertion_expert.make_expert,
+        stl_interval=10,
+        stl_inputs=_insertion_stl_inputs,
+    ),
     "pusht": TaskSpec(
         config_cls=pusht_env.PushTConfig,
         env_cls=pusht_env.PushT,

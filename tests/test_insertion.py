@@ -1,0 +1,327 @@
+"""PCB insertion: F/T vs contact force, insertion physics, reward, expert, variants (CPU).
+
+One module-scoped batched rollout (one compile) serves the physics tests: 32
+expert episodes from ``reset`` plus scripted cases placed by hand, each env
+running its own fixed action sequence.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs import registry
+from envs.insertion import scene, variants
+from envs.insertion.env import (
+    Insertion,
+    InsertionConfig,
+    outcome,
+    shaped_reward,
+    stack_models,
+)
+from envs.insertion.expert import make_expert
+from mjxrobust import render as render_lib
+from mjxrobust.rollout import episode_keys
+
+MM = 1e-3
+NUM_EXPERT = 32
+T = 40
+# Scripted cases: name -> (initial TCP (x, y, z, yaw), action per step until `until`, then 0).
+CASES = {
+    "aligned": ((0.0, 0.0, 3 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), T),
+    "misaligned": ((1.0 * MM, 0.0, 2 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), T),
+    "offset": ((0.3 * MM, 0.0, 1 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), T),
+    "press": ((8 * MM, 0.0, 1 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), 2),
+    "leave": ((12 * MM, 0.0, 5 * MM, 0.0), (1.0, 0.0, 0.0, 0.0), T),
+}
+CASE_ROW = {name: NUM_EXPERT + i for i, name in enumerate(CASES)}
+
+
+@pytest.fixture(scope="module")
+def env() -> Insertion:
+    return Insertion(InsertionConfig(render=False, start_height=0.02))
+
+
+def _record(s):
+    return {
+        "success": s.metrics["success"],
+        "left": s.metrics["left_workspace"],
+        "force_exceeded": s.metrics["force_exceeded"],
+        "done": s.done,
+        "reward": s.reward,
+        "proprio": s.obs["proprio"],
+        "force": s.obs["force"],
+    }
+
+
+@pytest.fixture(scope="module")
+def runs(env):
+    """Records [T, E, ...] and final states of the expert episodes and scripted cases."""
+    num = NUM_EXPERT + len(CASES)
+    keys = episode_keys(11, "eval", 0, num)
+    scripted = np.zeros((num, T, 4), np.float32)
+    use_expert = np.arange(num) < NUM_EXPERT
+    q0 = np.zeros((num, 4), np.float32)
+    for name, (q, action, until) in CASES.items():
+        q0[CASE_ROW[name]] = q
+        scripted[CASE_ROW[name], :until] = action
+    expert = make_expert(env)
+
+    @jax.jit
+    def run(keys, q0, scripted):
+        states = jax.vmap(env.reset)(keys)
+        placed = ~jnp.asarray(use_expert)
+        data = states.pipeline_state
+        qpos = jnp.where(placed[:, None], q0, data.qpos)  # the tool's 4 joints are the qpos
+        ctrl = jnp.where(placed[:, None], q0, data.ctrl)
+        states = states.replace(pipeline_state=data.replace(qpos=qpos, ctrl=ctrl))
+
+        def step_body(s, t):
+            k = jax.vmap(lambda key: jax.random.fold_in(key, t))(keys)
+            a = jnp.where(use_expert[:, None], jax.vmap(expert)(s, k), scripted[:, t])
+            s = jax.vmap(env.step)(s, a)
+            return s, _record(s)
+
+        return jax.lax.scan(step_body, states, jnp.arange(T))
+
+    final, rec = run(keys, q0, scripted)
+    return jax.tree.map(np.asarray, final), jax.tree.map(np.asarray, rec)
+
+
+def _row(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+# -- physics ----------------------------------------------------------------------------
+
+
+def test_static_press_force_matches_contact_force(env, runs):
+    final, rec = runs
+    i = CASE_ROW["press"]
+    data = final.pipeline_state
+    z, z_cmd = data.qpos[i, 2], data.ctrl[i, 2]
+    # At rest on the flat board the spring force kp * (z - z_cmd) (commanded 3 mm into the
+    # board, tips resting at z ~ 0) is what the board pushes back with: ~2 N/mm * 3 mm = 6 N.
+    spring = env.stiffness[2] * (z - z_cmd)
+    assert abs(z) < 0.05 * MM and spring == pytest.approx(6.0, rel=0.02)
+    fx, fy, fz = final.obs["force"][i, :3]
+    # The stiff soft contact (solref 4 ms at a 2 ms step) chatters by ~1 % at rest: each
+    # reading within 2 % of the spring force, their mean within 1 %.
+    readings = rec["force"][-5:, i, 2]
+    np.testing.assert_allclose(readings, spring, rtol=0.02)
+    assert readings.mean() == pytest.approx(spring, rel=0.01)
+    assert abs(fx) < 0.01 and abs(fy) < 0.01
+    # Oracle: CPU MuJoCo's constraint solve at the same state; sum of contact normal
+    # forces (contact frame x is the normal) projected on world z.
+    m, d = env.mj_model, mujoco.MjData(env.mj_model)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = data.qpos[i], data.qvel[i], data.ctrl[i]
+    mujoco.mj_forward(m, d)
+    total = np.zeros(3)
+    for c in range(d.ncon):
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, c, f6)
+        total += d.contact[c].frame.reshape(3, 3).T @ f6[:3]
+    assert d.ncon >= 2  # both leads on the board
+    # (the sign of a contact's force follows its geom order; the magnitudes are compared)
+    assert abs(total[2]) == pytest.approx(spring, rel=0.02)
+    assert abs(total[2]) == pytest.approx(fz, rel=0.03)
+
+
+def test_aligned_part_inserts_straight_down(runs):
+    _, rec = runs
+    i = CASE_ROW["aligned"]
+    success = rec["success"][:, i]
+    assert success.max() == 1.0
+    first = int(np.argmax(success > 0))
+    # 3 mm above the board, 2 mm a step down, insertion pose 2 mm below the top: ~3 steps.
+    assert first <= 5
+    assert rec["done"][first, i] == 1.0 and rec["done"][-1, i] == 1.0
+    # No contact on the way through the holes (clearance 0.15 mm each side).
+    assert np.abs(rec["force"][: first + 1, i, :3]).max() < 1.0
+
+
+def test_misaligned_part_is_blocked_and_force_terminates(runs, env):
+    _, rec = runs
+    i = CASE_ROW["misaligned"]
+    # 1 mm off: the lead tips (r 0.3 mm) land on the board beside the holes (half side 0.45 mm).
+    assert rec["success"][:, i].max() == 0.0
+    assert rec["proprio"][:, i, 2].min() + env.insert_depth > -0.05 * MM  # never below the top
+    fz = rec["force"][:, i, 2]
+    assert fz.max() > env.config.force_limit  # the target keeps descending, 4 N a step
+    first = int(np.argmax(rec["force_exceeded"][:, i] > 0))
+    assert np.linalg.norm(rec["force"][first, i, :3]) > env.config.force_limit
+    assert rec["done"][first, i] == 1.0 and rec["done"][:first, i].max() == 0.0
+    assert rec["reward"][first, i] < -env.config.failure_penalty + 1e-3
+
+
+def test_offset_lead_meets_the_hole_edge_with_lateral_force(runs):
+    _, rec = runs
+    i = CASE_ROW["offset"]
+    # 0.3 mm off (beyond the 0.15 mm clearance, within lead radius + clearance): the rounded
+    # lead tip hits the hole edge, which pushes the tool back towards the hole (-x)...
+    fx = rec["force"][:, i, 0]
+    k = int(np.argmin(fx))
+    assert fx[k] < -0.1 and rec["force"][k, i, 2] > 0.0  # pushed back and up
+    # MJX's sphere-box contact normal is a little off the xz plane: some Fy, much less.
+    assert abs(rec["force"][k, i, 1]) < 0.5 * abs(fx[k])
+    # ... and the compliant tool gives way laterally (against the hole wall, 0.15 mm off
+    # the hole centre), so the lead slides in.
+    assert rec["success"][:, i].max() == 1.0
+    assert rec["proprio"][: k + 2, i, 0].min() < 0.16 * MM
+
+
+def test_leaving_the_workspace_terminates_with_penalty(runs, env):
+    _, rec = runs
+    i = CASE_ROW["leave"]
+    left = rec["left"][:, i]
+    first = int(np.argmax(left > 0))
+    assert left.max() == 1.0 and first >= 1
+    rel = rec["proprio"][first, i]
+    assert (
+        np.linalg.norm(rel[:2]) > 15 * MM
+        and np.linalg.norm(rec["proprio"][first - 1, i, :2]) <= 15 * MM
+    )
+    e = np.linalg.norm(rel[:3]) / 0.01 + abs(rel[5]) / np.deg2rad(15)
+    assert rec["reward"][first, i] == pytest.approx(-np.tanh(e) - 100.0, abs=1e-4)
+    assert rec["done"][first:, i].min() == 1.0
+
+
+# -- reward and termination -------------------------------------------------------------
+
+
+def test_reward_hand_numbers():
+    cfg = InsertionConfig()
+    # |dp| = 5 mm -> 0.5, yaw 7.5 deg -> 0.5: e = 1, r = -tanh(1) = -0.761594.
+    r = shaped_reward(jnp.asarray(5 * MM), jnp.deg2rad(7.5), 0.0, 0.0, cfg)
+    assert float(r) == pytest.approx(-0.761594, abs=1e-5)
+    # Inserted: |dp| = 0.3606 mm -> 0.03606, yaw 1 deg -> 0.06667: 10 - tanh(0.10272) = 9.89758.
+    r = shaped_reward(jnp.asarray(np.hypot(0.2, 0.3) * MM), jnp.deg2rad(1.0), 1.0, 0.0, cfg)
+    assert float(r) == pytest.approx(10.0 - np.tanh(0.036056 + 1 / 15), abs=1e-5)
+    assert float(r) == pytest.approx(9.89758, abs=1e-4)
+    # Failure at the site itself: 0 shaping, -100.
+    assert float(shaped_reward(jnp.asarray(0.0), 0.0, 0.0, 1.0, cfg)) == pytest.approx(-100.0)
+
+
+def test_outcome_hand_states():
+    cfg = InsertionConfig()
+    zero_f = jnp.zeros(6)
+
+    def rel(x=0.0, y=0.0, z=0.0, yaw=0.0):
+        return jnp.asarray([x, y, z, 0.0, 0.0, yaw])
+
+    def out(p, f=zero_f):
+        return tuple(float(v) for v in outcome(p, f, cfg))
+
+    assert out(rel(0.2 * MM, 0.0, 0.3 * MM)) == (1.0, 0.0, 0.0)  # tips 1.7 mm deep
+    assert out(rel(z=0.6 * MM)) == (0.0, 0.0, 0.0)  # 1.4 mm deep: not yet
+    assert out(rel(x=1.2 * MM)) == (0.0, 0.0, 0.0)  # deep enough but off the site
+    assert out(rel(yaw=np.deg2rad(6.0))) == (0.0, 0.0, 0.0)  # yaw 6 deg > 5 deg
+    assert out(rel(x=12 * MM, y=9.1 * MM, z=5 * MM)) == (0.0, 1.0, 0.0)  # r = 15.06 mm
+    assert out(rel(x=12 * MM, y=8.9 * MM, z=5 * MM)) == (0.0, 0.0, 0.0)  # r = 14.94 mm
+    f = jnp.asarray([18.0, 0.0, 24.1, 5.0, 5.0, 5.0])  # |F| = 30.08 N > 30 N; torques ignored
+    assert out(rel(z=5 * MM), f) == (0.0, 0.0, 1.0)
+    assert out(rel(z=5 * MM), f.at[2].set(23.9)) == (0.0, 0.0, 0.0)  # 29.92 N
+
+
+# -- expert -----------------------------------------------------------------------------
+
+
+def test_expert_success_rate(runs):
+    """32 episodes of part 1 / layout 1 from 20 mm: success >= 0.9 (measured 1.0)."""
+    _, rec = runs
+    success = rec["success"][:, :NUM_EXPERT].max(axis=0)
+    rate = float(success.mean())
+    print(f"expert success rate: {rate:.3f} over {NUM_EXPERT} episodes (part 1, layout 1)")
+    assert rate >= 0.9
+    first = np.argmax(rec["success"][:, :NUM_EXPERT] > 0, axis=0)[success > 0]
+    assert np.median(first) < 30  # yaw 1 deg a step: up to 15 steps of alignment
+    assert rec["left"][:, :NUM_EXPERT].max() == 0.0
+    assert rec["force_exceeded"][:, :NUM_EXPERT].max() == 0.0
+
+
+# -- contract ---------------------------------------------------------------------------
+
+
+def test_observation_shapes_without_render(env, runs):
+    final, _ = runs
+    assert env.observation_size == {"proprio": (6,), "twist": (6,), "force": (6,)}
+    assert set(final.obs) == {"proprio", "twist", "force"}
+    for key in ("proprio", "twist", "force"):
+        assert final.obs[key].shape == (NUM_EXPERT + len(CASES), 6)
+        assert final.obs[key].dtype == np.float32
+        assert np.all(np.isfinite(final.obs[key]))
+    assert env.action_size == 4
+    for key in ("variation", "target_pose", "tool_pose", "start_height", "step"):
+        assert key in final.info
+    np.testing.assert_allclose(final.info["target_pose"][0], [0, 0, -2 * MM, 0, 0, 0])
+
+
+def test_reset_distribution(env):
+    keys = jax.random.split(jax.random.key(0), 256)
+    q = np.asarray(jax.vmap(lambda k: env.sample_init(k, 0.007))(keys))
+    assert np.all(np.abs(q[:, :2]) <= 5 * MM) and q[:, :2].std() > 2 * MM  # U(-5, 5) mm: 2.9 mm
+    assert np.all(np.abs(q[:, 3]) <= np.deg2rad(15)) and q[:, 3].min() < -np.deg2rad(12)
+    np.testing.assert_allclose(q[:, 2], 0.007)
+
+
+def test_rendered_observation_shapes_and_views():
+    env = Insertion(InsertionConfig(height=16, width=16, start_height=0.005))
+
+    @jax.jit
+    def reset_and_seg(key):  # one compile for both
+        s = env.reset(key)
+        return s, render_lib.render(env.sys, s.pipeline_state, env.cameras, s.info["variation"]).seg
+
+    s, seg = reset_and_seg(jax.random.key(1))
+    assert env.observation_size["rgb"] == (2, 16, 16, 3)
+    assert s.obs["rgb"].shape == (2, 16, 16, 3) and s.obs["rgb"].dtype == jnp.uint8
+    assert s.obs["force"].shape == (6,) and s.obs["force"].dtype == jnp.float32
+    seg = np.asarray(seg)
+    m = env.mj_model
+    part = {m.geom("part_body").id, m.geom("lead0").id, m.geom("lead1").id}
+    board = {m.geom(f"board{i}").id for i in range(5)}
+    for cam in range(2):  # both cameras see the part and the board around its tip
+        ids = set(np.unique(seg[cam]).tolist())
+        assert ids & part and ids & board
+
+
+# -- variants ---------------------------------------------------------------------------
+
+
+def test_every_variant_builds_and_holes_fit():
+    for part in variants.PARTS:
+        for layout in variants.LAYOUTS:
+            e = Insertion(InsertionConfig(part=part, layout=layout, render=False))
+            leads = [
+                g for g in range(e.mj_model.ngeom) if e.mj_model.geom(g).name.startswith("lead")
+            ]
+            assert len(leads) == variants.PARTS[part].num_leads
+    for block in variants.BLOCKS:
+        e = Insertion(InsertionConfig(block=block, render=False))
+        assert e.board_spec.clearance > max(b.clearance for b in variants.LAYOUTS.values())
+    # Layout 3's tighter holes: box tiling of part 1, hole half side 0.30 + 0.08 mm.
+    boxes = scene.board_boxes(variants.PARTS[1], variants.LAYOUTS[3])
+    assert len(boxes) == 2 + 3  # strips below/above the row, 3 segments in the row
+    assert boxes[2][3] == pytest.approx(0.38 * MM)
+
+
+def test_layouts_of_one_part_stack_into_one_model():
+    models, axes = stack_models([InsertionConfig(layout=lay) for lay in (1, 2, 3)])
+    assert models.geom_size.shape[0] == 3 and axes.geom_size == 0
+    assert axes.geom_rgba == 0 and axes.body_mass is None  # colours differ, masses shared
+    with pytest.raises(ValueError, match="structure"):
+        stack_models([InsertionConfig(part=1), InsertionConfig(part=2)])
+
+
+def test_bad_config_and_registry():
+    for bad in (dict(part=8), dict(layout=4), dict(block=7), dict(start_height=0.0)):
+        with pytest.raises(ValueError):
+            Insertion(InsertionConfig(render=False, **bad))
+    with pytest.raises(ValueError, match="valid fields"):
+        registry.make("insertion", partt=2)
+    env = registry.make("insertion", render=False, part=2)
+    assert isinstance(env, Insertion) and env.object_spec.num_leads == 3
+    assert callable(registry.make_expert("insertion", env, hover=0.002))
