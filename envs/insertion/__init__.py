@@ -1,0 +1,1 @@
+"""PCB insertion of through-hole parts (MVDeepMDP / Bartyzel et al.): env, scene, variants, expert."""
