@@ -24,6 +24,16 @@ SMALL = {
     "hidden_dims": (32,),
 }
 
+# XLA:CPU's LLVM passes dominate these tests' time; level 0 compiles ~2.5x faster, and
+# each test's program runs only a few times. Per compile, not a global XLA_FLAGS.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def _compile(fn, *args, donate_argnums=()):
+    """``jax.jit(fn)`` compiled for ``args`` with ``FAST_COMPILE``."""
+    return jax.jit(fn, donate_argnums=donate_argnums).lower(*args).compile(FAST_COMPILE)
+
+
 # -- hand-derived SAC losses ---------------------------------------------------------------
 
 
@@ -114,7 +124,7 @@ def test_update_losses_with_constant_critics_by_hand():
         "reward": jnp.array([0.0, 2.0]),
         "discount": jnp.zeros(2),  # terminal: y = r
     }
-    _, m = jax.jit(rl.update)(state, batch)
+    _, m = _compile(rl.update, state, batch)(state, batch)
     # Q = (1, 3), y = (0, 2): twin 1: 0.5 (1^2 + 1^2) / 2 = 0.5; twin 2: 0.5 (9 + 1) / 2 = 2.5.
     assert float(m["train/critic_loss"]) == pytest.approx(3.0, rel=1e-5)
     assert float(m["train/q"]) == pytest.approx(2.0, rel=1e-5)
@@ -253,7 +263,7 @@ def test_objective_update_is_finite(case, image_batch):
     config = rl.tiny_config(objective, **fields)
     obs_example = jax.tree.map(lambda x: x[0], image_batch["obs"])
     state = rl.init(config, obs_example, 2, jax.random.key(1))
-    new_state, metrics = jax.jit(rl.update)(state, image_batch)
+    new_state, metrics = _compile(rl.update, state, image_batch)(state, image_batch)
     for name, value in metrics.items():
         assert np.isfinite(float(value)), name
     assert int(new_state.step) == 1
@@ -267,10 +277,8 @@ def test_objective_update_is_finite(case, image_batch):
 
 def _check_pad_adaptation(state, batch):
     opt_state = rl.init_pad_adaptation(state)
-    adapt = jax.jit(rl.pad_adapt)
-    adapted, _, m = adapt(
-        state, opt_state, batch["obs"], batch["action"], batch["next_obs"], jax.random.key(2)
-    )
+    args = (state, opt_state, batch["obs"], batch["action"], batch["next_obs"], jax.random.key(2))
+    adapted, _, m = _compile(rl.pad_adapt, *args)(*args)
     assert np.isfinite(float(m["eval/pad_loss"]))
     enc_changed = jax.tree.map(
         lambda a, b: bool(jnp.any(a != b)), state.params["encoder"], adapted.params["encoder"]

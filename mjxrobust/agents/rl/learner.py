@@ -289,15 +289,14 @@ def _apply(spec: AgentSpec, aux_params: Any, name: str, *inputs: jax.Array):
 
 def _latent_model_terms(
     spec: AgentSpec, aux_params: Any, enc: nets.Encoding, enc_next: nets.Encoding, batch: Batch
-) -> tuple[dict[str, jax.Array], tuple[jax.Array, jax.Array]]:
+) -> dict[str, jax.Array]:
     """DeepMDP's transition and reward losses on the fused latent (``losses.transition_reward_loss``)."""
     za = jnp.concatenate([enc.latent, batch["action"]], axis=-1)
     pred_mean, pred_log_var = _apply(spec, aux_params, "transition", za)
     pred_reward = _apply(spec, aux_params, "reward", za)[0][..., 0]
-    terms = losses.transition_reward_loss(
+    return losses.transition_reward_loss(
         pred_mean, pred_log_var, enc_next.fused_mean, pred_reward, batch["reward"]
     )
-    return terms, (pred_mean, pred_log_var)
 
 
 def _mvdeepmdp_terms(
@@ -355,7 +354,7 @@ def representation_loss(
         loss = losses.inverse_dynamics_loss(pred, batch["action"])
         return loss, {"inverse": loss}
     if objective in ("deepmdp", "dbc"):
-        terms, _ = _latent_model_terms(spec, aux_params, enc, enc_next, batch)
+        terms = _latent_model_terms(spec, aux_params, enc, enc_next, batch)
         loss = terms["transition"] + terms["reward"]
         if objective == "dbc":
             za = jnp.concatenate([jax.lax.stop_gradient(enc.fused_mean), batch["action"]], -1)
@@ -390,8 +389,11 @@ def _policy(spec: AgentSpec, actor_params: Any, z: jax.Array, key: jax.Array):
 
 def _critic_side_loss(
     trainable: Any, state: TrainState, batch: Batch, key: jax.Array
-) -> tuple[jax.Array, Metrics]:
-    """Eq. 7 over the views of ``_views`` plus ``rep_coef`` times the representation loss."""
+) -> tuple[jax.Array, tuple[Metrics, jax.Array]]:
+    """Eq. 7 over the views of ``_views`` plus ``rep_coef`` times the representation loss.
+
+    Returns ``(loss, (metrics, stopped latent [B, Dz] of the first observation view))``.
+    """
     spec, c = state.spec, state.spec.config
     b = batch["action"].shape[0]
     keys = jax.random.split(key, 7)

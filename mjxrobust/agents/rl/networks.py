@@ -33,10 +33,11 @@ from mjxrobust.representation import poe
 
 
 def soft_clamp(x: jax.Array, lo: float, hi: float) -> jax.Array:
-    """Smoothly bounds ``x`` to ``(lo, hi)``: ``lo + softplus(hi - softplus(hi - x) - lo)``-ish.
+    """Smoothly bounds ``x`` to ``(lo, hi)``: ``y = hi - softplus(hi - x)``, then
+    ``lo + softplus(y - lo)``.
 
-    Identity-like well inside the range, with non-zero gradient everywhere
-    (unlike ``clip``).
+    Close to the identity well inside the range, with a non-zero gradient
+    everywhere (unlike ``clip``).
     """
     x = hi - jax.nn.softplus(hi - x)
     return lo + jax.nn.softplus(x - lo)

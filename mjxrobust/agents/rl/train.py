@@ -85,9 +85,11 @@ def init_run_state(env: Env, config: SACConfig, key: jax.Array) -> RunState:
     }
     e = config.num_envs
     return RunState(
-        agent=agent,
+        # Copies: an env may return one array in two places (e.g. obs and pipeline state),
+        # and a jitted chunk that donates the run state must not see a buffer twice.
+        agent=jax.tree.map(jnp.copy, agent),
         buffer=replay.init_replay(transition, config.replay_capacity),
-        env_state=env_state,
+        env_state=jax.tree.map(jnp.copy, env_state),
         episode_step=jnp.zeros((e,), jnp.int32),
         episode_return=jnp.zeros((e,), jnp.float32),
         env_steps=jnp.zeros((), jnp.int32),
