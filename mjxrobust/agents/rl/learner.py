@@ -73,18 +73,22 @@ class AgentSpec:
 
     @property
     def encoder(self) -> nets.ModalityEncoders:
+        """The per-modality Gaussian encoders."""
         return nets.ModalityEncoders(self.config, tuple(k for _, k in self.modalities))
 
     @property
     def actor(self) -> nets.Actor:
+        """The tanh-Gaussian policy head."""
         c = self.config
         return nets.Actor(c.hidden_dims, self.action_dim, c.log_std_min, c.log_std_max)
 
     @property
     def critic(self) -> nets.Critic:
+        """The twin soft Q-functions."""
         return nets.Critic(self.config.hidden_dims)
 
     def gaussian_head(self, out_dim: int) -> nets.GaussianHead:
+        """A transition/reward model head with ``out_dim`` Gaussian outputs."""
         c = self.config
         return nets.GaussianHead(c.model_hidden_dims, out_dim, c.log_var_min, c.log_var_max)
 
