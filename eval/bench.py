@@ -1,5 +1,8 @@
 """Benchmarks, results written as JSON: ``python -m eval.bench env ...``.
 
+``params`` counts the total and learnable parameters of imitation presets
+(shapes only), for comparison with DINOv2-DP's Table I.
+
 ``env`` measures, on the current default device, for every pair of env count
 and resolution asked for:
 
@@ -206,9 +209,86 @@ def _record(out: pathlib.Path, results: dict[str, Any], run: dict[str, Any]) -> 
     out.write_text(json.dumps(results, indent=2) + "\n")
 
 
+@dataclasses.dataclass(frozen=True)
+class ParamsBench:
+    """Parameter counts of imitation presets (DINOv2-DP Table I's P_T and P_L).
+
+    Shapes only (``jax.eval_shape``): nothing is allocated and no pretrained
+    weights are read.
+
+    Attributes:
+      presets: ``train.imitation`` preset names.
+      out: JSON file to write; a Markdown table goes beside it (``.md``).
+    """
+
+    presets: tuple[str, ...] = (
+        "pusht-dp-resnet-image",
+        "pusht-dp-resnet-hybrid",
+        "pusht-dp-dinov2-image",
+        "pusht-dp-dinov2-hybrid",
+    )
+    out: pathlib.Path = pathlib.Path("bench_results/params.json")
+
+
+def preset_param_counts(preset: str) -> dict[str, Any]:
+    """Total and learnable parameters of a preset's policy, whole and per camera encoder."""
+    from mjxrobust.agents.imitation import networks
+    from mjxrobust.nets import projection
+    from train.configs.imitation import PRESETS
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
+    policy = dataclasses.replace(PRESETS[preset]().policy, dinov2_pretrained=False)
+    obs, actions, level = networks.dummy_inputs(policy)
+    shapes = jax.eval_shape(
+        lambda: networks.PolicyNet(policy).init(
+            {"params": jax.random.key(0)}, obs, actions, level, False
+        )["params"]
+    )
+    total, learnable = projection.count_params(shapes)
+    encoders = shapes.get("obs_encoder", {})
+    cams = sorted(k for k in encoders if k.startswith("cam"))
+    enc_total, enc_learn = projection.count_params({c: encoders[c] for c in cams})
+    return {
+        "preset": preset,
+        "kind": policy.kind,
+        "encoder": policy.encoder,
+        "num_cams": policy.num_cams,
+        "total": total,
+        "learnable": learnable,
+        "encoder_total_per_camera": enc_total // max(len(cams), 1),
+        "encoder_learnable_per_camera": enc_learn // max(len(cams), 1),
+    }
+
+
+def run_params_bench(cfg: ParamsBench) -> dict[str, Any]:
+    """Counts every preset of ``cfg``; writes the JSON and a Markdown table."""
+    rows = [preset_param_counts(p) for p in cfg.presets]
+    results = {"benchmark": "params", "runs": rows}
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    cfg.out.write_text(json.dumps(results, indent=2) + "\n")
+    lines = [
+        "| preset | encoder | P_T policy | P_L policy | P_T per camera encoder "
+        "| P_L per camera encoder |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['preset']} | {r['encoder']} | {r['total'] / 1e6:.2f}M "
+            f"| {r['learnable'] / 1e6:.2f}M | {r['encoder_total_per_camera'] / 1e6:.3f}M "
+            f"| {r['encoder_learnable_per_camera'] / 1e6:.3f}M |"
+        )
+    cfg.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return results
+
+
 def main() -> None:
-    cfg = tyro.extras.subcommand_cli_from_dict({"env": EnvBench})
-    run_env_bench(cfg)
+    cfg = tyro.extras.subcommand_cli_from_dict({"env": EnvBench, "params": ParamsBench})
+    if isinstance(cfg, ParamsBench):
+        run_params_bench(cfg)
+    else:
+        run_env_bench(cfg)
 
 
 if __name__ == "__main__":

@@ -137,3 +137,19 @@ def test_missing_weights_name_the_file(tmp_path):
 def test_config_errors(overrides, message):
     with pytest.raises(ValueError, match=message):
         _config(**overrides)
+
+
+def test_table_one_counts_of_the_paper_sized_presets():
+    """Shapes only. ResNet-18's trunk (no FC) has 11,176,512 parameters; the spatial-softmax
+    head adds a 1x1 conv to 32 keypoints and a Dense to F = 64. ViT-S/14 has 22,056,576."""
+    from eval.bench import preset_param_counts
+
+    resnet = preset_param_counts("pusht-dp-resnet-image")
+    assert resnet["encoder_total_per_camera"] == 11_176_512 + (512 * 32 + 32) + (64 * 64 + 64)
+    assert resnet["total"] == resnet["learnable"]
+    dino = preset_param_counts("pusht-dp-dinov2-image")
+    frozen = dino["encoder_total_per_camera"] - dino["encoder_learnable_per_camera"]
+    assert frozen == 22_056_576
+    assert dino["total"] - dino["learnable"] == 2 * frozen
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset_param_counts("pusht-nope")

@@ -114,7 +114,10 @@ def test_method_presets_differ_from_their_kind_only_where_the_papers_say():
         "disdp": ("beso", {"representation": "disentangled"}),
         "beso-dropout": ("beso", {"camera_dropout": 0.1}),
         "dp-resnet": ("dp-unet", {}),
-        "dp-dinov2": ("dp-unet", {"encoder": "dinov2", "encoder_pool": "projection"}),
+        "dp-dinov2": (
+            "dp-unet",
+            {"encoder": "dinov2", "encoder_pool": "projection", "feature_dim": 256},
+        ),
     }
     for method, (base, fields) in expected.items():
         for mode in ("image", "hybrid"):

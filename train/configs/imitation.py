@@ -207,7 +207,12 @@ METHODS: dict[str, tuple[str, dict]] = {
     "disdp": ("beso", {"representation": "disentangled"}),
     "beso-dropout": ("beso", {"camera_dropout": 0.1}),
     "dp-resnet": ("dp_unet", {}),
-    "dp-dinov2": ("dp_unet", {"encoder": "dinov2", "encoder_pool": "projection"}),
+    # A 256-wide projection puts the head at 0.355M learnable parameters per camera,
+    # next to Table I's 0.361M (64 wide, Diffusion Policy's ResNet feature size: 0.207M).
+    "dp-dinov2": (
+        "dp_unet",
+        {"encoder": "dinov2", "encoder_pool": "projection", "feature_dim": 256},
+    ),
 }
 # Methods that need cameras (no "state" variant).
 _IMAGE_ONLY = ("disbc", "disdp", "beso-dropout", "dp-resnet", "dp-dinov2")
