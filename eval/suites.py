@@ -17,8 +17,9 @@ Suites:
   each TCP axis.
 * ``pusht-camera-mask``: each camera dropped (M = 0), and both.
 * ``pusht-camera-noise``: each camera at M in {0.75, 0.5, 0.25}.
-* ``pusht-colosseum``: The Colosseum's variation factors that Push-T can show
-  (its distractor factor needs spare geoms Push-T does not have).
+* ``pusht-colosseum``: The Colosseum's variation factors that Push-T can show,
+  distractors included (three spare rendering-only objects of the MJCF, parked
+  under the table, placed on the visible table by ``perturb.Distractors``).
 * ``pusht-colosseum-mask``: those variations x {all cameras, scene dropped,
   tool dropped}, the grid of DisDP Fig. 3.
 """
@@ -44,8 +45,18 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
         "object": ("block_bar", "block_stem"),
         "table": ("table",),
         "background": (),  # nothing but the empty background beyond the table
-        "distractors": (),  # no spare geoms: see perturb.Distractors
+        # Spare rendering-only objects parked under the table (pusht.xml).
+        "distractors": ("distractor_0", "distractor_1", "distractor_2"),
     },
+}
+
+# Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
+# distractors are placed on. Push-T: a rectangle of the table that the scene camera
+# sees whole, distractors' tops included (its 512 mm workspace less the strips near the
+# bottom corners that the camera cuts off; tests/test_perturb.py checks the view),
+# covering the goal and every initial block and tool position.
+TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "pusht": ((-0.22, -0.22), (0.22, 0.30)),
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light
@@ -284,7 +295,8 @@ def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
 
     Camera pose moves the fixed cameras only (The Colosseum leaves the wrist
     camera alone); its world-frame position delta is mapped into each camera's
-    frame. Distractors are left out when the task has no spare geoms for them.
+    frame. Distractors (the task's spare geoms, recoloured and placed on
+    ``TABLE_REGIONS[task]``) are left out when the task has no spare geoms.
     """
     obj, table = geom_ids(env, task, "object"), geom_ids(env, task, "table")
     mj = env.mj_model
@@ -312,7 +324,13 @@ def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
     ]
     spares = geom_ids(env, task, "distractors")
     if spares:
-        out.insert(3, Condition("distractor", "Distractor", (perturb.Distractors(spares),)))
+        if task not in TABLE_REGIONS:
+            raise ValueError(f"{task} has distractor geoms but no TABLE_REGIONS entry")
+        parked, rest = perturb.distractor_placement(mj, spares)
+        factor = perturb.Distractors(
+            spares, parked=parked, rest_height=rest, region=TABLE_REGIONS[task]
+        )
+        out.insert(3, Condition("distractors", "Distractors", (factor,)))
     return tuple(out)
 
 

@@ -447,46 +447,140 @@ class CameraOffset:
         )
 
 
+def _region(region: Any) -> np.ndarray:
+    arr = np.asarray(region, np.float32)
+    if arr.shape != (2, 2) or np.any(arr[0] > arr[1]):
+        raise ValueError(
+            f"Distractors.region must be ((x_min, y_min), (x_max, y_max)) with min <= max, "
+            f"got {region!r}"
+        )
+    return arr
+
+
 @dataclasses.dataclass(frozen=True)
 class Distractors:
-    """Distractor objects (Colosseum distractor): spare geoms of the scene recoloured.
+    """Distractor objects (Colosseum distractor): spare geoms recoloured and put on the table.
 
-    The renderer cannot add geoms to a compiled model, so the env must carry
-    spare distractor geoms: visible, non-colliding (contype = conaffinity = 0)
-    geoms placed in view but off the task's path, painted like the surface
-    they lie on in the nominal look so that they are invisible until this
-    factor paints them. Per spare geom, independently: rgb ~ Uniform{palette}
-    (Colosseum's colour library) and texture ~ Uniform{flat, checker,
-    stripes, noise} with the second colour 0.6 * rgb.
+    The renderer cannot add geoms to a compiled model, so the env carries spare
+    distractor geoms: small static, non-colliding (contype = conaffinity = 0)
+    objects parked out of sight (e.g. under the table) in the nominal look.
+    Per spare geom, independently:
+
+      rgb ~ Uniform{palette} (default The Colosseum's 20-colour library),
+      texture ~ Uniform{flat, checker, stripes, noise}, second colour 0.6 * rgb,
+      centre x ~ U(region x_min, x_max), y ~ U(region y_min, y_max),
+      centre z = table_z + rest_height (resting on the table plane),
+
+    the placement applied as ``RenderVariation.geom_pos_offset`` = placement -
+    ``parked`` (rendering only: physics never sees the distractors). No yaw is
+    drawn (the offset translates), and placements avoid nothing: distractors
+    may overlap each other, the goal, the object or the tool, which they then
+    partly hide. Without ``parked`` the geoms stay where the env put them (spare
+    geoms already in view) and only their colour and texture are drawn.
+    ``distractor_placement`` reads ``parked`` and ``rest_height`` off a model.
 
     Attributes:
-      geom_ids: the env's spare distractor geoms.
+      geom_ids: the env's N spare distractor geoms.
       palette: candidate colours.
+      parked: [N][3] world positions of the geoms in the model (static geoms), or None.
+      rest_height: [N] height of each geom's centre above a plane it rests on, metres.
+      region: ((x_min, y_min), (x_max, y_max)) world-frame rectangle of the table
+        the centres are drawn from (the task's visible table region).
+      table_z: height of the table plane.
 
     Raises:
-      ValueError: at construction when ``geom_ids`` is empty (the env has no spare geoms).
+      ValueError: at construction when ``geom_ids`` is empty (the env has no spare
+        geoms), or ``parked``, ``rest_height`` and ``region`` do not fit together.
     """
 
     geom_ids: tuple[int, ...]
     palette: tuple[tuple[float, float, float], ...] = PALETTE
+    parked: tuple[tuple[float, float, float], ...] | None = None
+    rest_height: tuple[float, ...] = ()
+    region: tuple[tuple[float, float], tuple[float, float]] | None = None
+    table_z: float = 0.0
 
     def __post_init__(self):
         if not self.geom_ids:
             raise ValueError(
-                "Distractors needs spare distractor geoms from the env: visible, "
-                "non-colliding (contype=0, conaffinity=0) geoms in camera view but off the "
-                "task's path, coloured like the table in the nominal look, listed as the "
-                "scene's 'distractors' geoms (eval/suites.py TASK_GEOMS); this env has none"
+                "Distractors needs spare distractor geoms from the env: static, "
+                "non-colliding (contype=0, conaffinity=0) geoms parked out of sight (e.g. "
+                "under the table), listed as the scene's 'distractors' geoms "
+                "(eval/suites.py TASK_GEOMS); this env has none"
             )
+        if self.parked is None:
+            return
+        n = len(self.geom_ids)
+        if np.shape(self.parked) != (n, 3) or np.shape(self.rest_height) != (n,):
+            raise ValueError(
+                f"Distractors: parked must be [{n}, 3] and rest_height [{n}] (one per geom), "
+                f"got {np.shape(self.parked)} and {np.shape(self.rest_height)}"
+            )
+        if self.region is None:
+            raise ValueError("Distractors: placing the geoms (parked given) needs a region")
+        _region(self.region)
 
     def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation:
         ids = _ids(self.geom_ids, "Distractors")
         palette = jnp.asarray(np.asarray(self.palette, np.float32).reshape(-1, 3))
-        k_col, k_tex = jax.random.split(key)
+        k_col, k_tex, k_pos = jax.random.split(key, 3)
         rgb = palette[jax.random.randint(k_col, (ids.size,), 0, palette.shape[0])]
         tex = jax.random.randint(k_tex, (ids.size,), 0, 4)  # U{flat, checker, stripes, noise}
         out = _set_colour(base, ids, rgb)
-        return out.replace(geom_texture=out.geom_texture.at[ids].set(tex))
+        out = out.replace(geom_texture=out.geom_texture.at[ids].set(tex))
+        if self.parked is None:
+            return out
+        lo, hi = _region(self.region)
+        xy = jax.random.uniform(k_pos, (ids.size, 2), minval=lo, maxval=hi)  # U(region)
+        z = self.table_z + np.asarray(self.rest_height, np.float32)  # resting on the table
+        placed = jnp.concatenate([xy, jnp.asarray(z)[:, None]], axis=-1)
+        offset = placed - np.asarray(self.parked, np.float32)
+        return out.replace(geom_pos_offset=out.geom_pos_offset.at[ids].set(offset))
+
+
+def _half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
+    """Extent of a geom below its centre along world z (its centre's height when resting)."""
+    up, gtype = xmat[2], int(gtype)  # world z in the geom frame
+    if gtype == int(mujoco.mjtGeom.mjGEOM_SPHERE):
+        return float(size[0])
+    if gtype == int(mujoco.mjtGeom.mjGEOM_CAPSULE):  # radius + half length * |cos tilt|
+        return float(size[0] + size[1] * abs(up[2]))
+    if gtype == int(mujoco.mjtGeom.mjGEOM_ELLIPSOID):  # support function along z
+        return float(np.linalg.norm(up * size))
+    if gtype == int(mujoco.mjtGeom.mjGEOM_BOX):
+        return float(np.sum(np.abs(up) * size))
+    raise ValueError(f"distractor geom {name!r}: only spheres, capsules, ellipsoids and boxes")
+
+
+def distractor_placement(
+    mj_model: mujoco.MjModel, geom_ids: Sequence[int]
+) -> tuple[tuple[tuple[float, float, float], ...], tuple[float, ...]]:
+    """Parked positions and resting heights of spare distractor geoms (``Distractors``).
+
+    Args:
+      mj_model: the env's model.
+      geom_ids: [N] static geoms (on the world body or a body welded to it).
+
+    Returns:
+      (parked [N][3], rest_height [N]): each geom's world position in the model and
+      the height of its centre above a horizontal plane it rests on, at its model
+      orientation.
+
+    Raises:
+      ValueError: on a geom that moves (its parked position would not be fixed) or
+        of a type without a closed-form extent.
+    """
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_kinematics(mj_model, data)
+    parked, heights = [], []
+    for gid in _ids(geom_ids, "distractor_placement"):
+        name = mj_model.geom(gid).name
+        if mj_model.body_weldid[mj_model.geom_bodyid[gid]] != 0:
+            raise ValueError(f"distractor geom {name!r} must be static (welded to the world)")
+        xmat = data.geom_xmat[gid].reshape(3, 3)
+        heights.append(_half_height(mj_model.geom_type[gid], mj_model.geom_size[gid], xmat, name))
+        parked.append(tuple(float(v) for v in data.geom_xpos[gid]))
+    return tuple(parked), tuple(heights)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,11 +20,14 @@ Rendering. `mjx.ray` gives the distance and the geom id of the first hit per
 ray. The surface normal is then computed analytically from the hit geom's type
 and size in its local frame, the albedo comes from a procedural texture on the
 geom's local hit coordinates (so it moves with the body), and the colour is
-Lambert + ambient shading under one directional light. Depth is the distance
+Lambert + ambient shading under one directional light. Geoms are drawn at
+`data.geom_xpos` plus the variation's per-geom world-frame position offset, so
+a variation can move rendering-only objects (e.g. spare distractor geoms)
+without touching physics; their texture moves with them. Depth is the distance
 along each ray (not the z-depth of OpenGL-style renderers) and +inf where the
 ray hits nothing; segmentation holds the hit geom id, -1 for none. Everything
-that changes the picture (colours, textures, light, camera pose offsets) is a
-`RenderVariation` pytree, so a sweep over variations is a `vmap`.
+that changes the picture (colours, textures, light, geom and camera pose
+offsets) is a `RenderVariation` pytree, so a sweep over variations is a `vmap`.
 
 Limitations, mostly inherited from `mjx.ray`: cylinder, height-field and SDF geoms are
 never hit (they are invisible), geoms whose rgba (or material rgba) alpha is 0
@@ -115,6 +118,10 @@ class RenderVariation:
             (0, 0, -d) moves the camera forward by d.
         cam_rot_offset: [C, 3] rotation vector (axis * angle, radians) in the
             camera's own frame; the rotated frame is `cam_xmat @ R(offset)`.
+        geom_pos_offset: [G, 3] translation added to each geom's world position
+            (`data.geom_xpos`) before rendering, world frame, metres. Rendering
+            only: physics never reads it, and cameras attached to a body do not
+            follow the body's geoms.
     """
 
     geom_rgb: jax.Array  # [G, 3] float32
@@ -127,6 +134,7 @@ class RenderVariation:
     background_rgb: jax.Array  # [3] float32
     cam_pos_offset: jax.Array  # [C, 3] float32
     cam_rot_offset: jax.Array  # [C, 3] float32
+    geom_pos_offset: jax.Array  # [G, 3] float32
 
 
 @struct.dataclass
@@ -238,7 +246,8 @@ def default_variation(mj_model: mujoco.MjModel, num_cams: int) -> RenderVariatio
         A `RenderVariation` with G = `mj_model.ngeom` geoms: `geom_rgb2` is
         0.6 * `geom_rgb` (so switching a texture on gives a visible pattern),
         texture period 0.1 m, a white-ish light travelling down and slightly
-        tilted, ambient 0.3, dark grey background and zero camera offsets.
+        tilted, ambient 0.3, dark grey background and zero camera and geom
+        offsets.
     """
     matid = mj_model.geom_matid
     rgb = np.where(
@@ -259,6 +268,7 @@ def default_variation(mj_model: mujoco.MjModel, num_cams: int) -> RenderVariatio
         background_rgb=jnp.full((3,), 0.2, jnp.float32),
         cam_pos_offset=jnp.zeros((num_cams, 3), jnp.float32),
         cam_rot_offset=jnp.zeros((num_cams, 3), jnp.float32),
+        geom_pos_offset=jnp.zeros((ngeom, 3), jnp.float32),
     )
 
 
@@ -275,6 +285,7 @@ def _check_variation(ngeom: int, num_cams: int, variation: RenderVariation) -> N
         "background_rgb": (3,),
         "cam_pos_offset": (num_cams, 3),
         "cam_rot_offset": (num_cams, 3),
+        "geom_pos_offset": (ngeom, 3),
     }
     for field, shape in expected.items():
         got = tuple(jnp.shape(getattr(variation, field)))
@@ -502,14 +513,15 @@ def render(
     over datas and variations (or also over a batch of models). Camera poses
     come from `data.cam_xpos` / `data.cam_xmat`, which `mjx.forward` (or
     `mjx.kinematics` followed by `mjx.com_pos` and `mjx.camlight`) fills in;
-    after `mjx.kinematics` alone they are stale. The variation's offsets are
-    applied on top of those poses.
+    after `mjx.kinematics` alone they are stale. The variation's camera offsets
+    are applied on top of those poses, its geom position offsets on top of
+    `data.geom_xpos` (for this render only; `data` itself is not changed).
 
     Args:
         model: the MJX model (G = `model.ngeom` geoms).
         data: the MJX data with up-to-date geom and camera poses.
         cameras: the cameras from `make_cameras` (C cameras, H x W pixels).
-        variation: colours, textures, light and camera offsets.
+        variation: colours, textures, light, camera and geom offsets.
 
     Returns:
         `Frames` with rgb [C, H, W, 3] uint8, depth [C, H, W] float32 (metres
@@ -529,6 +541,7 @@ def render(
             f"Cameras.rays_cam: expected shape {(num_cams, h, w, 3)}, got {cameras.rays_cam.shape}"
         )
     pos, rot = _camera_poses(data, cameras, variation)
+    data = data.replace(geom_xpos=data.geom_xpos + variation.geom_pos_offset)  # rendering only
     cam_fn = functools.partial(_render_camera, model, data, cameras.geomgroup, variation)
     rgb, depth, seg = jax.vmap(cam_fn)(pos, rot, cameras.rays_cam)
     return Frames(

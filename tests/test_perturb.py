@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import itertools
+
 import jax
+import jax.extend
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from envs import registry
 from envs.pusht import env as pusht_env
 from eval import suites
 from mjxrobust import perturb
+from mjxrobust import render as render_lib
 from mjxrobust.render import rotvec_to_mat
 
 # -- reliability masks ------------------------------------------------------------------
@@ -193,9 +198,13 @@ def test_nominal_changes_nothing_and_distractors_need_spare_geoms(scene):
     env, render, base, frames = scene
     changed, _ = _changed(render, base, frames, perturb.Nominal())
     assert not changed.any()
-    assert suites.geom_ids(env, "pusht", "distractors") == ()
     with pytest.raises(ValueError, match="spare distractor geoms"):
         perturb.Distractors(())
+    spares = suites.geom_ids(env, "pusht", "distractors")
+    with pytest.raises(ValueError, match=r"parked must be \[3, 3\]"):
+        perturb.Distractors(spares, parked=((0.0, 0.0, 0.0),), rest_height=(0.0,))
+    with pytest.raises(ValueError, match="region"):
+        perturb.Distractors(spares, parked=((0.0,) * 3,) * 3, rest_height=(0.0,) * 3)
 
 
 def test_distractor_recolours_spare_geoms_only(scene):
@@ -207,6 +216,152 @@ def test_distractor_recolours_spare_geoms_only(scene):
     )
     changed, _ = _changed(render, base, frames, perturb.Distractors(goal), key=5)
     assert changed.any() and not (changed & ~np.isin(frames.seg, goal)).any()
+
+
+# -- Push-T's distractor objects ----------------------------------------------------------
+
+
+def _without_distractors():
+    """Push-T's MJCF with the distractor body deleted: the model as it was before it."""
+    spec = mujoco.MjSpec.from_file(str(pusht_env.XML_PATH))
+    spec.delete(spec.body("distractors"))
+    return spec.compile()
+
+
+def _distractor_factor(env):
+    (cond,) = suites.make_suite("pusht-colosseum", env).select(["distractors"]).conditions
+    (factor,) = cond.factors
+    return factor
+
+
+def test_parked_distractors_leave_nominal_frames_pixel_identical(scene):
+    # Oracle: the same state rendered by the scene without the distractor body.
+    env, _, _, frames = scene
+    old = _without_distractors()
+    assert env.mj_model.ngeom == old.ngeom + 3
+    spares = suites.geom_ids(env, "pusht", "distractors")
+    assert spares == tuple(range(old.ngeom, old.ngeom + 3))  # appended: other ids unchanged
+    model = mjx.put_model(old)
+    cams = render_lib.make_cameras(old, pusht_env.CAMERA_NAMES, 24, 24)
+    qpos = env.qpos_from(jnp.array([0.0, 0.15, 0.3]), jnp.array([0.0, 0.2]))
+
+    @jax.jit
+    def render_old(qpos):
+        data = mjx.camlight(model, mjx.kinematics(model, mjx.make_data(model).replace(qpos=qpos)))
+        return render_lib.render(model, data, cams, render_lib.default_variation(old, 2))
+
+    want = jax.tree.map(np.asarray, render_old(qpos))
+    np.testing.assert_array_equal(frames.rgb, want.rgb)
+    np.testing.assert_array_equal(frames.seg, want.seg)
+    np.testing.assert_array_equal(frames.depth, want.depth)
+    assert not np.isin(frames.seg, spares).any()
+
+
+def test_distractors_appear_on_the_table_and_change_only_their_pixels(scene):
+    env, render, base, frames = scene
+    spares, factor = suites.geom_ids(env, "pusht", "distractors"), _distractor_factor(env)
+    parked = env.mj_model.geom_pos[list(spares)]  # the distractor body sits at the origin
+    (x0, y0), (x1, y1) = suites.TABLE_REGIONS["pusht"]
+    seen = np.zeros(len(spares), int)
+    for key in range(4):
+        variation = factor.sample(jax.random.key(key), base)
+        placed = parked + np.asarray(variation.geom_pos_offset)[list(spares)]
+        others = np.delete(np.asarray(variation.geom_pos_offset), spares, axis=0)
+        assert not others.any()  # only the distractors move
+        assert np.all((x0 <= placed[:, 0]) & (placed[:, 0] <= x1))
+        assert np.all((y0 <= placed[:, 1]) & (placed[:, 1] <= y1))
+        # Resting on the table: box half height 1.5 cm, capsule 1.2 + 1.5 cm, sphere 1.5 cm.
+        np.testing.assert_allclose(placed[:, 2], [0.015, 0.027, 0.015], atol=1e-6)
+        new = jax.tree.map(np.asarray, render(variation))
+        on_distractor = np.isin(new.seg, spares)
+        changed = np.any(new.rgb != frames.rgb, axis=-1)
+        assert not (changed & ~on_distractor).any()  # no pixel changes elsewhere
+        np.testing.assert_array_equal(new.seg[~on_distractor], frames.seg[~on_distractor])
+        seen += [np.any(new.seg == g) for g in spares]
+    assert np.all(seen > 0), seen  # every distractor shows up at 24 px
+
+
+def test_distractor_region_is_in_the_scene_cameras_view():
+    mj = registry.make("pusht", render=False).mj_model
+    data = mujoco.MjData(mj)
+    mujoco.mj_forward(mj, data)
+    cam = mj.camera("scene").id
+    xpos, xmat = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
+    tan_half = np.tan(np.deg2rad(mj.cam_fovy[cam]) / 2)
+    (x0, y0), (x1, y1) = suites.TABLE_REGIONS["pusht"]
+    for corner in itertools.product((x0, x1), (y0, y1), (0.0, 0.054)):  # table, capsule top
+        p = xmat.T @ (np.asarray(corner) - xpos)  # camera frame, looking along -z
+        assert np.all(np.abs(p[:2] / -p[2]) < tan_half), corner  # square image
+
+
+def test_distractor_placement_reads_the_model():
+    env = registry.make("pusht", render=False)
+    spares = suites.geom_ids(env, "pusht", "distractors")
+    parked, rest = perturb.distractor_placement(env.mj_model, spares)
+    np.testing.assert_allclose(parked, [[-0.06, 0, -0.1], [0, 0, -0.1], [0.06, 0, -0.1]])
+    np.testing.assert_allclose(rest, [0.015, 0.012 + 0.015, 0.015])
+    assert all(
+        env.mj_model.geom_contype[g] == env.mj_model.geom_conaffinity[g] == 0 for g in spares
+    )
+    # A box of half sizes (0.02, 0.01, 0.03) turned 90 deg about x stands 0.01 m high;
+    # a capsule lying along x rests on its radius; a geom on a moving body is refused.
+    turned = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom type="box" size="0.02 0.01 0.03" euler="90 0 0"/>'
+        '<geom type="capsule" size="0.01 0.05" euler="0 90 0"/>'
+        '<body><freejoint/><geom type="sphere" size="0.1"/></body></worldbody></mujoco>'
+    )
+    _, rest = perturb.distractor_placement(turned, (0, 1))
+    np.testing.assert_allclose(rest, [0.01, 0.01], atol=1e-6)
+    with pytest.raises(ValueError, match="static"):
+        perturb.distractor_placement(turned, (2,))
+
+
+def test_distractors_change_no_physics():
+    # The added geoms: MuJoCo steps bit-identically with and without them, and MJX
+    # reserves no contact slot for them.
+    new = registry.make("pusht", render=False).mj_model
+    old = _without_distractors()
+    trajectories = []
+    for mj in (new, old):
+        data = mujoco.MjData(mj)
+        data.qpos[:5] = [0.02, 0.1, 0.3, 0.0, 0.0]  # block x, y, yaw; tool x, y
+        data.ctrl[:] = [0.05, 0.12]  # push the tool into the block
+        qpos = []
+        for _ in range(300):
+            mujoco.mj_step(mj, data)
+            qpos.append(data.qpos.copy())
+        trajectories.append(np.stack(qpos))
+    np.testing.assert_array_equal(trajectories[0], trajectories[1])
+    assert np.abs(trajectories[0][-1, :3] - [0.02, 0.1, 0.3]).max() > 1e-3  # the block moved
+    assert mjx.make_data(new).contact.dist.shape == mjx.make_data(old).contact.dist.shape
+
+
+def _inputs_used(jaxpr, outvars):
+    """Input variables of ``jaxpr`` that ``outvars`` depend on (conservatively: every
+    output of an equation is taken to depend on all its inputs)."""
+    needed = {v for v in outvars if not isinstance(v, jax.extend.core.Literal)}
+    for eqn in reversed(jaxpr.eqns):
+        if any(o in needed for o in eqn.outvars):
+            needed.update(v for v in eqn.invars if not isinstance(v, jax.extend.core.Literal))
+    return needed & set(jaxpr.invars)
+
+
+def test_env_step_physics_ignores_the_variation(scene):
+    # The offsets live in info["variation"], which only the renderer reads: in the traced
+    # step (traced, not compiled), the next physics state uses none of the variation's
+    # leaves, while the rendered observation does (the check sees a dependence).
+    env, _, base, _ = scene
+    state = jax.eval_shape(env.reset, jax.random.key(0))
+
+    def step(variation, state):
+        out = env.step(state.replace(info=dict(state.info, variation=variation)), jnp.zeros(2))
+        return out.pipeline_state, out.obs["rgb"]
+
+    jaxpr = jax.make_jaxpr(step)(base, state).jaxpr
+    var_in = set(jaxpr.invars[: len(jax.tree.leaves(base))])
+    num_physics = len(jax.tree.leaves(jax.eval_shape(step, base, state)[0]))
+    assert not _inputs_used(jaxpr, jaxpr.outvars[:num_physics]) & var_in
+    assert _inputs_used(jaxpr, jaxpr.outvars[num_physics:]) & var_in
 
 
 # -- camera offsets from physical descriptions ------------------------------------------

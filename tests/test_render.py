@@ -447,6 +447,71 @@ def test_rot_offset_turns_the_view(scene):
         assert np.any(base.seg[c] != base.seg[c][::-1, ::-1])  # not symmetric already
 
 
+def _put_data(mj_model, **qpos_kw):
+    return mjx.put_data(mj_model, _mj_data(mj_model, **qpos_kw))
+
+
+def test_geom_pos_offset_equals_moving_the_geom_in_the_model(scene):
+    # Oracle: the same scene with the ball's geom_pos moved in the MuJoCo model itself,
+    # ball checkered so that its texture must move with it too.
+    mj_model, cams, var = scene["mj_model"], scene["cams"], scene["var"]
+    ball, offset = _gid(mj_model, "ball"), np.array([-0.12, 0.05, 0.03])
+    var = var.replace(
+        geom_texture=var.geom_texture.at[ball].set(1),
+        geom_tex_scale=var.geom_tex_scale.at[ball].set(0.05),
+    )
+    moved_model = mujoco.MjModel.from_xml_path(str(SCENE))
+    moved_model.geom_pos[ball] += offset
+    want = scene["render_fn"](mjx.put_model(moved_model), _put_data(moved_model), cams, var)
+    shifted = var.replace(geom_pos_offset=var.geom_pos_offset.at[ball].set(offset))
+    got = scene["render_fn"](scene["model"], _put_data(mj_model), cams, shifted)
+    want, got = jax.tree.map(np.asarray, (want, got))
+    np.testing.assert_array_equal(got.seg, want.seg)
+    np.testing.assert_allclose(got.depth, want.depth, rtol=1e-5)
+    assert np.max(np.abs(got.rgb.astype(int) - want.rgb)) <= 1
+    base = _frames(scene, var)
+    assert np.sum(got.seg != base.seg) > 20  # the ball did move
+
+
+def test_geom_pos_offset_moves_the_silhouette_as_projected(scene):
+    mj_model, var = scene["mj_model"], scene["var"]
+    ball, cam = _gid(mj_model, "ball"), _cid("ball_cam")
+    base = _frames(scene)
+    # Onto the top camera's axis: the centre ray meets the ball's top, 1.5 - 0.3 m away.
+    to_axis = var.geom_pos_offset.at[ball].set(jnp.array([-0.3, 0.0, 0.0]))
+    on_axis = _frames(scene, var.replace(geom_pos_offset=to_axis))
+    assert on_axis.seg[_cid("top"), CI, CJ] == ball
+    np.testing.assert_allclose(on_axis.depth[_cid("top"), CI, CJ], 1.2, rtol=1e-5)
+    # ball_cam looks straight down at the ball (centre 0.8 m ahead, r = 0.1 m). Moved by
+    # dx along +x the ball's centre is seen at angle t = atan(dx / 0.8) off the axis and
+    # its outline spans t -+ a, sin a = r / |(dx, 0.8)|: the silhouette, an ellipse,
+    # is centred at f (tan(t + a) + tan(t - a)) / 2 = f sin 2t / (cos 2t + cos 2a)
+    # pixels right of the image centre, f = (H / 2) / tan(10 deg) = 59.5 px.
+    f, z, r = (H / 2) / np.tan(np.deg2rad(10.0)), 0.8, 0.1
+    dx = 3.0 * z / f  # about 3 px
+    t, a = np.arctan2(dx, z), np.arcsin(r / np.hypot(dx, z))
+    expected = f * np.sin(2 * t) / (np.cos(2 * t) + np.cos(2 * a))
+    moved = _frames(scene, var.replace(geom_pos_offset=var.geom_pos_offset.at[ball, 0].set(dx)))
+    rows, cols = np.nonzero(base.seg[cam] == ball)
+    rows2, cols2 = np.nonzero(moved.seg[cam] == ball)
+    assert rows.size > 100 and abs(rows2.size - rows.size) <= 6
+    np.testing.assert_allclose(cols.mean(), CJ, atol=1e-6)  # centred before
+    np.testing.assert_allclose(cols2.mean() - cols.mean(), expected, atol=0.1)
+    np.testing.assert_allclose(rows2.mean(), rows.mean(), atol=1e-6)  # no vertical motion
+
+
+def test_geom_pos_offset_below_the_floor_hides_the_geom(scene):
+    mj_model, var = scene["mj_model"], scene["var"]
+    ball = _gid(mj_model, "ball")
+    base = _frames(scene)
+    sunk = _frames(scene, var.replace(geom_pos_offset=var.geom_pos_offset.at[ball, 2].set(-1.0)))
+    assert (base.seg == ball).sum() > 20 and not (sunk.seg == ball).any()
+    # Elsewhere nothing changes; where the ball was, the floor (or what it hid) shows.
+    keep = base.seg != ball
+    np.testing.assert_array_equal(sunk.rgb[keep], base.rgb[keep])
+    assert np.all(sunk.seg[~keep] >= 0)
+
+
 def test_rotvec_to_mat_matches_mujoco():
     for rotvec in ([0.0, 0.0, 0.0], [0.3, -0.2, 1.1], [1e-6, 0.0, 0.0], [0.0, np.pi, 0.0]):
         rotvec = np.array(rotvec)
@@ -495,6 +560,8 @@ def test_default_variation_uses_material_colour(scene):
     np.testing.assert_allclose(var.geom_rgb[1], [1.0, 0.0, 0.0])  # ball rgba
     assert var.geom_rgb.shape == (mj_model.ngeom, 3)
     assert var.cam_pos_offset.shape == (len(CAM_NAMES), 3)
+    assert var.geom_pos_offset.shape == (mj_model.ngeom, 3)
+    assert not np.any(np.asarray(var.geom_pos_offset))
     assert np.all(np.asarray(var.geom_texture) == 0)
 
 
@@ -521,7 +588,13 @@ def test_bad_camera_sizes_raise(scene, kwargs):
 
 
 @pytest.mark.parametrize(
-    "field,shape", [("geom_rgb", (4, 3)), ("geom_texture", (5, 1)), ("cam_pos_offset", (2, 3))]
+    "field,shape",
+    [
+        ("geom_rgb", (4, 3)),
+        ("geom_texture", (5, 1)),
+        ("cam_pos_offset", (2, 3)),
+        ("geom_pos_offset", (3, 3)),
+    ],
 )
 def test_mismatched_variation_raises(scene, field, shape):
     var = scene["var"].replace(**{field: jnp.zeros(shape)})

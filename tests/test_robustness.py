@@ -77,10 +77,20 @@ def test_ood_colosseum_and_grid_suites(env):
     ]
     assert not ood.has_masks
     colosseum = suites.make_suite("pusht-colosseum", env)
-    # Colosseum's 7 factors but the distractor (Push-T has no spare geoms) + no variation.
-    assert len(colosseum.conditions) == 7 and "distractor" not in colosseum.condition_names
+    # Colosseum's 7 factors + no variation.
+    assert colosseum.condition_names == [
+        "no-variation",
+        "background-texture",
+        "camera-pose",
+        "distractors",
+        "light-colour",
+        "object-colour",
+        "table-colour",
+        "table-texture",
+    ]
     grid = suites.make_suite("pusht-colosseum-mask", env)
-    assert len(grid.conditions) == 7 * 3
+    assert len(grid.conditions) == 8 * 3
+    assert "distractors x mask:scene" in grid.condition_names
     assert grid.condition_names[:3] == [
         "no-variation",
         "no-variation x mask:scene",

@@ -5,7 +5,8 @@ with its body origin at the middle of the bar's top edge, like the benchmark's
 vertex frame. The block moves in the table plane on slide-slide-hinge joints;
 table friction is joint frictionloss (Coulomb) plus a little viscous damping,
 so the only contacts are tool tip vs. the block's two boxes.
-Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden.
+Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 2 the spare
+distractor objects (visible only, parked out of sight), 3 hidden.
 -->
 <mujoco model="pusht">
   <compiler angle="radian" autolimits="true"/>
@@ -19,6 +20,7 @@ Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden.
     <material name="block" rgba="0.47 0.53 0.60 1"/>
     <material name="tool" rgba="0.25 0.41 0.88 1"/>
     <material name="bar" rgba="0.30 0.30 0.32 1"/>
+    <material name="distractor" rgba="0.70 0.70 0.70 1"/>
   </asset>
 
   <default>
@@ -56,6 +58,22 @@ Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden.
 
     <camera name="scene" pos="0 -0.42 0.62" xyaxes="1 0 0 0 0.83 0.56" fovy="42"/>
     <light name="top" pos="0 0 1.5" dir="0 0 -1"/>
+
+    <!-- Spare distractor objects of the Colosseum distractor factor (perturb.Distractors),
+         for rendering only: no collisions, on a static body of their own (so their geom
+         ids come after all others), parked 10 cm under the table. There no camera sees
+         them: the table is one-sided and every camera stays above it and inside its
+         square, so every ray towards them meets the table first. The factor moves them
+         onto the table with RenderVariation.geom_pos_offset. The capsule stands in for a
+         cylinder, which mjx.ray cannot hit. -->
+    <body name="distractors">
+      <geom name="distractor_0" type="box" pos="-0.06 0 -0.1" size="0.02 0.015 0.015"
+            group="2" material="distractor"/>
+      <geom name="distractor_1" type="capsule" pos="0 0 -0.1" size="0.012 0.015"
+            group="2" material="distractor"/>
+      <geom name="distractor_2" type="sphere" pos="0.06 0 -0.1" size="0.015"
+            group="2" material="distractor"/>
+    </body>
   </worldbody>
 
   <actuator>
