@@ -19,10 +19,13 @@ mkdir -p "$dest"
 platforms=()
 for n in 17 24 27 28 31 34 35; do platforms+=(--platform "manylinux_2_${n}_x86_64"); done
 platforms+=(--platform manylinux2014_x86_64 --platform manylinux1_x86_64 --platform any)
+# The runtime dependencies are pyproject.toml's, so the two lists cannot drift apart.
+root=$(cd "$(dirname "$0")/.." && pwd)
+mapfile -t deps < <(python3 -c 'import sys, tomllib
+print("\n".join(tomllib.load(open(sys.argv[1], "rb"))["project"]["dependencies"]))' \
+  "$root/pyproject.toml")
 python3 -m pip download --only-binary=:all: --python-version "$pyver" --implementation cp \
-  "${platforms[@]}" -d "$dest" \
-  "mujoco>=3.3,<4" "mujoco-mjx>=3.3,<4" "brax>=0.12" flax optax orbax-checkpoint \
-  tyro tqdm tensorboardx matplotlib imageio
+  "${platforms[@]}" -d "$dest" "${deps[@]}"
 if [ "${KEEP_ALL:-0}" != 1 ]; then
   for p in jax jaxlib numpy scipy ml_dtypes opt_einsum jax_cuda12_plugin jax_cuda12_pjrt \
            jax_cuda13_plugin jax_cuda13_pjrt; do
