@@ -17,11 +17,9 @@ import types
 import typing
 from typing import Any
 
-import jax
-
 from mjxrobust.agents.imitation import learner
 from mjxrobust.agents.imitation.config import PolicyConfig
-from mjxrobust.checkpoint import Checkpointer
+from mjxrobust.checkpoint import Checkpointer, abstract_state
 from mjxrobust.data import normalize as norm_lib
 from train import imitation
 from train.configs.imitation import ExperimentConfig
@@ -142,15 +140,7 @@ def check_run_dir(run_dir: str | pathlib.Path) -> pathlib.Path:
 def _abstract_state(policy: PolicyConfig) -> Any:
     """The train state's structure, shapes and dtypes, without running ``init`` (which takes
     half a minute op by op on a CPU); typed keys stay concrete for the checkpointer."""
-    abstract = jax.eval_shape(lambda key: learner.init(policy, key), jax.random.key(0))
-
-    def concrete_key(x):
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            key = jax.random.key(0)
-            return key if x.shape == () else jax.random.split(key, x.shape)
-        return x
-
-    return jax.tree.map(concrete_key, abstract)
+    return abstract_state(lambda key: learner.init(policy, key))
 
 
 def load_run(run_dir: str | pathlib.Path, step: int | None = None) -> LoadedRun:

@@ -12,6 +12,7 @@ same structure.
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -20,6 +21,21 @@ import orbax.checkpoint as ocp
 
 def _is_key(x: Any) -> bool:
     return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def abstract_state(init_fn: Callable[[jax.Array], Any]) -> Any:
+    """The structure, shapes and dtypes of ``init_fn(key)`` without running it
+    (``jax.eval_shape``), with every typed PRNG key made a concrete placeholder key:
+    restoring re-wraps key data like the target's keys, which must be real keys."""
+    abstract = jax.eval_shape(init_fn, jax.random.key(0))
+
+    def concrete_key(x):
+        if _is_key(x):
+            key = jax.random.key(0)
+            return key if x.shape == () else jax.random.split(key, x.shape)
+        return x
+
+    return jax.tree.map(concrete_key, abstract)
 
 
 def _keys_to_data(tree: Any) -> Any:

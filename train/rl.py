@@ -45,7 +45,7 @@ from envs.insertion import variants
 from envs.insertion.env import InsertionConfig
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
-from mjxrobust.checkpoint import Checkpointer
+from mjxrobust.checkpoint import Checkpointer, abstract_state
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
@@ -188,17 +188,7 @@ def _compile(fn: Callable, cfg: ExperimentConfig, *args, donate_argnums=()) -> C
 def abstract_run_state(env: Env, cfg: ExperimentConfig) -> rl.RunState:
     """The run state's structure, shapes and dtypes without running ``init`` (typed keys
     concrete, as the checkpointer needs them)."""
-    abstract = jax.eval_shape(
-        lambda key: rl.init_run_state(env, agent_config(cfg), key), jax.random.key(0)
-    )
-
-    def concrete_key(x):
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            key = jax.random.key(0)
-            return key if x.shape == () else jax.random.split(key, x.shape)
-        return x
-
-    return jax.tree.map(concrete_key, abstract)
+    return abstract_state(lambda key: rl.init_run_state(env, agent_config(cfg), key))
 
 
 def buffer_bytes(run: Any) -> int:
