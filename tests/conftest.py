@@ -9,6 +9,8 @@ import sys
 
 import pytest
 
+import mjxrobust  # noqa: F401  (its XLA:CPU defaults must precede any test's first computation)
+
 
 @contextlib.contextmanager
 def _persistent_compilation_cache(path):
