@@ -104,7 +104,8 @@ def episode_summary(name: str, records: dict, final: Any) -> dict[str, np.ndarra
     out = {k: np.asarray(v) for k, v in stl.items()}
     out["success"] = success[:, -1] > 0
     out["success_ever"] = success.max(-1) > 0
-    out["final_coverage"] = np.asarray(final.metrics["coverage"])
+    if "coverage" in final.metrics:  # Push-T's covered fraction of the goal
+        out["final_coverage"] = np.asarray(final.metrics["coverage"])
     return out
 
 
@@ -158,12 +159,14 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
 def summarize_episodes(ep: dict[str, np.ndarray]) -> dict[str, Any]:
     """Batch means of per-episode results from ``episode_summary``."""
     keys = ("mu1", "mu2t", "mu2r", "mu3", "success", "time_to_success")
-    return {
+    out = {
         "success_rate": float(np.mean(ep["success"])),
         "success_ever_rate": float(np.mean(ep["success_ever"])),
-        "final_coverage": float(np.mean(ep["final_coverage"])),
-        "stl": metrics_lib.summarize({k: ep[k] for k in keys}),
     }
+    if "final_coverage" in ep:
+        out["final_coverage"] = float(np.mean(ep["final_coverage"]))
+    out["stl"] = metrics_lib.summarize({k: ep[k] for k in keys})
+    return out
 
 
 def summarize_run(cfg: CollectConfig, ep: dict, elapsed: float, steps: int) -> dict[str, Any]:
@@ -195,7 +198,11 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
         "| --- | --- |",
         f"| success at the end of the episode | {result['success_rate']:.3f} |",
         f"| success at any step | {result['success_ever_rate']:.3f} |",
-        f"| coverage at the end | {result['final_coverage']:.3f} |",
+        *(
+            [f"| coverage at the end | {result['final_coverage']:.3f} |"]
+            if "final_coverage" in result
+            else []
+        ),
         f"| mu1 (motion) | {stl['mu1']:.3f} |",
         f"| mu2t (translation accuracy) | {stl['mu2t']:.3f} |",
         f"| mu2r (rotation accuracy) | {stl['mu2r']:.3f} |",

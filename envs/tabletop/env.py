@@ -124,7 +124,9 @@ class Tabletop(Env):
         block_joint = self.mj_model.joint(tasks.BLOCK).id
         self._block_qadr = int(self.mj_model.jnt_qposadr[block_joint])
         self._block_body = int(self.mj_model.body(tasks.BLOCK).id)
-        self._target_mocap = int(self.mj_model.body_mocapid[self.mj_model.body(tasks.TARGET).id])
+        self._target_qadr = np.asarray(
+            [self.mj_model.jnt_qposadr[self.mj_model.joint(j).id] for j in tasks.TARGET_JOINTS]
+        )
         self.camera_names = scene.CAMERA_ORDER + ((scene.OVERHEAD,) if c.overhead else ())
         self.cameras = (
             render_lib.make_cameras(self.mj_model, self.camera_names, c.height, c.width)
@@ -170,9 +172,8 @@ class Tabletop(Env):
         qpos = qpos.at[self._block_qadr : self._block_qadr + 7].set(
             jnp.concatenate([jnp.stack([x, y, z]), quat])
         )
-        data = mjx.make_data(self.sys)
-        mocap = data.mocap_pos.at[self._target_mocap].set(layout.target_pos)
-        data = data.replace(qpos=qpos, ctrl=jnp.asarray(self.home_qpos), mocap_pos=mocap)
+        qpos = qpos.at[self._target_qadr].set(layout.target_pos[:2])
+        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.home_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
         # mjx.step, and a reset compiles in seconds instead of tens of seconds.
         data = mjx.kinematics(self.sys, data)
@@ -203,6 +204,19 @@ class Tabletop(Env):
         """Block (x, y, z, yaw) [4], world frame."""
         q = data.qpos[self._block_qadr : self._block_qadr + 7]
         return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
+
+    def target_pos(self, qpos: jax.Array) -> jax.Array:
+        """Target patch centre [3] on the table, from ``qpos``."""
+        return jnp.concatenate([qpos[self._target_qadr], jnp.zeros((1,), qpos.dtype)])
+
+    def render_qpos(self, qpos: jax.Array, variation: render_lib.RenderVariation):
+        """Renders the cameras at generalised positions ``qpos`` (e.g. stored demo states):
+        the arm, block and target all live in ``qpos``."""
+        if self.cameras is None:
+            raise ValueError("this env was built with render=False; build it with render=True")
+        data = mjx.kinematics(self.sys, mjx.make_data(self.sys).replace(qpos=qpos))
+        data = mjx.camlight(self.sys, data)
+        return render_lib.render(self.sys, data, self.cameras, variation)
 
     def proprio(self, data: mjx.Data) -> jax.Array:
         """TCP position [3], quaternion [4] (w >= 0) and finger opening [1]."""

@@ -22,7 +22,11 @@ import numpy as np
 from flax import struct
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
-TARGET = "target"  # mocap body carrying the target patch
+TARGET = "target"  # body of the target patch, on slide joints TARGET_JOINTS
+# The target patch rides two slide joints (x, y) so that ``qpos`` holds the whole
+# scene and stored demo states re-render exactly (a mocap body's pose is not in
+# ``qpos``). Nothing pushes it: no collision, gravity is normal to both joints.
+TARGET_JOINTS = ("target_x", "target_y")
 
 
 @struct.dataclass
@@ -107,7 +111,8 @@ class SlideBlockToTarget:
         )
 
     def body_xml(self) -> str:
-        """The block (free body, colliding) and the target (mocap, visual only)."""
+        """The block (free body, colliding) and the target (visual only, on slide joints
+        ``TARGET_JOINTS`` from the table origin, so ``qpos`` holds its position)."""
         h = self.block_half
         return f"""
 <body name="{BLOCK}" pos="0 0 {h:.6g}">
@@ -116,9 +121,11 @@ class SlideBlockToTarget:
         contype="1" conaffinity="1" group="0" condim="3"
         friction="{self.block_friction:.6g} 0.005 0.0001" material="block"/>
 </body>
-<body name="{TARGET}" mocap="true" pos="0.1 0 0">
+<body name="{TARGET}" pos="0 0 0">
+  <joint name="{TARGET_JOINTS[0]}" type="slide" axis="1 0 0" limited="false"/>
+  <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 1 0" limited="false"/>
   <geom name="{TARGET}" type="box" size="{_fmt(self.target_half, self.target_half, 0.0005)}"
-        pos="0 0 0.0005" material="target"/>
+        pos="0 0 0.0005" material="target" mass="0.01" contype="0" conaffinity="0"/>
 </body>"""
 
     def sample_layout(self, key: jax.Array) -> Layout:
