@@ -35,6 +35,7 @@ def sim():
     step_b = jax.jit(jax.vmap(phys.step))
     keys = jax.random.split(jax.random.PRNGKey(7), NUM_EPISODES)
     final = jax.jit(jax.vmap(phys.reset))(keys)
+    start_target = final.info["target_pose"][:, :2]
     s0 = jax.tree.map(lambda x: x[0], final)
     push_x = jnp.zeros((NUM_EPISODES, 7)).at[:, 0].set(1.0)
     s1 = jax.tree.map(lambda x: x[0], step_b(final, push_x))
@@ -44,7 +45,14 @@ def sim():
         success.append(final.metrics["success"])
     success = jnp.stack(success, axis=1)  # [E, T]
     return SimpleNamespace(
-        env=env, render_reset=render_reset, s0=s0, s1=s1, phys=phys, success=success, final=final
+        env=env,
+        render_reset=render_reset,
+        s0=s0,
+        s1=s1,
+        phys=phys,
+        success=success,
+        final=final,
+        start_target=start_target,
     )
 
 
@@ -75,8 +83,9 @@ def test_render_qpos_reproduces_the_observed_frames(sim):
     r = sim.render_reset
     frames = jax.jit(sim.env.render_qpos)(r.pipeline_state.qpos, r.info["variation"])
     np.testing.assert_array_equal(np.asarray(frames.rgb), np.asarray(r.obs["rgb"]))
+    q = sim.env.task_q(r.pipeline_state.qpos)
     np.testing.assert_allclose(
-        np.asarray(sim.env.target_pos(r.pipeline_state.qpos)), np.asarray(r.info["target_pose"][:3])
+        np.asarray(sim.env.task.target_pose(q)), np.asarray(r.info["target_pose"])
     )
 
 
@@ -103,7 +112,13 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     assert float(s_off.metrics["success"]) == 0.0 and float(s_off.reward) == 0.0
     # The block's centre inside the patch but lifted off the table: no success.
     lifted = tasks.Layout(jnp.asarray([0.1, -0.05, 0.2, 0.0]), target)
-    assert float(task.success(lifted.block_pose[:3], target)) == 0.0
+    assert float(task.success(task.layout_qpos(lifted))) == 0.0
+    # The task's coordinates round-trip the layout (robot joints first, task's after).
+    q = env.task_q(s_on.pipeline_state.qpos)
+    np.testing.assert_allclose(
+        np.asarray(task.object_pose(q)), np.asarray(on.block_pose), atol=1e-6
+    )
+    np.testing.assert_allclose(np.asarray(task.target_pose(q)[:3]), np.asarray(target), atol=1e-6)
 
 
 def test_layouts_start_unsolved_and_in_range(sim):
@@ -111,7 +126,7 @@ def test_layouts_start_unsolved_and_in_range(sim):
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     dist = np.linalg.norm(np.asarray(lay.block_pose[:, :2] - lay.target_pos[:, :2]), axis=-1)
     assert dist.min() >= task.min_distance - 1e-6 and dist.max() <= task.max_distance + 1e-6
-    succ = jax.vmap(task.success)(lay.block_pose[:, :3], lay.target_pos)
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
     assert float(succ.max()) == 0.0
     bx = np.asarray(lay.block_pose[:, 0])
     assert bx.min() >= task.region_x[0] and bx.max() <= task.region_x[1]
@@ -124,11 +139,9 @@ def test_expert_succeeds_in_most_episodes(sim):
     # done latches on success and the block rests on the table at the end.
     assert np.all(np.asarray(sim.final.done)[success.max(axis=1) > 0] == 1.0)
     # The target patch stays where the layout put it (its slide joints feel no force).
-    target = jax.vmap(sim.phys.target_pos)(sim.final.pipeline_state.qpos)
-    np.testing.assert_allclose(
-        np.asarray(target), np.asarray(sim.final.info["target_pose"][:, :3]), atol=1e-6
-    )
-    z = np.asarray(sim.final.info["block_pose"][:, 2])
+    target = sim.final.info["target_pose"][:, :2]
+    np.testing.assert_allclose(np.asarray(target), np.asarray(sim.start_target), atol=1e-6)
+    z = np.asarray(sim.final.info["object_pose"][:, 2])
     np.testing.assert_allclose(z, sim.phys.task.block_half, atol=0.005)
 
 

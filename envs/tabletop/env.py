@@ -21,9 +21,10 @@ angles (rad) and 2 finger positions (m).
 
 Reward: the task's, success-based (1 on a success step). ``done`` latches on
 success; ``episode_steps`` is the time limit (``done`` at that step too, and
-``metrics["truncated"]``). ``info`` carries the layout's ``block_pose`` (x, y, z,
-yaw, current) and ``target_pose`` (x, y, z, yaw = 0), which the STL metrics read,
-and the episode's render ``variation``.
+``metrics["truncated"]``). ``info`` carries the task's ``object_pose`` and
+``target_pose`` (x, y, z, yaw; ``tasks.Task``), which the STL metrics and the
+experts read, and the episode's render ``variation``. The robot's 9 joints come
+first in ``qpos`` (``robot.NQ``), the task's after them.
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def default_config() -> TabletopConfig:
     return TabletopConfig()
 
 
-def build_mj_model(task: tasks.SlideBlockToTarget) -> mujoco.MjModel:
+def build_mj_model(task: tasks.Task) -> mujoco.MjModel:
     """The MuJoCo model of the scene with ``task``'s objects."""
     return mujoco.MjModel.from_xml_string(scene.build_xml(task.asset_xml(), task.body_xml()))
 
@@ -94,12 +95,6 @@ def build_mj_model(task: tasks.SlideBlockToTarget) -> mujoco.MjModel:
 def quat_canonical(q: jax.Array) -> jax.Array:
     """Unit quaternion [4] (w, x, y, z) with w >= 0 (q and -q are one rotation)."""
     return jnp.where(q[0] < 0.0, -q, q)
-
-
-def yaw_of_quat(q: jax.Array) -> jax.Array:
-    """Yaw (rotation about world z) of a quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class Tabletop(Env):
@@ -121,12 +116,12 @@ class Tabletop(Env):
         self.sys = mjx.put_model(self.mj_model)
         self.ids = robot.robot_ids(self.mj_model)
         self.controller = robot.ControllerConfig()
-        block_joint = self.mj_model.joint(tasks.BLOCK).id
-        self._block_qadr = int(self.mj_model.jnt_qposadr[block_joint])
-        self._block_body = int(self.mj_model.body(tasks.BLOCK).id)
-        self._target_qadr = np.asarray(
-            [self.mj_model.jnt_qposadr[self.mj_model.joint(j).id] for j in tasks.TARGET_JOINTS]
-        )
+        robot_qpos = self.ids.arm_qpos + self.ids.finger_qpos
+        if robot_qpos != tuple(range(robot.NQ)) or self.mj_model.nq != robot.NQ + self.task.nq:
+            raise ValueError(
+                f"task {self.task.name!r}: expected the robot's joints at qpos[:{robot.NQ}] and "
+                f"{self.task.nq} task coordinates after them, got nq={self.mj_model.nq}"
+            )
         self.camera_names = scene.CAMERA_ORDER + ((scene.OVERHEAD,) if c.overhead else ())
         self.cameras = (
             render_lib.make_cameras(self.mj_model, self.camera_names, c.height, c.width)
@@ -163,26 +158,16 @@ class Tabletop(Env):
         key_layout, key_var = jax.random.split(rng)
         return self.state_at(self.task.sample_layout(key_layout), self.default_variation(key_var))
 
-    def state_at(self, layout: tasks.Layout, variation: render_lib.RenderVariation) -> State:
-        """A resting state of ``layout`` with the arm at home (tests set layouts by hand)."""
-        qpos = jnp.zeros(self.mj_model.nq, jnp.float32)
-        qpos = qpos.at[np.asarray(self.ids.arm_qpos + self.ids.finger_qpos)].set(self.home_qpos)
-        x, y, z, yaw = layout.block_pose
-        quat = jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
-        qpos = qpos.at[self._block_qadr : self._block_qadr + 7].set(
-            jnp.concatenate([jnp.stack([x, y, z]), quat])
-        )
-        qpos = qpos.at[self._target_qadr].set(layout.target_pos[:2])
+    def state_at(self, layout: Any, variation: render_lib.RenderVariation) -> State:
+        """A resting state of the task's ``layout`` with the arm at home (tests set
+        layouts by hand)."""
+        task_q = jnp.asarray(self.task.layout_qpos(layout), jnp.float32)
+        qpos = jnp.concatenate([jnp.asarray(self.home_qpos), task_q])
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.home_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
         # mjx.step, and a reset compiles in seconds instead of tens of seconds.
         data = mjx.kinematics(self.sys, data)
-        target_pose = jnp.concatenate([layout.target_pos, jnp.zeros((1,), jnp.float32)])
-        info = {
-            "variation": variation,
-            "target_pose": target_pose,
-            "step": jnp.zeros((), jnp.int32),
-        }
+        info = {"variation": variation, "step": jnp.zeros((), jnp.int32)}
         return self._finish(data, info, done=jnp.zeros(()))
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -200,14 +185,10 @@ class Tabletop(Env):
 
     # -- pieces -----------------------------------------------------------------------
 
-    def block_pose(self, data: mjx.Data) -> jax.Array:
-        """Block (x, y, z, yaw) [4], world frame."""
-        q = data.qpos[self._block_qadr : self._block_qadr + 7]
-        return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
-
-    def target_pos(self, qpos: jax.Array) -> jax.Array:
-        """Target patch centre [3] on the table, from ``qpos``."""
-        return jnp.concatenate([qpos[self._target_qadr], jnp.zeros((1,), qpos.dtype)])
+    @staticmethod
+    def task_q(qpos: jax.Array) -> jax.Array:
+        """The task's coordinates ``qpos[robot.NQ:]`` (``tasks.Task``)."""
+        return qpos[robot.NQ :]
 
     def render_qpos(self, qpos: jax.Array, variation: render_lib.RenderVariation):
         """Renders the cameras at generalised positions ``qpos`` (e.g. stored demo states):
@@ -245,17 +226,19 @@ class Tabletop(Env):
         data = mjx.kinematics(self.sys, data)
         if self.config.render:
             data = mjx.camlight(self.sys, data)
-        block = self.block_pose(data)
-        success = self.task.success(block[:3], info["target_pose"][:3])
+        q = self.task_q(data.qpos)
+        success = self.task.success(q)
         truncated = (info["step"] >= self.config.episode_steps).astype(jnp.float32)
         done = jnp.maximum(done, jnp.maximum(success, truncated))
-        info = dict(info, block_pose=block)
+        info = dict(
+            info, object_pose=self.task.object_pose(q), target_pose=self.task.target_pose(q)
+        )
         metrics = {"success": success, "truncated": truncated}
         return State(data, self.observe(data, info), self.task.reward(success), done, metrics, info)
 
 
 def stl_inputs(info: dict) -> tuple:
-    """Step infos [E, T, ...] -> (block xy z, block yaw, target xyz, target yaw, "yaw")
+    """Step infos [E, T, ...] -> (object xyz, object yaw, target xyz, target yaw, "yaw")
     for the STL metrics (``envs.registry.TaskSpec.stl_inputs``)."""
-    block, target = info["block_pose"], info["target_pose"][:, 0]
-    return block[..., :3], block[..., 3], target[:, :3], target[:, 3], "yaw"
+    obj, target = info["object_pose"], info["target_pose"][:, 0]
+    return obj[..., :3], obj[..., 3], target[:, :3], target[:, 3], "yaw"

@@ -1,7 +1,7 @@
 """A jit-able scripted waypoint expert for slide block to target: get behind, lower, push.
 
 A memoryless law over the current state (TCP pose from ``proprio``, block pose
-and target from ``info``), the gripper closed throughout so the two finger pads
+and target from ``info["object_pose"]`` and ``info["target_pose"]``), the gripper closed throughout so the two finger pads
 form one pusher. With ``d`` the unit vector from the block to the target, ``n`` its
 normal, and the TCP's offset from the block ``s`` along ``d`` and ``l`` along ``n``:
 
@@ -96,7 +96,7 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
         data = state.pipeline_state
         tcp = data.site_xpos[env.ids.tcp_site]
         mat = data.site_xmat[env.ids.tcp_site]
-        block_xy = state.info["block_pose"][:2]
+        block_xy = state.info["object_pose"][:2]
         target_xy = state.info["target_pose"][:2]
         way = _push_waypoint(tcp, block_xy, target_xy, cfg)
         dpos = cfg.gain * (way - tcp) / ctrl.pos_scale

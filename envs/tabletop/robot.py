@@ -85,6 +85,7 @@ FINGER_FORCE = 70.0
 TIMESTEP = 0.002
 NULLSPACE_EPS = 1e-6  # regulariser of the null-space projector's pseudo-inverse
 
+NQ = 9  # the robot's qpos (7 arm joints, 2 fingers), first in every scene's qpos
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 ACTUATORS = tuple(f"panda_act{i}" for i in range(1, 8)) + ("panda_act_finger1", "panda_act_finger2")

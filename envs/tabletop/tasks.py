@@ -1,10 +1,17 @@
 """Tabletop tasks: the objects a task adds to the scene, its layout randomisation and success.
 
-A task is a frozen dataclass that the env (``envs.tabletop.env``) asks for
-(1) MJCF fragments of its objects, (2) a random layout per episode, as a
-``Layout`` pytree, (3) success of a state and (4) a language instruction, in the
-way RLBench tasks define ``init_episode`` (randomised placement, the variation's
-description strings) and ``success`` conditions (James et al., RA-L 2020).
+A task is a frozen dataclass implementing ``Task``; the env (``envs.tabletop.env``)
+asks it for (1) MJCF fragments of its objects, (2) a random layout per episode
+and the joint positions that realise it, (3) the pose of the object it moves, the
+target pose and success, all read from the task's part of ``qpos``, and (4) a
+language instruction, in the way RLBench tasks define ``init_episode``
+(randomised placement, the variation's description strings) and ``success``
+conditions (James et al., RA-L 2020).
+
+Every object of a task lives in ``qpos`` (free joints for loose objects, hinge or
+slide joints for articulated parts and for randomly placed fixed ones), after the
+robot's 9 joints: the task's own coordinates are ``q = qpos[robot.NQ:]`` in the
+order its ``body_xml`` declares the joints, so stored states re-render exactly.
 
 ``SlideBlockToTarget`` is RLBench's ``slide_block_to_target`` as The Colosseum
 uses it (``slide_block_to_color_target``; Pumacay et al., 2024): a cube on the
@@ -15,6 +22,7 @@ target patch.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -24,9 +32,54 @@ from flax import struct
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
 TARGET = "target"  # body of the target patch, on slide joints TARGET_JOINTS
 # The target patch rides two slide joints (x, y) so that ``qpos`` holds the whole
-# scene and stored demo states re-render exactly (a mocap body's pose is not in
-# ``qpos``). Nothing pushes it: no collision, gravity is normal to both joints.
+# scene (a mocap body's pose is not in ``qpos``). Nothing pushes it: it has no
+# collision and gravity is normal to both joints.
 TARGET_JOINTS = ("target_x", "target_y")
+
+
+class Task(Protocol):
+    """What the tabletop env needs of a task (``SlideBlockToTarget`` is one).
+
+    ``q`` is the task's part of ``qpos`` (module doc) and ``nq`` its length. Poses
+    are (x, y, z, yaw) [4] in the world frame, metres and radians; ``object_pose``
+    is the object the task moves, ``target_pose`` where it should go (the STL
+    metrics follow the pair).
+    """
+
+    name: ClassVar[str]
+    nq: ClassVar[int]
+
+    @property
+    def instruction(self) -> str: ...
+
+    def validate(self) -> None: ...
+
+    def asset_xml(self) -> str: ...
+
+    def body_xml(self) -> str: ...
+
+    def sample_layout(self, key: jax.Array) -> Any: ...
+
+    def layout_qpos(self, layout: Any) -> jax.Array: ...
+
+    def object_pose(self, q: jax.Array) -> jax.Array: ...
+
+    def target_pose(self, q: jax.Array) -> jax.Array: ...
+
+    def success(self, q: jax.Array) -> jax.Array: ...
+
+    def reward(self, success: jax.Array) -> jax.Array: ...
+
+
+def yaw_of_quat(q: jax.Array) -> jax.Array:
+    """Yaw (rotation about world z) of a quaternion (w, x, y, z), ZYX convention."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def yaw_quat(yaw: jax.Array) -> jax.Array:
+    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` about world z."""
+    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
 
 
 @struct.dataclass
@@ -75,8 +128,11 @@ class SlideBlockToTarget:
     block_rgb: tuple[float, float, float] = (0.85, 0.15, 0.12)
     target_rgb: tuple[float, float, float] = (0.15, 0.7, 0.2)
 
-    name = "slide_block_to_target"
-    num_candidates = 16  # target draws per episode; the first at a valid distance is kept
+    name: ClassVar[str] = "slide_block_to_target"
+    nq: ClassVar[int] = 9  # block free joint [7], target x and y
+    num_candidates: ClassVar[int] = (
+        16  # target draws per episode; the first at a valid distance is kept
+    )
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -150,16 +206,26 @@ class SlideBlockToTarget:
             target_pos=jnp.concatenate([target_xy, jnp.zeros((1,), jnp.float32)]),
         )
 
-    def success(self, block_pos: jax.Array, target_pos: jax.Array) -> jax.Array:
-        """1.0 when the block centre lies inside the target square (and the block is on
-        the table, not lifted or toppled over the edge), else 0.0.
+    def layout_qpos(self, layout: Layout) -> jax.Array:
+        """The task's ``q`` [9] at rest in ``layout``: block position and yaw
+        quaternion, then the target's x and y."""
+        x, y, z, yaw = layout.block_pose
+        return jnp.concatenate([jnp.stack([x, y, z]), yaw_quat(yaw), layout.target_pos[:2]])
 
-        Args:
-          block_pos: [3] block centre, world frame.
-          target_pos: [3] target patch centre.
-        """
-        inside = jnp.all(jnp.abs(block_pos[:2] - target_pos[:2]) <= self.target_half)
-        on_table = jnp.abs(block_pos[2] - self.block_half) < 0.5 * self.block_half
+    def object_pose(self, q: jax.Array) -> jax.Array:
+        """Block (x, y, z, yaw) [4]."""
+        return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
+
+    def target_pose(self, q: jax.Array) -> jax.Array:
+        """Target patch centre on the table and yaw 0 [4]."""
+        return jnp.concatenate([q[7:9], jnp.zeros((2,), q.dtype)])
+
+    def success(self, q: jax.Array) -> jax.Array:
+        """1.0 when the block centre lies inside the target square (and the block is on
+        the table, not lifted or toppled over the edge), else 0.0."""
+        block, target = q[:3], q[7:9]
+        inside = jnp.all(jnp.abs(block[:2] - target) <= self.target_half)
+        on_table = jnp.abs(block[2] - self.block_half) < 0.5 * self.block_half
         return (inside & on_table).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
@@ -171,10 +237,10 @@ def _fmt(*v: float) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
 
 
-TASKS = {SlideBlockToTarget.name: SlideBlockToTarget}
+TASKS: dict[str, type] = {SlideBlockToTarget.name: SlideBlockToTarget}
 
 
-def make_task(name: str) -> SlideBlockToTarget:
+def make_task(name: str) -> Task:
     """The task of that name with its default settings; ValueError lists the known ones."""
     if name not in TASKS:
         raise ValueError(f"unknown tabletop task {name!r}; known tasks: {sorted(TASKS)}")
