@@ -17,7 +17,7 @@ import pytest
 from envs import registry
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import scene, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop, TabletopConfig, stl_inputs
 
 NUM_EPISODES = 8
 STEPS = 120
@@ -118,7 +118,25 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     np.testing.assert_allclose(
         np.asarray(task.object_pose(q)), np.asarray(on.block_pose), atol=1e-6
     )
-    np.testing.assert_allclose(np.asarray(task.target_pose(q)[:3]), np.asarray(target), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(task.target_pose(q)[:2]), np.asarray(target[:2]))
+    np.testing.assert_allclose(float(task.target_pose(q)[2]), task.block_half, rtol=1e-6)
+
+
+def test_stl_counts_a_block_resting_on_the_target_at_any_yaw():
+    """The STL inputs ignore yaw (RLBench's success is positional) and the target
+    pose is where the block centre rests, so a block parked on the target turned by
+    0.7 rad meets the 2 cm / 10 deg criterion from the first step; 3 cm off does not."""
+    from mjxrobust import metrics as metrics_lib
+
+    steps, half = 60, tasks.SlideBlockToTarget().block_half
+    target = jnp.asarray([0.1, -0.05, half, 0.0])
+    on = jnp.broadcast_to(jnp.asarray([0.105, -0.05, half, 0.7]), (1, steps, 4))
+    off = on.at[..., 0].add(0.03)
+    for obj, expected in ((on, 1.0), (off, 0.0)):
+        info = {"object_pose": obj, "target_pose": jnp.broadcast_to(target, (1, steps, 4))}
+        pos, rot, tpos, trot, kind = stl_inputs(info)
+        stl = metrics_lib.stl_metrics(pos, rot, tpos, trot, interval=20, rot_kind=kind)
+        assert float(stl["success"][0]) == expected
 
 
 def test_layouts_start_unsolved_and_in_range(sim):

@@ -238,7 +238,18 @@ class Tabletop(Env):
 
 
 def stl_inputs(info: dict) -> tuple:
-    """Step infos [E, T, ...] -> (object xyz, object yaw, target xyz, target yaw, "yaw")
-    for the STL metrics (``envs.registry.TaskSpec.stl_inputs``)."""
+    """Step infos [E, T, ...] -> (object xyz, 0, target xyz, 0, "yaw") for the STL
+    metrics (``envs.registry.TaskSpec.stl_inputs``).
+
+    RLBench's success conditions are positional (a block inside a patch, a lid
+    shut), so the rotation term is neutralised: both yaws are 0 and only the
+    object's distance to its target pose counts against the 2 cm margin.
+    """
     obj, target = info["object_pose"], info["target_pose"][:, 0]
-    return obj[..., :3], obj[..., 3], target[:, :3], target[:, 3], "yaw"
+    return (
+        obj[..., :3],
+        jnp.zeros_like(obj[..., 3]),
+        target[:, :3],
+        jnp.zeros_like(target[:, 3]),
+        "yaw",
+    )

@@ -29,6 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs.tabletop.laptop import CloseLaptopLid
+
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
 TARGET = "target"  # body of the target patch, on slide joints TARGET_JOINTS
 # The target patch rides two slide joints (x, y) so that ``qpos`` holds the whole
@@ -217,8 +219,10 @@ class SlideBlockToTarget:
         return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
 
     def target_pose(self, q: jax.Array) -> jax.Array:
-        """Target patch centre on the table and yaw 0 [4]."""
-        return jnp.concatenate([q[7:9], jnp.zeros((2,), q.dtype)])
+        """Where the block centre rests when on the target's centre [4]: (target x,
+        target y, ``block_half``, yaw 0; any yaw succeeds)."""
+        z = jnp.full((1,), self.block_half, q.dtype)
+        return jnp.concatenate([q[7:9], z, jnp.zeros((1,), q.dtype)])
 
     def success(self, q: jax.Array) -> jax.Array:
         """1.0 when the block centre lies inside the target square (and the block is on
@@ -237,7 +241,10 @@ def _fmt(*v: float) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
 
 
-TASKS: dict[str, type] = {SlideBlockToTarget.name: SlideBlockToTarget}
+TASKS: dict[str, type] = {
+    SlideBlockToTarget.name: SlideBlockToTarget,
+    CloseLaptopLid.name: CloseLaptopLid,
+}
 
 
 def make_task(name: str) -> Task:
