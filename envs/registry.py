@@ -14,6 +14,7 @@ from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import laptop as tabletop_laptop
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +59,12 @@ def _insertion_stl_inputs(info: dict) -> tuple:
     return tool[..., :3], tool[..., 5], target[:, :3], target[:, 5], "yaw"
 
 
+def _close_laptop_lid_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the close-laptop-lid task (the config's default task is
+    slide block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_laptop.CloseLaptopLid.name))
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -80,6 +87,14 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=tabletop_env.Tabletop,
         expert_config_cls=tabletop_expert.ExpertConfig,
         make_expert=tabletop_expert.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "close_laptop_lid": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_close_laptop_lid_env,
+        expert_config_cls=tabletop_laptop.ExpertConfig,
+        make_expert=tabletop_laptop.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),
