@@ -42,7 +42,6 @@ from brax.envs.base import State
 from flax import struct
 
 from envs.tabletop import robot
-from envs.tabletop.robot import _fmt
 
 BASE = "laptop_base"  # body of the base, on the slide/hinge joints BASE_JOINTS
 LID = "laptop_lid"  # body of the lid, on the hinge LID_JOINT
@@ -135,8 +134,8 @@ class CloseLaptopLid:
     def asset_xml(self) -> str:
         """``<material>`` elements of the laptop."""
         return (
-            f'<material name="laptop_base" rgba="{_fmt(*self.base_rgb)} 1"/>\n'
-            f'<material name="laptop_lid" rgba="{_fmt(*self.lid_rgb)} 1"/>'
+            f'<material name="laptop_base" rgba="{robot.fmt(*self.base_rgb)} 1"/>\n'
+            f'<material name="laptop_lid" rgba="{robot.fmt(*self.lid_rgb)} 1"/>'
         )
 
     def body_xml(self) -> str:
@@ -152,13 +151,13 @@ class CloseLaptopLid:
   <joint name="{BASE_JOINTS[1]}" type="slide" axis="0 1 0" limited="false" damping="{d:.6g}"/>
   <joint name="{BASE_JOINTS[2]}" type="hinge" axis="0 0 1" limited="false"
          damping="{0.1 * d:.6g}"/>
-  <geom name="{BASE}" type="box" size="{_fmt(hx, hy, hz)}" pos="0 0 {hz:.6g}" mass="1"
+  <geom name="{BASE}" type="box" size="{robot.fmt(hx, hy, hz)}" pos="0 0 {hz:.6g}" mass="1"
         {collide} material="laptop_base"/>
   <body name="{LID}" pos="{hx:.6g} 0 {2 * hz:.6g}">
     <joint name="{LID_JOINT}" type="hinge" axis="0 1 0" range="0 {self.max_angle:.6g}"
            limited="true" damping="{self.hinge_damping:.6g}" armature="0.001"
            frictionloss="{self.hinge_friction:.6g}"/>
-    <geom name="{LID}" type="box" size="{_fmt(L / 2, hy, t / 2)}" pos="{_fmt(-L / 2, 0, t / 2)}"
+    <geom name="{LID}" type="box" size="{robot.fmt(L / 2, hy, t / 2)}" pos="{robot.fmt(-L / 2, 0, t / 2)}"
           mass="{self.lid_mass:.6g}" {collide} material="laptop_lid"/>
   </body>
 </body>"""

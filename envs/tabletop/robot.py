@@ -133,7 +133,8 @@ def panda_fk_dh(q: jax.Array, tcp: bool = False) -> jax.Array:
 # -- MJCF -------------------------------------------------------------------------------
 
 
-def _fmt(*v: float) -> str:
+def fmt(*v: float) -> str:
+    """Numbers as an MJCF attribute value (space separated, 9 significant digits)."""
     return " ".join(f"{float(x):.9g}" for x in v)
 
 
@@ -151,7 +152,7 @@ def _link_visuals(i: int, child: np.ndarray) -> str:
     """Joint housing on the hinge axis plus a capsule to the next joint (visual only)."""
     r = 0.06 if i < 5 else 0.045
     out = [
-        f'<geom name="panda_link{i}_housing" type="capsule" size="{_fmt(r, 0.035)}" '
+        f'<geom name="panda_link{i}_housing" type="capsule" size="{fmt(r, 0.035)}" '
         f'material="panda_white"/>'
     ]
     if i == 4:  # the elbow: out along x, then along the forearm
@@ -162,14 +163,14 @@ def _link_visuals(i: int, child: np.ndarray) -> str:
     for k, (p0, p1) in enumerate(segments):
         if np.linalg.norm(p1 - p0) > 1e-6:
             out.append(
-                f'<geom name="panda_link{i}_shell{k}" type="capsule" size="{_fmt(0.85 * r)}" '
-                f'fromto="{_fmt(*p0, *p1)}" material="panda_white"/>'
+                f'<geom name="panda_link{i}_shell{k}" type="capsule" size="{fmt(0.85 * r)}" '
+                f'fromto="{fmt(*p0, *p1)}" material="panda_white"/>'
             )
     return "\n".join(out)
 
 
 def _inertial(mass: float, com: np.ndarray) -> str:
-    return f'<inertial pos="{_fmt(*com)}" mass="{mass:.9g}" diaginertia="{_fmt(*(3 * [mass * RG**2]))}"/>'
+    return f'<inertial pos="{fmt(*com)}" mass="{mass:.9g}" diaginertia="{fmt(*(3 * [mass * RG**2]))}"/>'
 
 
 def _wrist_camera() -> str:
@@ -180,7 +181,7 @@ def _wrist_camera() -> str:
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
     return (
-        f'<camera name="{WRIST_CAMERA}" pos="{_fmt(*pos)}" xyaxes="{_fmt(*right, *up)}" fovy="70"/>'
+        f'<camera name="{WRIST_CAMERA}" pos="{fmt(*pos)}" xyaxes="{fmt(*right, *up)}" fovy="70"/>'
     )
 
 
@@ -189,20 +190,20 @@ def _finger(side: str, sign: float, joint: str) -> str:
     half = (0.01, 0.006, FINGER_LENGTH / 2)
     return f"""
 <body name="panda_{side}finger" pos="0 0 {FINGER_BASE}" gravcomp="1">
-  <inertial pos="0 {_fmt(sign * half[1])} {_fmt(half[2])}" mass="0.015" diaginertia="2e-6 2e-6 1e-6"/>
-  <joint name="{joint}" type="slide" axis="0 {_fmt(sign)} 0" range="0 {FINGER_MAX}"
+  <inertial pos="0 {fmt(sign * half[1])} {fmt(half[2])}" mass="0.015" diaginertia="2e-6 2e-6 1e-6"/>
+  <joint name="{joint}" type="slide" axis="0 {fmt(sign)} 0" range="0 {FINGER_MAX}"
          damping="20" armature="0.1"/>
-  <geom name="panda_{side}finger_pad" class="panda_collision" type="box" size="{_fmt(*half)}"
-        pos="0 {_fmt(sign * half[1])} {_fmt(half[2])}" material="panda_dark"/>
+  <geom name="panda_{side}finger_pad" class="panda_collision" type="box" size="{fmt(*half)}"
+        pos="0 {fmt(sign * half[1])} {fmt(half[2])}" material="panda_dark"/>
 </body>"""
 
 
 def _hand() -> str:
     fingers = _finger("left", 1.0, FINGER_JOINTS[0]) + _finger("right", -1.0, FINGER_JOINTS[1])
     return f"""
-<body name="panda_hand" pos="0 0 {FLANGE_D}" quat="{_fmt(np.cos(HAND_YAW / 2), 0, 0, np.sin(HAND_YAW / 2))}"
+<body name="panda_hand" pos="0 0 {FLANGE_D}" quat="{fmt(np.cos(HAND_YAW / 2), 0, 0, np.sin(HAND_YAW / 2))}"
       gravcomp="1">
-  <inertial pos="0 0 0.03" mass="{HAND_MASS}" diaginertia="{_fmt(*(3 * [HAND_MASS * 0.05**2]))}"/>
+  <inertial pos="0 0 0.03" mass="{HAND_MASS}" diaginertia="{fmt(*(3 * [HAND_MASS * 0.05**2]))}"/>
   <geom name="panda_hand_collision" class="panda_collision" type="box" size="0.025 0.1 0.028"
         pos="0 0 0.03" material="panda_white"/>
   <site name="{TCP_SITE}" pos="0 0 {TCP_OFFSET}" size="0.005" group="3"/>
@@ -233,7 +234,7 @@ def robot_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RobotM
     body = ""
     for i in range(8):
         if i == 0:
-            body += f'<body name="panda_link0" pos="{_fmt(*base_pos)}">\n'
+            body += f'<body name="panda_link0" pos="{fmt(*base_pos)}">\n'
             body += _inertial(LINK0_MASS, np.array([-0.04, 0.0, 0.05])) + "\n"
             body += (
                 '<geom name="panda_link0_base" type="box" size="0.07 0.07 0.07" pos="0 0 0.07" '
@@ -248,10 +249,10 @@ def robot_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RobotM
             child = _child_pos(DH_TABLE[i]) if i < 7 else np.array([0.0, 0.0, FLANGE_D])
             lo, hi = JOINT_LOWER[i - 1], JOINT_UPPER[i - 1]
             body += (
-                f'<body name="panda_link{i}" pos="{_fmt(*_child_pos((a, d, alpha)))}" '
-                f'quat="{_fmt(*_quat_x(alpha))}" gravcomp="1">\n'
+                f'<body name="panda_link{i}" pos="{fmt(*_child_pos((a, d, alpha)))}" '
+                f'quat="{fmt(*_quat_x(alpha))}" gravcomp="1">\n'
                 f"{_inertial(LINK_MASS[i - 1], child / 2)}\n"
-                f'<joint name="{ARM_JOINTS[i - 1]}" axis="0 0 1" range="{_fmt(lo, hi)}" '
+                f'<joint name="{ARM_JOINTS[i - 1]}" axis="0 0 1" range="{fmt(lo, hi)}" '
                 f'damping="{ARM_DAMPING[i - 1]:g}" armature="0.1"/>\n'
                 f"{_link_visuals(i, child)}\n"
             )
@@ -264,12 +265,12 @@ def robot_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RobotM
     body += close
     actuator = "\n".join(
         f'<position name="{ACTUATORS[i]}" joint="{ARM_JOINTS[i]}" kp="{ARM_KP[i]:g}" '
-        f'ctrlrange="{_fmt(JOINT_LOWER[i], JOINT_UPPER[i])}"/>'
+        f'ctrlrange="{fmt(JOINT_LOWER[i], JOINT_UPPER[i])}"/>'
         for i in range(7)
     )
     actuator += "\n" + "\n".join(
         f'<position name="{ACTUATORS[7 + k]}" joint="{FINGER_JOINTS[k]}" kp="{FINGER_KP:g}" '
-        f'ctrlrange="0 {FINGER_MAX}" forcerange="{_fmt(-FINGER_FORCE, FINGER_FORCE)}"/>'
+        f'ctrlrange="0 {FINGER_MAX}" forcerange="{fmt(-FINGER_FORCE, FINGER_FORCE)}"/>'
         for k in range(2)
     )
     asset = (
@@ -321,9 +322,9 @@ def build_xml(
   </default>
   <worldbody>
     <light name="top" pos="0 0 2.0" dir="0 0 -1"/>
-    <geom name="table" type="plane" size="{_fmt(*table_half)} 0.01" contype="1" conaffinity="1"
+    <geom name="table" type="plane" size="{fmt(*table_half)} 0.01" contype="1" conaffinity="1"
           group="0"{friction} material="table"/>
-    <geom name="mount" type="box" size="0.12 0.12 0.005" pos="{_fmt(base_pos[0], base_pos[1], base_pos[2] - 0.004)}"
+    <geom name="mount" type="box" size="0.12 0.12 0.005" pos="{fmt(base_pos[0], base_pos[1], base_pos[2] - 0.004)}"
           material="panda_dark"/>
     {cameras}
     {r.body}

@@ -45,10 +45,6 @@ CAMERA_ORDER = ("left_shoulder", "right_shoulder", robot.WRIST_CAMERA, "front")
 OVERHEAD = "overhead"
 
 
-def _fmt(*v: float) -> str:
-    return " ".join(f"{float(x):.6g}" for x in v)
-
-
 def look_at_axes(pos: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo camera ``xyaxes`` (image right, image up) looking from ``pos`` at ``target``.
 
@@ -70,7 +66,7 @@ def camera_xml(name: str) -> str:
     pos, target = FIXED_CAMERAS[name]
     right, up = look_at_axes(np.asarray(pos), np.asarray(target))
     return (
-        f'<camera name="{name}" pos="{_fmt(*pos)}" xyaxes="{_fmt(*right, *up)}" '
+        f'<camera name="{name}" pos="{robot.fmt(*pos)}" xyaxes="{robot.fmt(*right, *up)}" '
         f'fovy="{CAMERA_FOVY:g}"/>'
     )
 

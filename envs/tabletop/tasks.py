@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from envs.tabletop import robot
 from envs.tabletop.laptop import CloseLaptopLid
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
@@ -164,8 +165,8 @@ class SlideBlockToTarget:
     def asset_xml(self) -> str:
         """``<material>`` elements of the task's objects."""
         return (
-            f'<material name="block" rgba="{_fmt(*self.block_rgb)} 1"/>\n'
-            f'<material name="target" rgba="{_fmt(*self.target_rgb)} 1"/>'
+            f'<material name="block" rgba="{robot.fmt(*self.block_rgb)} 1"/>\n'
+            f'<material name="target" rgba="{robot.fmt(*self.target_rgb)} 1"/>'
         )
 
     def body_xml(self) -> str:
@@ -175,14 +176,14 @@ class SlideBlockToTarget:
         return f"""
 <body name="{BLOCK}" pos="0 0 {h:.6g}">
   <freejoint name="{BLOCK}"/>
-  <geom name="{BLOCK}" type="box" size="{_fmt(h, h, h)}" mass="{self.block_mass:.6g}"
+  <geom name="{BLOCK}" type="box" size="{robot.fmt(h, h, h)}" mass="{self.block_mass:.6g}"
         contype="1" conaffinity="1" group="0" condim="3"
         friction="{self.block_friction:.6g} 0.005 0.0001" material="block"/>
 </body>
 <body name="{TARGET}" pos="0 0 0">
   <joint name="{TARGET_JOINTS[0]}" type="slide" axis="1 0 0" limited="false"/>
   <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 1 0" limited="false"/>
-  <geom name="{TARGET}" type="box" size="{_fmt(self.target_half, self.target_half, 0.0005)}"
+  <geom name="{TARGET}" type="box" size="{robot.fmt(self.target_half, self.target_half, 0.0005)}"
         pos="0 0 0.0005" material="target" mass="0.01" contype="0" conaffinity="0"/>
 </body>"""
 
@@ -235,10 +236,6 @@ class SlideBlockToTarget:
     def reward(self, success: jax.Array) -> jax.Array:
         """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
         return success
-
-
-def _fmt(*v: float) -> str:
-    return " ".join(f"{float(x):.6g}" for x in v)
 
 
 TASKS: dict[str, type] = {
