@@ -68,7 +68,7 @@ def test_object_pose_is_the_simulated_lid_edge(sim):
     d = mujoco.MjData(m)
     gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, laptop.LID)
     for q in ([0.03, -0.05, 0.2, 1.8], [-0.02, 0.08, -0.3, 0.4]):
-        d.qpos[:9] = env.home_qpos
+        d.qpos[:9] = env.rest_qpos
         d.qpos[9:] = q
         mujoco.mj_kinematics(m, d)
         local = np.array([-task.lid_length / 2, 0.0, task.lid_thickness / 2])

@@ -33,7 +33,7 @@ PUBLISHED_DH = [
 PUBLISHED_FLANGE_D = 0.107
 PUBLISHED_LOWER = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 PUBLISHED_UPPER = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+REST = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 N_SUB = 25  # physics steps of 2 ms per control step (20 Hz)
 
 
@@ -99,7 +99,7 @@ def sim():
         )
         return ctrl, d
 
-    home = init(jnp.asarray(np.r_[HOME, 0.04, 0.04], jnp.float32))
+    rest = init(jnp.asarray(np.r_[REST, 0.04, 0.04], jnp.float32))
     return SimpleNamespace(
         mj=mj_model,
         ids=ids,
@@ -107,13 +107,13 @@ def sim():
         base=np.array(base.pos),
         init=init,
         step=control_step,
-        home=home,
+        rest=rest,
     )
 
 
 def _at(sim, q):
-    """The home state with arm joints ``q`` [7] (the controller reads qpos only)."""
-    return sim.home.replace(qpos=sim.home.qpos.at[:7].set(jnp.asarray(q, jnp.float32)))
+    """The rest state with arm joints ``q`` [7] (the controller reads qpos only)."""
+    return sim.rest.replace(qpos=sim.rest.qpos.at[:7].set(jnp.asarray(q, jnp.float32)))
 
 
 def test_joints_limits_actuators(sim):
@@ -167,7 +167,7 @@ def test_model_and_fk_match_published_dh(sim):
     qs = np.concatenate(
         [
             np.zeros((1, 7)),
-            HOME[None],
+            REST[None],
             PUBLISHED_LOWER[None],
             PUBLISHED_UPPER[None],
             rng.uniform(PUBLISHED_LOWER, PUBLISHED_UPPER, (5, 7)),
@@ -203,8 +203,8 @@ def test_model_and_fk_match_published_dh(sim):
 def test_controller_steps_are_accurate_and_within_limits(sim):
     rng = np.random.default_rng(1)
     n = 6
-    # Near home (well-conditioned): the one-step target should realise the delta.
-    q_near = HOME + rng.uniform(-0.3, 0.3, (n, 7))
+    # Near the rest pose (well-conditioned): the one-step target should realise the delta.
+    q_near = REST + rng.uniform(-0.3, 0.3, (n, 7))
     # Anywhere, a few joints exactly at a limit: the targets must stay inside.
     q_any = rng.uniform(PUBLISHED_LOWER, PUBLISHED_UPPER, (n, 7))
     at = rng.integers(0, 3, (n, 7))
@@ -229,7 +229,7 @@ def test_controller_steps_are_accurate_and_within_limits(sim):
     np.testing.assert_allclose(t[:, 8], t[:, 7])
     step = np.abs(t[:, :7] - np.clip(qs, PUBLISHED_LOWER + margin, PUBLISHED_UPPER - margin))
     assert step.max() <= sim.cfg.max_joint_step + 1e-5
-    # Realised TCP motion of the near-home targets vs the commanded delta (DLS falls
+    # Realised TCP motion of the near-rest targets vs the commanded delta (DLS falls
     # short by lambda^2 / (sigma^2 + lambda^2) per singular direction: a few percent).
     rel = []
     for i in range(n):
@@ -248,7 +248,7 @@ def test_controller_steps_are_accurate_and_within_limits(sim):
 
 
 def test_closed_loop_reaches_pose_holds_and_grips(sim):
-    d = sim.home
+    d = sim.rest
 
     def tcp(d):
         return np_fk(np.asarray(d.qpos[:7], np.float64), tcp=True)

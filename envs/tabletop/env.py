@@ -128,7 +128,7 @@ class Tabletop(Env):
             if c.render
             else None
         )
-        self.home_qpos = np.asarray(robot.HOME_Q + (0.0, 0.0), np.float32)  # fingers closed
+        self.rest_qpos = np.asarray(robot.REST_Q + (0.0, 0.0), np.float32)  # fingers closed
 
     @property
     def model(self) -> mjx.Model:
@@ -154,16 +154,16 @@ class Tabletop(Env):
         return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
-        """An episode: the arm at ``robot.HOME_Q`` with the gripper closed, a random layout."""
+        """An episode: the arm at ``robot.REST_Q`` with the gripper closed, a random layout."""
         key_layout, key_var = jax.random.split(rng)
         return self.state_at(self.task.sample_layout(key_layout), self.default_variation(key_var))
 
     def state_at(self, layout: Any, variation: render_lib.RenderVariation) -> State:
-        """A resting state of the task's ``layout`` with the arm at home (tests set
+        """A resting state of the task's ``layout`` with the arm at rest (tests set
         layouts by hand)."""
         task_q = jnp.asarray(self.task.layout_qpos(layout), jnp.float32)
-        qpos = jnp.concatenate([jnp.asarray(self.home_qpos), task_q])
-        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.home_qpos))
+        qpos = jnp.concatenate([jnp.asarray(self.rest_qpos), task_q])
+        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.rest_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
         # mjx.step, and a reset compiles in seconds instead of tens of seconds.
         data = mjx.kinematics(self.sys, data)

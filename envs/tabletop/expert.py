@@ -15,7 +15,7 @@ normal, and the TCP's offset from the block ``s`` along ``d`` and ``l`` along ``
 4. Not behind and high: move at ``travel_height`` to above the approach point.
 
 Once the block centre is within ``goal_tol`` of the target centre the TCP rises
-and holds. The orientation is held at that of the rest pose ``robot.HOME_Q`` (pointing down). Position
+and holds. The orientation is held at that of the rest pose ``robot.REST_Q`` (pointing down). Position
 errors become actions through ``action = clip(gain x error / pos_scale)``, the
 rotation error (rotation vector, ~ roll/pitch/yaw for small angles) likewise.
 """
@@ -85,22 +85,31 @@ def _push_waypoint(
     return jnp.where(done, hold, way)
 
 
+def waypoint_action(env, data, way: jax.Array, gain: float, gripper: float = -1.0) -> jax.Array:
+    """Action [7] moving the TCP towards ``way`` [3] with the hand at the rest pose's
+    orientation: ``clip(gain x error / scale)`` for position and rotation (module doc),
+    and the gripper command (-1 closed)."""
+    ctrl = env.controller
+    tcp = data.site_xpos[env.ids.tcp_site]
+    mat = data.site_xmat[env.ids.tcp_site]
+    # The rest pose's TCP rotation in the base frame, whose axes are the world's.
+    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
+    dpos = gain * (way - tcp) / ctrl.pos_scale
+    drot = gain * robot.rotation_log(rest_rot @ mat.T) / ctrl.rot_scale
+    return jnp.clip(jnp.concatenate([dpos, drot, jnp.asarray([gripper])]), -1.0, 1.0)
+
+
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
     """The expert ``(state, key) -> action [7]`` for a slide-block ``Tabletop`` env (key unused)."""
     cfg = config or ExpertConfig()
-    ctrl = env.controller
-    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.HOME_Q), tcp=True)[:3, :3]  # base axes = world's
 
     def expert(state: State, key: jax.Array) -> jax.Array:
         del key  # deterministic
         data = state.pipeline_state
         tcp = data.site_xpos[env.ids.tcp_site]
-        mat = data.site_xmat[env.ids.tcp_site]
         block_xy = state.info["object_pose"][:2]
         target_xy = state.info["target_pose"][:2]
         way = _push_waypoint(tcp, block_xy, target_xy, cfg)
-        dpos = cfg.gain * (way - tcp) / ctrl.pos_scale
-        drot = cfg.gain * robot.rotation_log(rest_rot @ mat.T) / ctrl.rot_scale
-        return jnp.clip(jnp.concatenate([dpos, drot, jnp.asarray([-1.0])]), -1.0, 1.0)
+        return waypoint_action(env, data, way, cfg.gain)
 
     return expert

@@ -41,6 +41,7 @@ import numpy as np
 from brax.envs.base import State
 from flax import struct
 
+from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 
 BASE = "laptop_base"  # body of the base, on the slide/hinge joints BASE_JOINTS
@@ -283,17 +284,12 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     the hand held at the rest pose's orientation (``envs.tabletop.expert``'s law)."""
     cfg = config or ExpertConfig()
     task = env.task
-    ctrl = env.controller
-    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.HOME_Q), tcp=True)[:3, :3]
 
     def expert(state: State, key: jax.Array) -> jax.Array:
         del key  # deterministic
         data = state.pipeline_state
         tcp = data.site_xpos[env.ids.tcp_site]
-        mat = data.site_xmat[env.ids.tcp_site]
         way = lid_waypoint(task, tcp, env.task_q(data.qpos), cfg)
-        dpos = cfg.gain * (way - tcp) / ctrl.pos_scale
-        drot = cfg.gain * robot.rotation_log(rest_rot @ mat.T) / ctrl.rot_scale
-        return jnp.clip(jnp.concatenate([dpos, drot, jnp.asarray([-1.0])]), -1.0, 1.0)
+        return tabletop_expert.waypoint_action(env, data, way, cfg.gain)
 
     return expert

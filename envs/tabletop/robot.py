@@ -75,7 +75,7 @@ FINGER_BASE = 0.0584  # m, finger joints along the hand z axis
 FINGER_MAX = 0.04  # m per finger
 FINGER_LENGTH = 0.054  # m, pad from the finger joint to the tip
 # The "ready" pose of the Franka examples: TCP about 0.49 m above the base, pointing down.
-HOME_Q = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
+REST_Q = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
 ARM_KP = (4500.0,) * 4 + (2000.0,) * 3
 # Joint damping (N m s/rad) about critical for the links' inertia plus armature, so a
 # target is tracked within a 50 ms control step without ringing.
@@ -392,7 +392,7 @@ class ControllerConfig:
       rot_scale: TCP rotation (roll, pitch, yaw increment) per unit action, radians.
       damping: damped-least-squares lambda (m or rad); larger is safer near
         singularities, slower to converge.
-      nullspace_gain: fraction of the way to ``HOME_Q`` per call in the Jacobian's
+      nullspace_gain: fraction of the way to ``REST_Q`` per call in the Jacobian's
         null space, so the redundant elbow does not drift to its limits.
       max_joint_step: largest joint target change per call, radians; a larger
         step is scaled down as a whole (same direction).
@@ -464,7 +464,7 @@ def ee_delta_to_joint_targets(
     is; then the gripper: -1 closed, +1 open (each finger at ``0.02 (g + 1)`` m).
 
     Damped least squares (Wampler 1986; Buss 2004, eq. 11) on the TCP Jacobian:
-    ``dq = J^T (J J^T + lambda^2 I)^-1 e + (I - J^+ J) k (q_home - q)``, with ``e``
+    ``dq = J^T (J J^T + lambda^2 I)^-1 e + (I - J^+ J) k (q_rest - q)``, with ``e``
     the 6-D pose error (position; rotation vector of ``R_target R^T``), ``J^+`` the
     pseudo-inverse (regularised by ``NULLSPACE_EPS`` only), the step capped at
     ``max_joint_step`` and the targets clipped ``limit_margin`` inside the joint
@@ -489,7 +489,7 @@ def ee_delta_to_joint_targets(
     # damped one would leak the posture pull into the TCP, which then drifts at rest.
     jac_pinv = jac.T @ jnp.linalg.inv(jac @ jac.T + NULLSPACE_EPS * eye6)
     null = jnp.eye(7) - jac_pinv @ jac
-    dq = jac_dls @ err + null @ (config.nullspace_gain * (jnp.asarray(HOME_Q) - q0))
+    dq = jac_dls @ err + null @ (config.nullspace_gain * (jnp.asarray(REST_Q) - q0))
     # Near a singularity the DLS step can still be large: scale it down as a whole.
     dq = dq * jnp.minimum(1.0, config.max_joint_step / (jnp.max(jnp.abs(dq)) + 1e-9))
     q = jnp.clip(q0 + dq, lo, hi)
