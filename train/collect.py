@@ -198,11 +198,6 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
         "| --- | --- |",
         f"| success at the end of the episode | {result['success_rate']:.3f} |",
         f"| success at any step | {result['success_ever_rate']:.3f} |",
-        *(
-            [f"| coverage at the end | {result['final_coverage']:.3f} |"]
-            if "final_coverage" in result
-            else []
-        ),
         f"| mu1 (motion) | {stl['mu1']:.3f} |",
         f"| mu2t (translation accuracy) | {stl['mu2t']:.3f} |",
         f"| mu2r (rotation accuracy) | {stl['mu2r']:.3f} |",
@@ -210,6 +205,8 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
         f"| mean steps to success | {stl['time_to_success']:.1f} |",
         "",
     ]
+    if "final_coverage" in result:  # Push-T only; after the two success rows
+        lines.insert(8, f"| coverage at the end | {result['final_coverage']:.3f} |")
     (out / "report.md").write_text("\n".join(lines))
 
 
