@@ -12,6 +12,7 @@ from envs.insertion import env as insertion_env
 from envs.insertion import expert as insertion_expert
 from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
+from envs.tabletop import box as tabletop_box
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import laptop as tabletop_laptop
@@ -65,6 +66,12 @@ def _close_laptop_lid_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabl
     return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_laptop.CloseLaptopLid.name))
 
 
+def _close_box_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the close-box task (the config's default task is slide
+    block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_box.CloseBox.name))
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -95,6 +102,14 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=_close_laptop_lid_env,
         expert_config_cls=tabletop_laptop.ExpertConfig,
         make_expert=tabletop_laptop.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "close_box": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_close_box_env,
+        expert_config_cls=tabletop_box.ExpertConfig,
+        make_expert=tabletop_box.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import ClassVar
+from typing import ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -244,7 +244,15 @@ class ExpertConfig:
     gain: float = 1.0
 
 
-def lid_waypoint(task: CloseLaptopLid, tcp: jax.Array, q: jax.Array, cfg: ExpertConfig):
+class HingedLid(Protocol):
+    """A task whose lid hinges on a back edge and closes towards the robot (the laptop,
+    ``envs.tabletop.box.CloseBox``): ``q[3]`` is the lid angle from closed and
+    ``lid_frame(q)`` is ``CloseLaptopLid.lid_frame``'s (hinge, e, n, v)."""
+
+    def lid_frame(self, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]: ...
+
+
+def lid_waypoint(task: HingedLid, tcp: jax.Array, q: jax.Array, cfg: ExpertConfig) -> jax.Array:
     """Desired TCP position [3] (``make_expert``'s phases).
 
     1. At the lid (``|s - reach| < s_tol``, ``|l| < lateral_tol``, the TCP on the outer
@@ -279,9 +287,10 @@ def lid_waypoint(task: CloseLaptopLid, tcp: jax.Array, q: jax.Array, cfg: Expert
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
-    """The expert ``(state, key) -> action [7]`` for a close-laptop-lid ``Tabletop`` env
-    (key unused): ``lid_waypoint`` from the TCP and the task's ``qpos``, gripper closed,
-    the hand held at the rest pose's orientation (``envs.tabletop.expert``'s law)."""
+    """The expert ``(state, key) -> action [7]`` for a ``Tabletop`` env whose task is a
+    ``HingedLid`` (close laptop lid, close box; key unused): ``lid_waypoint`` from the
+    TCP and the task's ``qpos``, gripper closed, the hand held at the rest pose's
+    orientation (``envs.tabletop.expert``'s law)."""
     cfg = config or ExpertConfig()
     task = env.task
 

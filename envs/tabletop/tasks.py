@@ -30,6 +30,7 @@ import numpy as np
 from flax import struct
 
 from envs.tabletop import robot
+from envs.tabletop.box import CloseBox
 from envs.tabletop.laptop import CloseLaptopLid
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
@@ -241,6 +242,7 @@ class SlideBlockToTarget:
 TASKS: dict[str, type] = {
     SlideBlockToTarget.name: SlideBlockToTarget,
     CloseLaptopLid.name: CloseLaptopLid,
+    CloseBox.name: CloseBox,
 }
 
 
