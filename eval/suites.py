@@ -22,6 +22,21 @@ Suites:
   under the table, placed on the visible table by ``perturb.Distractors``).
 * ``pusht-colosseum-mask``: those variations x {all cameras, scene dropped,
   tool dropped}, the grid of DisDP Fig. 3.
+
+Tabletop suites, built for whichever tabletop task the env runs (``env.task.name``,
+e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's four cameras
+0 left shoulder, 1 right shoulder, 2 wrist, 3 front (DisDP Sec. 4.2):
+
+* ``colosseum-noise``: nominal + each camera noisy at M in {0.75, 0.5, 0.25}
+  (DisDP Table 2's single-camera rows).
+* ``colosseum-mask``: nominal + cameras 0, 1, 2, 3 dropped singly (M = 0) and
+  the pairs 01 (left and right shoulder dropped, wrist and front kept) and 12
+  (right shoulder and wrist dropped, left shoulder and front kept): the rows of
+  DisDP Table 3, whose columns name the masked cameras.
+* ``colosseum-variations``: The Colosseum's no-variation setting and its 7
+  factors (Pumacay et al., 2024: background texture, camera pose, distractors,
+  light colour, object colour, table colour, table texture) crossed with those
+  masks, 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3 and Appendix B).
 """
 
 from __future__ import annotations
@@ -36,8 +51,26 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.pusht.env import PushT
+from envs.tabletop import box as tabletop_box
+from envs.tabletop import laptop as tabletop_laptop
+from envs.tabletop import scene as tabletop_scene
+from envs.tabletop import tasks as tabletop_tasks
+from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
 from mjxrobust.render import RenderVariation
+
+
+def _tabletop_roles(objects: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """Geom roles of a tabletop task: its ``objects``, and the scene's table, room and
+    spare distractors (``envs.tabletop.scene``), shared by every tabletop task."""
+    return {
+        "object": objects,
+        "table": ("table",),
+        "background": tabletop_scene.ROOM_GEOMS,  # floor and walls around the table
+        "distractors": tabletop_scene.DISTRACTOR_GEOMS,  # parked under the table
+    }
+
 
 # Per task: geom names of the roles variation factors act on.
 TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
@@ -48,6 +81,11 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
         # Spare rendering-only objects parked under the table (pusht.xml).
         "distractors": ("distractor_0", "distractor_1", "distractor_2"),
     },
+    # The Colosseum's object colour recolours the manipulated object, not the target.
+    "slide_block_to_target": _tabletop_roles((tabletop_tasks.BLOCK,)),
+    "close_laptop_lid": _tabletop_roles((tabletop_laptop.BASE, tabletop_laptop.LID)),
+    # The container's visible walls and the lid with its lip (not the hidden hull).
+    "close_box": _tabletop_roles(tabletop_box.WALLS + (tabletop_box.LID, tabletop_box.LIP)),
 }
 
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
@@ -55,8 +93,13 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
 # sees whole, distractors' tops included (its 512 mm workspace less the strips near the
 # bottom corners that the camera cuts off; tests/test_perturb.py checks the view),
 # covering the goal and every initial block and tool position.
+# Tabletop: the workspace in front of the robot that both shoulder cameras and the front
+# camera see whole (``envs.tabletop.scene.DISTRACTOR_REGION``).
 TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "pusht": ((-0.22, -0.22), (0.22, 0.30)),
+    "slide_block_to_target": tabletop_scene.DISTRACTOR_REGION,
+    "close_laptop_lid": tabletop_scene.DISTRACTOR_REGION,
+    "close_box": tabletop_scene.DISTRACTOR_REGION,
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light
@@ -65,7 +108,13 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 # 0.15 of it but turns it brown, drastic is black as in the paper.
 MODERATE_OBJECT_RGB = (0.60, 0.52, 0.45)
 DRASTIC_OBJECT_RGB = (0.05, 0.05, 0.05)
-NOISE_LEVELS = (0.75, 0.5, 0.25)  # reliabilities M of pusht-camera-noise
+NOISE_LEVELS = (0.75, 0.5, 0.25)  # reliabilities M of pusht-camera-noise, colosseum-noise
+# DisDP Table 3's dual dropouts, by camera index (0 left, 1 right, 2 wrist, 3 front): the
+# other pairs leave every method near zero success (DisDP Sec. 4.2).
+COLOSSEUM_MASK_PAIRS = ((0, 1), (1, 2))
+# DisDP's cameras 0-3 (Sec. 4.2); a tabletop env's optional overhead camera stays
+# reliable in every condition.
+DISDP_CAMERAS = tabletop_scene.CAMERA_ORDER
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,11 +262,49 @@ def nominal() -> Condition:
     return Condition("nominal", "Nominal")
 
 
+def task_of(env: Any) -> str:
+    """The registry name of the env's task: ``env.task.name`` for a tabletop env,
+    ``"pusht"`` for Push-T, else the env's class name."""
+    if isinstance(env, Tabletop):
+        return env.task.name
+    if isinstance(env, PushT):
+        return "pusht"
+    return type(env).__name__
+
+
+def _require_pusht(env: Any, suite: str) -> None:
+    if not isinstance(env, PushT):
+        raise ValueError(
+            f"suite {suite!r} is for Push-T, not {task_of(env)!r}; the tabletop tasks' "
+            f"suites: {', '.join(TABLETOP_SUITES)}"
+        )
+
+
+def _tabletop_task(env: Any, suite: str) -> str:
+    """The env's tabletop task, checked to have geom roles (ValueError otherwise)."""
+    if not isinstance(env, Tabletop):
+        raise ValueError(
+            f"suite {suite!r} is for the tabletop tasks ({', '.join(sorted(tabletop_tasks.TASKS))}), "
+            f"not {task_of(env)!r}; its suites: "
+            f"{', '.join(n for n in names() if n not in TABLETOP_SUITES)}"
+        )
+    task = env.task.name
+    if task not in TASK_GEOMS or task not in TABLE_REGIONS:
+        known = sorted(set(TASK_GEOMS) & set(TABLE_REGIONS) - {"pusht"})
+        raise ValueError(
+            f"suite {suite!r}: tabletop task {task!r} has no geom roles; add its object geoms "
+            f"to TASK_GEOMS and its table region to TABLE_REGIONS in eval/suites.py "
+            f"(tasks with both: {', '.join(known)})"
+        )
+    return task
+
+
 # -- suite builders ----------------------------------------------------------------------
 
 
 def pusht_ood(env: Any) -> Suite:
     """Nominal + the DINOv2-DP OOD conditions on Push-T."""
+    _require_pusht(env, "pusht-ood")
     block, mj = geom_ids(env, "pusht", "object"), env.mj_model
     scene, tool = camera_index(env, "scene"), camera_index(env, "tool")
     lowered = perturb.parent_offset_to_camera(mj, "scene", (0.0, 0.0, -0.09))
@@ -269,16 +356,18 @@ def _drop_conditions(env: Any) -> tuple[Condition, ...]:
 
 def pusht_camera_mask(env: Any) -> Suite:
     """Nominal, each camera dropped, all dropped."""
+    _require_pusht(env, "pusht-camera-mask")
     conditions = (nominal(),) + _drop_conditions(env)
     return Suite("pusht-camera-mask", "pusht", "camera dropout (M = 0)", conditions)
 
 
-def pusht_camera_noise(env: Any) -> Suite:
-    """Nominal and every camera at each reliability of ``NOISE_LEVELS``."""
-    conditions = [Condition("nominal", "Nominal", axis=None, level=0.0)]
-    for cam in env.camera_names:
+def _noise_conditions(env: Any, cameras: Sequence[str]) -> tuple[Condition, ...]:
+    """Each of ``cameras`` alone at every reliability of ``NOISE_LEVELS`` (the noise plot's
+    curves: one per camera, abscissa 1 - M)."""
+    out = []
+    for cam in cameras:
         for m in NOISE_LEVELS:
-            conditions.append(
+            out.append(
                 Condition(
                     f"noise:{cam}@{m:.2f}",
                     f"{cam} noisy, M = {m:.2f}",
@@ -287,7 +376,14 @@ def pusht_camera_noise(env: Any) -> Suite:
                     level=round(1.0 - m, 6),
                 )
             )
-    return Suite("pusht-camera-noise", "pusht", "camera noise (0 < M < 1)", tuple(conditions))
+    return tuple(out)
+
+
+def pusht_camera_noise(env: Any) -> Suite:
+    """Nominal and every camera at each reliability of ``NOISE_LEVELS``."""
+    _require_pusht(env, "pusht-camera-noise")
+    conditions = (nominal(),) + _noise_conditions(env, env.camera_names)
+    return Suite("pusht-camera-noise", "pusht", "camera noise (0 < M < 1)", conditions)
 
 
 def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
@@ -335,15 +431,69 @@ def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
 
 
 def pusht_colosseum(env: Any) -> Suite:
+    """No variation + The Colosseum's factors that Push-T can show."""
+    _require_pusht(env, "pusht-colosseum")
     conditions = colosseum_variations(env, "pusht")
     return Suite("pusht-colosseum", "pusht", "The Colosseum's variation factors", conditions)
 
 
 def pusht_colosseum_mask(env: Any) -> Suite:
+    """Those variations x {all cameras, each camera dropped} (DisDP Fig. 3)."""
+    _require_pusht(env, "pusht-colosseum-mask")
     masks = (nominal(),) + _drop_conditions(env)[:-1]  # each single camera dropped
     conditions = grid(colosseum_variations(env, "pusht"), masks)
     return Suite("pusht-colosseum-mask", "pusht", "Colosseum variations x dropout", conditions)
 
+
+# -- tabletop (The Colosseum's tasks) ------------------------------------------------
+
+
+def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
+    """DisDP Table 3's dropouts: cameras 0, 1, 2, 3 singly, then the pairs 01 and 12.
+    A column names the cameras masked (M = 0); the others stay reliable."""
+    cams = DISDP_CAMERAS
+    drops = [(i,) for i in range(len(cams))] + list(COLOSSEUM_MASK_PAIRS)
+    out = []
+    for idx in drops:
+        dropped = [cams[i] for i in idx]
+        column = "".join(str(i) for i in idx)
+        out.append(
+            Condition(
+                f"mask:{'+'.join(dropped)}",
+                f"{' + '.join(dropped)} dropped ({column})",
+                mask=_mask(env, {c: 0.0 for c in dropped}),
+            )
+        )
+    return tuple(out)
+
+
+def colosseum_noise(env: Any) -> Suite:
+    """Nominal + each of DisDP's four cameras noisy at M in ``NOISE_LEVELS`` (Table 2)."""
+    task = _tabletop_task(env, "colosseum-noise")
+    conditions = (nominal(),) + _noise_conditions(env, DISDP_CAMERAS)
+    return Suite("colosseum-noise", task, "camera noise (0 < M < 1), DisDP Table 2", conditions)
+
+
+def colosseum_mask(env: Any) -> Suite:
+    """Nominal + cameras 0, 1, 2, 3 and the pairs 01, 12 dropped (DisDP Table 3)."""
+    task = _tabletop_task(env, "colosseum-mask")
+    conditions = (nominal(),) + _colosseum_masks(env)
+    return Suite("colosseum-mask", task, "camera dropout (M = 0), DisDP Table 3", conditions)
+
+
+def colosseum_variations_suite(env: Any) -> Suite:
+    """No variation + The Colosseum's 7 factors, x {all cameras, DisDP Table 3's
+    dropouts}: 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3)."""
+    task = _tabletop_task(env, "colosseum-variations")
+    conditions = grid(colosseum_variations(env, task), (nominal(),) + _colosseum_masks(env))
+    return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
+
+
+TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
+    "colosseum-noise": colosseum_noise,
+    "colosseum-mask": colosseum_mask,
+    "colosseum-variations": colosseum_variations_suite,
+}
 
 SUITES: dict[str, Callable[[Any], Suite]] = {
     "pusht-ood": pusht_ood,
@@ -351,6 +501,7 @@ SUITES: dict[str, Callable[[Any], Suite]] = {
     "pusht-camera-noise": pusht_camera_noise,
     "pusht-colosseum": pusht_colosseum,
     "pusht-colosseum-mask": pusht_colosseum_mask,
+    **TABLETOP_SUITES,
 }
 
 

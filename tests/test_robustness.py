@@ -28,7 +28,8 @@ def env():
 
 def test_every_suite_is_well_formed(env):
     base = env.default_variation(jax.random.key(0))
-    for name in suites.names():
+    # The tabletop suites refuse Push-T (tests/test_tabletop_variations.py).
+    for name in (n for n in suites.names() if n not in suites.TABLETOP_SUITES):
         suite = suites.make_suite(name, env)
         assert suite.name == name and suite.task == "pusht" and suite.conditions
         assert len(set(suite.condition_names)) == len(suite.conditions)

@@ -16,11 +16,30 @@ down onto the workspace from behind the arm, the front camera across the
 table facing the robot, the overhead camera above the workspace looking
 straight down; the wrist camera is the robot's (``robot.WRIST_CAMERA``).
 
+Room (``ROOM_GEOMS``): the table stands in a room, a floor ``FLOOR_DEPTH`` below
+the table top and four walls, as RLBench's scene does; every fixed camera sees
+part of it beyond the table's edges (the shoulder cameras the far wall and
+floor, the front camera the wall behind the robot), so The Colosseum's
+background-texture factor (Pumacay et al., 2024) has geoms to retexture. The
+floor and walls are one-sided planes facing into the room on a static body of
+their own, after the task's bodies.
+
+Distractors (``DISTRACTOR_GEOMS``): spare rendering-only objects of The
+Colosseum's distractor factor (``mjxrobust.perturb.Distractors`` moves them
+onto ``DISTRACTOR_REGION`` of the table by a render offset), one each of the
+primitive types it can rest on the table (box, capsule, sphere, ellipsoid), on
+a last static body, so their geom ids come after all others. They are parked
+``PARKED_DEPTH`` under the table centre: the table plane hides them from every
+camera above it, and a ray that passes the table's edge heads away from the
+centre (or, from the front camera, reaches that depth only far from it).
+
 Collision: the table (a plane) and task objects use ``contype = conaffinity =
 1``; the robot's hand box and finger pads ``contype`` 2, ``conaffinity`` 1
 (``robot.py``), so they touch table and objects but not each other. Everything
-else (mount, target patches, decor) is visual only. Solver options as
-``robot.build_xml``'s (implicitfast, pyramidal cones, few iterations).
+else (mount, target patches, room, distractors) is visual only
+(``contype = conaffinity = 0``, on static bodies), so it adds no contact
+pair and changes no physics. Solver options as ``robot.build_xml``'s
+(implicitfast, pyramidal cones, few iterations).
 """
 
 from __future__ import annotations
@@ -40,6 +59,33 @@ FIXED_CAMERAS: dict[str, tuple[tuple[float, float, float], tuple[float, float, f
     "front": ((0.95, 0.0, 0.6), (0.0, 0.0, 0.12)),
     "overhead": ((0.05, 0.0, 1.25), WORKSPACE_CENTRE),
 }
+# The room: a floor FLOOR_DEPTH below the table top (RLBench's table is about 0.75 m
+# high) and walls ROOM_HALF from the table centre, ROOM_HEIGHT above the floor.
+FLOOR_DEPTH = 0.75
+ROOM_HALF = (1.4, 1.4)  # m, walls at x = +-1.4 (0.95 m behind the robot base), y = +-1.4
+ROOM_HEIGHT = 2.5
+ROOM = "room"  # static body of the floor and walls
+ROOM_GEOMS = ("floor", "wall_back", "wall_front", "wall_left", "wall_right")
+FLOOR_RGB = (0.42, 0.4, 0.38)
+WALL_RGB = (0.95, 0.94, 0.9)  # light: the walls get little direct light
+# Spare distractor objects: name -> (type, size); sizes about the task objects' (5-20 cm),
+# as The Colosseum's distractors are household objects of that size.
+DISTRACTORS = "distractors"  # static body of the spare distractor geoms, last in the model
+DISTRACTOR_SHAPES: dict[str, tuple[str, tuple[float, ...]]] = {
+    "distractor_0": ("box", (0.03, 0.025, 0.025)),
+    "distractor_1": ("capsule", (0.02, 0.025)),  # upright: 9 cm tall
+    "distractor_2": ("sphere", (0.03,)),
+    "distractor_3": ("ellipsoid", (0.04, 0.025, 0.02)),
+}
+DISTRACTOR_GEOMS = tuple(DISTRACTOR_SHAPES)
+DISTRACTOR_RGB = (0.7, 0.7, 0.7)
+PARKED_DEPTH = 0.3  # m under the table top
+# ((x_min, y_min), (x_max, y_max)) of the table, world frame, that distractors are placed
+# on: the workspace in front of the robot, seen whole (distractor tops included) by both
+# shoulder cameras and the front camera (tests/test_tabletop_variations.py checks it),
+# around every block, target and laptop position of the tasks.
+DISTRACTOR_REGION = ((-0.2, -0.3), (0.3, 0.3))
+
 # DisDP's camera order (0 left, 1 right, 2 wrist, 3 front), then the optional overhead.
 CAMERA_ORDER = ("left_shoulder", "right_shoulder", robot.WRIST_CAMERA, "front")
 OVERHEAD = "overhead"
@@ -71,15 +117,65 @@ def camera_xml(name: str) -> str:
     )
 
 
+def room_xml() -> str:
+    """The room's body: a floor and four walls, planes facing into the room (visual only)."""
+    (hx, hy), h = ROOM_HALF, ROOM_HEIGHT
+    up, mid = np.array([0.0, 0.0, 1.0]), h / 2 - FLOOR_DEPTH  # wall centres' height
+    # name -> (centre, normal into the room, half width along the wall)
+    walls = {
+        "wall_back": ((-hx, 0.0, mid), (1.0, 0.0, 0.0), hy),
+        "wall_front": ((hx, 0.0, mid), (-1.0, 0.0, 0.0), hy),
+        "wall_left": ((0.0, hy, mid), (0.0, -1.0, 0.0), hx),
+        "wall_right": ((0.0, -hy, mid), (0.0, 1.0, 0.0), hx),
+    }
+    geoms = [
+        f'<geom name="floor" type="plane" size="{robot.fmt(hx, hy)} 0.01" '
+        f'pos="0 0 {-FLOOR_DEPTH:g}" group="2" material="floor"/>'
+    ]
+    for name in ROOM_GEOMS[1:]:
+        pos, normal, width = walls[name]
+        # A plane is seen from its local +z side: local x along the wall, local y up,
+        # so z = x cross y is the normal.
+        along = np.cross(up, normal)
+        geoms.append(
+            f'<geom name="{name}" type="plane" size="{robot.fmt(width, h / 2)} 0.01" '
+            f'pos="{robot.fmt(*pos)}" xyaxes="{robot.fmt(*along, *up)}" group="2" '
+            'material="wall"/>'
+        )
+    return f'<body name="{ROOM}">\n  ' + "\n  ".join(geoms) + "\n</body>"
+
+
+def distractors_xml() -> str:
+    """The spare distractor geoms' body, parked ``PARKED_DEPTH`` under the table centre."""
+    geoms = []
+    for i, (name, (gtype, size)) in enumerate(DISTRACTOR_SHAPES.items()):
+        x = 0.1 * (i - (len(DISTRACTOR_SHAPES) - 1) / 2)  # side by side, 10 cm apart
+        geoms.append(
+            f'<geom name="{name}" type="{gtype}" size="{robot.fmt(*size)}" '
+            f'pos="{robot.fmt(x, 0.0, -PARKED_DEPTH)}" group="2" material="distractor"/>'
+        )
+    return f'<body name="{DISTRACTORS}">\n  ' + "\n  ".join(geoms) + "\n</body>"
+
+
+def assets_xml() -> str:
+    """``<material>`` elements of the room and the distractors."""
+    return (
+        f'<material name="floor" rgba="{robot.fmt(*FLOOR_RGB)} 1"/>\n'
+        f'<material name="wall" rgba="{robot.fmt(*WALL_RGB)} 1"/>\n'
+        f'<material name="distractor" rgba="{robot.fmt(*DISTRACTOR_RGB)} 1"/>'
+    )
+
+
 def build_xml(task_assets: str, task_bodies: str) -> str:
-    """The scene's MJCF with a task's ``<asset>`` elements and ``<worldbody>`` bodies."""
+    """The scene's MJCF with a task's ``<asset>`` elements and ``<worldbody>`` bodies,
+    then the room and the distractors (so the robot's and the task's ids come first)."""
     return robot.build_xml(
         ROBOT_BASE,
         name="tabletop",
         table_half=TABLE_HALF,
         table_rgba="0.62 0.5 0.38 1",
         table_friction="0.5 0.005 0.0001",
-        assets=task_assets,
+        assets=assets_xml() + "\n" + task_assets,
         cameras="\n    ".join(camera_xml(n) for n in FIXED_CAMERAS),
-        bodies=task_bodies,
+        bodies="\n".join((task_bodies, room_xml(), distractors_xml())),
     )

@@ -1,0 +1,121 @@
+"""Contact sheet of The Colosseum's variations on the tabletop tasks, for human review.
+
+``python -m eval.contact_sheet --env slide_block_to_target --out docs/pictures/colosseum/slide_block_to_target.png``
+writes one PNG grid: one row per variation setting of the ``colosseum-variations``
+suite (no variation and The Colosseum's 7 factors, Pumacay et al., 2024; DisDP
+Sec. 4.2), one column per camera (DisDP's 0 left shoulder, 1 right shoulder, 2
+wrist, 3 front), every image rendered at one reset state of the task (the arm at
+rest, a random layout) with one draw of each factor. Several tasks (``--env`` with
+several names; by default every registered tabletop task) share one tall sheet,
+rows labelled by task. The factors' draws come from ``--seed``, so a sheet is
+reproducible and another seed shows other draws.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+from envs import registry
+from envs.tabletop import env as tabletop_env
+from eval import suites
+from mjxrobust import viz
+
+SUITE = "colosseum-variations"
+TILE_INCHES = 1.6  # each image's side in the sheet (160 px at the sheet's 100 dpi)
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactSheetConfig:
+    """One PNG of every Colosseum variation setting x camera, per tabletop task.
+
+    Attributes:
+      env: tabletop tasks to show (default: every registered tabletop task).
+      out: the PNG to write (several tasks: one tall sheet).
+      resolution: camera image side in pixels.
+      seed: seed of the layout and of each factor's draw.
+    """
+
+    env: tuple[str, ...] = ()
+    out: pathlib.Path = pathlib.Path("docs/pictures/colosseum/contact_sheet.png")
+    resolution: int = 64
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raises ValueError on unknown or non-tabletop tasks and bad sizes."""
+        for name in self.env:
+            if registry.spec(name).config_cls is not tabletop_env.TabletopConfig:
+                raise ValueError(
+                    f"{name!r} is not a tabletop task; tabletop tasks: {', '.join(tabletop_tasks())}"
+                )
+        if self.resolution < 1:
+            raise ValueError(f"resolution must be >= 1 pixel, got {self.resolution}")
+        if self.out.suffix.lower() != ".png":
+            raise ValueError(f"out must be a .png file, got {self.out}")
+
+
+def tabletop_tasks() -> list[str]:
+    """Registered tasks whose env is the tabletop env."""
+    return [
+        n for n in registry.names() if registry.spec(n).config_cls is tabletop_env.TabletopConfig
+    ]
+
+
+def reset_qpos(env: tabletop_env.Tabletop, key: jax.Array) -> jax.Array:
+    """``qpos`` of a reset (``Tabletop.reset``): the arm at rest, a random task layout."""
+    task_q = env.task.layout_qpos(env.task.sample_layout(key))
+    return jnp.concatenate([jnp.asarray(env.rest_qpos), jnp.asarray(task_q, jnp.float32)])
+
+
+def variation_rows(env: Any, key: jax.Array) -> tuple[list[str], Any]:
+    """The suite's variation settings (its conditions with every camera reliable):
+    labels [N] and the N variations stacked into one ``RenderVariation`` [N, ...],
+    condition i drawn with ``fold_in(key, i)``."""
+    suite = suites.make_suite(SUITE, env)
+    rows = [c for c in suite.conditions if c.mask is None]
+    base = env.default_variation(key)
+    num_cams = len(env.camera_names)
+    drawn = [c.sample(jax.random.fold_in(key, i), base, num_cams)[0] for i, c in enumerate(rows)]
+    return [c.label for c in rows], jax.tree.map(lambda *x: jnp.stack(x), *drawn)
+
+
+def render_rows(env: tabletop_env.Tabletop, seed: int) -> tuple[list[str], np.ndarray]:
+    """Row labels [N] and images [N, C, H, W, 3] uint8 of one task's sheet."""
+    k_layout, k_variation = jax.random.split(jax.random.key(seed))
+    labels, variations = variation_rows(env, k_variation)
+    render_fn = jax.jit(jax.vmap(lambda q, v: env.render_qpos(q, v).rgb, in_axes=(None, 0)))
+    return labels, np.asarray(render_fn(reset_qpos(env, k_layout), variations))
+
+
+def contact_sheet(cfg: ContactSheetConfig, progress: bool = True) -> pathlib.Path:
+    """Renders and writes the sheet; returns its path."""
+    cfg.validate()
+    names = list(cfg.env) or tabletop_tasks()
+    titles, frames, cameras = [], [], ()
+    for name in tqdm(names, unit="task", desc="contact sheet", disable=not progress):
+        env = registry.make(name, height=cfg.resolution, width=cfg.resolution, render=True)
+        labels, images = render_rows(env, cfg.seed)
+        titles += [f"{name}\n{label}" if len(names) > 1 else label for label in labels]
+        frames.append(images)
+        cameras = env.camera_names
+    return viz.save_camera_grid(cfg.out, np.concatenate(frames), titles, cameras, TILE_INCHES)
+
+
+def main() -> None:
+    cfg = tyro.cli(ContactSheetConfig)
+    try:
+        path = contact_sheet(cfg)
+    except ValueError as err:  # bad flags or task names: say what to change
+        raise SystemExit(f"error: {err}") from None
+    print(f"contact sheet: {path}")
+
+
+if __name__ == "__main__":
+    main()
