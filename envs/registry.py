@@ -13,6 +13,7 @@ from envs.insertion import expert as insertion_expert
 from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import laptop as tabletop_laptop
@@ -72,6 +73,12 @@ def _close_box_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
     return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_box.CloseBox.name))
 
 
+def _open_drawer_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the open-drawer task (the config's default task is slide
+    block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_drawer.OpenDrawer.name))
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -110,6 +117,14 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=_close_box_env,
         expert_config_cls=tabletop_box.ExpertConfig,
         make_expert=tabletop_box.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "open_drawer": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_open_drawer_env,
+        expert_config_cls=tabletop_drawer.ExpertConfig,
+        make_expert=tabletop_drawer.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),

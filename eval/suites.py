@@ -53,6 +53,7 @@ import numpy as np
 
 from envs.pusht.env import PushT
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import scene as tabletop_scene
 from envs.tabletop import tasks as tabletop_tasks
@@ -86,6 +87,7 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     "close_laptop_lid": _tabletop_roles((tabletop_laptop.BASE, tabletop_laptop.LID)),
     # The container's visible walls and the lid with its lip (not the hidden hull).
     "close_box": _tabletop_roles(tabletop_box.WALLS + (tabletop_box.LID, tabletop_box.LIP)),
+    "open_drawer": _tabletop_roles(tabletop_drawer.visible_geoms()),  # not the hidden hull
 }
 
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
@@ -100,6 +102,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "slide_block_to_target": tabletop_scene.DISTRACTOR_REGION,
     "close_laptop_lid": tabletop_scene.DISTRACTOR_REGION,
     "close_box": tabletop_scene.DISTRACTOR_REGION,
+    "open_drawer": tabletop_scene.DISTRACTOR_REGION,
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light

@@ -85,15 +85,19 @@ def _push_waypoint(
     return jnp.where(done, hold, way)
 
 
-def waypoint_action(env, data, way: jax.Array, gain: float, gripper: float = -1.0) -> jax.Array:
+def waypoint_action(
+    env, data, way: jax.Array, gain: float, gripper: float = -1.0, yaw: jax.Array | None = None
+) -> jax.Array:
     """Action [7] moving the TCP towards ``way`` [3] with the hand at the rest pose's
-    orientation: ``clip(gain x error / scale)`` for position and rotation (module doc),
-    and the gripper command (-1 closed)."""
+    orientation (turned by ``yaw`` about world z when given): ``clip(gain x error /
+    scale)`` for position and rotation (module doc), and the gripper command (-1 closed)."""
     ctrl = env.controller
     tcp = data.site_xpos[env.ids.tcp_site]
     mat = data.site_xmat[env.ids.tcp_site]
     # The rest pose's TCP rotation in the base frame, whose axes are the world's.
     rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
+    if yaw is not None:  # a Python branch, so the experts without a yaw trace as before
+        rest_rot = robot.euler_to_mat(jnp.stack([0.0 * yaw, 0.0 * yaw, yaw])) @ rest_rot
     dpos = gain * (way - tcp) / ctrl.pos_scale
     drot = gain * robot.rotation_log(rest_rot @ mat.T) / ctrl.rot_scale
     return jnp.clip(jnp.concatenate([dpos, drot, jnp.asarray([gripper])]), -1.0, 1.0)

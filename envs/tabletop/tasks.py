@@ -31,6 +31,7 @@ from flax import struct
 
 from envs.tabletop import robot
 from envs.tabletop.box import CloseBox
+from envs.tabletop.drawer import OpenDrawer
 from envs.tabletop.laptop import CloseLaptopLid
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
@@ -243,6 +244,7 @@ TASKS: dict[str, type] = {
     SlideBlockToTarget.name: SlideBlockToTarget,
     CloseLaptopLid.name: CloseLaptopLid,
     CloseBox.name: CloseBox,
+    OpenDrawer.name: OpenDrawer,
 }
 
 
