@@ -12,6 +12,7 @@ from envs.insertion import env as insertion_env
 from envs.insertion import expert as insertion_expert
 from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
+from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
@@ -79,6 +80,14 @@ def _open_drawer_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
     return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_drawer.OpenDrawer.name))
 
 
+def _basketball_in_hoop_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the basketball-in-hoop task (the config's default task is
+    slide block to target)."""
+    return tabletop_env.Tabletop(
+        dataclasses.replace(cfg, task=tabletop_basketball.BasketballInHoop.name)
+    )
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -125,6 +134,14 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=_open_drawer_env,
         expert_config_cls=tabletop_drawer.ExpertConfig,
         make_expert=tabletop_drawer.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "basketball_in_hoop": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_basketball_in_hoop_env,
+        expert_config_cls=tabletop_basketball.ExpertConfig,
+        make_expert=tabletop_basketball.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),

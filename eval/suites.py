@@ -52,6 +52,7 @@ import mujoco
 import numpy as np
 
 from envs.pusht.env import PushT
+from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import laptop as tabletop_laptop
@@ -87,6 +88,10 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     "close_laptop_lid": _tabletop_roles((tabletop_laptop.BASE, tabletop_laptop.LID)),
     # The container's visible walls and the lid with its lip (not the hidden hull).
     "close_box": _tabletop_roles(tabletop_box.WALLS + (tabletop_box.LID, tabletop_box.LIP)),
+    # The ball, and the hoop's ring, net, backboard and post.
+    "basketball_in_hoop": _tabletop_roles(
+        (tabletop_basketball.BALL,) + tabletop_basketball.HOOP_GEOMS
+    ),
     "open_drawer": _tabletop_roles(tabletop_drawer.visible_geoms()),  # not the hidden hull
 }
 
@@ -102,6 +107,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "slide_block_to_target": tabletop_scene.DISTRACTOR_REGION,
     "close_laptop_lid": tabletop_scene.DISTRACTOR_REGION,
     "close_box": tabletop_scene.DISTRACTOR_REGION,
+    "basketball_in_hoop": tabletop_scene.DISTRACTOR_REGION,
     "open_drawer": tabletop_scene.DISTRACTOR_REGION,
 }
 

@@ -117,3 +117,92 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
         return waypoint_action(env, data, way, cfg.gain)
 
     return expert
+
+
+# -- grasping ---------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspConfig:
+    """Settings of the grasp phases (``grasp_waypoint``), metres.
+
+    Attributes:
+      grasp_offset: TCP height above the object's centre at the grasp (the pads
+        reach 9 mm below the TCP, so 0 keeps the tips above the table for objects
+        of 2 cm half width and more).
+      approach_height: TCP this far above the grasp point before it descends.
+      xy_tol: the TCP counts as above the object within this xy distance (twice
+        it once low, so the descent does not turn back on a small drift).
+      z_tol: the TCP counts as at the grasp height within this.
+      open_width: the gripper counts as open above this finger opening (of 0.08).
+      hold_margin: the gripper is closed on the object while the opening is at most
+        this above the object's width ...
+      squeeze: ... and at most this below it (soft contacts let the pads press into
+        the object by a few millimetres; shut on nothing, the opening is 0).
+      hold_tol: the object counts as in the hand while its centre is within this
+        of the grasp point under the TCP.
+      gain: proportional gain on position and rotation errors.
+    """
+
+    grasp_offset: float = 0.0
+    approach_height: float = 0.08
+    xy_tol: float = 0.006
+    z_tol: float = 0.01
+    open_width: float = 0.075
+    hold_margin: float = 0.006
+    squeeze: float = 0.02
+    hold_tol: float = 0.02
+    gain: float = 1.0
+
+
+def holding(
+    tcp: jax.Array, obj: jax.Array, width: jax.Array, half_width: float, cfg: GraspConfig
+) -> jax.Array:
+    """Whether the gripper holds the object: its centre ``obj`` [3] near the grasp point
+    below ``tcp`` [3] and the finger opening ``width`` [] about the object's width
+    ``2 half_width`` (closed on it: neither open nor shut on nothing). Read off the
+    state, so a memoryless law knows its phase."""
+    grasp_point = tcp - jnp.asarray([0.0, 0.0, cfg.grasp_offset])
+    near = jnp.linalg.norm(obj - grasp_point) < cfg.hold_tol
+    gap = width - 2.0 * half_width
+    closed_on = (gap < cfg.hold_margin) & (gap > -cfg.squeeze)
+    return near & closed_on
+
+
+def grasp_waypoint(
+    tcp: jax.Array,
+    obj: jax.Array,
+    width: jax.Array,
+    carry: jax.Array,
+    half_width: float,
+    cfg: GraspConfig,
+) -> tuple[jax.Array, jax.Array]:
+    """Desired TCP position [3] and gripper command [] (-1 closed, +1 open) of a
+    top-down grasp of an object centred at ``obj`` [3], ``2 half_width`` wide between
+    the pads; once held (``holding``) the TCP goes to ``carry`` [3].
+
+    Phases, read off the state (TCP, object, finger opening ``width``):
+
+    1. Held: go to ``carry``, gripper closed.
+    2. At the grasp point (``obj`` + ``grasp_offset`` up): close, hold still.
+    3. Above the object, gripper open: descend to the grasp point.
+    4. Above it, gripper not yet open: wait, opening.
+    5. Low elsewhere: rise straight up to the approach height (never sweep the object).
+    6. High elsewhere: move to ``approach_height`` above the grasp point, opening.
+    """
+    grasp = obj + jnp.asarray([0.0, 0.0, cfg.grasp_offset])
+    rel = tcp - grasp
+    xy = jnp.linalg.norm(rel[:2])
+    high = rel[2] > cfg.approach_height - cfg.z_tol
+    above = xy < jnp.where(high, cfg.xy_tol, 2.0 * cfg.xy_tol)
+    at_grasp = (xy < 2.0 * cfg.xy_tol) & (jnp.abs(rel[2]) < cfg.z_tol)
+    is_open = width > cfg.open_width
+    held = holding(tcp, obj, width, half_width, cfg)
+    approach = grasp + jnp.asarray([0.0, 0.0, cfg.approach_height])
+    rise = jnp.concatenate([tcp[:2], approach[2:]])
+    way = jnp.where(high, approach, rise)
+    way = jnp.where(above, jnp.where(is_open, grasp, tcp), way)
+    way = jnp.where(at_grasp, grasp, way)
+    way = jnp.where(held, carry, way)
+    grip = jnp.where(held | at_grasp, -1.0, 1.0)
+    return way, grip

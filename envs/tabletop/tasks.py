@@ -30,6 +30,7 @@ import numpy as np
 from flax import struct
 
 from envs.tabletop import robot
+from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drawer import OpenDrawer
 from envs.tabletop.laptop import CloseLaptopLid
@@ -244,6 +245,7 @@ TASKS: dict[str, type] = {
     SlideBlockToTarget.name: SlideBlockToTarget,
     CloseLaptopLid.name: CloseLaptopLid,
     CloseBox.name: CloseBox,
+    BasketballInHoop.name: BasketballInHoop,
     OpenDrawer.name: OpenDrawer,
 }
 
