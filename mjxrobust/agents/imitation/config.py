@@ -186,6 +186,13 @@ class PolicyConfig:
     shared by its cameras and ``To`` steps). Diffusion Policy trains Push-T on random
     84 px crops of 96 px frames for the same reason: 200 demonstrations are few frames.
     0 turns it off; evaluation always sees the frames unshifted."""
+    num_tasks: int = 0
+    """Tasks of a multi-task policy (0: single-task). When > 0 the observation carries
+    ``obs["task"]`` [B] int32, the task's index, and a learned embedding row per task
+    (``nn.Embed``, DisDP Sec. 3.1's language instruction ``L_k`` as an offline stand-in,
+    as LIBERO's task ids) enters the network: one extra observation token of the
+    transformer kinds, or concatenated to dp_unet's global condition. Camera masks and
+    dropout never touch it."""
     seed: int = 0
     """Seed of ``jax.random.key`` for init, noise, dropout and batch sampling."""
 
@@ -204,12 +211,14 @@ class PolicyConfig:
         """Transformer observation tokens: per step one per camera (two, ``v`` and ``u``,
         when disentangled), plus one proprio."""
         per_cam = 2 if self.disentangled else 1
-        return self.obs_horizon * (per_cam * self.num_cams + (self.proprio_dim > 0))
+        per_step = self.obs_horizon * (per_cam * self.num_cams + (self.proprio_dim > 0))
+        return per_step + (self.num_tasks > 0)  # one task token for the whole history
 
     @property
     def global_cond_dim(self) -> int:
-        """Size of dp_unet's global condition: ``To * (C * F + Dp)``."""
-        return self.obs_horizon * (self.num_cams * self.feature_dim + self.proprio_dim)
+        """Size of dp_unet's global condition: ``To * (C * F + Dp)`` (+ F with tasks)."""
+        task = self.token_dim if self.num_tasks > 0 else 0
+        return self.obs_horizon * (self.num_cams * self.feature_dim + self.proprio_dim) + task
 
     def validate(self) -> PolicyConfig:
         """Checks the config; returns it unchanged when valid.
@@ -252,6 +261,8 @@ def _check_choices(c: PolicyConfig) -> list[str]:
 
 def _check_observations(c: PolicyConfig) -> list[str]:
     out = []
+    if c.num_tasks < 0:
+        out.append(f"num_tasks must be >= 0 (0 = single-task); got {c.num_tasks}")
     if c.num_cams < 0 or c.proprio_dim < 0:
         out.append(f"num_cams and proprio_dim must be >= 0; got {c.num_cams}, {c.proprio_dim}")
     elif c.num_cams < 1 and c.proprio_dim < 1:

@@ -17,6 +17,7 @@ Batch contract (all arrays batch-first, shapes checked at trace time)::
         "obs": {
             "rgb": [B, To, C, H, W, 3] uint8,      # absent when num_cams == 0
             "proprio": [B, To, Dp] float32,        # normalised; absent when proprio_dim == 0
+            "task": [B] int32,                     # task index; only when num_tasks > 0
         },
         "action": [B, H, Da] float32,              # normalised to [-1, 1]
     }
@@ -186,6 +187,8 @@ def check_obs(config: PolicyConfig, obs: dict[str, Any]) -> int:
         expected["rgb"] = ("B", t, config.num_cams, size, size, 3)
     if config.proprio_dim > 0:
         expected["proprio"] = ("B", t, config.proprio_dim)
+    if config.num_tasks > 0:
+        expected["task"] = ("B",)
     sizes = set()
     for name, shape in expected.items():
         if name not in obs:
@@ -196,6 +199,8 @@ def check_obs(config: PolicyConfig, obs: dict[str, Any]) -> int:
         obs["rgb"].dtype == jnp.uint8 or jnp.issubdtype(obs["rgb"].dtype, jnp.floating)
     ):
         raise ValueError(f"obs['rgb'] must be uint8 (or float in [0, 1]); got {obs['rgb'].dtype}")
+    if "task" in expected and not jnp.issubdtype(obs["task"].dtype, jnp.integer):
+        raise ValueError(f"obs['task'] must hold integer task indices; got {obs['task'].dtype}")
     if len(sizes) != 1:
         raise ValueError(f"obs entries disagree on the batch size: {sorted(sizes)}")
     return sizes.pop()

@@ -33,6 +33,13 @@ a policy sees at test time when ``perturb.apply_reliability`` drops that camera
 (M = 0), so a mask passed here and a mask applied to the pixels agree
 exactly. The mask does not add noise; noisy cameras (0 < M < 1) are
 ``perturb``'s business.
+
+Multi-task policies (``num_tasks > 0``) read ``obs["task"]`` [B] int32 and look up a
+learned row of ``task_embed`` (``nn.Embed``, one per task: the language instruction
+``L_k`` of DisDP Sec. 3.1 and Eq. 5's ``z_L`` as a learned code, which needs no text
+encoder offline). It becomes the first observation token of the transformer kinds
+and is appended to dp_unet's global condition; camera masks act on the images
+only, so they never reach it.
 """
 
 from __future__ import annotations
@@ -275,6 +282,8 @@ class PolicyNet(nn.Module):
                     f"representation='disentangled' needs kind 'bc' or 'beso'; got {cfg.kind!r}"
                 )
             self.disentangle = DisentangleHeads(cfg)
+        if cfg.num_tasks > 0:
+            self.task_embed = nn.Embed(cfg.num_tasks, cfg.token_dim)
         if transformer:
             self.head = nets.EncoderDecoder(
                 action_dim=cfg.action_dim,
@@ -315,13 +324,28 @@ class PolicyNet(nn.Module):
         if camera_mask is not None and self.config.num_cams > 0:
             obs = dict(obs, rgb=mask_cameras(obs["rgb"], camera_mask))
         image_features, proprio = self.obs_encoder(obs)
+        embeddings = None
         if self.config.kind == "dp_unet":
-            return global_condition(image_features, proprio), None
-        if not self.config.disentangled:
-            return observation_tokens(image_features, proprio), None
-        shared, private = self.disentangle(image_features)
-        tokens = observation_tokens(disentangled_tokens(shared, private), proprio)
-        return tokens, (shared, private)
+            cond = global_condition(image_features, proprio)
+        elif not self.config.disentangled:
+            cond = observation_tokens(image_features, proprio)
+        else:
+            embeddings = self.disentangle(image_features)
+            cond = observation_tokens(disentangled_tokens(*embeddings), proprio)
+        if self.config.num_tasks > 0:
+            cond = self._with_task(cond, obs)
+        return cond, embeddings
+
+    def _with_task(self, cond: jax.Array, obs: Obs) -> jax.Array:
+        """Adds the task embedding: a first token [B, 1, D], or appended to dp_unet's [B, Dc]."""
+        if "task" not in obs:
+            raise ValueError(
+                f"num_tasks={self.config.num_tasks}: obs needs 'task' [B] int32 task indices"
+            )
+        task = self.task_embed(obs["task"].astype(jnp.int32))  # [B, D]
+        if cond.ndim == 2:
+            return jnp.concatenate([cond, task], axis=-1)
+        return jnp.concatenate([task[:, None, :], cond], axis=1)
 
     def encode(self, obs: Obs, camera_mask: jax.Array | None = None) -> jax.Array:
         """Observation -> condition: tokens [B, N, D] (bc, beso) or global condition [B, Dc].
@@ -389,6 +413,8 @@ def dummy_inputs(config: PolicyConfig, batch_size: int = 1) -> tuple[Obs, Any, A
         obs["rgb"] = jnp.zeros((b, t, config.num_cams, size, size, 3), jnp.uint8)
     if config.proprio_dim > 0:
         obs["proprio"] = jnp.zeros((b, t, config.proprio_dim), jnp.float32)
+    if config.num_tasks > 0:
+        obs["task"] = jnp.zeros((b,), jnp.int32)
     if config.kind == "bc":
         return obs, None, None
     actions = jnp.zeros((b, config.pred_horizon, config.action_dim), jnp.float32)
