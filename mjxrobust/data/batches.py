@@ -5,11 +5,16 @@ batch gathers the stored ``qpos`` of its observation windows and renders the
 cameras inside the same jit as the update (``render_fn`` is injected by the
 caller, who knows the task). Low-dimensional streams and actions are
 normalised to [-1, 1] with normalisers fitted on the training episodes.
+
+Multi-task training (DisDP Sec. 4: one policy over ten Colosseum tasks) keeps one
+store per task, since the tasks' states differ in size: ``make_multitask_sample_batch_fn``
+draws an equal sub-batch from every task's own sampler (each rendering with its
+own task's scene) and concatenates them, with ``obs["task"]`` the task index.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -65,5 +70,50 @@ def make_sample_batch_fn(
             obs["rgb"] = rgb.reshape(states.shape[:2] + rgb.shape[1:])
         action = norm_lib.normalize(normalizers["action"], batch["action"])
         return {"obs": obs, "action": action.astype(jnp.float32)}
+
+    return sample_batch_fn
+
+
+def per_task_batch_size(batch_size: int, num_tasks: int) -> int:
+    """Rows each task contributes to a balanced multi-task batch.
+
+    Raises:
+      ValueError: if ``batch_size`` is not a positive multiple of ``num_tasks``.
+    """
+    if num_tasks < 1:
+        raise ValueError(f"num_tasks must be >= 1; got {num_tasks}")
+    if batch_size < num_tasks or batch_size % num_tasks:
+        raise ValueError(
+            f"batch_size {batch_size} must be a positive multiple of the {num_tasks} tasks, so "
+            f"every task gets an equal share; use e.g. {max(1, batch_size // num_tasks) * num_tasks}"
+        )
+    return batch_size // num_tasks
+
+
+def make_multitask_sample_batch_fn(
+    task_fns: Sequence[Callable[[jax.Array], dict[str, Any]]],
+) -> Callable[[jax.Array], dict[str, Any]]:
+    """Builds a balanced multi-task ``sample_batch_fn(key) -> batch``.
+
+    Task ``i``'s rows come from ``task_fns[i]`` (a ``make_sample_batch_fn`` over its own
+    store, with its own ``render_fn``) drawn with ``fold_in(key, i)``; the sub-batches are
+    concatenated in task order and ``obs["task"]`` [B] int32 holds each row's task index.
+
+    Args:
+      task_fns: one sampler per task, each giving ``B / num_tasks`` rows of the same
+        observation streams and action shape.
+
+    Returns:
+      A pure function of a key giving ``{"obs": {..., "task": [B]}, "action": [B, H, Da]}``.
+    """
+    if not task_fns:
+        raise ValueError("make_multitask_sample_batch_fn needs at least one task sampler")
+
+    def sample_batch_fn(key: jax.Array) -> dict[str, Any]:
+        parts = [fn(jax.random.fold_in(key, i)) for i, fn in enumerate(task_fns)]
+        for i, part in enumerate(parts):
+            b = part["action"].shape[0]
+            part["obs"]["task"] = jnp.full((b,), i, jnp.int32)
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
 
     return sample_batch_fn

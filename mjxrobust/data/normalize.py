@@ -88,6 +88,31 @@ def fit_normalizer(x: Any, eps: float = 1e-4, batch_ndim: int = 1) -> Normalizer
     return Normalizer(low=low, high=high)
 
 
+def fit_joint_normalizer(parts: Any, eps: float = 1e-4, batch_ndim: int = 1) -> Normalizer:
+    """One normaliser over several datasets of the same feature shape (the union of
+    their samples), e.g. the actions of every task of a multi-task policy, whose action
+    space is shared.
+
+    Args:
+        parts: sequence of arrays ``[..., *feature]`` whose leading ``batch_ndim`` axes
+            are samples; the leading sizes may differ between parts.
+        eps: as ``fit_normalizer``.
+        batch_ndim: leading sample axes of every part.
+
+    Raises:
+        ValueError: no parts, or parts of different feature shapes.
+    """
+    parts = [jnp.asarray(p) for p in parts]
+    if not parts:
+        raise ValueError("fit_joint_normalizer: no datasets given")
+    features = {p.shape[batch_ndim:] for p in parts}
+    if len(features) != 1:
+        raise ValueError(f"fit_joint_normalizer: parts have different feature shapes {features}")
+    (feature,) = features
+    flat = [p.reshape((-1,) + feature) for p in parts]
+    return fit_normalizer(jnp.concatenate(flat), eps=eps, batch_ndim=1)
+
+
 def _check_feature(n: Normalizer, x: jnp.ndarray, fn: str) -> None:
     """Raises ValueError unless `x` ends in the normaliser's feature shape."""
     feature = n.feature_shape
