@@ -5,6 +5,7 @@ Examples::
     python -m train.imitation smoke
     python -m train.imitation pusht-beso-image --train.steps 20000
     python -m train.imitation pusht-dp-unet-hybrid --run-dir runs/dp1
+    python -m train.imitation colosseum-disdp    # one policy over the tabletop tasks
 
 The run directory holds ``config.json``, ``metrics.jsonl``, TensorBoard events,
 orbax checkpoints (latest k), ``eval.json`` and ``report.md``. Re-running the
@@ -12,6 +13,12 @@ same command resumes from the latest checkpoint. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
 one jitted, receding-horizon rollout.
+
+Multi-task runs (``--data.tasks``, the ``colosseum-*`` presets; DisDP Sec. 4) keep
+one store per task under ``--data.demos``, draw a balanced sub-batch from each
+(rendered with that task's own scene) with the task index in ``obs["task"]``, fit
+the action and proprio normalisers over all tasks together, and evaluate every
+task on its own env; ``eval.json`` and ``report.md`` give each task and the mean.
 """
 
 from __future__ import annotations
@@ -34,7 +41,11 @@ from mjxrobust.checkpoint import Checkpointer
 from mjxrobust.data import load_store
 from mjxrobust.data import normalize as norm_lib
 from mjxrobust.data import sequence as seq_lib
-from mjxrobust.data.batches import make_sample_batch_fn
+from mjxrobust.data.batches import (
+    make_multitask_sample_batch_fn,
+    make_sample_batch_fn,
+    per_task_batch_size,
+)
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
@@ -62,7 +73,7 @@ def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
     path = run_dir / "config.json"
     new = _as_json(cfg)
     if path.exists():
-        old = json.loads(path.read_text())
+        old = _with_new_defaults(json.loads(path.read_text()), new)
         for d in (old, new):
             for field in RESUMABLE_CHANGES:
                 part, _, key = field.partition(".")
@@ -80,87 +91,161 @@ def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
     return run_dir
 
 
-def load_demos(cfg: ExperimentConfig):
-    """The first ``num_demos`` episodes of the store, collecting them first if asked to."""
-    d = cfg.data
-    if not (d.demos / "manifest.json").exists():
+def _with_new_defaults(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """``old`` (a saved config.json) with the fields added to the configs since it was
+    written, where ``new`` holds their default, so runs from before still resume."""
+    defaults = _as_json(ExperimentConfig())
+    out = dict(old)
+    for section, fields in new.items():
+        if not isinstance(fields, dict) or not isinstance(old.get(section), dict):
+            continue
+        out[section] = dict(old[section])
+        base = defaults.get(section, {})
+        for key, value in fields.items():
+            if key not in old[section] and key in base and base[key] == value:
+                out[section][key] = value
+    return out
+
+
+def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
+    """The task's store: ``data.demos``, or ``data.demos / task`` for a multi-task run."""
+    return cfg.data.demos / task if cfg.multitask else cfg.data.demos
+
+
+def load_demos(cfg: ExperimentConfig, task: str | None = None):
+    """The first ``num_demos`` episodes of the task's store (default: the single task),
+    collecting them first if asked to."""
+    d, task = cfg.data, task or cfg.data.env
+    path = demos_path(cfg, task)
+    if not (path / "manifest.json").exists():
         if not d.collect_if_missing:
-            raise ValueError(f"no demonstration store at {d.demos}; run `python -m train.collect`")
+            raise ValueError(f"no demonstration store at {path}; run `python -m train.collect`")
         collect_lib.collect(
             collect_lib.CollectConfig(
-                env=d.env,
+                env=task,
                 episodes=d.num_demos,
-                out=d.demos,
-                views=1,
+                out=path,
+                # A multi-task run renders no views: each would compile one more renderer.
+                views=0 if cfg.multitask else 1,
                 action_noise=d.action_noise,
+                steps=d.collect_steps,
             )
         )
-    store = load_store(d.demos, d.env)
+    store = load_store(path, task)
     if store.num_episodes < d.num_demos:
         raise ValueError(
-            f"{d.demos} has {store.num_episodes} episodes, fewer than --data.num-demos "
+            f"{path} has {store.num_episodes} episodes, fewer than --data.num-demos "
             f"{d.num_demos}; collect more or lower it"
         )
     return store.select(slice(0, d.num_demos))
 
 
-def make_env(cfg: ExperimentConfig):
-    """The task env with the policy's cameras and observation mode."""
-    res = cfg.policy.image_size
-    return registry.make(
-        cfg.data.env,
-        obs_mode=cfg.obs_mode,
-        action_mode=cfg.action_mode,
-        render=cfg.obs_mode != "state",
-        height=res,
-        width=res,
-    )
+def _has_modes(task: str) -> bool:
+    """Whether the task's env takes ``obs_mode`` and ``action_mode`` (Push-T does; the
+    tabletop tasks observe everything and act in end-effector deltas)."""
+    fields = {f.name for f in dataclasses.fields(registry.spec(task).config_cls)}
+    return {"obs_mode", "action_mode"} <= fields
 
 
-def build_data(cfg: ExperimentConfig, store, env, mesh):
-    """Device arrays, normalisers and the jit-able ``sample_batch_fn``."""
+def make_env(cfg: ExperimentConfig, task: str | None = None):
+    """The task's env (default: the single task) with the policy's cameras and modes."""
+    task, res = task or cfg.data.env, cfg.policy.image_size
+    modes = {"obs_mode": cfg.obs_mode, "action_mode": cfg.action_mode} if _has_modes(task) else {}
+    if not modes and cfg.action_mode != "delta":
+        raise ValueError(
+            f"{task} acts in end-effector deltas only; pass --action-mode delta "
+            f"(got {cfg.action_mode!r})"
+        )
+    return registry.make(task, render=cfg.obs_mode != "state", height=res, width=res, **modes)
+
+
+def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
+    """One task's device arrays ``[E, T, ...]``: ``qpos``, ``action`` in the policy's
+    action space and (unless image-only) ``obs/proprio``."""
+    arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
+    if hasattr(env, "action_from_target"):
+        stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
+        if stored_mode != "absolute":
+            raise ValueError(
+                f"{store.path} holds {stored_mode!r} actions; collect demonstrations with the "
+                "env's default absolute targets (python -m train.collect)"
+            )
+        to_action = jax.jit(jax.vmap(jax.vmap(env.action_from_target)))
+        arrays["action"] = to_action(arrays["qpos"], arrays["action"])
+    # Otherwise the expert acted in the env's own action space: the stored actions are it.
+    if cfg.obs_mode != "image":
+        if hasattr(env, "proprio_from_qpos"):
+            # Recomputed from the stored states, so one store serves every observation mode.
+            proprio = jax.jit(jax.vmap(jax.vmap(env.proprio_from_qpos)))(arrays["qpos"])
+        else:
+            proprio = jnp.asarray(store.steps["obs"]["proprio"])
+        arrays["obs"] = {"proprio": proprio}
+    return arrays
+
+
+def fit_normalizers(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Action (and proprio) normalisers over every task's episodes together: the action
+    space is shared, so one scale serves all tasks."""
+    norms = {"action": norm_lib.fit_joint_normalizer([a["action"] for a in parts], batch_ndim=2)}
+    if "obs" in parts[0]:
+        norms["proprio"] = norm_lib.fit_joint_normalizer(
+            [a["obs"]["proprio"] for a in parts], batch_ndim=2
+        )
+    return norms
+
+
+def _task_sampler(cfg: ExperimentConfig, store, env, arrays, norms, batch_size: int):
+    """``key -> batch`` of one task's store, its frames rendered by its own env."""
     p = cfg.policy
     spec = seq_lib.SequenceSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
-    lowdim = {"proprio": "obs/proprio"} if cfg.obs_mode != "image" else {}
-    arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
-    stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
-    if stored_mode != "absolute":
-        raise ValueError(
-            f"{store.path} holds {stored_mode!r} actions; collect demonstrations with the "
-            "env's default absolute targets (python -m train.collect)"
-        )
-    to_action = jax.jit(jax.vmap(jax.vmap(env.action_from_target)))
-    arrays["action"] = to_action(arrays["qpos"], arrays["action"])
-    norms = {"action": norm_lib.fit_normalizer(arrays["action"], batch_ndim=2)}
-    if lowdim:
-        # The low-dim stream is recomputed from the stored states, so one store
-        # serves every observation mode.
-        proprio = jax.jit(jax.vmap(jax.vmap(env.proprio_from_qpos)))(arrays["qpos"])
-        arrays["obs"] = {"proprio": proprio}
-        norms["proprio"] = norm_lib.fit_normalizer(proprio, batch_ndim=2)
+    lowdim = {"proprio": "obs/proprio"} if "obs" in arrays else {}
     index = jnp.asarray(seq_lib.make_index(store.num_episodes, store.num_steps, spec))
     render_fn = None
-    if cfg.policy.num_cams:
+    if p.num_cams:
         variation = env.default_variation(jax.random.key(0))
 
         def render_fn(qpos):
             return env.render_qpos(qpos, variation).rgb
 
-    sample = make_sample_batch_fn(
-        arrays, index, spec, norms, cfg.train.batch_size, lowdim, render_fn=render_fn
-    )
+    return make_sample_batch_fn(arrays, index, spec, norms, batch_size, lowdim, render_fn=render_fn)
+
+
+def build_data(cfg: ExperimentConfig, store, env, mesh):
+    """Device arrays, normalisers and the jit-able ``sample_batch_fn`` of one task."""
+    arrays = task_arrays(cfg, store, env)
+    norms = fit_normalizers([arrays])
+    sample = _task_sampler(cfg, store, env, arrays, norms, cfg.train.batch_size)
+    return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
+
+
+def build_multitask_data(cfg: ExperimentConfig, stores, envs, mesh):
+    """``build_data`` over every task: a balanced batch of ``batch_size / num_tasks`` rows
+    per task (each from its own store, with ``obs["task"]``) and joint normalisers."""
+    per_task = per_task_batch_size(cfg.train.batch_size, len(stores))
+    parts = [task_arrays(cfg, s, e) for s, e in zip(stores, envs, strict=True)]
+    norms = fit_normalizers(parts)
+    fns = [
+        _task_sampler(cfg, s, e, a, norms, per_task)
+        for s, e, a in zip(stores, envs, parts, strict=True)
+    ]
+    sample = make_multitask_sample_batch_fn(fns)
     return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
 
 
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
-    cfg.policy.validate()
+    cfg.validate()
+    if cfg.multitask:
+        per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
     run_dir = prepare_run_dir(cfg)
     mesh = sharding.make_mesh()
     sharding.check_divisible(cfg.train.batch_size, mesh, "--train.batch-size")
-    env = make_env(cfg)
-    store = load_demos(cfg)
-    sample_batch_fn, norms = build_data(cfg, store, env, mesh)
+    envs = [make_env(cfg, t) for t in cfg.task_names]
+    stores = [load_demos(cfg, t) for t in cfg.task_names]
+    if cfg.multitask:
+        sample_batch_fn, norms = build_multitask_data(cfg, stores, envs, mesh)
+    else:
+        sample_batch_fn, norms = build_data(cfg, stores[0], envs[0], mesh)
     policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
     state = learner.init(policy, jax.random.key(cfg.seed))
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
@@ -175,7 +260,10 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     ckpt.close()
     if cfg.eval.episodes == 0:
         return {"step": int(state.step)}
-    result = evaluate(cfg, policy, env, state.ema_params, norms, mesh, progress)
+    if cfg.multitask:
+        result = evaluate_tasks(cfg, policy, envs, state.ema_params, norms, mesh, progress)
+    else:
+        result = evaluate(cfg, policy, envs[0], state.ema_params, norms, mesh, progress)
     result["train_steps"] = int(state.step)
     write_report(run_dir, cfg, result)
     return result
@@ -221,24 +309,40 @@ def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
     return state
 
 
-def make_act_fn(policy, params, norms, obs_mode: str):
-    """``act_fn(obs_history, key) -> actions [H, Da]`` in env units, for one env."""
+def make_act_fn(policy, params, norms, obs_mode: str, task: int | None = None):
+    """``act_fn(obs_history, key) -> actions [H, Da]`` in env units, for one env; a
+    multi-task policy is told the task index ``task``."""
+    if (policy.num_tasks > 0) != (task is not None):
+        raise ValueError(
+            f"a policy of {policy.num_tasks} tasks needs a task index (and a single-task one "
+            f"none); got task={task}"
+        )
+    if task is not None and not 0 <= task < policy.num_tasks:
+        raise ValueError(f"task index {task} is outside the policy's {policy.num_tasks} tasks")
 
     def act_fn(history, key):
         obs = {"rgb": history["rgb"][None]} if "rgb" in history else {}
         if obs_mode != "image":
             obs["proprio"] = norm_lib.normalize(norms["proprio"], history["proprio"])[None]
+        if task is not None:
+            obs["task"] = jnp.full((1,), task, jnp.int32)
         chunk = learner.act(policy, params, obs, key)[0]
         return norm_lib.unnormalize(norms["action"], chunk)
 
     return act_fn
 
 
-def evaluate(cfg, policy, env, params, norms, mesh, progress: bool) -> dict[str, Any]:
-    """Success, coverage and STL metrics over ``cfg.eval.episodes`` eval-split episodes."""
+def evaluate(
+    cfg, policy, env, params, norms, mesh, progress: bool, task: str | None = None
+) -> dict[str, Any]:
+    """Success, coverage and STL metrics over ``cfg.eval.episodes`` eval-split episodes
+    of one task (default: the single task; a multi-task policy is told its index)."""
+    del progress
+    name = task or cfg.data.env
+    index = cfg.task_names.index(name) if cfg.multitask else None
     steps = cfg.eval.steps or env.config.episode_steps
     spec = ChunkSpec(policy.obs_horizon, policy.pred_horizon, policy.action_horizon)
-    act_fn = make_act_fn(policy, params, norms, cfg.obs_mode)
+    act_fn = make_act_fn(policy, params, norms, cfg.obs_mode, index)
     rollout = jax.jit(make_chunk_rollout(env, act_fn, spec, steps))
     batch = min(cfg.eval.batch_size, cfg.eval.episodes)
     sharding.check_divisible(batch, mesh, "--eval.batch-size")
@@ -247,7 +351,7 @@ def evaluate(cfg, policy, env, params, norms, mesh, progress: bool) -> dict[str,
         keys = sharding.shard_batch(episode_keys(cfg.seed, "eval", first, batch), mesh)
         _, final, records = rollout(keys)
         records = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), records)
-        parts.append(collect_lib.episode_summary(cfg.data.env, records, final))
+        parts.append(collect_lib.episode_summary(name, records, final))
     seconds = time.perf_counter() - t0
     ep = {k: np.concatenate([p[k] for p in parts])[: cfg.eval.episodes] for k in parts[0]}
     summary = collect_lib.summarize_episodes(ep)
@@ -262,11 +366,67 @@ def evaluate(cfg, policy, env, params, norms, mesh, progress: bool) -> dict[str,
     return summary
 
 
+def mean_over_tasks(per_task: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The unweighted mean of every task's success, coverage and STL metrics (DisDP
+    Tables 1-3's average column); coverage only when every task reports one."""
+    results = list(per_task.values())
+    out = {
+        k: float(np.mean([r[k] for r in results]))
+        for k in ("success_rate", "success_ever_rate", "final_coverage")
+        if all(k in r for r in results)
+    }
+    out["stl"] = {k: float(np.mean([r["stl"][k] for r in results])) for k in results[0]["stl"]}
+    return out
+
+
+def evaluate_tasks(cfg, policy, envs, params, norms, mesh, progress: bool) -> dict[str, Any]:
+    """``evaluate`` on every task of a multi-task run (each task's own env and episodes,
+    its index fed to the policy): ``{"tasks": {task: result}, "mean": ..., ...}``."""
+    per_task = {
+        t: evaluate(cfg, policy, env, params, norms, mesh, progress, task=t)
+        for t, env in zip(cfg.task_names, envs, strict=True)
+    }
+    first = next(iter(per_task.values()))
+    seconds = sum(r["eval_seconds"] for r in per_task.values())
+    return {
+        "tasks": per_task,
+        "mean": mean_over_tasks(per_task),
+        "episodes": first["episodes"],
+        "steps_per_episode": first["steps_per_episode"],
+        "eval_seconds": seconds,
+        "episodes_per_second": first["episodes"] * len(per_task) / seconds,
+        "device": first["device"],
+        "num_devices": first["num_devices"],
+    }
+
+
+def _metric_rows(result: dict[str, Any]) -> list[tuple[str, str]]:
+    """(metric, value) rows of one result: success, coverage when present, STL."""
+    rows = [("success", f"{result['success_rate']:.3f}")]
+    if "final_coverage" in result:
+        rows.append(("coverage at the end", f"{result['final_coverage']:.3f}"))
+    return rows + [(k, f"{result['stl'][k]:.3f}") for k in ("mu1", "mu2t", "mu2r", "mu3")]
+
+
+def _multitask_table(result: dict[str, Any]) -> list[str]:
+    """Rows = metrics, columns = tasks and their mean."""
+    columns = {**result["tasks"], "mean": result["mean"]}
+    cells = {name: dict(_metric_rows(r)) for name, r in columns.items()}
+    metrics = [m for m, _ in _metric_rows(result["mean"])]
+    lines = ["| metric | " + " | ".join(columns) + " |", "| --- |" + " --- |" * len(columns)]
+    for m in metrics:
+        lines.append(f"| {m} | " + " | ".join(cells[c].get(m, "n/a") for c in columns) + " |")
+    return lines
+
+
 def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str, Any]) -> None:
-    """``eval.json`` and a short ``report.md``."""
+    """``eval.json`` and a short ``report.md`` (a multi-task run: one column per task and
+    their mean)."""
     (run_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
     rows = jsonl_rate(run_dir)
-    stl = result["stl"]
+    if cfg.multitask:
+        (run_dir / "report.md").write_text("\n".join(_multitask_report(cfg, result, rows)))
+        return
     lines = [
         f"# {cfg.name}",
         "",
@@ -279,15 +439,26 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         "",
         "| metric | value |",
         "| --- | --- |",
-        f"| success | {result['success_rate']:.3f} |",
-        f"| coverage at the end | {result['final_coverage']:.3f} |",
-        f"| mu1 | {stl['mu1']:.3f} |",
-        f"| mu2t | {stl['mu2t']:.3f} |",
-        f"| mu2r | {stl['mu2r']:.3f} |",
-        f"| mu3 | {stl['mu3']:.3f} |",
+        *(f"| {m} | {v} |" for m, v in _metric_rows(result)),
         "",
     ]
     (run_dir / "report.md").write_text("\n".join(lines))
+
+
+def _multitask_report(cfg: ExperimentConfig, result: dict[str, Any], rate: float) -> list[str]:
+    return [
+        f"# {cfg.name}",
+        "",
+        f"{cfg.policy.kind} policy over {len(cfg.task_names)} tasks, {cfg.obs_mode} "
+        f"observations, {cfg.data.num_demos} demos per task, {result['train_steps']} steps "
+        f"of batch {cfg.train.batch_size} ({_rate_text(rate)}) on {result['device']}.",
+        "",
+        f"Evaluation: {result['episodes']} episodes of {result['steps_per_episode']} steps "
+        f"per task ({result['episodes_per_second']:.3g} episodes/s).",
+        "",
+        *_multitask_table(result),
+        "",
+    ]
 
 
 def _rate_text(rate: float) -> str:

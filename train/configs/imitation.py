@@ -3,6 +3,11 @@
 A preset is a plain function returning an ``ExperimentConfig``; the launcher
 (``python -m train.imitation PRESET [--field value ...]``) overrides any field
 from the command line, and a misspelt field is an error.
+
+Presets: ``pusht-<method>-<obs>``, ``pusht-quick`` and ``smoke`` on Push-T;
+``colosseum-<method>`` (DisDP's five methods, one task-conditioned policy over the
+registered tabletop tasks of DisDP's ten, ``data.tasks``) and its CPU check
+``smoke-multitask``.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import pathlib
 from collections.abc import Callable
 from typing import Literal
 
+from envs import registry
 from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
 
 ObsMode = Literal["image", "hybrid", "state"]
@@ -29,6 +35,11 @@ class DataConfig:
       num_demos: episodes used for training (the first ones of the store).
       collect_if_missing: collect ``num_demos`` expert episodes when ``demos`` is absent.
       action_noise: DART noise of that collection (``train.collect --action-noise``).
+      tasks: registered task names of a multi-task policy (DisDP Sec. 4); empty for a
+        single-task one on ``env``. When given, ``env`` is unused, task ``i`` (the
+        policy's ``obs["task"] == i``) has its store at ``demos / tasks[i]`` with
+        ``num_demos`` episodes, and ``policy.num_tasks`` must equal ``len(tasks)``.
+      collect_steps: steps per collected episode (0: the env's episode length).
     """
 
     env: str = "pusht"
@@ -36,6 +47,8 @@ class DataConfig:
     num_demos: int = 200
     collect_if_missing: bool = True
     action_noise: float = 0.0
+    tasks: tuple[str, ...] = ()
+    collect_steps: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +125,38 @@ class ExperimentConfig:
     @property
     def resolved_run_dir(self) -> pathlib.Path:
         return self.run_dir or pathlib.Path("runs") / self.name
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        """The tasks trained on: ``data.tasks``, or ``(data.env,)`` for a single task."""
+        return self.data.tasks or (self.data.env,)
+
+    @property
+    def multitask(self) -> bool:
+        """Whether the policy is task-conditioned over ``data.tasks``."""
+        return bool(self.data.tasks)
+
+    def validate(self) -> ExperimentConfig:
+        """Checks the data and policy settings together; returns the config when valid.
+
+        Raises:
+          ValueError: naming the fields to change.
+        """
+        self.policy.validate()
+        tasks, n = self.data.tasks, self.policy.num_tasks
+        unknown = [t for t in self.task_names if t not in registry.TASKS]
+        if unknown:
+            raise ValueError(
+                f"unknown task(s) {unknown}; registered: {', '.join(registry.names())}"
+            )
+        if len(set(tasks)) != len(tasks):
+            raise ValueError(f"--data.tasks repeats a task: {list(tasks)}")
+        if n != len(tasks):
+            raise ValueError(
+                f"--policy.num-tasks {n} must equal the {len(tasks)} tasks of --data.tasks "
+                f"{list(tasks)} (0 for a single-task policy)"
+            )
+        return self
 
 
 def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
@@ -231,6 +276,107 @@ def _method(method: str, obs_mode: ObsMode) -> ExperimentConfig:
     return dataclasses.replace(cfg, policy=policy)
 
 
+# DisDP Sec. 4.2's ten Colosseum tasks, by registry name.
+DISDP_TASKS = (
+    "basketball_in_hoop",
+    "close_box",
+    "close_laptop_lid",
+    "hockey",
+    "meat_on_grill",
+    "move_hanger",
+    "open_drawer",
+    "reach_and_drag",
+    "scoop_with_spatula",
+    "slide_block_to_target",
+)
+COLOSSEUM_METHODS = ("bc", "disbc", "beso", "beso-dropout", "disdp")
+# Per-task rows of a colosseum batch (the batch is this times the task count).
+COLOSSEUM_TASK_BATCH = 64
+COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
+
+
+def colosseum_tasks() -> tuple[str, ...]:
+    """DisDP's ten tasks that are registered now, in DisDP's order."""
+    return tuple(t for t in DISDP_TASKS if t in registry.TASKS)
+
+
+def _epoch_steps(policy: PolicyConfig, batch_size: int, num_demos: int, tasks, steps: int) -> int:
+    """Gradient steps per pass over every training window of every task's demos."""
+    windows = steps - policy.pred_horizon + policy.obs_horizon + policy.action_horizon - 1
+    return -(-len(tasks) * num_demos * windows // batch_size)
+
+
+def colosseum(method: str) -> ExperimentConfig:
+    """DisDP's multi-task Colosseum setting (Sec. 4, 4.2) for one of its five methods.
+
+    One policy over DisDP's ten tasks that are registered (``colosseum_tasks``; the
+    resolved list is saved in ``config.json``), conditioned on a learned task embedding
+    (``num_tasks``; DisDP conditions on the language instruction). From the paper: 100
+    demos per task, cameras 0-3 (left shoulder, right shoulder, wrist, front; no
+    overhead), image observations only (Eq. 2: language and images), 200 epochs, and 25
+    rollouts x 3 seeds per task (75 eval episodes per task). The paper gives no sizes of
+    its own beyond these, so we choose: 128 px images (RLBench's and The Colosseum's
+    camera resolution), BESO-ACT's horizons To=2, H=16, Ta=8 (our default),
+    ResNet-18 per camera with average pooling, 64 rows per task in a batch, and 200
+    epochs as ``200 x ceil(tasks x 100 x windows / batch)`` steps with ``windows = T -
+    H + To + Ta - 1 = 143`` per 150-step episode: 224 steps an epoch, 44,800 in all,
+    whatever the task count. Evaluation episodes keep the env's 150-step limit (DisDP:
+    at most 300).
+    """
+    tasks = colosseum_tasks()
+    kind, overrides = METHODS[method]
+    policy = dataclasses.replace(
+        default_config(kind),
+        num_cams=4,
+        image_size=128,
+        proprio_dim=0,
+        action_dim=7,
+        num_tasks=len(tasks),
+        **overrides,
+    )
+    batch = COLOSSEUM_TASK_BATCH * len(tasks)
+    epoch = _epoch_steps(policy, batch, 100, tasks, 150)
+    steps = COLOSSEUM_EPOCHS * epoch
+    policy = dataclasses.replace(policy, total_steps=steps).validate()
+    return ExperimentConfig(
+        name=f"colosseum-{method}",
+        obs_mode="image",
+        action_mode="delta",
+        policy=policy,
+        data=DataConfig(
+            env=tasks[0], demos=pathlib.Path("data/colosseum"), num_demos=100, tasks=tasks
+        ),
+        train=TrainConfig(steps=steps, batch_size=batch, chunk=100, checkpoint_every=2_000),
+        eval=EvalConfig(episodes=75, batch_size=75),
+    )
+
+
+def smoke_multitask() -> ExperimentConfig:
+    """A two-task run for tests (slide block to target, close laptop lid): 4 cameras at
+    16 px, tiny nets, 1 demo of 24 steps per task, 4 steps of batch 4, 2 eval episodes of 24 steps
+    (the STL metrics need more than one 20-step interval)."""
+    tasks = ("slide_block_to_target", "close_laptop_lid")
+    policy = tiny_config(
+        "beso", num_cams=4, proprio_dim=0, action_dim=7, num_tasks=len(tasks),
+        total_steps=4, warmup_steps=1,
+    )  # fmt: skip
+    return ExperimentConfig(
+        name="smoke-multitask",
+        obs_mode="image",
+        action_mode="delta",
+        policy=policy,
+        data=DataConfig(
+            env=tasks[0],
+            demos=pathlib.Path("data/smoke-multitask"),
+            num_demos=1,
+            tasks=tasks,
+            collect_steps=24,
+        ),  # fmt: skip
+        train=TrainConfig(steps=4, batch_size=4, chunk=1, log_every=2, checkpoint_every=2, keep=2),
+        eval=EvalConfig(episodes=2, steps=24, batch_size=2),
+    )
+
+
 PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
     f"pusht-{method}-{mode}": (lambda m=method, o=mode: _method(m, o))
     for method in METHODS
@@ -239,3 +385,5 @@ PRESETS: dict[str, Callable[[], ExperimentConfig]] = {
 }
 PRESETS["smoke"] = smoke
 PRESETS["pusht-quick"] = pusht_quick
+PRESETS["smoke-multitask"] = smoke_multitask
+PRESETS.update({f"colosseum-{m}": (lambda m=m: colosseum(m)) for m in COLOSSEUM_METHODS})

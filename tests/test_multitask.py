@@ -1,0 +1,254 @@
+"""Multi-task imitation (DisDP Sec. 4): task embedding, balanced batches, joint normalisers,
+and the smoke-multitask preset end to end with a per-task robustness evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxrobust.agents import imitation as im
+from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
+from mjxrobust.data import normalize as norm_lib
+from mjxrobust.data import sequence as seq_lib
+from mjxrobust.data.batches import (
+    make_multitask_sample_batch_fn,
+    make_sample_batch_fn,
+    per_task_batch_size,
+)
+from train import imitation
+from train.configs.imitation import PRESETS, colosseum_tasks
+
+TASKS = ("slide_block_to_target", "close_laptop_lid")
+
+# -- task embedding ------------------------------------------------------------------------
+
+
+def _obs(config, tasks):
+    obs, _, _ = dummy_inputs(config, len(tasks))
+    rgb = jax.random.randint(jax.random.key(1), obs["rgb"].shape, 0, 256)
+    return dict(obs, rgb=rgb.astype(jnp.uint8), task=jnp.asarray(tasks, jnp.int32))
+
+
+@pytest.mark.parametrize("kind", ["bc", "dp_unet"])
+def test_task_embedding_changes_the_output_and_no_camera_mask_reaches_it(kind):
+    config = im.tiny_config(kind, num_tasks=3, proprio_dim=0, dropout=0.0)
+    params = im.init(config, jax.random.key(0)).params
+    model = PolicyNet(config)
+    same_images = _obs(config, [0, 0, 2])
+    same_images["rgb"] = jnp.repeat(same_images["rgb"][:1], 3, axis=0)
+    # Same images (and noisy chunk), different task ids: different outputs; same task: same.
+    _, noisy, level = dummy_inputs(config, 3)
+    if kind == "dp_unet":
+        noisy, level = jax.random.normal(jax.random.key(2), noisy.shape), level + 5
+    out = jax.jit(lambda p, o: model.apply({"params": p}, o, noisy, level, False))(
+        params, same_images
+    )
+    assert float(jnp.abs(out[0] - out[2]).max()) > 1e-4
+    np.testing.assert_allclose(out[0], out[1], atol=1e-6)
+    obs = _obs(config, [0, 1, 2])
+    drop = jnp.asarray([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])[:, None, :].repeat(2, axis=1)
+    plain = model.apply({"params": params}, obs, method=PolicyNet.encode)
+    masked = model.apply({"params": params}, obs, drop, method=PolicyNet.encode)
+    rows = params["task_embed"]["embedding"][jnp.asarray([0, 1, 2])]
+    # The task part of the condition is the task's embedding row, masked cameras or not.
+    task_plain, task_masked = (
+        (plain[:, 0], masked[:, 0]) if kind == "bc" else (plain[:, -16:], masked[:, -16:])
+    )
+    np.testing.assert_array_equal(task_plain, rows)
+    np.testing.assert_array_equal(task_masked, rows)
+    assert float(jnp.abs(plain - masked).max()) > 1e-4  # the mask did reach the cameras
+    with pytest.raises(ValueError, match="task"):
+        im.check_obs(config, {k: v for k, v in obs.items() if k != "task"})
+
+
+def test_single_task_policies_have_no_task_embedding():
+    config = im.tiny_config("beso", proprio_dim=0)
+    params = im.init(config, jax.random.key(0)).params
+    assert "task_embed" not in params and config.num_obs_tokens == 4
+    assert im.tiny_config("beso", proprio_dim=0, num_tasks=2).num_obs_tokens == 5
+    with pytest.raises(ValueError, match="num_tasks"):
+        im.tiny_config("beso", num_tasks=-1)
+
+
+# -- data ----------------------------------------------------------------------------------
+
+
+def _task_arrays(task, num_episodes, steps, nq):
+    """qpos[e, t] = (nq, e, t, 0...), action[e, t] = (100 task + 10 e + t, 0...)."""
+    e, t = np.meshgrid(np.arange(num_episodes), np.arange(steps), indexing="ij")
+    qpos = np.zeros((num_episodes, steps, nq), np.float32)
+    qpos[..., 0], qpos[..., 1], qpos[..., 2] = nq, e, t
+    action = np.zeros((num_episodes, steps, 7), np.float32)
+    action[..., 0] = 100 * task + 10 * e + t
+    action[..., 1] = 1.0 + task  # a second dimension whose range differs per task
+    return {"qpos": jnp.asarray(qpos), "action": jnp.asarray(action)}
+
+
+def _render(qpos):  # "frames" that name the store (nq) and the state (episode, step)
+    return jnp.broadcast_to(qpos[:3].astype(jnp.uint8), (1, 2, 2, 3))
+
+
+def test_balanced_batches_take_each_tasks_rows_from_its_own_store():
+    spec = seq_lib.SequenceSpec(2, 4, 2)
+    parts = [_task_arrays(0, 2, 9, 11), _task_arrays(1, 3, 7, 16)]  # other qpos sizes
+    norms = imitation.fit_normalizers(parts)
+    per_task = per_task_batch_size(6, 2)
+    fns = [
+        make_sample_batch_fn(
+            a,
+            jnp.asarray(seq_lib.make_index(*a["qpos"].shape[:2], spec)),
+            spec,
+            norms,
+            per_task,
+            {},
+            render_fn=_render,
+        )  # fmt: skip
+        for a in parts
+    ]
+    batch = jax.jit(make_multitask_sample_batch_fn(fns))(jax.random.key(3))
+    assert batch["obs"]["rgb"].shape == (6, 2, 1, 2, 2, 3) and batch["action"].shape == (6, 4, 7)
+    np.testing.assert_array_equal(batch["obs"]["task"], [0, 0, 0, 1, 1, 1])
+    action = np.asarray(norm_lib.unnormalize(norms["action"], batch["action"]))
+    rgb = np.asarray(batch["obs"]["rgb"])[:, :, 0, 0, 0]  # [B, To, 3]: nq, episode, step
+    for row in range(6):
+        task = row // 3
+        nq, steps = (11, 9) if task == 0 else (16, 7)
+        assert np.all(rgb[row, :, 0] == nq)  # rendered from this task's own states
+        code = np.round(action[row, :, 0]).astype(int)
+        assert np.all(code // 100 == task)  # actions of this task's store
+        episode, step = rgb[row, -1, 1], rgb[row, -1, 2]
+        # The executed action a[To-1] belongs to the newest observed state.
+        assert code[1] == 100 * task + 10 * episode + step and step < steps
+    np.testing.assert_allclose(action[:3, :, 1], 1.0, atol=1e-5)
+    np.testing.assert_allclose(action[3:, :, 1], 2.0, atol=1e-5)
+    with pytest.raises(ValueError, match="multiple of the 2 tasks"):
+        per_task_batch_size(5, 2)
+
+
+def test_joint_normalizers_equal_a_numpy_fit_over_all_tasks():
+    rng = np.random.default_rng(0)
+    parts = [
+        {"action": rng.normal(size=(2, 5, 7)), "obs": {"proprio": rng.normal(size=(2, 5, 8))}},
+        {"action": 3 + rng.normal(size=(3, 4, 7)), "obs": {"proprio": rng.normal(size=(3, 4, 8))}},
+    ]
+    norms = imitation.fit_normalizers(parts)
+    for name, get in (
+        ("action", lambda p: p["action"]),
+        ("proprio", lambda p: p["obs"]["proprio"]),
+    ):
+        flat = np.concatenate([get(p).reshape(-1, get(p).shape[-1]) for p in parts])
+        np.testing.assert_allclose(norms[name].low, flat.min(0), rtol=1e-6)
+        np.testing.assert_allclose(norms[name].high, flat.max(0), rtol=1e-6)
+    with pytest.raises(ValueError, match="feature shapes"):
+        norm_lib.fit_joint_normalizer([np.zeros((2, 3, 7)), np.zeros((2, 3, 6))], batch_ndim=2)
+
+
+# -- configs ---------------------------------------------------------------------------------
+
+
+def test_colosseum_presets_cover_the_registered_disdp_tasks():
+    tasks = colosseum_tasks()
+    assert set(TASKS) <= set(tasks) and "pusht" not in tasks
+    for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
+        cfg = PRESETS[f"colosseum-{method}"]().validate()
+        assert cfg.data.tasks == tasks and cfg.policy.num_tasks == len(tasks)
+        assert cfg.policy.num_cams == 4 and cfg.data.num_demos == 100
+        assert cfg.train.batch_size % len(tasks) == 0
+    bad = PRESETS["smoke-multitask"]()
+    with pytest.raises(ValueError, match="num-tasks"):
+        dataclasses.replace(bad, policy=dataclasses.replace(bad.policy, num_tasks=3)).validate()
+
+
+def test_runs_written_before_the_multitask_fields_still_resume(tmp_path):
+    cfg = dataclasses.replace(PRESETS["smoke"](), run_dir=tmp_path / "old")
+    imitation.prepare_run_dir(cfg)
+    path = tmp_path / "old" / "config.json"
+    old = json.loads(path.read_text())
+    del old["data"]["tasks"], old["data"]["collect_steps"], old["policy"]["num_tasks"]
+    path.write_text(json.dumps(old))
+    imitation.prepare_run_dir(cfg)  # no "different experiment" error
+    with pytest.raises(ValueError, match="data"):
+        other = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, tasks=TASKS))
+        imitation.prepare_run_dir(other)
+
+
+# -- end to end ------------------------------------------------------------------------------
+
+
+def _run(args, tmp):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(tmp / "cache"))
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, env=env)
+
+
+@pytest.fixture(scope="module")
+def multitask_run(tmp_path_factory):
+    """The smoke-multitask preset: collect 1 demo per task, 4 steps, 2 eval episodes."""
+    tmp = tmp_path_factory.mktemp("multitask")
+    args = ["train.imitation", "smoke-multitask", "--run-dir", str(tmp / "run"),
+            "--data.demos", str(tmp / "demos")]  # fmt: skip
+    proc = _run(args, tmp)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp, args
+
+
+def test_smoke_multitask_trains_evaluates_each_task_and_resumes(multitask_run):
+    from mjxrobust.data import load_store
+
+    tmp, args = multitask_run
+    run = tmp / "run"
+    sizes = {t: load_store(tmp / "demos" / t, t).steps["qpos"].shape for t in TASKS}
+    assert sizes[TASKS[0]][-1] != sizes[TASKS[1]][-1]  # separate stores, other qpos sizes
+    assert json.loads((run / "config.json").read_text())["data"]["tasks"] == list(TASKS)
+    result = json.loads((run / "eval.json").read_text())
+    assert result["train_steps"] == 4 and list(result["tasks"]) == list(TASKS)
+    for t in TASKS:
+        assert result["tasks"][t]["episodes"] == 2
+        assert 0.0 <= result["tasks"][t]["success_rate"] <= 1.0
+    mean = np.mean([result["tasks"][t]["success_rate"] for t in TASKS])
+    assert result["mean"]["success_rate"] == pytest.approx(mean)
+    mu1 = np.mean([result["tasks"][t]["stl"]["mu1"] for t in TASKS])
+    assert result["mean"]["stl"]["mu1"] == pytest.approx(mu1)
+    report = (run / "report.md").read_text()
+    assert f"| metric | {TASKS[0]} | {TASKS[1]} | mean |" in report
+    rows = (run / "metrics.jsonl").read_text().splitlines()
+    again = _run(args, tmp)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "resuming" in again.stdout and "from step 4" in again.stdout
+    assert (run / "metrics.jsonl").read_text().splitlines() == rows  # no retraining
+    assert json.loads((run / "eval.json").read_text())["train_steps"] == 4
+    bad = _run(args[:2] + ["--run-dir", str(tmp / "bad"), "--train.batch-size", "3",
+                           "--data.demos", str(tmp / "demos")], tmp)  # fmt: skip
+    assert bad.returncode != 0 and "multiple of the 2 tasks" in bad.stderr
+
+
+def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask_run):
+    tmp, _ = multitask_run
+    run = tmp / "run"
+    conditions = ["nominal", "mask:left_shoulder"]
+    proc = _run(["eval.robustness", str(run), "--suite", "colosseum-mask", "--episodes", "2",
+                 "--seeds", "1", "--steps", "24", "--no-plots", "--conditions", *conditions],
+                tmp)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = run / "robustness" / "colosseum-mask"
+    result = json.loads((out / "results.json").read_text())
+    assert result["tasks"] == list(TASKS)
+    assert [c["name"] for c in result["conditions"]] == conditions
+    (r,) = result["runs"]
+    for cond in conditions:
+        per_task = [r["tasks"][t][cond]["mean"]["success"] for t in TASKS]
+        assert r["average"][cond]["mean"]["success"] == pytest.approx(np.mean(per_task))
+    for t in TASKS:
+        task_result = json.loads((out / t / "results.json").read_text())
+        assert task_result["task"] == t and (out / t / "table.md").stat().st_size > 0
+    table = (out / "table.md").read_text().splitlines()
+    start = table.index("### run: Success rate")
+    assert table[start + 2] == f"| Condition | {TASKS[0]} | {TASKS[1]} | Average |"
+    assert table[start + 4].startswith("| Nominal |")
