@@ -264,3 +264,94 @@ def save_video_grid(
     """A GIF grid of K episodes x C cameras (``viz.save_video_grid``), upscaled to
     at least ``min_side`` pixels so small renders stay legible."""
     return viz.save_video_grid(path, frames, fps, min_side=min_side)
+
+
+# -- multi-task runs (DisDP Tables 1-3: rows = conditions, columns = tasks + average) ---
+
+
+def _mean_over_tasks(cells: list[dict]) -> dict[str, Any]:
+    """One condition's results averaged over tasks: per seed the mean over the tasks that
+    have a value (None where none has), then mean and population std over seeds."""
+    seeds = [[c["per_seed"][i] for c in cells] for i in range(len(cells[0]["per_seed"]))]
+    metrics = [m for m in METRIC_INFO if any(m in c["mean"] for c in cells)]
+    per_seed = []
+    for row in seeds:
+        out: dict[str, Any] = {"seed": row[0]["seed"]}
+        for m in metrics:
+            vals = [s[m] for s in row if s.get(m) is not None]
+            out[m] = float(np.mean(vals)) if vals else None
+        out["episodes"] = int(sum(s["episodes"] for s in row))
+        per_seed.append(out)
+    mean, std = {}, {}
+    for m in metrics:
+        vals = [s[m] for s in per_seed if s[m] is not None]
+        mean[m] = float(np.mean(vals)) if vals else None
+        std[m] = float(np.std(vals)) if vals else None
+    return {"per_seed": per_seed, "mean": mean, "std": std}
+
+
+def multitask_results(per_task: dict[str, dict]) -> dict[str, Any]:
+    """``results.json`` of a multi-task evaluation from each task's ``results_dict``:
+    settings, the tasks, the conditions, and per run every task's results and their mean
+    over tasks (``"average"``, per seed then over seeds)."""
+    tasks = list(per_task)
+    first = per_task[tasks[0]]
+    conditions = first["conditions"]
+    out_runs = []
+    for j, r in enumerate(first["runs"]):
+        results = {t: per_task[t]["runs"][j]["results"] for t in tasks}
+        average = {
+            c["name"]: _mean_over_tasks([results[t][c["name"]] for t in tasks]) for c in conditions
+        }
+        keep = ("name", "run_dir", "experiment", "policy", "obs_mode", "checkpoint_step")
+        out_runs.append({**{k: r[k] for k in keep}, "tasks": results, "average": average})
+    return {
+        "version": VERSION,
+        "suite": first["suite"],
+        "description": first["description"],
+        "tasks": tasks,
+        "episodes_per_seed": first["episodes_per_seed"],
+        "seeds": first["seeds"],
+        "split": first["split"],
+        "steps": {t: per_task[t]["steps"] for t in tasks},
+        "conditions": conditions,
+        "runs": out_runs,
+    }
+
+
+def multitask_table(result: dict, run: dict, metric: str) -> list[str]:
+    """One run's table: conditions as rows, one column per task and the average."""
+    heading, _ = METRIC_INFO[metric]
+    tasks = result["tasks"]
+    lines = [f"### {run['name']}: {heading}", ""]
+    lines.append("| Condition | " + " | ".join(tasks) + " | Average |")
+    lines.append("| --- |" + " --- |" * (len(tasks) + 1))
+    for cond in result["conditions"]:
+        cells = [run["tasks"][t][cond["name"]] for t in tasks] + [run["average"][cond["name"]]]
+        row = [_cell(c["mean"].get(metric), c["std"].get(metric)) for c in cells]
+        lines.append(f"| {cond['label']} | " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+def write_multitask(out_dir: pathlib.Path, result: dict) -> dict[str, pathlib.Path]:
+    """``results.json`` and ``table.md`` (per run and metric, conditions x tasks + average)
+    of a multi-task evaluation; each task's own reports are in ``out_dir / task``."""
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"results": out_dir / "results.json", "table": out_dir / "table.md"}
+    paths["results"].write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+    n, seeds = result["episodes_per_seed"], result["seeds"]
+    lines = [
+        f"# Robustness: {result['suite']} over {len(result['tasks'])} tasks",
+        "",
+        f"{result['description']}. {n} episodes x {len(seeds)} seeds ({seeds}, eval split) "
+        "per task and condition; mean ± std over seeds, the average taken over tasks per "
+        "seed. Each task's own tables are in its directory.",
+        "",
+    ]
+    for run in result["runs"]:
+        present = {m for cells in run["average"].values() for m in cells["mean"]}
+        for metric in (m for m in METRIC_INFO if m in present):
+            lines += multitask_table(result, run, metric)
+    paths["table"].write_text("\n".join(lines))
+    return paths

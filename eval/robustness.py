@@ -24,6 +24,13 @@ Outputs (``RUN_DIR/robustness/<suite>/``, or ``--out``): ``results.json``
 (success against noise level, for suites with noisy cameras), ``timing.json``
 and, with ``--video K``, ``videos/<run>/<condition>.gif``: K episodes, every
 camera as the policy saw it.
+
+A multi-task run (``python -m train.imitation colosseum-disdp``) is evaluated on
+every one of its tasks: each task's env, the suite built for it and the task's
+index fed to the policy; each task gets the reports above in ``<out>/<task>/``,
+and ``<out>/results.json`` and ``<out>/table.md`` hold, per run, a table of
+conditions (rows) by tasks and their mean (columns), DisDP Tables 1-3's layout.
+Several multi-task runs are compared only over the same task list.
 """
 
 from __future__ import annotations
@@ -385,9 +392,33 @@ def _unique_names(loaded: list) -> list:
 
 
 def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
-    """Evaluates every run on the suite and writes the reports; returns ``results.json``'s dict."""
+    """Evaluates every run on the suite and writes the reports; returns ``results.json``'s
+    dict (of a multi-task run: per task and their mean, ``report.multitask_results``)."""
     cfg.validate()
     loaded = _unique_names([runs.load_run(d) for d in cfg.run_dirs])
+    task_lists = {runs.run_tasks(r) for r in loaded}
+    if len(task_lists) != 1:
+        raise ValueError(
+            "the runs were trained on different task lists "
+            f"({sorted(map(list, task_lists))}); compare runs over the same tasks"
+        )
+    (tasks,) = task_lists
+    if not tasks:
+        return _evaluate_suite(cfg, loaded, cfg.out, progress)
+    out_dir = cfg.out or loaded[0].run_dir / "robustness" / cfg.suite
+    per_task = {}
+    for task in tasks:
+        narrowed = [runs.for_task(r, task) for r in loaded]
+        per_task[task] = _evaluate_suite(cfg, narrowed, out_dir / task, progress)
+    result = report.multitask_results(per_task)
+    report.write_multitask(out_dir, result)
+    print(f"per-task and mean tables of {len(tasks)} tasks in {out_dir}")
+    return result
+
+
+def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool) -> dict:
+    """The suite over single-task runs (or runs narrowed to one task); reports in
+    ``out_dir`` (default ``RUN_DIR/robustness/<suite>``)."""
     envs = [runs.make_run_env(r) for r in loaded]
     suite = suites.make_suite(cfg.suite, envs[0]).select(cfg.conditions)
     suite.select(cfg.video_conditions)  # unknown names fail before anything runs
@@ -395,7 +426,7 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
         if r.config.data.env != suite.task:
             raise ValueError(f"suite {suite.name} is for {suite.task}; {r.run_dir} is a "
                              f"{r.config.data.env} run")  # fmt: skip
-    out_dir = cfg.out or loaded[0].run_dir / "robustness" / suite.name
+    out_dir = out_dir or loaded[0].run_dir / "robustness" / suite.name
     mesh = sharding.make_mesh()
     bar = tqdm(total=len(loaded) * len(suite.conditions), unit="cond",
                desc=f"robustness {suite.name}", disable=not progress)  # fmt: skip

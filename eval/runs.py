@@ -6,6 +6,10 @@ extra JSON keeps the normaliser stats. ``load_run`` rebuilds the config,
 restores the latest (or a given) checkpoint into a freshly initialised train
 state and returns what evaluation needs; ``make_run_env`` and
 ``make_run_act_fn`` build the run's env and ``act_fn(obs_history, key)``.
+
+A multi-task run (``data.tasks``) is evaluated one task at a time:
+``for_task(run, task)`` gives the run as seen on that task (its env, and the
+task's index fed to the policy).
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ class LoadedRun:
       step: the checkpoint's training step.
       defaulted: config fields absent from ``config.json`` (older runs) that got
         a legacy value or today's default.
+      task_index: the task the policy is told (``for_task``); None for a single-task
+        run, or a multi-task run not yet narrowed to one task.
     """
 
     run_dir: pathlib.Path
@@ -53,6 +59,27 @@ class LoadedRun:
     normalizers: Any
     step: int
     defaulted: tuple[str, ...] = ()
+    task_index: int | None = None
+
+
+def run_tasks(run: LoadedRun) -> tuple[str, ...]:
+    """The tasks of a multi-task run, in task-index order; () for a single-task run."""
+    return run.config.data.tasks
+
+
+def for_task(run: LoadedRun, task: str) -> LoadedRun:
+    """A multi-task run narrowed to ``task``: its env is that task's and the policy is
+    told the task's index (``data.env`` becomes ``task``).
+
+    Raises:
+      ValueError: if ``task`` is not one of the run's tasks.
+    """
+    tasks = run_tasks(run)
+    if task not in tasks:
+        raise ValueError(f"{run.run_dir} was not trained on {task!r}; its tasks: {list(tasks)}")
+    data = dataclasses.replace(run.config.data, env=task)
+    config = dataclasses.replace(run.config, data=data)
+    return dataclasses.replace(run, config=config, task_index=tasks.index(task))
 
 
 def _convert(tp: Any, value: Any, where: str, defaulted: list[str]) -> Any:
@@ -184,4 +211,8 @@ def make_run_env(run: LoadedRun):
 def make_run_act_fn(run: LoadedRun, params: Any | None = None):
     """``act_fn(obs_history, key) -> actions [H, Da]`` in env units (``params`` default: EMA)."""
     params = run.params if params is None else params
-    return imitation.make_act_fn(run.policy, params, run.normalizers, run.config.obs_mode)
+    if run.policy.num_tasks > 0 and run.task_index is None:
+        raise ValueError(f"{run.run_dir} is a multi-task run: pick a task with for_task()")
+    return imitation.make_act_fn(
+        run.policy, params, run.normalizers, run.config.obs_mode, run.task_index
+    )
