@@ -64,9 +64,10 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     var = env.default_variation(jax.random.PRNGKey(0))
     hoop = jnp.asarray([0.16, 0.05, 0.3])
     z_ring = task.ring_height
+    state_at = jax.jit(env.state_at)  # one compile for the four states, not op by op
 
     def state(ball):
-        return env.state_at(basketball.BasketballLayout(jnp.asarray(ball), hoop), var)
+        return state_at(basketball.BasketballLayout(jnp.asarray(ball, jnp.float32), hoop), var)
 
     in_net = state([0.16 + 0.02, 0.05, z_ring - 0.04])
     assert float(in_net.metrics["success"]) == 1.0 and float(in_net.reward) == 1.0
