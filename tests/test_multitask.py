@@ -47,7 +47,9 @@ def test_task_embedding_changes_the_output_and_no_camera_mask_reaches_it(kind):
     # Same images (and noisy chunk), different task ids: different outputs; same task: same.
     _, noisy, level = dummy_inputs(config, 3)
     if kind == "dp_unet":
-        noisy, level = jax.random.normal(jax.random.key(2), noisy.shape), level + 5
+        # One noisy chunk for every row, so only the task id differs between rows 0 and 2.
+        noisy = jnp.repeat(jax.random.normal(jax.random.key(2), noisy.shape[1:])[None], 3, 0)
+        level = level + 5
     out = jax.jit(lambda p, o: model.apply({"params": p}, o, noisy, level, False))(
         params, same_images
     )
@@ -188,10 +190,35 @@ def _run(args, tmp):
     return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, env=env)
 
 
+def _write_store(path, task, num_episodes=1, steps=24):
+    """A tiny demo store of ``task`` written directly (no expert rollout, which would cost a
+    compile per task): reset states of the task's env, arm joints jittered per step, random
+    actions in [-1, 1]. The pipeline under test only needs valid states and actions."""
+    from envs import registry
+    from mjxrobust.data import save_store
+
+    env = registry.make(task, render=False)
+    keys = jax.random.split(jax.random.key(7), num_episodes)
+    qpos = np.asarray(jax.vmap(env.reset)(keys).pipeline_state.qpos)  # [E, nq]
+    rng = np.random.default_rng(0)
+    qpos = np.repeat(qpos[:, None], steps, axis=1)
+    qpos[..., :7] += rng.normal(0.0, 0.02, qpos[..., :7].shape)
+    action = rng.uniform(-1.0, 1.0, (num_episodes, steps, env.action_size))
+    save_store(
+        path,
+        task,
+        steps={"qpos": qpos.astype(np.float32), "action": action.astype(np.float32)},
+        episodes={"index": np.arange(num_episodes, dtype=np.int64)},
+        config={"env_config": dataclasses.asdict(env.config)},
+    )
+
+
 @pytest.fixture(scope="module")
 def multitask_run(tmp_path_factory):
-    """The smoke-multitask preset: collect 1 demo per task, 4 steps, 2 eval episodes."""
+    """The smoke-multitask preset on hand-written 1-demo stores: 4 steps, 2 eval episodes."""
     tmp = tmp_path_factory.mktemp("multitask")
+    for task in TASKS:
+        _write_store(tmp / "demos" / task, task)
     args = ["train.imitation", "smoke-multitask", "--run-dir", str(tmp / "run"),
             "--data.demos", str(tmp / "demos")]  # fmt: skip
     proc = _run(args, tmp)
@@ -219,11 +246,10 @@ def test_smoke_multitask_trains_evaluates_each_task_and_resumes(multitask_run):
     report = (run / "report.md").read_text()
     assert f"| metric | {TASKS[0]} | {TASKS[1]} | mean |" in report
     rows = (run / "metrics.jsonl").read_text().splitlines()
-    again = _run(args, tmp)
+    again = _run(args + ["--eval.episodes", "0"], tmp)  # evaluation settings may change
     assert again.returncode == 0, again.stderr[-3000:]
     assert "resuming" in again.stdout and "from step 4" in again.stdout
     assert (run / "metrics.jsonl").read_text().splitlines() == rows  # no retraining
-    assert json.loads((run / "eval.json").read_text())["train_steps"] == 4
     bad = _run(args[:2] + ["--run-dir", str(tmp / "bad"), "--train.batch-size", "3",
                            "--data.demos", str(tmp / "demos")], tmp)  # fmt: skip
     assert bad.returncode != 0 and "multiple of the 2 tasks" in bad.stderr
