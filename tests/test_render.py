@@ -549,7 +549,9 @@ def test_vmap_jit_equals_single_renders(scene):
     for k in range(3):
         single = jax.tree.map(np.asarray, scene["render_fn"](model, datas[k], cams, variations[k]))
         np.testing.assert_array_equal(batch.seg[k], single.seg)
-        np.testing.assert_allclose(batch.depth[k], single.depth, rtol=1e-6)
+        # The batched and the single program fuse the ray maths differently: a few float32
+        # depths differ by ~2e-6 relative (seen once in 3,654), a handful of ulps.
+        np.testing.assert_allclose(batch.depth[k], single.depth, rtol=1e-5)
         assert np.max(np.abs(batch.rgb[k].astype(int) - single.rgb)) <= 1
     assert np.any(batch.rgb[0] != batch.rgb[1]) and np.any(batch.seg[1] != batch.seg[2])
 
