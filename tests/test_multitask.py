@@ -215,44 +215,58 @@ def _write_store(path, task, num_episodes=1, steps=24):
 
 @pytest.fixture(scope="module")
 def multitask_run(tmp_path_factory):
-    """The smoke-multitask preset on hand-written 1-demo stores: 4 steps, 2 eval episodes."""
+    """The smoke-multitask preset on hand-written 1-demo stores, 4 steps. The final
+    evaluation is off (``--eval.episodes 0``): each task's rollout compile costs minutes on
+    a 2-core CPU, and the robustness test below runs a per-task rollout of this run;
+    the per-task summary and report are checked on hand-made results."""
     tmp = tmp_path_factory.mktemp("multitask")
     for task in TASKS:
         _write_store(tmp / "demos" / task, task)
     args = ["train.imitation", "smoke-multitask", "--run-dir", str(tmp / "run"),
-            "--data.demos", str(tmp / "demos")]  # fmt: skip
+            "--data.demos", str(tmp / "demos"), "--eval.episodes", "0"]  # fmt: skip
     proc = _run(args, tmp)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return tmp, args
 
 
-def test_smoke_multitask_trains_evaluates_each_task_and_resumes(multitask_run):
+def test_smoke_multitask_trains_on_separate_stores_and_resumes(multitask_run):
     from mjxrobust.data import load_store
 
     tmp, args = multitask_run
     run = tmp / "run"
     sizes = {t: load_store(tmp / "demos" / t, t).steps["qpos"].shape for t in TASKS}
     assert sizes[TASKS[0]][-1] != sizes[TASKS[1]][-1]  # separate stores, other qpos sizes
-    assert json.loads((run / "config.json").read_text())["data"]["tasks"] == list(TASKS)
-    result = json.loads((run / "eval.json").read_text())
-    assert result["train_steps"] == 4 and list(result["tasks"]) == list(TASKS)
-    for t in TASKS:
-        assert result["tasks"][t]["episodes"] == 2
-        assert 0.0 <= result["tasks"][t]["success_rate"] <= 1.0
-    mean = np.mean([result["tasks"][t]["success_rate"] for t in TASKS])
-    assert result["mean"]["success_rate"] == pytest.approx(mean)
-    mu1 = np.mean([result["tasks"][t]["stl"]["mu1"] for t in TASKS])
-    assert result["mean"]["stl"]["mu1"] == pytest.approx(mu1)
-    report = (run / "report.md").read_text()
-    assert f"| metric | {TASKS[0]} | {TASKS[1]} | mean |" in report
+    config = json.loads((run / "config.json").read_text())
+    assert config["data"]["tasks"] == list(TASKS) and config["policy"]["num_tasks"] == 2
     rows = (run / "metrics.jsonl").read_text().splitlines()
-    again = _run(args + ["--eval.episodes", "0"], tmp)  # evaluation settings may change
+    assert json.loads(rows[-1])["step"] == 4
+    again = _run(args, tmp)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "resuming" in again.stdout and "from step 4" in again.stdout
     assert (run / "metrics.jsonl").read_text().splitlines() == rows  # no retraining
     bad = _run(args[:2] + ["--run-dir", str(tmp / "bad"), "--train.batch-size", "3",
                            "--data.demos", str(tmp / "demos")], tmp)  # fmt: skip
     assert bad.returncode != 0 and "multiple of the 2 tasks" in bad.stderr
+
+
+def _task_result(success, mu1):
+    stl = {"mu1": mu1, "mu2t": 0.5, "mu2r": 0.0, "mu3": 0.25}
+    return {"success_rate": success, "success_ever_rate": success, "stl": stl}
+
+
+def test_per_task_summary_is_the_unweighted_mean_and_the_report_has_a_column_per_task(tmp_path):
+    per_task = {TASKS[0]: _task_result(0.2, 0.1), TASKS[1]: _task_result(0.6, 0.4)}
+    mean = imitation.mean_over_tasks(per_task)
+    assert mean["success_rate"] == pytest.approx(0.4) and mean["stl"]["mu1"] == pytest.approx(0.25)
+    assert "final_coverage" not in mean  # only when every task reports one
+    cfg = PRESETS["smoke-multitask"]()
+    result = {"tasks": per_task, "mean": mean, "episodes": 2, "steps_per_episode": 24,
+              "episodes_per_second": 1.0, "device": "cpu", "train_steps": 4}  # fmt: skip
+    imitation.write_report(tmp_path, cfg, result)
+    report = (tmp_path / "report.md").read_text().splitlines()
+    header = report.index(f"| metric | {TASKS[0]} | {TASKS[1]} | mean |")
+    assert report[header + 2] == "| success | 0.200 | 0.600 | 0.400 |"
+    assert json.loads((tmp_path / "eval.json").read_text())["mean"]["success_rate"] == 0.4
 
 
 def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask_run):
