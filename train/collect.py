@@ -44,7 +44,8 @@ class CollectConfig:
       episodes: number of episodes to collect.
       out: directory of the demonstration store to write.
       seed: experiment seed; episodes use the "train" split of it.
-      batch_size: episodes per jitted rollout; 0 picks 4096 on an accelerator, 100 on CPU.
+      batch_size: episodes per jitted rollout; 0 picks 4096 on an accelerator, 50 on CPU
+        (README: larger CPU batches of the contact-rich tabletop scenes can hang).
       frames: also store the rendered camera frames (uint8) of every step.
       resolution: camera image side in pixels (square images).
       steps: control steps per episode; 0 keeps the env's episode length.
@@ -69,7 +70,7 @@ class CollectConfig:
 
 
 def _batch_size(cfg: CollectConfig, env: Any, steps: int) -> int:
-    size = cfg.batch_size or (100 if jax.default_backend() == "cpu" else 4096)
+    size = cfg.batch_size or (50 if jax.default_backend() == "cpu" else 4096)
     if cfg.frames:
         per_episode = steps * int(np.prod(env.observation_size["rgb"]))
         size = min(size, max(1, FRAME_BYTES_PER_BATCH // per_episode))
