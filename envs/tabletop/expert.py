@@ -8,7 +8,7 @@ normal, and the TCP's offset from the block ``s`` along ``d`` and ``l`` along ``
 1. Behind the block (``|l| < lateral_tol`` and ``s`` between ``-approach - 0.02`` and
    ``-contact``) and low (TCP below ``push_height + low_tol``): push, i.e. move
    along ``d`` by ``push_speed`` a step, no further than where the block would reach
-   the target centre, steering ``l`` back to 0 (a closed-loop push line, re-aimed
+   the target centre, driving ``l`` back to 0 (a closed-loop push line, re-aimed
    every step as the block turns and drifts: pushing by a point contact, Mason 1986).
 2. Behind but high: descend to ``push_height`` at the approach point ``b - approach d``.
 3. Not behind and low: lift straight up to ``travel_height`` (never sweep the block).
