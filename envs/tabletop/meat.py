@@ -1,0 +1,450 @@
+"""Meat on grill: RLBench's ``meat_on_grill`` as The Colosseum uses it, and its expert.
+
+RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
+grill on the table and a piece of meat (a chicken leg or a steak, the task's two
+variations) beside it; "put the steak on the grill" succeeds once the meat lies
+on the grill's grate (a proximity sensor above the grate detects it) and the
+gripper holds nothing. This is the steak variation, all primitives: the steak
+is a flat box, the grill a box firebox with ``NUM_BARS`` capsule bars across
+its top and its lid open behind it, on the side away from the robot.
+
+Success: the meat centre lies over the grate (inside its rectangle, in the
+grill's frame) at the height of a steak lying flat on it, within ``rest_tol``.
+RLBench's second condition, nothing grasped, is not in the task's ``q`` (the
+robot's joints are not: ``tasks.Task``); the height band stands in for it, as
+a steak held above the grate (the expert lets go ``place_clearance`` above it)
+is out of the band. A steak resting on the grate stays there, so success is a
+state of ``q`` that persists.
+
+Coordinates (``q``, the task's part of ``qpos``): the meat's free joint [7]
+(position, quaternion), then the grill's x, y and yaw on two slide joints and a
+hinge about world z from the table origin, heavily damped (as the hoop of
+``BasketballInHoop``), so the randomly placed grill is in ``qpos``.
+
+Collision: the meat touches the table, the gripper (hand box and pads) and the
+grate, a hidden box (geom group 3) whose top is the bars' top; nothing else
+collides with the grill (``contype`` ``GRILL_BIT``, ``conaffinity`` 0; the meat's
+``conaffinity`` has the bit), and the bars, firebox and lid are visual. So the
+task adds ``1 + 3 + 1`` colliding pairs, all the meat's, to the gripper-table
+pairs of every scene.
+
+Grasping in MJX: with MuJoCo's default contact softness a grasped object creeps
+down between the closed pads (``BasketballInHoop``'s attribute doc has the
+numbers); a stiffer, harder contact on the meat (``meat_solref``, ``meat_solimp``,
+weighted by ``solmix``) holds it, though not the basketball's: a box meets each
+pad face to face in 4 contacts, and with the ball's near-rigid impedance the
+closing pads throw it out of the grasp in MJX (``MeatOnGrill``'s attribute doc
+has the numbers). The solver options of ``robot.build_xml`` stay as they are.
+
+``object_pose`` is the meat centre and yaw; ``target_pose`` is the meat centre
+lying flat at the grate's centre, with the grill's yaw.
+
+The expert (``make_expert``) is a memoryless pick-and-place law: the hand turned
+to the meat's yaw (the fingers close across its width), the grasp phases of
+``envs.tabletop.expert.grasp_waypoint`` (above the meat with the gripper open,
+descend, close, lift), then carry, ``carry_clearance`` above the grate, to above
+its centre, lower to ``place_clearance`` above it and open.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import State
+from flax import struct
+
+from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import robot
+
+MEAT = "meat"  # body (free joint of the same name) and geom of the steak
+GRILL = "grill"  # body of the grill, on the slide/hinge joints GRILL_JOINTS
+GRILL_JOINTS = ("grill_x", "grill_y", "grill_yaw")
+GRATE = "grill_grate"  # hidden collision box under the bars: the meat lands on it
+NUM_BARS = 5
+BAR_GEOMS = tuple(f"grill_bar{i}" for i in range(NUM_BARS))
+FIREBOX = "grill_firebox"
+LID = "grill_lid"
+GRILL_GEOMS = BAR_GEOMS + (FIREBOX, LID)  # the grill's visible geoms
+GRILL_BIT = 4  # collision bit of the grate: only the meat's conaffinity has it
+
+
+def yaw_quat(yaw: jax.Array) -> jax.Array:
+    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` about world z (as
+    ``tasks.yaw_quat``; ``tasks`` imports this module)."""
+    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+
+
+def yaw_of_quat(q: jax.Array) -> jax.Array:
+    """Yaw of a quaternion (w, x, y, z), ZYX convention (as ``tasks.yaw_of_quat``)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def wrap_half_turn(angle: jax.Array) -> jax.Array:
+    """``angle`` wrapped to [-pi/2, pi/2): a box's yaw is defined up to half a turn."""
+    return jnp.mod(angle + np.pi / 2, np.pi) - np.pi / 2
+
+
+@struct.dataclass
+class MeatLayout:
+    """One episode's placement.
+
+    Attributes:
+      meat_pose: [4] float32 meat (x, y, z, yaw) lying flat on the table, world
+        frame, metres / radians.
+      grill_pose: [3] float32 grill (x, y, yaw): the grate centre's xy and the yaw of
+        the grill frame, whose +x axis points from the grate to the lid.
+    """
+
+    meat_pose: jax.Array
+    grill_pose: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class MeatOnGrill:
+    """Put the steak on the grill.
+
+    Attributes:
+      meat_half: half extents of the steak box (length, width, thickness), metres;
+        the fingers close across its width (5 cm in the 8 cm stroke of the gripper).
+      meat_mass: kg.
+      meat_friction: sliding friction of the meat (MuJoCo takes the larger of two
+        geoms' coefficients; the pads' is 1).
+      meat_solref, meat_solimp: the meat's contact softness (MuJoCo's solref
+        (timeconst, dampratio) and solimp (dmin, dmax, width)), weighted ``solmix`` 10
+        to 1 against the other geom's. Between MuJoCo's defaults (0.02, 1) and (0.9,
+        0.95, 0.001), with which the carried meat slips 3 mm down the pads in the
+        1.8 s it is held, and the basketball's (0.004, 1) and (0.99, 0.999, 0.001),
+        with which the pads closing on the box (4 contacts each, face to face) flip
+        it out of the grasp within 50 ms in MJX (MuJoCo C holds it). With these the
+        pads press in 0.4 mm and the meat slips about 1 mm while carried.
+      grate_half: half extents (x, y) of the grate in the grill frame, metres.
+      grate_height: height of the grate's top (the bars' top) above the table, metres.
+      bar_radius: radius of the grate's bars (capsules), metres.
+      rim: the firebox reaches this far beyond the grate on every side, metres.
+      lid_height: height of the open lid, metres.
+      lid_tilt: the open lid leans back (away from the grate) by this, radians.
+      rest_tol: success wants the meat centre within this of its height lying flat on
+        the grate, metres.
+      grill_damping: damping of the grill's slide (N s / m) and yaw (N m s / rad) joints.
+      meat_region_x, meat_region_y: (min, max) world x / y of the meat's start.
+      max_meat_yaw: meat yaw ~ U(-max_meat_yaw, max_meat_yaw), radians.
+      grill_region_x, grill_region_y: (min, max) world x / y of the grate centre.
+      max_yaw: grill yaw ~ U(-max_yaw, max_yaw), radians (the lid stays behind the
+        grate as the robot sees it).
+      meat_rgb, bar_rgb, grill_rgb: colours.
+    """
+
+    meat_half: tuple[float, float, float] = (0.04, 0.025, 0.012)
+    meat_mass: float = 0.1
+    meat_friction: float = 1.0
+    meat_solref: tuple[float, float] = (0.01, 1.0)
+    meat_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    grate_half: tuple[float, float] = (0.06, 0.09)
+    grate_height: float = 0.1
+    bar_radius: float = 0.004
+    rim: float = 0.01
+    lid_height: float = 0.12
+    lid_tilt: float = 0.3
+    rest_tol: float = 0.006
+    grill_damping: float = 1000.0
+    meat_region_x: tuple[float, float] = (-0.1, 0.0)
+    meat_region_y: tuple[float, float] = (-0.18, 0.18)
+    max_meat_yaw: float = float(np.pi / 2)
+    grill_region_x: tuple[float, float] = (0.16, 0.21)
+    grill_region_y: tuple[float, float] = (-0.12, 0.12)
+    max_yaw: float = float(np.deg2rad(30.0))
+    meat_rgb: tuple[float, float, float] = (0.55, 0.18, 0.12)
+    bar_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
+    grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
+
+    name: ClassVar[str] = "meat_on_grill"
+    nq: ClassVar[int] = 10  # meat free joint [7]; grill x, y, yaw
+
+    def validate(self) -> None:
+        """Raises ValueError on settings that cannot work."""
+        for label, (lo, hi) in (
+            ("meat_region_x", self.meat_region_x),
+            ("meat_region_y", self.meat_region_y),
+            ("grill_region_x", self.grill_region_x),
+            ("grill_region_y", self.grill_region_y),
+        ):
+            if not lo < hi:
+                raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
+        length, width, thick = self.meat_half
+        if not (0.01 <= width <= 0.03 and width <= length <= 0.06 and 0.008 <= thick <= width):
+            raise ValueError(
+                f"meat_half must be (length, width, thickness) with a width of 1-3 cm (the "
+                f"gripper opens 8 cm), length >= width and 0.8 cm <= thickness <= width, "
+                f"got {self.meat_half}"
+            )
+        positive = (self.meat_mass, self.meat_friction, self.grill_damping, self.bar_radius)
+        if min(positive) <= 0.0 or min(self.rest_tol, self.rim, self.lid_height) <= 0.0:
+            raise ValueError(
+                "meat_mass, meat_friction, grill_damping, bar_radius, rest_tol, rim and "
+                "lid_height must be positive"
+            )
+        if self.meat_solref[0] < 2 * robot.TIMESTEP:
+            raise ValueError(
+                f"meat_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
+                f"got {self.meat_solref[0]}"
+            )
+        if self.meat_radius() >= min(self.grate_half):
+            raise ValueError(
+                f"grate_half {self.grate_half} must hold the meat at any yaw (its half "
+                f"diagonal is {self.meat_radius():.3f} m)"
+            )
+        if not 0.05 <= self.grate_height <= 0.25 or 2 * self.bar_radius >= self.grate_height:
+            raise ValueError(f"grate_height must be in [0.05, 0.25] m, got {self.grate_height}")
+        if not 0.0 <= self.max_yaw <= np.pi / 3:
+            raise ValueError(f"max_yaw must be in [0, pi/3], got {self.max_yaw}")
+        if not 0.0 <= self.max_meat_yaw <= np.pi / 2:
+            raise ValueError(f"max_meat_yaw must be in [0, pi/2], got {self.max_meat_yaw}")
+        # The meat starts clear of the grill's footprint at any pair of yaws.
+        gap = self.grill_region_x[0] - self.meat_region_x[1]
+        need = self.footprint_reach() + self.meat_radius()
+        if gap < need:
+            raise ValueError(
+                f"grill_region_x must start {need:.3f} m beyond meat_region_x, got a gap of "
+                f"{gap:.3f} m"
+            )
+
+    @property
+    def instruction(self) -> str:
+        """The language goal, RLBench's ``meat_on_grill`` description (steak variation)."""
+        return "put the steak on the grill"
+
+    # -- geometry ---------------------------------------------------------------------
+
+    def meat_radius(self) -> float:
+        """Half diagonal of the meat's footprint, metres."""
+        return float(np.hypot(self.meat_half[0], self.meat_half[1]))
+
+    def firebox_half(self) -> tuple[float, float]:
+        """Half extents (x, y) of the firebox: the grate's plus the rim."""
+        return self.grate_half[0] + self.rim, self.grate_half[1] + self.rim
+
+    def footprint_reach(self) -> float:
+        """Largest reach along world x of the firebox from the grate centre over grill
+        yaws within ``max_yaw``: ``hx cos(yaw) + hy sin(|yaw|)`` grows with ``|yaw|`` up to
+        ``atan(hy / hx)``, beyond ``pi/3`` for a grate at least as wide as it is deep."""
+        hx, hy = self.firebox_half()
+        yaw = min(self.max_yaw, float(np.arctan2(hy, hx)))
+        return float(hx * np.cos(yaw) + hy * np.sin(yaw))
+
+    def asset_xml(self) -> str:
+        """``<material>`` elements of the meat and the grill."""
+        return (
+            f'<material name="{MEAT}" rgba="{robot.fmt(*self.meat_rgb)} 1"/>\n'
+            f'<material name="grill_bar" rgba="{robot.fmt(*self.bar_rgb)} 1"/>\n'
+            f'<material name="{GRILL}" rgba="{robot.fmt(*self.grill_rgb)} 1"/>'
+        )
+
+    def _grill_geoms(self) -> str:
+        """The grate (hidden, colliding with the meat only), bars, firebox and lid (visual)."""
+        (gx, gy), h, r = self.grate_half, self.grate_height, self.bar_radius
+        t = 0.005  # half thickness of the grate box
+        out = [
+            f'<geom name="{GRATE}" type="box" size="{robot.fmt(gx, gy, t)}" '
+            f'pos="{robot.fmt(0, 0, h - t)}" mass="0.2" contype="{GRILL_BIT}" conaffinity="0" '
+            f'group="3" condim="3" friction="0.8 0.005 0.0001" rgba="0 0 0 0"/>'
+        ]
+        for i, x in enumerate(-gx + (np.arange(NUM_BARS) + 0.5) * 2 * gx / NUM_BARS):
+            out.append(
+                f'<geom name="{BAR_GEOMS[i]}" type="capsule" size="{r:.6g}" '
+                f'fromto="{robot.fmt(x, -gy, h - r, x, gy, h - r)}" mass="0.02" '
+                f'material="grill_bar"/>'
+            )
+        (bx, by), top = self.firebox_half(), h - 2 * r
+        out.append(
+            f'<geom name="{FIREBOX}" type="box" size="{robot.fmt(bx, by, top / 2)}" '
+            f'pos="{robot.fmt(0, 0, top / 2)}" mass="1" material="{GRILL}"/>'
+        )
+        # The open lid stands on the firebox's back edge (+x, away from the robot),
+        # leaning back by lid_tilt (turned about the grill's y axis).
+        half, tilt = self.lid_height / 2, self.lid_tilt
+        centre = (bx + half * np.sin(tilt), 0.0, top + half * np.cos(tilt))
+        out.append(
+            f'<geom name="{LID}" type="box" size="{robot.fmt(0.004, by, half)}" '
+            f'pos="{robot.fmt(*centre)}" quat="{robot.fmt(np.cos(tilt / 2), 0, np.sin(tilt / 2), 0)}" '
+            f'mass="0.3" material="{GRILL}"/>'
+        )
+        return "\n  ".join(out)
+
+    def body_xml(self) -> str:
+        """The meat (free body) and the grill on ``GRILL_JOINTS`` from the table origin."""
+        dmp = self.grill_damping
+        return f"""
+<body name="{MEAT}" pos="0 0 {self.meat_half[2]:.6g}">
+  <joint name="{MEAT}" type="free"/>
+  <geom name="{MEAT}" type="box" size="{robot.fmt(*self.meat_half)}" mass="{self.meat_mass:.6g}"
+        contype="1" conaffinity="{1 | GRILL_BIT}" group="0" condim="3"
+        friction="{self.meat_friction:.6g} 0.005 0.0001" solref="{robot.fmt(*self.meat_solref)}"
+        solimp="{robot.fmt(*self.meat_solimp)}" solmix="10" material="{MEAT}"/>
+</body>
+<body name="{GRILL}" pos="0 0 0">
+  <joint name="{GRILL_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" damping="{dmp:.6g}"/>
+  <joint name="{GRILL_JOINTS[1]}" type="slide" axis="0 1 0" limited="false" damping="{dmp:.6g}"/>
+  <joint name="{GRILL_JOINTS[2]}" type="hinge" axis="0 0 1" limited="false"
+         damping="{0.1 * dmp:.6g}"/>
+  {self._grill_geoms()}
+</body>"""
+
+    # -- layout, poses, success ---------------------------------------------------------
+
+    def sample_layout(self, key: jax.Array) -> MeatLayout:
+        """A random layout: meat xy ~ U(meat region), meat yaw ~ U(+-max_meat_yaw), grill
+        xy ~ U(grill region), grill yaw ~ U(+-max_yaw); the regions are apart
+        (``validate``), so no draw overlaps."""
+        k_meat, k_meat_yaw, k_grill, k_yaw = jax.random.split(key, 4)
+
+        def uniform(k, rx, ry):
+            lo = jnp.asarray([rx[0], ry[0]], jnp.float32)
+            hi = jnp.asarray([rx[1], ry[1]], jnp.float32)
+            return jax.random.uniform(k, (2,), minval=lo, maxval=hi)
+
+        meat_xy = uniform(k_meat, self.meat_region_x, self.meat_region_y)
+        m = self.max_meat_yaw
+        meat_yaw = jax.random.uniform(k_meat_yaw, (1,), minval=-m, maxval=m)
+        grill_xy = uniform(k_grill, self.grill_region_x, self.grill_region_y)
+        yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
+        z = jnp.full((1,), self.meat_half[2], jnp.float32)
+        return MeatLayout(
+            meat_pose=jnp.concatenate([meat_xy, z, meat_yaw]),
+            grill_pose=jnp.concatenate([grill_xy, yaw]),
+        )
+
+    def layout_qpos(self, layout: MeatLayout) -> jax.Array:
+        """The task's ``q`` [10]: meat position and yaw quaternion, grill x, y, yaw."""
+        pose = layout.meat_pose
+        return jnp.concatenate([pose[:3], yaw_quat(pose[3]), layout.grill_pose])
+
+    def grate_centre(self, q: jax.Array) -> jax.Array:
+        """World position [3] of the centre of the grate's top."""
+        return jnp.concatenate([q[7:9], jnp.full((1,), self.grate_height, q.dtype)])
+
+    def object_pose(self, q: jax.Array) -> jax.Array:
+        """Meat centre (x, y, z) and yaw [4]."""
+        return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
+
+    def target_pose(self, q: jax.Array) -> jax.Array:
+        """The meat centre lying flat at the grate's centre and the grill yaw [4]."""
+        z = jnp.full((1,), self.grate_height + self.meat_half[2], q.dtype)
+        return jnp.concatenate([q[7:9], z, q[9:10]])
+
+    def over_grate(self, q: jax.Array) -> jax.Array:
+        """Whether the meat centre lies inside the grate's rectangle (grill frame), in xy."""
+        rel = q[:2] - q[7:9]
+        c, s = jnp.cos(q[9]), jnp.sin(q[9])
+        local = jnp.stack([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+        return jnp.all(jnp.abs(local) <= jnp.asarray(self.grate_half, q.dtype))
+
+    def success(self, q: jax.Array) -> jax.Array:
+        """1.0 when the meat centre lies over the grate (inside its rectangle in the
+        grill frame) within ``rest_tol`` of the height of a steak lying flat on it; else 0.0."""
+        lying = jnp.abs(q[2] - self.grate_height - self.meat_half[2]) < self.rest_tol
+        return (self.over_grate(q) & lying).astype(jnp.float32)
+
+    def reward(self, success: jax.Array) -> jax.Array:
+        """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
+        return success
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig(tabletop_expert.GraspConfig):
+    """The grasp phases' settings (``tabletop_expert.GraspConfig``) plus the turn and the
+    carry.
+
+    Attributes:
+      grasp_offset: as ``GraspConfig``'s, the TCP 3 mm above the meat centre (the pad
+        tips 6 mm above the table, 1.8 cm of the 2.4 cm thick meat between the pads).
+      yaw_tol: the hand descends onto the meat only once turned within this of its yaw
+        (modulo half a turn), radians.
+      carry_clearance: the meat's bottom this far above the grate while carried, metres.
+      place_clearance: ... and this far above it where the gripper opens, metres (above
+        the success band, so a held steak never counts as lying on the grate).
+      place_tol: lower once the TCP is this close (xy) to above the grate centre, metres.
+    """
+
+    grasp_offset: float = 0.003
+    yaw_tol: float = 0.1
+    carry_clearance: float = 0.04
+    place_clearance: float = 0.015
+    place_tol: float = 0.01
+
+
+def hand_yaw(mat: jax.Array) -> jax.Array:
+    """Yaw about world z of the TCP rotation ``mat`` [3, 3] from the rest pose's."""
+    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
+    rel = mat @ rest_rot.T
+    return jnp.arctan2(rel[1, 0], rel[0, 0])
+
+
+def meat_waypoint(
+    task: MeatOnGrill,
+    tcp: jax.Array,
+    yaw: jax.Array,
+    width: jax.Array,
+    q: jax.Array,
+    cfg: ExpertConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], gripper command [] (-1 closed, +1 open) and hand yaw [].
+
+    The hand turns to the meat's yaw, the one of its two (half a turn apart) nearest
+    the hand's ``yaw`` (so the fingers close across the meat's width, and the target
+    never jumps by half a turn).
+
+    1. Meat over the grate (above its top) and not held: open, rise to the carry height.
+    2. Held, above the grate centre and lowered to the place height: open, hold still.
+    3. Held elsewhere: lift straight up to the carry height, move at it to above the
+       grate centre, lower to the place height (``carry``, gripper closed).
+    4. Otherwise: ``grasp_waypoint``'s phases (approach open, descend, close), the
+       descent held back while the hand is not yet turned within ``yaw_tol``.
+    """
+    meat = q[:3]
+    turn = wrap_half_turn(yaw_of_quat(q[3:7]) - yaw)
+    centre = task.grate_centre(q)
+    above_bottom = task.meat_half[2] + cfg.grasp_offset  # TCP above the meat's bottom
+    carry_z = centre[2] + cfg.carry_clearance + above_bottom
+    place_z = centre[2] + cfg.place_clearance + above_bottom
+    held = tabletop_expert.holding(tcp, meat, width, task.meat_half[1], cfg)
+    # Lift first, so the meat clears the grill before it travels over it.
+    lifted = tcp[2] > carry_z - 0.02
+    over = jnp.linalg.norm(tcp[:2] - centre[:2]) < cfg.place_tol
+    carry_xy = jnp.where(lifted | over, centre[:2], tcp[:2])
+    carry = jnp.concatenate([carry_xy, jnp.where(over, place_z, carry_z)[None]])
+    way, grip = tabletop_expert.grasp_waypoint(tcp, meat, width, carry, task.meat_half[1], cfg)
+    # Not turned yet: no descent onto the meat (the open pads would land on it).
+    descending = ~held & (grip > 0.0) & (jnp.abs(turn) > cfg.yaw_tol)
+    way = jnp.where(descending, way.at[2].set(jnp.maximum(way[2], tcp[2])), way)
+    placed = held & over & (tcp[2] < place_z + cfg.z_tol)
+    on_grate = task.over_grate(q) & (meat[2] > task.grate_height) & ~held
+    release = placed | on_grate
+    hold_z = jnp.where(placed, tcp[2], jnp.maximum(tcp[2], carry_z))
+    hold = jnp.concatenate([tcp[:2], hold_z[None]])
+    return jnp.where(release, hold, way), jnp.where(release, 1.0, grip), yaw + turn
+
+
+def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
+    """The expert ``(state, key) -> action [7]`` for a meat-on-grill ``Tabletop`` env (key
+    unused): ``meat_waypoint`` from the TCP, the hand's yaw, the finger opening and the
+    task's ``qpos``, the hand held pointing down at the rest pose's orientation turned by
+    that yaw."""
+    cfg = config or ExpertConfig()
+    task = env.task
+
+    def expert(state: State, key: jax.Array) -> jax.Array:
+        del key  # deterministic
+        data = state.pipeline_state
+        tcp = data.site_xpos[env.ids.tcp_site]
+        yaw = hand_yaw(data.site_xmat[env.ids.tcp_site])
+        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
+        way, grip, yaw_to = meat_waypoint(task, tcp, yaw, width, env.task_q(data.qpos), cfg)
+        return tabletop_expert.waypoint_action(env, data, way, cfg.gain, grip, yaw=yaw_to)
+
+    return expert
