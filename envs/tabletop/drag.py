@@ -1,0 +1,503 @@
+"""Reach and drag: RLBench's ``reach_and_drag`` as The Colosseum uses it, and its expert.
+
+RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
+long thin stick, a cube and a coloured target square on the table; "use the
+stick to drag the cube onto the red target" succeeds once the cube lies on the
+target (a proximity sensor over the patch detects it; RLBench's variation 0 is
+red). Here everything is primitives: the stick is a capsule lying on the table,
+the cube a box, the target a thin visual box. The target lies between the cube
+and the robot, so the stick has to reach past the cube and drag it back.
+
+Success: the cube centre lies within the target square (``target_half`` of its
+centre along x and y) and the cube rests on the table, as ``SlideBlockToTarget``
+measures it.
+
+Coordinates (``q``, the task's part of ``qpos``): the cube's free joint [7]
+(position, quaternion), the stick's free joint [7], then the target's x and y on
+two slide joints from the table origin (``tasks.SlideBlockToTarget`` does the
+same), so the whole scene is in ``qpos``.
+
+Collision: the stick touches the table, the gripper (hand box and pads) and the
+cube; the cube touches the table and the stick only (``contype`` 0,
+``conaffinity`` 1: the gripper's ``contype`` 2 misses it), so the gripper cannot
+push the cube itself and only the stick moves it; the target patch touches
+nothing. The task adds ``1 + 3 + 1`` stick pairs and the cube's table pair to the
+gripper-table pairs of every scene: 9 pairs in all.
+
+Grasping: as ``BasketballInHoop``'s ball, the stick has a stiffer, harder contact
+than MuJoCo's default (``stick_solref``, ``stick_solimp``, weighted by ``solmix``
+10 to 1), so it does not slide between the closed pads while it drags the cube
+(``ReachAndDrag``'s attribute doc has the numbers); the cube's contacts keep
+MuJoCo's default softness (``CUBE_SOLMIX``). RLBench grasps its stick by one end;
+here the gripper holds it at its middle, so gravity puts no torque on the grasp
+(a capsule held between two pads pivots about the pads' common normal against
+their friction only), and the cube meets the stick ``reach`` out along one half,
+clear of the pads.
+
+``object_pose`` is the cube (centre and yaw); ``target_pose`` is the cube centre
+resting on the target's centre (yaw 0; any yaw succeeds).
+
+The expert (``make_expert``) is a memoryless waypoint law: the grasp phases of
+``envs.tabletop.expert.grasp_waypoint`` on the stick's middle, the hand turned
+(``waypoint_action``'s yaw) so the finger pads close across the stick; once
+held, the push law of ``envs.tabletop.expert`` with the stick as the pusher
+(lift, carry above the approach point behind the cube, lower, drag along the
+cube-to-target line), the stick turned normal to that line so it drags the cube
+by a face like a rake.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import State
+from flax import struct
+
+from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import robot
+
+CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
+STICK = "stick"  # body (free joint of the same name) and geom of the stick
+TARGET = "drag_target"  # body and geom of the target patch, on slide joints TARGET_JOINTS
+TARGET_JOINTS = ("drag_target_x", "drag_target_y")
+# The cube's solmix: its own (MuJoCo's default) contact softness prevails against the
+# stick's stiff one (solmix 10). With the stick's softness on their contact, one cube
+# in 8 expert episodes was thrown off the table as the lowered stick met its corner.
+CUBE_SOLMIX = 100.0
+
+
+def _yaw_quat(yaw: jax.Array) -> jax.Array:
+    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` [] about world z."""
+    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+
+
+def _wrap_half(angle: jax.Array) -> jax.Array:
+    """``angle`` modulo pi, in [-pi/2, pi/2) (a stick's direction has no sign)."""
+    return jnp.mod(angle + np.pi / 2, np.pi) - np.pi / 2
+
+
+def stick_axis(quat: jax.Array) -> jax.Array:
+    """The stick's axis [3] (its body's x axis) in the world, from its quaternion [4]."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.stack([1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)])
+
+
+@struct.dataclass
+class DragLayout:
+    """One episode's placement.
+
+    Attributes:
+      cube_pose: [4] float32 cube (x, y, z, yaw), world frame, metres / radians.
+      stick_pose: [3] float32 stick (x, y, yaw) lying on the table; yaw is that of its axis.
+      target_pos: [3] float32 centre of the target patch on the table.
+    """
+
+    cube_pose: jax.Array
+    stick_pose: jax.Array
+    target_pos: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class ReachAndDrag:
+    """Use the stick to drag the cube onto the target.
+
+    Attributes:
+      cube_half: half side of the cube, metres.
+      cube_mass: kg.
+      cube_friction: sliding friction of the cube (against the table's 0.5 and the
+        stick's: MuJoCo takes the larger of two geoms' coefficients).
+      stick_length: end to end, metres (RLBench's stick is about 36 cm).
+      stick_radius: metres (a 2 cm thick stick, RLBench's is 1.3 cm square).
+      stick_mass: kg.
+      stick_friction: sliding friction of the stick (the pads' 1 holds it).
+      stick_solref, stick_solimp: the stick's contact softness (MuJoCo's solref
+        (timeconst, dampratio) and solimp (dmin, dmax, width)), weighted ``solmix`` 10
+        to 1 against the other geom's. With MuJoCo's defaults (0.02, 1) and (0.9,
+        0.95, 0.001) the held stick slid up to 8.6 cm along its axis between the pads
+        over 16 expert episodes; with these, under 1 cm. Basketball's stiffer
+        timeconst 0.004 holds it as well, but over the same 16 episodes the cube
+        jumped off the table twice (1.5 cm at the moment of the grasp, 25 cm from
+        the stick and touching nothing, as the 4-iteration solver spread the grasp's
+        forces; 5 cm during a drag); at 0.008 its largest lift was 8 mm.
+      stick_damping: viscous damping of the stick's free joint (N s / m, N m s / rad),
+        so a stick knocked on the table comes to rest (condim 3 has no rolling
+        resistance).
+      target_half: half side of the square target patch, metres; success is the cube
+        centre inside it.
+      target_region_x, target_region_y: (min, max) world x / y of the target centre.
+      offset_x, offset_y: (min, max) of the cube centre's offset from the target's
+        along x (away from the robot) and y, metres: the drag is 10-14 cm long.
+      max_cube_yaw: cube yaw ~ U(-max_cube_yaw, max_cube_yaw), radians.
+      stick_region_x, stick_region_y: (min, max) world x / y of the stick's middle,
+        between the robot and the target.
+      max_stick_yaw: stick yaw ~ pi/2 + U(-max_stick_yaw, max_stick_yaw) (across the
+        robot's line of sight), radians.
+      cube_rgb, stick_rgb, target_rgb: colours (RLBench's variation 0 target is red).
+    """
+
+    cube_half: float = 0.025
+    cube_mass: float = 0.1
+    cube_friction: float = 0.4
+    stick_length: float = 0.3
+    stick_radius: float = 0.01
+    stick_mass: float = 0.05
+    stick_friction: float = 0.4
+    stick_solref: tuple[float, float] = (0.008, 1.0)
+    stick_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    stick_damping: float = 0.02
+    target_half: float = 0.05
+    target_region_x: tuple[float, float] = (-0.02, 0.04)
+    target_region_y: tuple[float, float] = (-0.08, 0.08)
+    offset_x: tuple[float, float] = (0.1, 0.14)
+    offset_y: tuple[float, float] = (-0.05, 0.05)
+    max_cube_yaw: float = float(np.pi / 4)
+    stick_region_x: tuple[float, float] = (-0.15, -0.12)
+    stick_region_y: tuple[float, float] = (-0.04, 0.04)
+    max_stick_yaw: float = float(np.deg2rad(10.0))
+    cube_rgb: tuple[float, float, float] = (0.2, 0.4, 0.85)
+    stick_rgb: tuple[float, float, float] = (0.9, 0.75, 0.15)
+    target_rgb: tuple[float, float, float] = (0.85, 0.1, 0.1)
+
+    name: ClassVar[str] = "reach_and_drag"
+    nq: ClassVar[int] = 16  # cube free joint [7]; stick free joint [7]; target x, y
+
+    def validate(self) -> None:
+        """Raises ValueError on settings that cannot work."""
+        for label, (lo, hi) in (
+            ("target_region_x", self.target_region_x),
+            ("target_region_y", self.target_region_y),
+            ("offset_x", self.offset_x),
+            ("offset_y", self.offset_y),
+            ("stick_region_x", self.stick_region_x),
+            ("stick_region_y", self.stick_region_y),
+        ):
+            if not lo < hi:
+                raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
+        if not 0.015 <= self.cube_half <= 0.04:
+            raise ValueError(f"cube_half must be in [0.015, 0.04] m, got {self.cube_half}")
+        if not 0.005 <= self.stick_radius <= 0.02:
+            raise ValueError(
+                f"stick_radius must be in [0.005, 0.02] m (the gripper opens 8 cm), got "
+                f"{self.stick_radius}"
+            )
+        if not 0.2 <= self.stick_length <= 0.4:
+            raise ValueError(f"stick_length must be in [0.2, 0.4] m, got {self.stick_length}")
+        positive = (self.cube_mass, self.cube_friction, self.stick_mass, self.stick_friction)
+        if min(positive) <= 0.0 or self.stick_damping <= 0.0 or self.target_half <= 0.0:
+            raise ValueError(
+                "cube_mass, cube_friction, stick_mass, stick_friction, stick_damping and "
+                "target_half must be positive"
+            )
+        if self.stick_solref[0] < 2 * robot.TIMESTEP:
+            raise ValueError(
+                f"stick_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
+                f"got {self.stick_solref[0]}"
+            )
+        # No episode starts solved: the cube centre starts outside the target square.
+        if self.offset_x[0] <= self.target_half:
+            raise ValueError(
+                f"offset_x must start beyond target_half {self.target_half} (the cube would "
+                f"start on the target), got {self.offset_x}"
+            )
+        # The stick lies clear of the target patch, on the robot's side of it.
+        reach = self.stick_region_x[1] + self.stick_extent_x()
+        if reach >= self.target_region_x[0] - self.target_half:
+            raise ValueError(
+                f"stick_region_x must end {self.stick_extent_x():.3f} m short of the target "
+                f"patch, got its far edge at {reach:.3f} m"
+            )
+        if not 0.0 <= self.max_cube_yaw <= np.pi / 4 or not 0.0 <= self.max_stick_yaw <= 0.5:
+            raise ValueError(
+                f"max_cube_yaw must be in [0, pi/4] and max_stick_yaw in [0, 0.5], got "
+                f"{self.max_cube_yaw}, {self.max_stick_yaw}"
+            )
+
+    @property
+    def instruction(self) -> str:
+        """The language goal, RLBench's ``reach_and_drag`` description (variation 0, red)."""
+        return "use the stick to drag the cube onto the red target"
+
+    # -- geometry ---------------------------------------------------------------------
+
+    def stick_extent_x(self) -> float:
+        """How far the stick reaches along x from its middle at the largest yaw, metres."""
+        half = self.stick_length / 2 - self.stick_radius
+        return half * np.sin(self.max_stick_yaw) + self.stick_radius
+
+    def asset_xml(self) -> str:
+        """``<material>`` elements of the cube, the stick and the target."""
+        return (
+            f'<material name="{CUBE}" rgba="{robot.fmt(*self.cube_rgb)} 1"/>\n'
+            f'<material name="{STICK}" rgba="{robot.fmt(*self.stick_rgb)} 1"/>\n'
+            f'<material name="{TARGET}" rgba="{robot.fmt(*self.target_rgb)} 1"/>'
+        )
+
+    def body_xml(self) -> str:
+        """The cube and the stick (free bodies) and the target (visual, on slide joints
+        ``TARGET_JOINTS`` from the table origin)."""
+        h, r = self.cube_half, self.stick_radius
+        seg = self.stick_length / 2 - r  # half the capsule's segment
+        return f"""
+<body name="{CUBE}" pos="0 0 {h:.6g}">
+  <freejoint name="{CUBE}"/>
+  <geom name="{CUBE}" type="box" size="{robot.fmt(h, h, h)}" mass="{self.cube_mass:.6g}"
+        contype="0" conaffinity="1" group="0" condim="3"
+        friction="{self.cube_friction:.6g} 0.005 0.0001" solmix="{CUBE_SOLMIX:g}"
+        material="{CUBE}"/>
+</body>
+<body name="{STICK}" pos="0 0 {r:.6g}">
+  <joint name="{STICK}" type="free" damping="{self.stick_damping:.6g}"/>
+  <geom name="{STICK}" type="capsule" size="{r:.6g}" fromto="{robot.fmt(-seg, 0, 0, seg, 0, 0)}"
+        mass="{self.stick_mass:.6g}" contype="1" conaffinity="1" group="0" condim="3"
+        friction="{self.stick_friction:.6g} 0.005 0.0001" solref="{robot.fmt(*self.stick_solref)}"
+        solimp="{robot.fmt(*self.stick_solimp)}" solmix="10" material="{STICK}"/>
+</body>
+<body name="{TARGET}" pos="0 0 0">
+  <joint name="{TARGET_JOINTS[0]}" type="slide" axis="1 0 0" limited="false"/>
+  <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 1 0" limited="false"/>
+  <geom name="{TARGET}" type="box" size="{robot.fmt(self.target_half, self.target_half, 0.0005)}"
+        pos="0 0 0.0005" material="{TARGET}" mass="0.01" contype="0" conaffinity="0"/>
+</body>"""
+
+    # -- layout, poses, success ---------------------------------------------------------
+
+    def sample_layout(self, key: jax.Array) -> DragLayout:
+        """A random layout: target xy ~ U(target region); cube = target + U(offset) with
+        yaw ~ U(+-max_cube_yaw); stick middle ~ U(stick region), yaw ~ pi/2 +
+        U(+-max_stick_yaw). The regions are apart (``validate``), so no draw overlaps."""
+        k_target, k_cube, k_cube_yaw, k_stick, k_stick_yaw = jax.random.split(key, 5)
+
+        def uniform(k, rx, ry):
+            lo = jnp.asarray([rx[0], ry[0]], jnp.float32)
+            hi = jnp.asarray([rx[1], ry[1]], jnp.float32)
+            return jax.random.uniform(k, (2,), minval=lo, maxval=hi)
+
+        target_xy = uniform(k_target, self.target_region_x, self.target_region_y)
+        cube_xy = target_xy + uniform(k_cube, self.offset_x, self.offset_y)
+        cube_yaw = jax.random.uniform(
+            k_cube_yaw, (1,), minval=-self.max_cube_yaw, maxval=self.max_cube_yaw
+        )
+        stick_xy = uniform(k_stick, self.stick_region_x, self.stick_region_y)
+        stick_yaw = np.pi / 2 + jax.random.uniform(
+            k_stick_yaw, (1,), minval=-self.max_stick_yaw, maxval=self.max_stick_yaw
+        )
+        cube_z = jnp.full((1,), self.cube_half, jnp.float32)
+        return DragLayout(
+            cube_pose=jnp.concatenate([cube_xy, cube_z, cube_yaw]),
+            stick_pose=jnp.concatenate([stick_xy, stick_yaw]),
+            target_pos=jnp.concatenate([target_xy, jnp.zeros((1,), jnp.float32)]),
+        )
+
+    def layout_qpos(self, layout: DragLayout) -> jax.Array:
+        """The task's ``q`` [16] at rest in ``layout``: cube position and yaw quaternion,
+        stick position (on the table) and yaw quaternion, then the target's x and y."""
+        cube, stick = layout.cube_pose, layout.stick_pose
+        stick_z = jnp.full((1,), self.stick_radius, jnp.float32)
+        return jnp.concatenate(
+            [
+                cube[:3],
+                _yaw_quat(cube[3]),
+                stick[:2],
+                stick_z,
+                _yaw_quat(stick[2]),
+                layout.target_pos[:2],
+            ]
+        )
+
+    def object_pose(self, q: jax.Array) -> jax.Array:
+        """Cube (x, y, z, yaw) [4]."""
+        w, x, y, z = q[3], q[4], q[5], q[6]
+        yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return jnp.concatenate([q[:3], yaw[None]])
+
+    def target_pose(self, q: jax.Array) -> jax.Array:
+        """Where the cube centre rests on the target's centre [4]: (target x, target y,
+        ``cube_half``, yaw 0; any yaw succeeds)."""
+        z = jnp.full((1,), self.cube_half, q.dtype)
+        return jnp.concatenate([q[14:16], z, jnp.zeros((1,), q.dtype)])
+
+    def success(self, q: jax.Array) -> jax.Array:
+        """1.0 when the cube centre lies inside the target square and the cube rests on
+        the table (not lifted or toppled), else 0.0."""
+        cube, target = q[:3], q[14:16]
+        inside = jnp.all(jnp.abs(cube[:2] - target) <= self.target_half)
+        on_table = jnp.abs(cube[2] - self.cube_half) < 0.5 * self.cube_half
+        return (inside & on_table).astype(jnp.float32)
+
+    def reward(self, success: jax.Array) -> jax.Array:
+        """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
+        return success
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig(tabletop_expert.GraspConfig):
+    """The grasp phases' settings (``tabletop_expert.GraspConfig``) plus the drag.
+
+    Attributes:
+      grasp_offset: as ``GraspConfig``'s, the TCP 4 mm above the stick's axis (the
+        pads' tips 5 mm above the table).
+      squeeze: as ``GraspConfig``'s, below the stick's 2 cm width (shut on nothing,
+        the opening is 0).
+      yaw_tol: the hand descends onto the stick once turned within this of across it,
+        radians.
+      reach: the cube meets the stick this far out from its middle (on the half towards
+        the target's side of the table, so the hand stays nearer the middle), metres.
+      reach_tol: the cube counts as on the stick while within this of ``reach`` along it.
+      aim_tol: the stick counts as normal to the drag line within this, radians.
+      travel_height: the stick's centre height when moving above the cube.
+      drag_height: the stick's centre height while dragging (its bottom 4 mm above
+        the table, its side meeting the cube low, so the cube does not tip).
+      min_tcp_height: the TCP no lower than this (the pads' tips 3 mm above the
+        table): a stick held higher between the pads drags higher.
+      approach: the stick's axis this far behind the cube centre when lowered (more
+        than half the cube's diagonal plus the stick's radius).
+      contact: the stick counts as behind the cube from ``s < -contact``.
+      low_tol: the stick counts as low below ``drag_height + low_tol``.
+      drag_speed: stick advance per step while dragging, metres.
+      aim_radius: within this of the target's centre the stick no longer turns to the
+        cube-to-target line (which swings as the cube nears the centre) and drags along
+        its own normal.
+      hold_margin, finish_tol: dragging stops once the cube centre is ``hold_margin``
+        inside the target square's edges (of ``target_half``) and at most
+        ``finish_tol`` short of its centre along the drag (or past it).
+    """
+
+    grasp_offset: float = 0.004
+    squeeze: float = 0.012
+    yaw_tol: float = 0.06
+    reach: float = 0.09
+    reach_tol: float = 0.03
+    aim_tol: float = 0.1
+    travel_height: float = 0.085
+    drag_height: float = 0.014
+    min_tcp_height: float = 0.012
+    approach: float = 0.06
+    contact: float = 0.02
+    low_tol: float = 0.012
+    drag_speed: float = 0.008
+    aim_radius: float = 0.04
+    hold_margin: float = 0.02
+    finish_tol: float = 0.01
+
+
+def hand_yaw(mat: jax.Array) -> jax.Array:
+    """The hand's turn about world z from the rest pose's orientation [], radians, from
+    the TCP's rotation ``mat`` [3, 3] (``waypoint_action``'s ``yaw``)."""
+    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
+    rel = mat @ rest_rot.T
+    return jnp.arctan2(rel[1, 0], rel[0, 0])
+
+
+def _stick_waypoint(
+    task: ReachAndDrag, tcp: jax.Array, q: jax.Array, yaw: jax.Array, cfg: ExpertConfig
+) -> tuple[jax.Array, jax.Array]:
+    """Desired TCP position [3] and hand yaw [] while the stick is held: the push law
+    (``tabletop_expert``'s module doc) with the stick's reach point (``reach`` out along
+    it from its middle) as the pusher.
+
+    With ``d`` the unit vector from the cube to the target, the stick is behind the
+    cube when its reach point lies between ``approach + 0.03`` and ``contact`` back
+    along ``d`` from the cube centre, the cube within ``reach_tol`` of that point along
+    the stick, and the stick within ``aim_tol`` of normal to ``d``. Waypoints are for
+    the stick's middle, the TCP keeping its offset from it; the yaw turns the hand by
+    the stick's own angle to the normal of ``d``, so a stick turned in the hand is
+    still brought square.
+    """
+    cube, stick, target = q[:2], q[7:10], q[14:16]
+    axis = stick_axis(q[10:14])[:2]
+    e = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)
+    e = jnp.where(e[1] < 0.0, -e, e)  # the stick's direction towards +y
+    diff = target - cube
+    dist = jnp.linalg.norm(diff)
+    d = diff / jnp.maximum(dist, 1e-6)
+    n = jnp.stack([-d[1], d[0]])
+    e_goal = jnp.where(n[1] < 0.0, -n, n)  # the stick normal to the drag line
+    turn = _wrap_half(jnp.arctan2(e_goal[1], e_goal[0]) - jnp.arctan2(e[1], e[0]))
+    # Near the target the cube-to-target line swings with every millimetre the cube
+    # drifts: the stick stops turning there and drags along its own normal.
+    normal = jnp.stack([-e[1], e[0]])
+    normal = jnp.where(normal @ d < 0.0, -normal, normal)
+    near = dist < cfg.aim_radius
+    d = jnp.where(near, normal, d)
+    turn = jnp.where(near, 0.0, turn)
+    side = jnp.where(target[1] >= 0.0, 1.0, -1.0)  # which half of the stick meets the cube
+    s = (stick[:2] + side * cfg.reach * e - cube) @ d
+    along = (cube - stick[:2]) @ e * side - cfg.reach
+    behind = (s < -cfg.contact) & (s > -cfg.approach - 0.03) & (jnp.abs(along) < cfg.reach_tol)
+    behind = behind & (jnp.abs(turn) < cfg.aim_tol)
+    # A stick held high in the hand drags higher: the pads' tips stay off the table.
+    drag_z = jnp.maximum(cfg.drag_height, cfg.min_tcp_height + stick[2] - tcp[2])
+    low = stick[2] < drag_z + cfg.low_tol
+    # The stick's middle, lowered or carried: its axis approach behind the cube, reach
+    # along it from the cube.
+    approach_xy = cube - cfg.approach * d - side * cfg.reach * e_goal
+    drag_xy = stick[:2] + d * jnp.minimum(cfg.drag_speed, dist)
+    drag = jnp.concatenate([drag_xy, drag_z[None]])
+    descend = jnp.concatenate([approach_xy, drag_z[None]])
+    lift = jnp.concatenate([stick[:2], jnp.asarray([cfg.travel_height])])
+    travel = jnp.concatenate([approach_xy, jnp.asarray([cfg.travel_height])])
+    way = jnp.where(behind, jnp.where(low, drag, descend), jnp.where(low, lift, travel))
+    # On the target, the cube at most finish_tol short of its centre along the drag:
+    # hold still.
+    inside = jnp.all(jnp.abs(diff) < task.target_half - cfg.hold_margin)
+    way = jnp.where(inside & (diff @ d < cfg.finish_tol), stick, way)
+    # The TCP keeps its offset from the stick's middle (slip included).
+    return way + (tcp - stick), yaw + turn
+
+
+def drag_waypoint(
+    task: ReachAndDrag,
+    tcp: jax.Array,
+    width: jax.Array,
+    yaw: jax.Array,
+    q: jax.Array,
+    cfg: ExpertConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], gripper command [] (-1 closed, +1 open) and hand yaw [].
+
+    1. Stick held (``holding`` its middle): ``_stick_waypoint``, the push law with the
+       stick: not behind the cube and low, lift the stick to ``travel_height``; high,
+       carry it to above the approach point, turning it normal to the drag line;
+       behind and turned, lower it to ``drag_height``; low, drag along the line until
+       the cube centre is on the target (``hold_margin``, ``finish_tol``), then hold still.
+    2. Otherwise ``grasp_waypoint``'s phases on the stick's middle, the hand turned so
+       the pads close across the stick; it waits above the stick until turned within
+       ``yaw_tol``.
+    """
+    stick = q[7:10]
+    phi = jnp.arctan2(*stick_axis(q[10:14])[1::-1])
+    # At rest the pads close along world y: a stick along x is grasped at yaw 0. Of the
+    # two turns (a half turn apart) take the one within pi/2 of a quarter turn.
+    grasp_yaw = np.pi / 2 + _wrap_half(phi - np.pi / 2)
+    r = task.stick_radius
+    held = tabletop_expert.holding(tcp, stick, width, r, cfg)
+    carry, held_yaw = _stick_waypoint(task, tcp, q, yaw, cfg)
+    way, grip = tabletop_expert.grasp_waypoint(tcp, stick, width, carry, r, cfg)
+    above = stick + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
+    turning = (grip > 0.0) & (jnp.abs(_wrap_half(yaw - grasp_yaw)) > cfg.yaw_tol)
+    way = jnp.where(turning, above, way)
+    return way, grip, jnp.where(held, held_yaw, grasp_yaw)
+
+
+def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
+    """The expert ``(state, key) -> action [7]`` for a reach-and-drag ``Tabletop`` env
+    (key unused): ``drag_waypoint`` from the TCP pose, the finger opening and the
+    task's ``qpos``, through ``waypoint_action`` with the hand's yaw."""
+    cfg = config or ExpertConfig()
+    task = env.task
+
+    def expert(state: State, key: jax.Array) -> jax.Array:
+        del key  # deterministic
+        data = state.pipeline_state
+        tcp = data.site_xpos[env.ids.tcp_site]
+        yaw = hand_yaw(data.site_xmat[env.ids.tcp_site])
+        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
+        way, grip, yaw_goal = drag_waypoint(task, tcp, width, yaw, env.task_q(data.qpos), cfg)
+        return tabletop_expert.waypoint_action(env, data, way, cfg.gain, grip, yaw=yaw_goal)
+
+    return expert
