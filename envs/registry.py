@@ -14,10 +14,12 @@ from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
 from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import laptop as tabletop_laptop
+from envs.tabletop import meat as tabletop_meat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +90,18 @@ def _basketball_in_hoop_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Ta
     )
 
 
+def _reach_and_drag_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the reach-and-drag task (the config's default task is slide
+    block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_drag.ReachAndDrag.name))
+
+
+def _meat_on_grill_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the meat-on-grill task (the config's default task is slide
+    block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_meat.MeatOnGrill.name))
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -142,6 +156,22 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=_basketball_in_hoop_env,
         expert_config_cls=tabletop_basketball.ExpertConfig,
         make_expert=tabletop_basketball.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "reach_and_drag": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_reach_and_drag_env,
+        expert_config_cls=tabletop_drag.ExpertConfig,
+        make_expert=tabletop_drag.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "meat_on_grill": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_meat_on_grill_env,
+        expert_config_cls=tabletop_meat.ExpertConfig,
+        make_expert=tabletop_meat.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),

@@ -54,8 +54,10 @@ import numpy as np
 from envs.pusht.env import PushT
 from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import laptop as tabletop_laptop
+from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
 from envs.tabletop import tasks as tabletop_tasks
 from envs.tabletop.env import Tabletop
@@ -93,6 +95,10 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
         (tabletop_basketball.BALL,) + tabletop_basketball.HOOP_GEOMS
     ),
     "open_drawer": _tabletop_roles(tabletop_drawer.visible_geoms()),  # not the hidden hull
+    # The cube and the stick, not the target patch (as slide_block_to_target's).
+    "reach_and_drag": _tabletop_roles((tabletop_drag.CUBE, tabletop_drag.STICK)),
+    # The steak, and the grill's bars, firebox and lid (not the hidden grate).
+    "meat_on_grill": _tabletop_roles((tabletop_meat.MEAT,) + tabletop_meat.GRILL_GEOMS),
 }
 
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
@@ -109,6 +115,8 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "close_box": tabletop_scene.DISTRACTOR_REGION,
     "basketball_in_hoop": tabletop_scene.DISTRACTOR_REGION,
     "open_drawer": tabletop_scene.DISTRACTOR_REGION,
+    "reach_and_drag": tabletop_scene.DISTRACTOR_REGION,
+    "meat_on_grill": tabletop_scene.DISTRACTOR_REGION,
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light

@@ -32,8 +32,10 @@ from flax import struct
 from envs.tabletop import robot
 from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
+from envs.tabletop.drag import ReachAndDrag
 from envs.tabletop.drawer import OpenDrawer
 from envs.tabletop.laptop import CloseLaptopLid
+from envs.tabletop.meat import MeatOnGrill
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
 TARGET = "target"  # body of the target patch, on slide joints TARGET_JOINTS
@@ -247,6 +249,8 @@ TASKS: dict[str, type] = {
     CloseBox.name: CloseBox,
     BasketballInHoop.name: BasketballInHoop,
     OpenDrawer.name: OpenDrawer,
+    ReachAndDrag.name: ReachAndDrag,
+    MeatOnGrill.name: MeatOnGrill,
 }
 
 
