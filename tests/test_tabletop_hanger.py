@@ -24,7 +24,7 @@ from envs.tabletop import hanger, robot, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
 
 NUM_EPISODES = 4
-STEPS = 75  # the expert hangs the hanger after about 55-65 steps
+STEPS = 85  # the expert hangs the hanger after about 63-75 steps
 APEX = slice(robot.NQ, robot.NQ + 3)  # the hanger's apex in qpos
 RACK = slice(robot.NQ + 7, robot.NQ + 10)  # the rack's x, y, yaw in qpos
 REST = 0.14 + 0.011 / np.cos(np.deg2rad(50.0))  # 0.157113: apex resting on a rail
@@ -233,12 +233,17 @@ def test_layouts_in_range_and_unsolved(sim):
 
 
 def test_expert_grasps_lifts_and_carries_the_hanger(sim):
-    """The hanger goes up with the closed gripper until the arms' ends clear the rail,
-    and moves under 3 mm in the pads while carried."""
+    """The hanger goes up with the closed gripper until the whole of it, the frame's
+    bottom bar too, is above the rails, and moves under 3 mm in the pads while carried."""
     task, cfg = sim.env.task, hanger.ExpertConfig()
     q = sim.qpos
-    lowest = q[:, :, APEX][..., 2] - task.arm_drop() - task.hook_radius  # arms' ends
+    lowest = q[:, :, APEX][..., 2] - task.frame_depth - task.hook_radius  # bottom bar
     assert (lowest.max(axis=1) > task.rail_height + task.rail_radius).all()
+    # Above the rails whenever the apex is between them (across, in the rack frame).
+    local = np.asarray(jax.vmap(jax.vmap(lambda x: task.rail_frame(x, 0)))(q[..., robot.NQ :]))
+    between = (local[..., 0] > 0.03) & (local[..., 0] < task.rail_gap - 0.03)
+    assert between.sum(axis=1).min() > 0
+    assert (lowest[between] > task.rail_height + task.rail_radius).all()
     below = q[:, :, APEX][..., 2] - sim.tcp[..., 2]
     holding = jax.vmap(lambda t, o, w: tabletop_expert.holding(t, o, w, task.hook_radius, cfg))
     for e in range(NUM_EPISODES):
@@ -258,8 +263,8 @@ def test_expert_hangs_the_hanger_on_the_other_rail(sim):
     np.testing.assert_allclose(q[:, APEX][:, 2], target[:, 2], atol=0.001)
     assert np.linalg.norm(q[:, APEX][:, :2] - target[:, :2], axis=1).max() < 0.01
     tilt = 1.0 - 2.0 * (q[:, robot.NQ + 4] ** 2 + q[:, robot.NQ + 5] ** 2)
-    # The hanger's z axis within 10 deg of up (it still swings a little, 6-7 deg, some
-    # 15 steps after the 1 cm drop).
+    # The hanger's z axis within 10 deg of up (it still swings a little, a few degrees,
+    # after the 1 cm drop).
     assert tilt.min() > np.cos(np.deg2rad(10.0))
     assert (sim.width[:, -1] > 0.07).all()
     # Not there before the move: the first success after the grasp and carry.

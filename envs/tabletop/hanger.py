@@ -43,8 +43,8 @@ a hook resting on the middle of the second rail, with the rack's yaw.
 The expert (``make_expert``) is a memoryless pick-and-place law: the hand turned
 to the hanger's yaw (the fingers close across the grip bar, along the rails), the
 grasp phases of ``envs.tabletop.expert.grasp_waypoint`` (above the grip bar with
-the gripper open, descend, close), then lift straight up until the hook clears
-the rail, carry at that height to above the second rail's middle, lower to
+the gripper open, descend, close), then lift straight up until the whole hanger
+clears the rails, carry at that height to above the second rail's middle, lower to
 ``release_clearance`` above the resting height and open.
 """
 
@@ -394,8 +394,9 @@ class ExpertConfig(tabletop_expert.GraspConfig):
         opening of 0) does not count as holding it.
       yaw_tol: the hand descends onto the grip bar only once turned within this of the
         hanger's yaw (modulo half a turn), radians.
-      carry_clearance: the apex this far above its resting height while carried (the
-        arms' ends clear the rails), metres.
+      carry_clearance: the apex this far above its resting height while carried, metres:
+        the whole hanger, its frame's bottom bar too, passes above the rails (the frame
+        does not collide with them, but the cameras see it).
       release_clearance: ... and this far above it where the gripper opens, metres (above
         the success band, so a held hanger never counts as hanging).
       place_tol: lower once the apex is this close (xy) to above the second rail's
@@ -405,7 +406,7 @@ class ExpertConfig(tabletop_expert.GraspConfig):
     approach_height: float = 0.05
     squeeze: float = 0.006
     yaw_tol: float = 0.1
-    carry_clearance: float = 0.045
+    carry_clearance: float = 0.09
     release_clearance: float = 0.01
     place_tol: float = 0.004
 
