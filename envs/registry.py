@@ -18,6 +18,8 @@ from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import hanger as tabletop_hanger
+from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import meat as tabletop_meat
 
@@ -102,6 +104,18 @@ def _meat_on_grill_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tableto
     return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_meat.MeatOnGrill.name))
 
 
+def _move_hanger_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the move-hanger task (the config's default task is slide
+    block to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_hanger.MoveHanger.name))
+
+
+def _hockey_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with the hockey task (the config's default task is slide block
+    to target)."""
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_hockey.Hockey.name))
+
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -172,6 +186,22 @@ TASKS: dict[str, TaskSpec] = {
         env_cls=_meat_on_grill_env,
         expert_config_cls=tabletop_meat.ExpertConfig,
         make_expert=tabletop_meat.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "move_hanger": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_move_hanger_env,
+        expert_config_cls=tabletop_hanger.ExpertConfig,
+        make_expert=tabletop_hanger.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
+    ),
+    "hockey": TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=_hockey_env,
+        expert_config_cls=tabletop_hockey.ExpertConfig,
+        make_expert=tabletop_hockey.make_expert,
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),

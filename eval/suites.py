@@ -56,6 +56,8 @@ from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
 from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
+from envs.tabletop import hanger as tabletop_hanger
+from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
@@ -99,6 +101,13 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     "reach_and_drag": _tabletop_roles((tabletop_drag.CUBE, tabletop_drag.STICK)),
     # The steak, and the grill's bars, firebox and lid (not the hidden grate).
     "meat_on_grill": _tabletop_roles((tabletop_meat.MEAT,) + tabletop_meat.GRILL_GEOMS),
+    # The hanger (grip bar, the hook's arms, frame), and the rack's rails and posts.
+    "move_hanger": _tabletop_roles(tabletop_hanger.HANGER_GEOMS + tabletop_hanger.RACK_GEOMS),
+    # The ball, the stick's shaft and blade, and the goal's walls.
+    "hockey": _tabletop_roles(
+        (tabletop_hockey.BALL, tabletop_hockey.STICK, tabletop_hockey.BLADE)
+        + tabletop_hockey.GOAL_GEOMS
+    ),
 }
 
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
@@ -117,6 +126,8 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "open_drawer": tabletop_scene.DISTRACTOR_REGION,
     "reach_and_drag": tabletop_scene.DISTRACTOR_REGION,
     "meat_on_grill": tabletop_scene.DISTRACTOR_REGION,
+    "move_hanger": tabletop_scene.DISTRACTOR_REGION,
+    "hockey": tabletop_scene.DISTRACTOR_REGION,
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light

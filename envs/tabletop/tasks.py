@@ -34,6 +34,8 @@ from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drag import ReachAndDrag
 from envs.tabletop.drawer import OpenDrawer
+from envs.tabletop.hanger import MoveHanger
+from envs.tabletop.hockey import Hockey
 from envs.tabletop.laptop import CloseLaptopLid
 from envs.tabletop.meat import MeatOnGrill
 
@@ -251,6 +253,8 @@ TASKS: dict[str, type] = {
     OpenDrawer.name: OpenDrawer,
     ReachAndDrag.name: ReachAndDrag,
     MeatOnGrill.name: MeatOnGrill,
+    MoveHanger.name: MoveHanger,
+    Hockey.name: Hockey,
 }
 
 
