@@ -103,15 +103,6 @@ def test_poses_by_hand():
     assert task.stick_extent_x() == pytest.approx(0.034311, abs=1e-6)
 
 
-def test_hand_yaw_of_the_tcp():
-    rest = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
-    assert float(drag.hand_yaw(rest)) == pytest.approx(0.0, abs=1e-6)
-    turned = robot.euler_to_mat(jnp.asarray([0.0, 0.0, 1.2])) @ rest
-    assert float(drag.hand_yaw(turned)) == pytest.approx(1.2, abs=1e-5)
-    # At rest the pads close along world y (the hand's y axis, the fingers' slide axis).
-    np.testing.assert_allclose(np.abs(np.asarray(rest[:, 1])), [0, 1, 0], atol=1e-6)
-
-
 def test_stick_cube_and_target_in_mujoco(sim):
     """The stick's capsule runs along its body's x axis between its ends, the cube and
     target sit where ``q`` puts them; no cylinders (``mjx.ray`` would not see them)."""

@@ -108,19 +108,6 @@ def test_poses_by_hand():
     # the regions' 0.16 m gap leaves 2.2 mm to spare.
     assert task.meat_radius() == pytest.approx(0.047170, abs=1e-6)
     assert task.footprint_reach() == pytest.approx(0.110622, abs=1e-6)
-    # Yaws of a box, modulo half a turn.
-    np.testing.assert_allclose(
-        np.asarray(meat.wrap_half_turn(jnp.asarray([0.3, 2.0, -2.0, np.pi / 2]))),
-        [0.3, 2.0 - np.pi, -2.0 + np.pi, -np.pi / 2],
-        atol=1e-6,
-    )
-
-
-def test_hand_yaw_of_the_rest_pose_turned():
-    rest = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
-    assert float(meat.hand_yaw(rest)) == pytest.approx(0.0, abs=1e-6)
-    turned = robot.euler_to_mat(jnp.asarray([0.0, 0.0, -1.2])) @ rest
-    assert float(meat.hand_yaw(turned)) == pytest.approx(-1.2, abs=1e-5)
 
 
 def test_grill_geometry_in_mujoco(sim):

@@ -60,6 +60,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_quat
 
 CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
 STICK = "stick"  # body (free joint of the same name) and geom of the stick
@@ -69,16 +70,6 @@ TARGET_JOINTS = ("drag_target_x", "drag_target_y")
 # stick's stiff one (solmix 10). With the stick's softness on their contact, one cube
 # in 8 expert episodes was thrown off the table as the lowered stick met its corner.
 CUBE_SOLMIX = 100.0
-
-
-def _yaw_quat(yaw: jax.Array) -> jax.Array:
-    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` [] about world z."""
-    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
-
-
-def _wrap_half(angle: jax.Array) -> jax.Array:
-    """``angle`` modulo pi, in [-pi/2, pi/2) (a stick's direction has no sign)."""
-    return jnp.mod(angle + np.pi / 2, np.pi) - np.pi / 2
 
 
 def stick_axis(quat: jax.Array) -> jax.Array:
@@ -301,10 +292,10 @@ class ReachAndDrag:
         return jnp.concatenate(
             [
                 cube[:3],
-                _yaw_quat(cube[3]),
+                yaw_quat(cube[3]),
                 stick[:2],
                 stick_z,
-                _yaw_quat(stick[2]),
+                yaw_quat(stick[2]),
                 layout.target_pos[:2],
             ]
         )
@@ -385,14 +376,6 @@ class ExpertConfig(tabletop_expert.GraspConfig):
     finish_tol: float = 0.01
 
 
-def hand_yaw(mat: jax.Array) -> jax.Array:
-    """The hand's turn about world z from the rest pose's orientation [], radians, from
-    the TCP's rotation ``mat`` [3, 3] (``waypoint_action``'s ``yaw``)."""
-    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
-    rel = mat @ rest_rot.T
-    return jnp.arctan2(rel[1, 0], rel[0, 0])
-
-
 def _stick_waypoint(
     task: ReachAndDrag, tcp: jax.Array, q: jax.Array, yaw: jax.Array, cfg: ExpertConfig
 ) -> tuple[jax.Array, jax.Array]:
@@ -417,7 +400,7 @@ def _stick_waypoint(
     d = diff / jnp.maximum(dist, 1e-6)
     n = jnp.stack([-d[1], d[0]])
     e_goal = jnp.where(n[1] < 0.0, -n, n)  # the stick normal to the drag line
-    turn = _wrap_half(jnp.arctan2(e_goal[1], e_goal[0]) - jnp.arctan2(e[1], e[0]))
+    turn = wrap_half_turn(jnp.arctan2(e_goal[1], e_goal[0]) - jnp.arctan2(e[1], e[0]))
     # Near the target the cube-to-target line swings with every millimetre the cube
     # drifts: the stick stops turning there and drags along its own normal.
     normal = jnp.stack([-e[1], e[0]])
@@ -473,13 +456,13 @@ def drag_waypoint(
     phi = jnp.arctan2(*stick_axis(q[10:14])[1::-1])
     # At rest the pads close along world y: a stick along x is grasped at yaw 0. Of the
     # two turns (a half turn apart) take the one within pi/2 of a quarter turn.
-    grasp_yaw = np.pi / 2 + _wrap_half(phi - np.pi / 2)
+    grasp_yaw = np.pi / 2 + wrap_half_turn(phi - np.pi / 2)
     r = task.stick_radius
     held = tabletop_expert.holding(tcp, stick, width, r, cfg)
     carry, held_yaw = _stick_waypoint(task, tcp, q, yaw, cfg)
     way, grip = tabletop_expert.grasp_waypoint(tcp, stick, width, carry, r, cfg)
     above = stick + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
-    turning = (grip > 0.0) & (jnp.abs(_wrap_half(yaw - grasp_yaw)) > cfg.yaw_tol)
+    turning = (grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
     way = jnp.where(turning, above, way)
     return way, grip, jnp.where(held, held_yaw, grasp_yaw)
 

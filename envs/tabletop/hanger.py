@@ -62,7 +62,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.meat import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
 
 HANGER = "hanger"  # body (free joint of the same name) of the hanger
 HOOK = "hanger_hook"  # the grip bar at the hook's apex: held by the gripper

@@ -62,7 +62,8 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.drag import _wrap_half, _yaw_quat, hand_yaw, stick_axis
+from envs.tabletop.drag import stick_axis
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_quat
 
 BALL = "hockey_ball"  # body (free joint of the same name) and geom of the ball
 STICK = "hockey_stick"  # body (free joint of the same name) and geom of the shaft
@@ -369,7 +370,7 @@ class Hockey:
                 jnp.asarray([1.0, 0.0, 0.0, 0.0], jnp.float32),
                 stick[:2],
                 stick_z,
-                _yaw_quat(stick[2]),
+                yaw_quat(stick[2]),
                 layout.goal_pos[:2],
             ]
         )
@@ -473,7 +474,7 @@ def _stick_waypoint(
     d = diff / jnp.maximum(dist, 1e-6)
     n = jnp.stack([-d[1], d[0]])
     e_goal = jnp.where(n @ e < 0.0, -n, n)  # normal to the push line, blade on its side
-    turn = _wrap_half(jnp.arctan2(e_goal[1], e_goal[0]) - jnp.arctan2(e[1], e[0]))
+    turn = wrap_half_turn(jnp.arctan2(e_goal[1], e_goal[0]) - jnp.arctan2(e[1], e[0]))
     # Near the aim point the ball-to-aim line swings with every millimetre the ball
     # drifts: the stick stops turning there and pushes along its own normal.
     normal = jnp.stack([-e[1], e[0]])
@@ -526,13 +527,13 @@ def hockey_waypoint(
     phi = jnp.arctan2(*stick_axis(q[10:14])[1::-1])
     # At rest the pads close along world y: a stick along x is grasped at yaw 0. Of the
     # two turns (a half turn apart) take the one within pi/2 of a quarter turn.
-    grasp_yaw = np.pi / 2 + _wrap_half(phi - np.pi / 2)
+    grasp_yaw = np.pi / 2 + wrap_half_turn(phi - np.pi / 2)
     r = task.stick_radius
     held = tabletop_expert.holding(tcp, stick, width, r, cfg)
     carry, held_yaw = _stick_waypoint(task, tcp, q, yaw, cfg)
     way, grip = tabletop_expert.grasp_waypoint(tcp, stick, width, carry, r, cfg)
     above = stick + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
-    turning = (grip > 0.0) & (jnp.abs(_wrap_half(yaw - grasp_yaw)) > cfg.yaw_tol)
+    turning = (grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
     way = jnp.where(turning, above, way)
     return way, grip, jnp.where(held, held_yaw, grasp_yaw)
 

@@ -60,6 +60,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
 
 MEAT = "meat"  # body (free joint of the same name) and geom of the steak
 GRILL = "grill"  # body of the grill, on the slide/hinge joints GRILL_JOINTS
@@ -71,23 +72,6 @@ FIREBOX = "grill_firebox"
 LID = "grill_lid"
 GRILL_GEOMS = BAR_GEOMS + (FIREBOX, LID)  # the grill's visible geoms
 GRILL_BIT = 4  # collision bit of the grate: only the meat's conaffinity has it
-
-
-def yaw_quat(yaw: jax.Array) -> jax.Array:
-    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` about world z (as
-    ``tasks.yaw_quat``; ``tasks`` imports this module)."""
-    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
-
-
-def yaw_of_quat(q: jax.Array) -> jax.Array:
-    """Yaw of a quaternion (w, x, y, z), ZYX convention (as ``tasks.yaw_of_quat``)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def wrap_half_turn(angle: jax.Array) -> jax.Array:
-    """``angle`` wrapped to [-pi/2, pi/2): a box's yaw is defined up to half a turn."""
-    return jnp.mod(angle + np.pi / 2, np.pi) - np.pi / 2
 
 
 @struct.dataclass
@@ -376,13 +360,6 @@ class ExpertConfig(tabletop_expert.GraspConfig):
     carry_clearance: float = 0.04
     place_clearance: float = 0.015
     place_tol: float = 0.01
-
-
-def hand_yaw(mat: jax.Array) -> jax.Array:
-    """Yaw about world z of the TCP rotation ``mat`` [3, 3] from the rest pose's."""
-    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
-    rel = mat @ rest_rot.T
-    return jnp.arctan2(rel[1, 0], rel[0, 0])
 
 
 def meat_waypoint(

@@ -34,6 +34,7 @@ from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drag import ReachAndDrag
 from envs.tabletop.drawer import OpenDrawer
+from envs.tabletop.geometry import yaw_of_quat, yaw_quat
 from envs.tabletop.hanger import MoveHanger
 from envs.tabletop.hockey import Hockey
 from envs.tabletop.laptop import CloseLaptopLid
@@ -79,17 +80,6 @@ class Task(Protocol):
     def success(self, q: jax.Array) -> jax.Array: ...
 
     def reward(self, success: jax.Array) -> jax.Array: ...
-
-
-def yaw_of_quat(q: jax.Array) -> jax.Array:
-    """Yaw (rotation about world z) of a quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def yaw_quat(yaw: jax.Array) -> jax.Array:
-    """Quaternion (w, x, y, z) [4] of a rotation by ``yaw`` about world z."""
-    return jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
 
 
 @struct.dataclass
