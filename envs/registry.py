@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -66,54 +67,23 @@ def _insertion_stl_inputs(info: dict) -> tuple:
     return tool[..., :3], tool[..., 5], target[:, :3], target[:, 5], "yaw"
 
 
-def _close_laptop_lid_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the close-laptop-lid task (the config's default task is
+def _tabletop_env(task: str, cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
+    """The tabletop env with ``task``, whatever task the config names (its default is
     slide block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_laptop.CloseLaptopLid.name))
+    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=task))
 
 
-def _close_box_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the close-box task (the config's default task is slide
-    block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_box.CloseBox.name))
-
-
-def _open_drawer_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the open-drawer task (the config's default task is slide
-    block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_drawer.OpenDrawer.name))
-
-
-def _basketball_in_hoop_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the basketball-in-hoop task (the config's default task is
-    slide block to target)."""
-    return tabletop_env.Tabletop(
-        dataclasses.replace(cfg, task=tabletop_basketball.BasketballInHoop.name)
+def _tabletop(task: type, expert: Any) -> TaskSpec:
+    """The spec of a tabletop ``task`` class whose module ``expert`` holds its
+    ``ExpertConfig`` and ``make_expert`` (the shared env, 1 s STL intervals at 20 Hz)."""
+    return TaskSpec(
+        config_cls=tabletop_env.TabletopConfig,
+        env_cls=functools.partial(_tabletop_env, task.name),
+        expert_config_cls=expert.ExpertConfig,
+        make_expert=expert.make_expert,
+        stl_interval=20,
+        stl_inputs=tabletop_env.stl_inputs,
     )
-
-
-def _reach_and_drag_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the reach-and-drag task (the config's default task is slide
-    block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_drag.ReachAndDrag.name))
-
-
-def _meat_on_grill_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the meat-on-grill task (the config's default task is slide
-    block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_meat.MeatOnGrill.name))
-
-
-def _move_hanger_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the move-hanger task (the config's default task is slide
-    block to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_hanger.MoveHanger.name))
-
-
-def _hockey_env(cfg: tabletop_env.TabletopConfig) -> tabletop_env.Tabletop:
-    """The tabletop env with the hockey task (the config's default task is slide block
-    to target)."""
-    return tabletop_env.Tabletop(dataclasses.replace(cfg, task=tabletop_hockey.Hockey.name))
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -141,70 +111,14 @@ TASKS: dict[str, TaskSpec] = {
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),
-    "close_laptop_lid": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_close_laptop_lid_env,
-        expert_config_cls=tabletop_laptop.ExpertConfig,
-        make_expert=tabletop_laptop.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "close_box": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_close_box_env,
-        expert_config_cls=tabletop_box.ExpertConfig,
-        make_expert=tabletop_box.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "open_drawer": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_open_drawer_env,
-        expert_config_cls=tabletop_drawer.ExpertConfig,
-        make_expert=tabletop_drawer.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "basketball_in_hoop": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_basketball_in_hoop_env,
-        expert_config_cls=tabletop_basketball.ExpertConfig,
-        make_expert=tabletop_basketball.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "reach_and_drag": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_reach_and_drag_env,
-        expert_config_cls=tabletop_drag.ExpertConfig,
-        make_expert=tabletop_drag.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "meat_on_grill": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_meat_on_grill_env,
-        expert_config_cls=tabletop_meat.ExpertConfig,
-        make_expert=tabletop_meat.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "move_hanger": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_move_hanger_env,
-        expert_config_cls=tabletop_hanger.ExpertConfig,
-        make_expert=tabletop_hanger.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
-    "hockey": TaskSpec(
-        config_cls=tabletop_env.TabletopConfig,
-        env_cls=_hockey_env,
-        expert_config_cls=tabletop_hockey.ExpertConfig,
-        make_expert=tabletop_hockey.make_expert,
-        stl_interval=20,
-        stl_inputs=tabletop_env.stl_inputs,
-    ),
+    "close_laptop_lid": _tabletop(tabletop_laptop.CloseLaptopLid, tabletop_laptop),
+    "close_box": _tabletop(tabletop_box.CloseBox, tabletop_box),
+    "open_drawer": _tabletop(tabletop_drawer.OpenDrawer, tabletop_drawer),
+    "basketball_in_hoop": _tabletop(tabletop_basketball.BasketballInHoop, tabletop_basketball),
+    "reach_and_drag": _tabletop(tabletop_drag.ReachAndDrag, tabletop_drag),
+    "meat_on_grill": _tabletop(tabletop_meat.MeatOnGrill, tabletop_meat),
+    "move_hanger": _tabletop(tabletop_hanger.MoveHanger, tabletop_hanger),
+    "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
 }
 
 
