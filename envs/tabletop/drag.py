@@ -60,7 +60,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_quat
+from envs.tabletop.geometry import wrap_half_turn, yaw_quat
 
 CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
 STICK = "stick"  # body (free joint of the same name) and geom of the stick
@@ -472,15 +472,6 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     (key unused): ``drag_waypoint`` from the TCP pose, the finger opening and the
     task's ``qpos``, through ``waypoint_action`` with the hand's yaw."""
     cfg = config or ExpertConfig()
-    task = env.task
-
-    def expert(state: State, key: jax.Array) -> jax.Array:
-        del key  # deterministic
-        data = state.pipeline_state
-        tcp = data.site_xpos[env.ids.tcp_site]
-        yaw = hand_yaw(data.site_xmat[env.ids.tcp_site])
-        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
-        way, grip, yaw_goal = drag_waypoint(task, tcp, width, yaw, env.task_q(data.qpos), cfg)
-        return tabletop_expert.waypoint_action(env, data, way, cfg.gain, grip, yaw=yaw_goal)
-
-    return expert
+    return tabletop_expert.make_turning_expert(
+        env, lambda tcp, yaw, width, q: drag_waypoint(env.task, tcp, width, yaw, q, cfg), cfg.gain
+    )

@@ -27,9 +27,11 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import State
 
 from envs.tabletop import robot
+from envs.tabletop.geometry import hand_yaw
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,3 +208,25 @@ def grasp_waypoint(
     way = jnp.where(held, carry, way)
     grip = jnp.where(held | at_grasp, -1.0, 1.0)
     return way, grip
+
+
+def make_turning_expert(
+    env, waypoint: Callable[..., tuple[jax.Array, jax.Array, jax.Array]], gain: float
+) -> Callable[[State, jax.Array], jax.Array]:
+    """The expert ``(state, key) -> action [7]`` (key unused) of a waypoint law that turns
+    the hand: ``waypoint(tcp [3], yaw [], width [], q)`` gives the TCP waypoint [3], the
+    gripper command [] and the hand's yaw [] from the TCP, the hand's yaw about world z
+    (``geometry.hand_yaw``), the finger opening and the task's part of ``qpos``;
+    ``waypoint_action`` turns them into the action, the hand pointing down at the rest
+    pose's orientation turned by that yaw."""
+
+    def expert(state: State, key: jax.Array) -> jax.Array:
+        del key  # deterministic
+        data = state.pipeline_state
+        tcp = data.site_xpos[env.ids.tcp_site]
+        yaw = hand_yaw(data.site_xmat[env.ids.tcp_site])
+        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
+        way, grip, yaw_to = waypoint(tcp, yaw, width, env.task_q(data.qpos))
+        return waypoint_action(env, data, way, gain, grip, yaw=yaw_to)
+
+    return expert

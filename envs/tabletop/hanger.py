@@ -62,7 +62,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import wrap_half_turn, yaw_of_quat, yaw_quat
 
 HANGER = "hanger"  # body (free joint of the same name) of the hanger
 HOOK = "hanger_hook"  # the grip bar at the hook's apex: held by the gripper
@@ -468,15 +468,6 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     task's ``qpos``, the hand held pointing down at the rest pose's orientation turned by
     that yaw."""
     cfg = config or ExpertConfig()
-    task = env.task
-
-    def expert(state: State, key: jax.Array) -> jax.Array:
-        del key  # deterministic
-        data = state.pipeline_state
-        tcp = data.site_xpos[env.ids.tcp_site]
-        yaw = hand_yaw(data.site_xmat[env.ids.tcp_site])
-        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
-        way, grip, yaw_to = hanger_waypoint(task, tcp, yaw, width, env.task_q(data.qpos), cfg)
-        return tabletop_expert.waypoint_action(env, data, way, cfg.gain, grip, yaw=yaw_to)
-
-    return expert
+    return tabletop_expert.make_turning_expert(
+        env, lambda tcp, yaw, width, q: hanger_waypoint(env.task, tcp, yaw, width, q, cfg), cfg.gain
+    )
