@@ -10,18 +10,17 @@ module), so the step compiles once.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import basketball, robot, tasks
 from envs.tabletop import expert as tabletop_expert
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 8
 STEPS = 150  # the env's default episode
@@ -41,19 +40,7 @@ def _rollout(step_b, expert_b, state, keys, steps):
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="basketball_in_hoop", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(basketball.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(7), NUM_EPISODES)
-    start = jax.jit(jax.vmap(env.reset))(keys)
-    success = []
-    state = start
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(np.asarray(state.metrics["success"]))
-    return SimpleNamespace(
-        env=env, step_b=step_b, keys=keys, start=start, final=state, success=np.stack(success, 1)
-    )
+    return expert_rollout("basketball_in_hoop", basketball.make_expert, NUM_EPISODES, STEPS, seed=7)
 
 
 def test_success_false_at_reset_true_on_hand_set_state(sim):

@@ -9,17 +9,16 @@ so the fixture compiles once.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import box, robot, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 8
 STEPS = 100
@@ -27,17 +26,7 @@ STEPS = 100
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="close_box", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(box.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(11), NUM_EPISODES)
-    state = jax.jit(jax.vmap(env.reset))(keys)
-    start = state
-    success = []
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(state.metrics["success"])
-    return SimpleNamespace(env=env, start=start, final=state, success=np.stack(success, axis=1))
+    return expert_rollout("close_box", box.make_expert, NUM_EPISODES, STEPS, seed=11)
 
 
 def test_success_false_at_reset_true_on_hand_set_shut_state(sim):

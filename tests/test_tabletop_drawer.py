@@ -9,17 +9,16 @@ so the fixture compiles once.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import drawer, robot, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig, build_mj_model
+from envs.tabletop.env import Tabletop, build_mj_model
 from eval import suites
 
 NUM_EPISODES = 8
@@ -28,17 +27,7 @@ STEPS = 90  # the expert opens the drawer by about step 70
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="open_drawer", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(drawer.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(11), NUM_EPISODES)
-    state = jax.jit(jax.vmap(env.reset))(keys)
-    start = state
-    success = []
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(state.metrics["success"])
-    return SimpleNamespace(env=env, start=start, final=state, success=np.stack(success, axis=1))
+    return expert_rollout("open_drawer", drawer.make_expert, NUM_EPISODES, STEPS, seed=11)
 
 
 def test_success_false_at_reset_true_on_hand_set_open_state(sim):

@@ -10,18 +10,17 @@ so the step compiles once.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import hanger, robot, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 4
 STEPS = 85  # the expert hangs the hanger after about 63-75 steps
@@ -32,28 +31,7 @@ REST = 0.14 + 0.011 / np.cos(np.deg2rad(50.0))  # 0.157113: apex resting on a ra
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="move_hanger", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(hanger.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(7), NUM_EPISODES)
-    start = jax.jit(jax.vmap(env.reset))(keys)
-    success, qpos, width, tcp = [], [], [], []
-    state = start
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(np.asarray(state.metrics["success"]))
-        qpos.append(np.asarray(state.pipeline_state.qpos))
-        width.append(np.asarray(state.obs["proprio"][:, 7]))
-        tcp.append(np.asarray(state.obs["proprio"][:, :3]))
-    return SimpleNamespace(
-        env=env,
-        start=start,
-        final=state,
-        success=np.stack(success, 1),
-        qpos=np.stack(qpos, 1),
-        width=np.stack(width, 1),
-        tcp=np.stack(tcp, 1),
-    )
+    return expert_rollout("move_hanger", hanger.make_expert, NUM_EPISODES, STEPS, seed=7)
 
 
 def test_success_false_at_reset_true_on_hand_set_state(sim):

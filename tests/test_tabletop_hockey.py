@@ -9,18 +9,17 @@ so the step compiles once.
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import hockey, robot, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 4
 STEPS = 120  # the expert's first success comes by step ~100 of the env's 150
@@ -31,26 +30,7 @@ GOAL = slice(robot.NQ + 14, robot.NQ + 16)  # the goal's x, y in qpos
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="hockey", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(hockey.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(7), NUM_EPISODES)
-    start = jax.jit(jax.vmap(env.reset))(keys)
-    success, qpos, width = [], [], []
-    state = start
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(np.asarray(state.metrics["success"]))
-        qpos.append(np.asarray(state.pipeline_state.qpos))
-        width.append(np.asarray(state.obs["proprio"][:, 7]))
-    return SimpleNamespace(
-        env=env,
-        start=start,
-        final=state,
-        success=np.stack(success, 1),
-        qpos=np.stack(qpos, 1),
-        width=np.stack(width, 1),
-    )
+    return expert_rollout("hockey", hockey.make_expert, NUM_EPISODES, STEPS, seed=7)
 
 
 def test_success_false_at_reset_true_on_hand_set_state(sim):

@@ -7,17 +7,16 @@ does: a scan over vmapped MJX steps compiles far slower on XLA:CPU).
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from tabletop_sim import expert_rollout
 
 from envs import registry
 from envs.tabletop import laptop, tasks
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 8
 STEPS = 100
@@ -25,17 +24,7 @@ STEPS = 100
 
 @pytest.fixture(scope="module")
 def sim():
-    env = Tabletop(TabletopConfig(task="close_laptop_lid", render=False, episode_steps=STEPS))
-    expert = jax.jit(jax.vmap(laptop.make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(11), NUM_EPISODES)
-    state = jax.jit(jax.vmap(env.reset))(keys)
-    start = state
-    success = []
-    for _ in range(STEPS):
-        state = step_b(state, expert(state, keys))
-        success.append(state.metrics["success"])
-    return SimpleNamespace(env=env, start=start, final=state, success=np.stack(success, axis=1))
+    return expert_rollout("close_laptop_lid", laptop.make_expert, NUM_EPISODES, STEPS, seed=11)
 
 
 def test_success_false_at_reset_true_on_hand_set_closed_state(sim):

@@ -1,0 +1,52 @@
+"""The expert rollout that the tabletop task test modules share as their module fixture.
+
+One jitted vmapped env step and one jitted vmapped expert, called from a host loop:
+a ``lax.scan`` over vmapped MJX steps compiles far slower on XLA:CPU, and a test
+module compiles this once (``conftest.py`` keeps a module on one pytest-xdist worker).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+
+from envs.tabletop.env import Tabletop, TabletopConfig
+
+
+def expert_rollout(
+    task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int
+) -> SimpleNamespace:
+    """``num_episodes`` expert episodes of ``steps`` steps of the non-rendering ``task`` env
+    (episode limit ``steps``), from ``PRNGKey(seed)``.
+
+    Returns ``env``, the jitted batched ``step_b``, the episode ``keys``, the ``start`` and
+    ``final`` states, and per step [E, T, ...] (numpy) ``success``, ``qpos``, the finger
+    opening ``width`` and the TCP position ``tcp``.
+    """
+    env = Tabletop(TabletopConfig(task=task, render=False, episode_steps=steps))
+    expert = jax.jit(jax.vmap(make_expert(env)))
+    step_b = jax.jit(jax.vmap(env.step))
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_episodes)
+    start = jax.jit(jax.vmap(env.reset))(keys)
+    success, qpos, width, tcp = [], [], [], []
+    state = start
+    for _ in range(steps):
+        state = step_b(state, expert(state, keys))
+        success.append(np.asarray(state.metrics["success"]))
+        qpos.append(np.asarray(state.pipeline_state.qpos))
+        width.append(np.asarray(state.obs["proprio"][:, 7]))
+        tcp.append(np.asarray(state.obs["proprio"][:, :3]))
+    return SimpleNamespace(
+        env=env,
+        step_b=step_b,
+        keys=keys,
+        start=start,
+        final=state,
+        success=np.stack(success, 1),
+        qpos=np.stack(qpos, 1),
+        width=np.stack(width, 1),
+        tcp=np.stack(tcp, 1),
+    )
