@@ -22,6 +22,7 @@ from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
+from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import meat as tabletop_meat
 
 
@@ -73,8 +74,8 @@ def _tabletop_env(task: str, cfg: tabletop_env.TabletopConfig) -> tabletop_env.T
     return tabletop_env.Tabletop(dataclasses.replace(cfg, task=task))
 
 
-def _tabletop(task: type, expert: Any) -> TaskSpec:
-    """The spec of a tabletop ``task`` class whose module ``expert`` holds its
+def _tabletop(task: Any, expert: Any) -> TaskSpec:
+    """The spec of a tabletop ``task`` (class or instance) whose module ``expert`` holds its
     ``ExpertConfig`` and ``make_expert`` (the shared env, 1 s STL intervals at 20 Hz)."""
     return TaskSpec(
         config_cls=tabletop_env.TabletopConfig,
@@ -119,6 +120,7 @@ TASKS: dict[str, TaskSpec] = {
     "meat_on_grill": _tabletop(tabletop_meat.MeatOnGrill, tabletop_meat),
     "move_hanger": _tabletop(tabletop_hanger.MoveHanger, tabletop_hanger),
     "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
+    **{name: _tabletop(task, tabletop_libero) for name, task in tabletop_libero.TASKS.items()},
 }
 
 

@@ -75,11 +75,11 @@ def reset_qpos(env: tabletop_env.Tabletop, key: jax.Array) -> jax.Array:
 
 
 def variation_rows(env: Any, key: jax.Array) -> tuple[list[str], Any]:
-    """The suite's variation settings (its conditions with every camera reliable):
+    """The variation settings of ``SUITE`` (its conditions with every camera reliable,
+    whatever cameras the env has):
     labels [N] and the N variations stacked into one ``RenderVariation`` [N, ...],
     condition i drawn with ``fold_in(key, i)``."""
-    suite = suites.make_suite(SUITE, env)
-    rows = [c for c in suite.conditions if c.mask is None]
+    rows = suites.colosseum_variations(env, suites.task_of(env))
     base = env.default_variation(key)
     num_cams = len(env.camera_names)
     drawn = [c.sample(jax.random.fold_in(key, i), base, num_cams)[0] for i, c in enumerate(rows)]

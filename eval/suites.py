@@ -37,6 +37,13 @@ e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's
   factors (Pumacay et al., 2024: background texture, camera pose, distractors,
   light colour, object colour, table colour, table texture) crossed with those
   masks, 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3 and Appendix B).
+
+These three need DisDP's four cameras; the LIBERO-style tasks
+(``envs.tabletop.libero``) see through two, 0 agent view and 1 eye-in-hand:
+
+* ``libero-mask``: nominal + camera 0 dropped + camera 1 dropped (M = 0).
+* ``libero-variations``: The Colosseum's no-variation setting and 7 factors crossed
+  with those masks (8 x 3 conditions).
 """
 
 from __future__ import annotations
@@ -59,6 +66,7 @@ from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
+from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
 from envs.tabletop import tasks as tabletop_tasks
@@ -110,6 +118,11 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     ),
 }
 
+# The LIBERO-style tasks: the item to move and its receptacle.
+TASK_GEOMS.update(
+    {name: _tabletop_roles(t.object_geoms()) for name, t in tabletop_libero.TASKS.items()}
+)
+
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
 # distractors are placed on. Push-T: a rectangle of the table that the scene camera
 # sees whole, distractors' tops included (its 512 mm workspace less the strips near the
@@ -128,6 +141,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "meat_on_grill": tabletop_scene.DISTRACTOR_REGION,
     "move_hanger": tabletop_scene.DISTRACTOR_REGION,
     "hockey": tabletop_scene.DISTRACTOR_REGION,
+    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero.TASKS},
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light
@@ -476,6 +490,20 @@ def pusht_colosseum_mask(env: Any) -> Suite:
 # -- tabletop (The Colosseum's tasks) ------------------------------------------------
 
 
+def _require_disdp_cameras(env: Any, suite: str) -> None:
+    missing = [c for c in DISDP_CAMERAS if c not in env.camera_names]
+    if missing:
+        hint = " (a LIBERO-style task: use libero-mask)" if _is_libero(env) else ""
+        raise ValueError(
+            f"suite {suite!r} needs DisDP's cameras {list(DISDP_CAMERAS)}; the env renders "
+            f"{list(env.camera_names)}{hint}"
+        )
+
+
+def _is_libero(env: Any) -> bool:
+    return isinstance(env, Tabletop) and isinstance(env.task, tabletop_libero.PickPlace)
+
+
 def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
     """DisDP Table 3's dropouts: cameras 0, 1, 2, 3 singly, then the pairs 01 and 12.
     A column names the cameras masked (M = 0); the others stay reliable."""
@@ -498,6 +526,7 @@ def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
 def colosseum_noise(env: Any) -> Suite:
     """Nominal + each of DisDP's four cameras noisy at M in ``NOISE_LEVELS`` (Table 2)."""
     task = _tabletop_task(env, "colosseum-noise")
+    _require_disdp_cameras(env, "colosseum-noise")
     conditions = (nominal(),) + _noise_conditions(env, DISDP_CAMERAS)
     return Suite("colosseum-noise", task, "camera noise (0 < M < 1), DisDP Table 2", conditions)
 
@@ -505,6 +534,7 @@ def colosseum_noise(env: Any) -> Suite:
 def colosseum_mask(env: Any) -> Suite:
     """Nominal + cameras 0, 1, 2, 3 and the pairs 01, 12 dropped (DisDP Table 3)."""
     task = _tabletop_task(env, "colosseum-mask")
+    _require_disdp_cameras(env, "colosseum-mask")
     conditions = (nominal(),) + _colosseum_masks(env)
     return Suite("colosseum-mask", task, "camera dropout (M = 0), DisDP Table 3", conditions)
 
@@ -513,14 +543,51 @@ def colosseum_variations_suite(env: Any) -> Suite:
     """No variation + The Colosseum's 7 factors, x {all cameras, DisDP Table 3's
     dropouts}: 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3)."""
     task = _tabletop_task(env, "colosseum-variations")
+    _require_disdp_cameras(env, "colosseum-variations")
     conditions = grid(colosseum_variations(env, task), (nominal(),) + _colosseum_masks(env))
     return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
+
+
+def libero_mask(env: Any) -> Suite:
+    """Nominal + camera 0 (agent view) dropped + camera 1 (eye-in-hand) dropped (M = 0),
+    for a LIBERO-style task's two cameras."""
+    task = _require_libero_cameras(env, "libero-mask")
+    conditions = (nominal(),) + _libero_masks(env)
+    return Suite("libero-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
+
+
+def _libero_masks(env: Any) -> tuple[Condition, ...]:
+    labels = ("agent view", "eye-in-hand")
+    return tuple(
+        Condition(f"mask:{c}", f"{label} dropped ({i})", mask=_mask(env, {c: 0.0}))
+        for i, (c, label) in enumerate(zip(env.camera_names, labels, strict=True))
+    )
+
+
+def _require_libero_cameras(env: Any, suite: str) -> str:
+    task = _tabletop_task(env, suite)
+    if tuple(env.camera_names) != tabletop_libero.CAMERAS:
+        raise ValueError(
+            f"suite {suite!r} needs the LIBERO cameras {list(tabletop_libero.CAMERAS)} "
+            f"(agent view, eye-in-hand), the env renders {list(env.camera_names)}"
+        )
+    return task
+
+
+def libero_variations(env: Any) -> Suite:
+    """No variation + The Colosseum's 7 factors, x {both cameras, each dropped}: 8 x 3
+    conditions on a LIBERO-style task."""
+    task = _require_libero_cameras(env, "libero-variations")
+    conditions = grid(colosseum_variations(env, task), (nominal(),) + _libero_masks(env))
+    return Suite("libero-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
 TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
     "colosseum-noise": colosseum_noise,
     "colosseum-mask": colosseum_mask,
     "colosseum-variations": colosseum_variations_suite,
+    "libero-mask": libero_mask,
+    "libero-variations": libero_variations,
 }
 
 SUITES: dict[str, Callable[[Any], Suite]] = {

@@ -12,8 +12,11 @@ dpitch, dyaw)`` x 3 deg in the world frame from the measured TCP pose; gripper
 -1 closed, +1 open), then ``control_dt / 2 ms`` physics steps (20 Hz control).
 
 Observations (dict): ``rgb`` [C, H, W, 3] uint8 (only with ``render=True``), the
-cameras in ``env.camera_names`` order, DisDP's 0 left shoulder, 1 right
-shoulder, 2 wrist, 3 front (plus 4 overhead with ``overhead=True``);
+cameras in ``env.camera_names`` order: ``TabletopConfig.cameras`` when given,
+else the task's ``cameras`` (LIBERO's agent view and eye-in-hand for the
+LIBERO-style tasks of ``envs.tabletop.libero``), else DisDP's 0 left shoulder,
+1 right shoulder, 2 wrist, 3 front; plus the overhead camera last with
+``overhead=True``;
 ``proprio`` [8] TCP pose and gripper: position (m, world frame), orientation
 quaternion (w, x, y, z; w >= 0) and the opening between the fingers (m), as
 RLBench's ``gripper_pose`` + ``gripper_open``; ``joints`` [9] the 7 arm joint
@@ -52,7 +55,10 @@ class TabletopConfig:
       render: render camera frames into the observation.
       height: camera image height in pixels.
       width: camera image width in pixels.
-      overhead: add RLBench's overhead camera as the fifth view (DisDP leaves it out).
+      cameras: the cameras to render, in observation order (names of
+        ``scene.camera_names()``); empty: the task's ``cameras`` if it has them, else
+        DisDP's four (``scene.CAMERA_ORDER``).
+      overhead: add RLBench's overhead camera as the last view (DisDP leaves it out).
       control_dt: seconds per env step, a multiple of the 2 ms physics step.
       episode_steps: control steps per episode (time limit).
     """
@@ -61,6 +67,7 @@ class TabletopConfig:
     render: bool = True
     height: int = 64
     width: int = 64
+    cameras: tuple[str, ...] = ()
     overhead: bool = False
     control_dt: float = 0.05
     episode_steps: int = 150
@@ -80,6 +87,14 @@ class TabletopConfig:
             )
         if self.episode_steps < 1:
             raise ValueError(f"episode_steps must be >= 1, got {self.episode_steps}")
+        known = scene.camera_names()
+        unknown = [c for c in self.cameras if c not in known]
+        if unknown or len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(
+                f"cameras must be distinct names among {known}, got {list(self.cameras)}"
+            )
+        if self.overhead and scene.OVERHEAD in self.cameras:
+            raise ValueError("overhead=True adds the overhead camera; it is in cameras already")
 
 
 def default_config() -> TabletopConfig:
@@ -122,7 +137,8 @@ class Tabletop(Env):
                 f"task {self.task.name!r}: expected the robot's joints at qpos[:{robot.NQ}] and "
                 f"{self.task.nq} task coordinates after them, got nq={self.mj_model.nq}"
             )
-        self.camera_names = scene.CAMERA_ORDER + ((scene.OVERHEAD,) if c.overhead else ())
+        base = tuple(c.cameras) or tuple(getattr(self.task, "cameras", scene.CAMERA_ORDER))
+        self.camera_names = base + ((scene.OVERHEAD,) if c.overhead else ())
         self.cameras = (
             render_lib.make_cameras(self.mj_model, self.camera_names, c.height, c.width)
             if c.render

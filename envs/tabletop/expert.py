@@ -31,7 +31,7 @@ import numpy as np
 from brax.envs.base import State
 
 from envs.tabletop import robot
-from envs.tabletop.geometry import hand_yaw
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,6 +208,74 @@ def grasp_waypoint(
     way = jnp.where(held, carry, way)
     grip = jnp.where(held | at_grasp, -1.0, 1.0)
     return way, grip
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaceConfig(GraspConfig):
+    """The grasp phases' settings (``GraspConfig``) plus the turn and the carry of a
+    pick-and-place law (``place_waypoint``).
+
+    Attributes:
+      yaw_tol: the hand descends onto the object only once turned within this of its
+        yaw (modulo half a turn), radians.
+      carry_clearance: the object's bottom this far above what it is carried over,
+        metres.
+      place_clearance: ... and this far above the surface it goes on where the gripper
+        opens, metres (above a success band of the object resting there).
+      place_tol: lower once the TCP is this close (xy) to above the place centre, metres.
+    """
+
+    yaw_tol: float = 0.1
+    carry_clearance: float = 0.04
+    place_clearance: float = 0.015
+    place_tol: float = 0.01
+
+
+def place_waypoint(
+    tcp: jax.Array,
+    yaw: jax.Array,
+    width: jax.Array,
+    obj: jax.Array,
+    obj_yaw: jax.Array,
+    half_width: float,
+    centre: jax.Array,
+    carry_z: jax.Array,
+    place_z: jax.Array,
+    dropped: jax.Array,
+    cfg: PlaceConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], gripper command [] and hand yaw [] of a memoryless
+    pick-and-place law: grasp the object at ``obj`` [3] (yaw ``obj_yaw``, ``2
+    half_width`` between the pads), carry it at TCP height ``carry_z`` to above
+    ``centre`` [3], lower the TCP to ``place_z`` and open.
+
+    The hand turns to the object's yaw, the one of its two (half a turn apart) nearest
+    the hand's ``yaw`` (so the fingers close across its width and the target never
+    jumps by half a turn). Phases, read off the state:
+
+    1. ``dropped`` (the object lies where it goes) and not held: open, rise to
+       ``carry_z``.
+    2. Held, above ``centre`` and lowered to ``place_z``: open, hold still.
+    3. Held elsewhere: lift straight up to ``carry_z`` (clear of everything before it
+       travels), move at it to above ``centre``, lower to ``place_z``, gripper closed.
+    4. Otherwise: ``grasp_waypoint``'s phases (approach open, descend, close), the
+       descent held back while the hand is not yet turned within ``yaw_tol``.
+    """
+    turn = wrap_half_turn(obj_yaw - yaw)
+    held = holding(tcp, obj, width, half_width, cfg)
+    lifted = tcp[2] > carry_z - 0.02
+    over = jnp.linalg.norm(tcp[:2] - centre[:2]) < cfg.place_tol
+    carry_xy = jnp.where(lifted | over, centre[:2], tcp[:2])
+    carry = jnp.concatenate([carry_xy, jnp.where(over, place_z, carry_z)[None]])
+    way, grip = grasp_waypoint(tcp, obj, width, carry, half_width, cfg)
+    # Not turned yet: no descent onto the object (the open pads would land on it).
+    descending = ~held & (grip > 0.0) & (jnp.abs(turn) > cfg.yaw_tol)
+    way = jnp.where(descending, way.at[2].set(jnp.maximum(way[2], tcp[2])), way)
+    placed = held & over & (tcp[2] < place_z + cfg.z_tol)
+    release = placed | (dropped & ~held)
+    hold_z = jnp.where(placed, tcp[2], jnp.maximum(tcp[2], carry_z))
+    hold = jnp.concatenate([tcp[:2], hold_z[None]])
+    return jnp.where(release, hold, way), jnp.where(release, 1.0, grip), yaw + turn
 
 
 def make_turning_expert(

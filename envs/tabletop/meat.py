@@ -60,7 +60,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import wrap_half_turn, yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import yaw_of_quat, yaw_quat
 
 MEAT = "meat"  # body (free joint of the same name) and geom of the steak
 GRILL = "grill"  # body of the grill, on the slide/hinge joints GRILL_JOINTS
@@ -340,26 +340,20 @@ class MeatOnGrill:
 
 
 @dataclasses.dataclass(frozen=True)
-class ExpertConfig(tabletop_expert.GraspConfig):
-    """The grasp phases' settings (``tabletop_expert.GraspConfig``) plus the turn and the
-    carry.
+class ExpertConfig(tabletop_expert.PlaceConfig):
+    """The pick-and-place law's settings (``tabletop_expert.PlaceConfig``) for the meat.
 
     Attributes:
       grasp_offset: as ``GraspConfig``'s, the TCP 3 mm above the meat centre (the pad
         tips 6 mm above the table, 1.8 cm of the 2.4 cm thick meat between the pads).
-      yaw_tol: the hand descends onto the meat only once turned within this of its yaw
-        (modulo half a turn), radians.
       carry_clearance: the meat's bottom this far above the grate while carried, metres.
       place_clearance: ... and this far above it where the gripper opens, metres (above
         the success band, so a held steak never counts as lying on the grate).
-      place_tol: lower once the TCP is this close (xy) to above the grate centre, metres.
     """
 
     grasp_offset: float = 0.003
-    yaw_tol: float = 0.1
     carry_clearance: float = 0.04
     place_clearance: float = 0.015
-    place_tol: float = 0.01
 
 
 def meat_waypoint(
@@ -370,41 +364,20 @@ def meat_waypoint(
     q: jax.Array,
     cfg: ExpertConfig,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Desired TCP position [3], gripper command [] (-1 closed, +1 open) and hand yaw [].
-
-    The hand turns to the meat's yaw, the one of its two (half a turn apart) nearest
-    the hand's ``yaw`` (so the fingers close across the meat's width, and the target
-    never jumps by half a turn).
-
-    1. Meat over the grate (above its top) and not held: open, rise to the carry height.
-    2. Held, above the grate centre and lowered to the place height: open, hold still.
-    3. Held elsewhere: lift straight up to the carry height, move at it to above the
-       grate centre, lower to the place height (``carry``, gripper closed).
-    4. Otherwise: ``grasp_waypoint``'s phases (approach open, descend, close), the
-       descent held back while the hand is not yet turned within ``yaw_tol``.
-    """
+    """Desired TCP position [3], gripper command [] (-1 closed, +1 open) and hand yaw []:
+    ``tabletop_expert.place_waypoint`` with the meat, carried ``carry_clearance`` above
+    the grate to above its centre and let go ``place_clearance`` above it; a meat lying
+    over the grate (above its top) and not held counts as placed."""
     meat = q[:3]
-    turn = wrap_half_turn(yaw_of_quat(q[3:7]) - yaw)
     centre = task.grate_centre(q)
     above_bottom = task.meat_half[2] + cfg.grasp_offset  # TCP above the meat's bottom
     carry_z = centre[2] + cfg.carry_clearance + above_bottom
     place_z = centre[2] + cfg.place_clearance + above_bottom
-    held = tabletop_expert.holding(tcp, meat, width, task.meat_half[1], cfg)
-    # Lift first, so the meat clears the grill before it travels over it.
-    lifted = tcp[2] > carry_z - 0.02
-    over = jnp.linalg.norm(tcp[:2] - centre[:2]) < cfg.place_tol
-    carry_xy = jnp.where(lifted | over, centre[:2], tcp[:2])
-    carry = jnp.concatenate([carry_xy, jnp.where(over, place_z, carry_z)[None]])
-    way, grip = tabletop_expert.grasp_waypoint(tcp, meat, width, carry, task.meat_half[1], cfg)
-    # Not turned yet: no descent onto the meat (the open pads would land on it).
-    descending = ~held & (grip > 0.0) & (jnp.abs(turn) > cfg.yaw_tol)
-    way = jnp.where(descending, way.at[2].set(jnp.maximum(way[2], tcp[2])), way)
-    placed = held & over & (tcp[2] < place_z + cfg.z_tol)
-    on_grate = task.over_grate(q) & (meat[2] > task.grate_height) & ~held
-    release = placed | on_grate
-    hold_z = jnp.where(placed, tcp[2], jnp.maximum(tcp[2], carry_z))
-    hold = jnp.concatenate([tcp[:2], hold_z[None]])
-    return jnp.where(release, hold, way), jnp.where(release, 1.0, grip), yaw + turn
+    on_grate = task.over_grate(q) & (meat[2] > task.grate_height)
+    return tabletop_expert.place_waypoint(
+        tcp, yaw, width, meat, yaw_of_quat(q[3:7]), task.meat_half[1],
+        centre, carry_z, place_z, on_grate, cfg,
+    )  # fmt: skip
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:

@@ -91,6 +91,11 @@ CAMERA_ORDER = ("left_shoulder", "right_shoulder", robot.WRIST_CAMERA, "front")
 OVERHEAD = "overhead"
 
 
+def camera_names() -> tuple[str, ...]:
+    """Every camera of the scene: the fixed ones and the wrist camera."""
+    return tuple(FIXED_CAMERAS) + (robot.WRIST_CAMERA,)
+
+
 def look_at_axes(pos: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo camera ``xyaxes`` (image right, image up) looking from ``pos`` at ``target``.
 

@@ -22,6 +22,8 @@ target patch.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from typing import Any, ClassVar, Protocol
 
 import jax
@@ -29,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.tabletop import robot
+from envs.tabletop import libero, robot
 from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drag import ReachAndDrag
@@ -235,7 +237,7 @@ class SlideBlockToTarget:
         return success
 
 
-TASKS: dict[str, type] = {
+TASKS: dict[str, Callable[[], Task]] = {
     SlideBlockToTarget.name: SlideBlockToTarget,
     CloseLaptopLid.name: CloseLaptopLid,
     CloseBox.name: CloseBox,
@@ -246,6 +248,10 @@ TASKS: dict[str, type] = {
     MoveHanger.name: MoveHanger,
     Hockey.name: Hockey,
 }
+
+
+# The LIBERO-style tasks are instances of one parametrised task (``libero.PickPlace``).
+TASKS.update({name: functools.partial(lambda t: t, task) for name, task in libero.TASKS.items()})
 
 
 def make_task(name: str) -> Task:

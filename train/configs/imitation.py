@@ -6,7 +6,8 @@ from the command line, and a misspelt field is an error.
 
 Presets: ``pusht-<method>-<obs>``, ``pusht-quick`` and ``smoke`` on Push-T;
 ``colosseum-<method>`` (DisDP's five methods, one task-conditioned policy over the
-registered tabletop tasks of DisDP's ten, ``data.tasks``) and its CPU check
+registered tabletop tasks of DisDP's ten, ``data.tasks``), ``libero-<suite>-<method>``
+(the same over a LIBERO-style suite's four tasks and two cameras) and their CPU check
 ``smoke-multitask``.
 """
 
@@ -18,6 +19,7 @@ from collections.abc import Callable
 from typing import Literal
 
 from envs import registry
+from envs.tabletop import libero as tabletop_libero
 from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
 
 ObsMode = Literal["image", "hybrid", "state"]
@@ -293,6 +295,7 @@ COLOSSEUM_METHODS = ("bc", "disbc", "beso", "beso-dropout", "disdp")
 # Per-task rows of a colosseum batch (the batch is this times the task count).
 COLOSSEUM_TASK_BATCH = 64
 COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
+LIBERO_SUITES = ("object", "spatial", "goal")  # envs.tabletop.libero.SUITES, short names
 
 
 def colosseum_tasks() -> tuple[str, ...]:
@@ -304,6 +307,44 @@ def _epoch_steps(policy: PolicyConfig, batch_size: int, num_demos: int, tasks, s
     """Gradient steps per pass over every training window of every task's demos."""
     windows = steps - policy.pred_horizon + policy.obs_horizon + policy.action_horizon - 1
     return -(-len(tasks) * num_demos * windows // batch_size)
+
+
+def _multitask(
+    name: str,
+    method: str,
+    tasks: tuple[str, ...],
+    *,
+    num_cams: int,
+    image_size: int,
+    num_demos: int,
+    demos: pathlib.Path,
+    eval_episodes: int,
+) -> ExperimentConfig:
+    """One task-conditioned ``method`` policy over ``tasks`` (image observations, delta
+    actions, ``COLOSSEUM_TASK_BATCH`` rows per task in a batch, ``COLOSSEUM_EPOCHS``
+    epochs of every task's ``num_demos`` 150-step demos)."""
+    kind, overrides = METHODS[method]
+    policy = dataclasses.replace(
+        default_config(kind),
+        num_cams=num_cams,
+        image_size=image_size,
+        proprio_dim=0,
+        action_dim=7,
+        num_tasks=len(tasks),
+        **overrides,
+    )
+    batch = COLOSSEUM_TASK_BATCH * len(tasks)
+    steps = COLOSSEUM_EPOCHS * _epoch_steps(policy, batch, num_demos, tasks, 150)
+    policy = dataclasses.replace(policy, total_steps=steps).validate()
+    return ExperimentConfig(
+        name=name,
+        obs_mode="image",
+        action_mode="delta",
+        policy=policy,
+        data=DataConfig(env=tasks[0], demos=demos, num_demos=num_demos, tasks=tasks),
+        train=TrainConfig(steps=steps, batch_size=batch, chunk=100, checkpoint_every=2_000),
+        eval=EvalConfig(episodes=eval_episodes, batch_size=eval_episodes),
+    )
 
 
 def colosseum(method: str) -> ExperimentConfig:
@@ -323,31 +364,38 @@ def colosseum(method: str) -> ExperimentConfig:
     whatever the task count. Evaluation episodes keep the env's 150-step limit (DisDP:
     at most 300).
     """
-    tasks = colosseum_tasks()
-    kind, overrides = METHODS[method]
-    policy = dataclasses.replace(
-        default_config(kind),
+    return _multitask(
+        f"colosseum-{method}",
+        method,
+        colosseum_tasks(),
         num_cams=4,
         image_size=128,
-        proprio_dim=0,
-        action_dim=7,
-        num_tasks=len(tasks),
-        **overrides,
+        num_demos=100,
+        demos=pathlib.Path("data/colosseum"),
+        eval_episodes=75,
     )
-    batch = COLOSSEUM_TASK_BATCH * len(tasks)
-    epoch = _epoch_steps(policy, batch, 100, tasks, 150)
-    steps = COLOSSEUM_EPOCHS * epoch
-    policy = dataclasses.replace(policy, total_steps=steps).validate()
-    return ExperimentConfig(
-        name=f"colosseum-{method}",
-        obs_mode="image",
-        action_mode="delta",
-        policy=policy,
-        data=DataConfig(
-            env=tasks[0], demos=pathlib.Path("data/colosseum"), num_demos=100, tasks=tasks
-        ),
-        train=TrainConfig(steps=steps, batch_size=batch, chunk=100, checkpoint_every=2_000),
-        eval=EvalConfig(episodes=75, batch_size=75),
+
+
+LIBERO_DEMOS = 50  # LIBERO's demonstrations per task
+LIBERO_IMAGE = 128  # LIBERO's camera resolution
+
+
+def libero(suite: str, method: str) -> ExperimentConfig:
+    """One of DisDP's five methods on a LIBERO-style suite (``envs.tabletop.libero``):
+    one task-conditioned policy over the suite's four tasks, seen through LIBERO's two
+    cameras (0 agent view, 1 eye-in-hand) at its 128 px, from its 50 demos per task,
+    evaluated on 50 episodes per task; the rest as ``colosseum`` (horizons, encoder,
+    64 rows per task in a batch, 200 epochs)."""
+    tasks = tuple(t.name for t in tabletop_libero.SUITES[f"libero_{suite}"])
+    return _multitask(
+        f"libero-{suite}-{method}",
+        method,
+        tasks,
+        num_cams=len(tabletop_libero.CAMERAS),
+        image_size=LIBERO_IMAGE,
+        num_demos=LIBERO_DEMOS,
+        demos=pathlib.Path(f"data/libero-{suite}"),
+        eval_episodes=50,
     )
 
 
@@ -387,3 +435,10 @@ PRESETS["smoke"] = smoke
 PRESETS["pusht-quick"] = pusht_quick
 PRESETS["smoke-multitask"] = smoke_multitask
 PRESETS.update({f"colosseum-{m}": (lambda m=m: colosseum(m)) for m in COLOSSEUM_METHODS})
+PRESETS.update(
+    {
+        f"libero-{suite}-{m}": (lambda s=suite, m=m: libero(s, m))
+        for suite in LIBERO_SUITES
+        for m in COLOSSEUM_METHODS
+    }
+)
