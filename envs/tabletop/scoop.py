@@ -1,0 +1,761 @@
+"""Scoop with spatula: RLBench's ``scoop_with_spatula`` as The Colosseum uses it, and its expert.
+
+RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
+spatula and a small cube on the table; "scoop up the cube and lift it with the
+spatula" succeeds once the cube sits on the spatula's head (a proximity sensor
+there detects it) and has been lifted above a height. Here everything is
+primitives: the spatula is a box handle (a crossbar across the spatula, which the
+pads clamp front and back), a narrow visual shaft, a flat box blade with a low lip
+across its back edge, and a bevel: a thin box across the blade's front edge,
+turned nose down, whose top face slopes from the blade's top to ``bevel_depth``
+below the table. The cube is a box with four rounded bottom edges (capsules). The
+spatula lies nearest the robot, its blade pointing away from it, the cube beyond.
+
+Success: the cube centre lies over the spatula's head (the blade's rectangle and
+the bevel in front of it, in the blade's frame), at the height of a cube resting
+on the blade's top within ``rest_tol`` (in the blade's frame, so a tilted blade
+counts), and at least ``lift_height`` above its resting height on the table.
+
+Coordinates (``q``, the task's part of ``qpos``): the cube's free joint [7]
+(position, quaternion), then the spatula's free joint [7] (its body origin is the
+handle's centre, its x axis points from the handle to the blade), so the whole
+scene is in ``qpos``.
+
+Collision: the handle touches the table and the gripper (hand box and pads) only
+(``contype`` ``HANDLE_BIT``, ``conaffinity`` 3); the blade the table and the
+cube's rounded edges; the bevel the edges only (``BLADE_BIT``); the lip the cube's
+box only (``LIP_BIT``); the cube's box the table and the lip, its edges the blade
+and the bevel (never the gripper or the handle); the shaft is visual. The task
+adds 4 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's and the cube's
+table pair to the gripper-table pairs of every scene: 18 pairs in all.
+
+Scooping in MJX: the spatula slides flat on the table, the bevel's front edge
+below the table top (the bevel does not touch the table), so the bevel's top
+face is a wedge under the cube's near bottom edge; its contact normal (mostly
+upward) lifts the cube onto the spatula as it advances. (A blade pitched nose down
+in the hand instead, touching nothing but the cube, was pressed down by the cube's
+weight through the grasp, which turned in the hand, and then rose into the cube.)
+A blade that meets the cube with its front face (a step of its thickness) pushes
+the cube along the table, whatever the edge's shape. For the cube to climb rather than slide away,
+its friction on the table must exceed the wedge's push, about ``(sin(slope) + mu
+cos(slope)) / 2`` of its weight with ``mu`` the cube-spatula friction: the
+spatula's geoms carry ``priority`` 1, so their ``blade_friction`` (0.3) is the
+cube's on the spatula while the cube's own ``cube_friction`` (1.0) is its
+friction on the table; and 0.3 exceeds the slope's tangent (0.24), so a cube
+riding on the bevel stays there as the level spatula lifts. The cube's rounded
+edges meet the spatula instead of its box: box-on-thin-box contacts at the bevel
+threw the cube off the table (its edge sank into the slope, then the contact
+found the blade's front face), spheres at its corners did too. The lip stops a
+cube riding off the blade's back; once clear of the table the blade tilts back
+by ``lift_tilt``.
+
+Grasping: the pads close along the spatula, on the handle's front and back faces,
+so the spatula's pitch in the hand is a turn about an axis in the pads' plane,
+which their normal forces resist; a handle along the spatula, clamped on its
+sides, pitches about the pads' common normal against friction alone and crept
+by up to a degree a step under the blade's weight and the cube's load.
+``condim`` 4 adds torsional friction (``handle_torsion``) against the spatula's
+yaw in the hand. The handle keeps MuJoCo's default contact softness: with the
+near-rigid contacts of ``ReachAndDrag``'s stick, the cube was thrown off the
+spatula as it mounted the bevel (the 4-iteration solver spreading the grasp's
+forces, as ``ReachAndDrag.stick_solref`` describes). The cube's contacts with the
+spatula take the spatula's softness (its ``priority``): the default on the blade and
+lip, harder on the bevel (``bevel_solref``).
+
+``object_pose`` is the cube (centre and yaw); ``target_pose`` is the cube centre
+resting on the blade's centre (the spatula's yaw).
+
+The expert (``make_expert``) is a memoryless waypoint law: the grasp phases of
+``envs.tabletop.expert.grasp_waypoint`` on the handle's centre, the hand turned
+a quarter turn from the spatula so the pads close along it; once held, the push
+law of ``envs.tabletop.expert`` with the bevel's front edge as the pusher (lift,
+carry above the approach point behind the cube, the spatula turned square to the
+cube's nearest face, lower flat onto the table, advance along the line to the
+cube), until the cube rides on the spatula's head; then it lifts the cube,
+tilting the blade back once clear of the table. The hand's pitch follows the
+spatula's (``pitched_action``, ``pitch_gain``), so a spatula turned in the hand
+is still brought level.
+
+Measured over 1,000 batched episodes on the CPU (``docs/results.md``), this expert
+falls far short of the other tasks': success at the end of the episode 0.000, at any
+step 0.023 (23 episodes, first at steps 79-147). It grasps the spatula in every
+episode and the cube rides onto the spatula's head, off the table, in 754, but the
+scoop rarely survives the lift. The failure modes, none solved here:
+
+1. The grasp does not hold the spatula through the scoop: in every failed episode
+   the gripper reopened after its first grasp (the spatula had slid or been knocked
+   more than ``hold_tol`` from the grasp point) and the law started over.
+2. In 243 episodes the cube was thrown more than 20 cm up (84 of them went more than
+   1 m from the table's centre); in the episodes examined this happened as the cube
+   mounted the bevel, an impulse of the 4-iteration solver with arm, grasp, spatula
+   and cube in one constraint island (an earlier version of this spatula, driven
+   kinematically without the arm, carried the cube onto its head without throwing
+   it, in MuJoCo and in MJX).
+3. In 246 episodes the cube never mounted the spatula.
+4. 22 of the 23 successes were lost before the end: the cube left the lifted head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import State
+from flax import struct
+
+from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import robot
+from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
+
+CUBE = "scoop_cube"  # body (free joint of the same name) and geom of the cube
+SPATULA = "spatula"  # body (free joint of the same name) of the spatula
+HANDLE = "spatula_handle"  # the spatula's handle geom, at its body's origin
+NECK = "spatula_neck"  # visual geom from the handle to the blade
+BLADE = "spatula_blade"  # the thin box blade the cube is scooped onto
+BEVEL = "spatula_bevel"  # the wedge across the blade's front edge
+LIP = "spatula_lip"  # low wall across the blade's back edge
+SPATULA_GEOMS = (HANDLE, NECK, BLADE, BEVEL, LIP)
+HANDLE_BIT = 8  # collision bit of the handle: the table's and the gripper's conaffinity miss it
+BLADE_BIT = 4  # collision bit of the blade and bevel: only the cube's edges' conaffinity has it
+LIP_BIT = 16  # collision bit of the lip: only the cube box's conaffinity has it
+EDGE_RADIUS = 0.003  # m, the cube's rounded bottom edges (capsules) that meet the spatula
+EDGE_GEOMS = tuple(f"scoop_cube_edge{i}" for i in range(4))
+NECK_MASS = 0.005  # kg
+LIP_MASS_RATIO = 0.2  # the lip's mass, of the blade's
+BEVEL_MASS = 0.002  # kg
+BEVEL_RIDGE = 0.0  # the bevel's back edge stands this far above the blade's top, m
+
+
+def quat_to_mat(quat: jax.Array) -> jax.Array:
+    """Rotation matrix [3, 3] of a unit quaternion (w, x, y, z) [4]."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
+
+
+def axis_angle_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """Rotation matrix [3, 3] by ``angle`` [] about the unit ``axis`` [3] (Rodrigues)."""
+    k = jnp.asarray([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return jnp.eye(3) + jnp.sin(angle) * k + (1.0 - jnp.cos(angle)) * (k @ k)
+
+
+@struct.dataclass
+class ScoopLayout:
+    """One episode's placement.
+
+    Attributes:
+      cube_pose: [4] float32 cube (x, y, z, yaw) on the table, world frame, metres /
+        radians.
+      spatula_pose: [3] float32 spatula (x, y, yaw) lying on the table: the handle's
+        centre and the yaw of the direction from the handle to the blade.
+    """
+
+    cube_pose: jax.Array
+    spatula_pose: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoopWithSpatula:
+    """Scoop up the cube and lift it with the spatula.
+
+    Attributes:
+      cube_half: half side of the cube, metres.
+      cube_mass: kg.
+      cube_friction: sliding friction of the cube on the table (MuJoCo takes the larger
+        of the two geoms' coefficients, the table's is 0.5); on the spatula, whose
+        geoms have priority, ``blade_friction`` holds.
+      handle_half: half extents of the handle box (thickness along the spatula, width
+        across it, height), metres; the pads close across its thickness (the gripper
+        opens 8 cm).
+      handle_mass: kg.
+      handle_friction: sliding friction of the handle (the pads' 1 holds it).
+      handle_torsion: torsional friction of the handle (``condim`` 4), metres.
+      handle_solref, handle_solimp: the handle's contact softness (MuJoCo's solref
+        and solimp; module doc), weighted ``solmix`` 10 to 1 against the other geom's.
+      neck_length: the shaft, from the handle's front face to the blade's back edge,
+        metres.
+      blade_half: half extents of the blade box (length, width, thickness), metres.
+      blade_mass: kg (the lip's is a fifth of it).
+      blade_friction: sliding friction of the blade, bevel and lip (``priority`` 1:
+        it is the cube's on the spatula and the blade's on the table).
+      blade_solref, blade_solimp: contact softness of the blade and lip (priority: of
+        their contacts with the cube and the table).
+      bevel_solref, bevel_solimp: ... and of the bevel, harder, so the cube's edge
+        sinks less into the slope.
+      bevel_length: the bevel (a wedge across the blade's front edge, sloping from
+        the blade's top down to ``bevel_depth`` below the table) reaches this far
+        beyond the blade, metres.
+      bevel_depth: metres (module doc).
+      lip_height: the lip's height above the blade's top, metres.
+      lip_half_thickness: metres.
+      spatula_damping: viscous damping of the spatula's free joint (N s / m,
+        N m s / rad), so a spatula knocked on the table comes to rest.
+      rest_tol: success wants the cube centre within this of its height resting on
+        the blade's top (in the blade's frame), metres.
+      lift_height: ... and at least this above its resting height on the table, metres.
+      cube_region_x, cube_region_y: (min, max) world x / y of the cube's centre.
+      max_cube_yaw: cube yaw ~ U(-max_cube_yaw, max_cube_yaw), radians.
+      spatula_region_x, spatula_region_y: (min, max) world x / y of the handle's
+        centre, on the robot's side of the cube.
+      max_spatula_yaw: spatula yaw ~ U(-max_spatula_yaw, max_spatula_yaw) (the blade
+        pointing away from the robot), radians.
+      cube_rgb, handle_rgb, blade_rgb: colours.
+    """
+
+    cube_half: float = 0.018
+    cube_mass: float = 0.05
+    cube_friction: float = 1.0
+    handle_half: tuple[float, float, float] = (0.012, 0.03, 0.01)
+    handle_mass: float = 0.06
+    handle_friction: float = 1.0
+    handle_torsion: float = 0.02
+    handle_solref: tuple[float, float] = (0.02, 1.0)
+    handle_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    neck_length: float = 0.06
+    blade_half: tuple[float, float, float] = (0.045, 0.04, 0.002)
+    blade_mass: float = 0.02
+    blade_friction: float = 0.3
+    blade_solref: tuple[float, float] = (0.02, 1.0)
+    blade_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    bevel_solref: tuple[float, float] = (0.006, 1.0)
+    bevel_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    bevel_length: float = 0.025
+    bevel_depth: float = 0.002
+    lip_height: float = 0.012
+    lip_half_thickness: float = 0.003
+    spatula_damping: float = 0.02
+    rest_tol: float = 0.008
+    lift_height: float = 0.05
+    cube_region_x: tuple[float, float] = (0.11, 0.16)
+    cube_region_y: tuple[float, float] = (-0.08, 0.08)
+    max_cube_yaw: float = float(np.pi / 4)
+    spatula_region_x: tuple[float, float] = (-0.16, -0.13)
+    spatula_region_y: tuple[float, float] = (-0.04, 0.04)
+    max_spatula_yaw: float = float(np.deg2rad(15.0))
+    cube_rgb: tuple[float, float, float] = (0.85, 0.15, 0.12)
+    handle_rgb: tuple[float, float, float] = (0.2, 0.2, 0.22)
+    blade_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
+
+    name: ClassVar[str] = "scoop_with_spatula"
+    nq: ClassVar[int] = 14  # cube free joint [7]; spatula free joint [7]
+
+    def validate(self) -> None:
+        """Raises ValueError on settings that cannot work."""
+        for label, (lo, hi) in (
+            ("cube_region_x", self.cube_region_x),
+            ("cube_region_y", self.cube_region_y),
+            ("spatula_region_x", self.spatula_region_x),
+            ("spatula_region_y", self.spatula_region_y),
+        ):
+            if not lo < hi:
+                raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
+        if not 0.01 <= self.cube_half <= 0.03:
+            raise ValueError(f"cube_half must be in [0.01, 0.03] m, got {self.cube_half}")
+        thick, width, height = self.handle_half
+        if not (0.005 <= thick <= 0.03 and 0.01 <= width <= 0.05 and 0.005 <= height <= 0.02):
+            raise ValueError(
+                f"handle_half must be (thickness, width, height) with a thickness of 0.5-3 cm "
+                f"(the pads close across it; the gripper opens 8 cm), a width of 1-5 cm and a "
+                f"height of 0.5-2 cm, got {self.handle_half}"
+            )
+        bl, bw, bt = self.blade_half
+        if not (2 * self.cube_half < min(bl, bw) and 0.0005 <= bt <= 0.005):
+            raise ValueError(
+                f"blade_half must be (length, width, thickness) longer and wider than the "
+                f"cube's side {2 * self.cube_half} and 1-10 mm thick, got {self.blade_half}"
+            )
+        if not (2 * bt <= height and 0.0 < self.bevel_depth <= 0.005):
+            raise ValueError(
+                f"the blade must be no thicker than the handle and bevel_depth in (0, 5 mm], "
+                f"got blade_half {self.blade_half}, bevel_depth {self.bevel_depth}"
+            )
+        if not 0.01 <= self.bevel_length <= 0.06:
+            raise ValueError(f"bevel_length must be in [0.01, 0.06] m, got {self.bevel_length}")
+        positive = (
+            self.cube_mass,
+            self.cube_friction,
+            self.handle_mass,
+            self.handle_friction,
+            self.blade_mass,
+            self.blade_friction,
+            self.spatula_damping,
+            self.lip_height,
+            self.lip_half_thickness,
+            self.rest_tol,
+            self.lift_height,
+            self.neck_length,
+        )
+        if min(positive) <= 0.0:
+            raise ValueError(
+                "the masses, frictions, spatula_damping, lip sizes, rest_tol, lift_height "
+                "and neck_length must be positive"
+            )
+        if self.handle_solref[0] < 2 * robot.TIMESTEP:
+            raise ValueError(
+                f"handle_solref's time constant must be at least two {robot.TIMESTEP} s "
+                f"steps, got {self.handle_solref[0]}"
+            )
+        if not 0.0 <= self.max_cube_yaw <= np.pi / 4 or not 0.0 <= self.max_spatula_yaw <= 0.5:
+            raise ValueError(
+                f"max_cube_yaw must be in [0, pi/4] and max_spatula_yaw in [0, 0.5], got "
+                f"{self.max_cube_yaw}, {self.max_spatula_yaw}"
+            )
+        # The spatula's blade lies clear of the cube, on the robot's side of it.
+        reach = self.spatula_region_x[1] + self.spatula_extent_x()
+        cube_back = self.cube_region_x[0] - self.cube_half * np.sqrt(2.0)
+        if reach >= cube_back - 0.01:
+            raise ValueError(
+                f"spatula_region_x must end {self.spatula_extent_x():.3f} m + 1 cm short of "
+                f"the cube, got the blade's far corner at {reach:.3f} m, the cube's back at "
+                f"{cube_back:.3f} m"
+            )
+
+    @property
+    def instruction(self) -> str:
+        """The language goal, RLBench's ``scoop_with_spatula`` description."""
+        return "scoop up the cube and lift it with the spatula"
+
+    # -- geometry (the spatula's body frame: origin at the handle's centre) -------------
+
+    def blade_centre(self) -> np.ndarray:
+        """The blade's centre [3] in the spatula's frame, metres."""
+        hl, _, hh = self.handle_half
+        bl, _, bt = self.blade_half
+        return np.array([hl + self.neck_length + bl, 0.0, -hh + bt])
+
+    def blade_top(self) -> float:
+        """Height of the blade's top face in the spatula's frame, metres."""
+        return float(self.blade_centre()[2] + self.blade_half[2])
+
+    def blade_tip(self) -> np.ndarray:
+        """The middle of the blade's top front edge [3] in the spatula's frame, metres."""
+        return np.array([self.blade_centre()[0] + self.blade_half[0], 0.0, self.blade_top()])
+
+    def bevel_front(self) -> np.ndarray:
+        """The middle of the bevel's front edge [3] in the spatula's frame (``bevel_depth``
+        below the table while the spatula lies flat), metres."""
+        tip = self.blade_tip()
+        return np.array([tip[0] + self.bevel_length, 0.0, -self.handle_half[2] - self.bevel_depth])
+
+    def bevel_slope(self) -> float:
+        """The bevel's slope below the blade's plane, radians."""
+        tip, front = self.blade_tip(), self.bevel_front()
+        return float(np.arctan2(tip[2] - front[2], front[0] - tip[0]))
+
+    def grasp_point(self) -> np.ndarray:
+        """Where the gripper holds the spatula [3], in its frame: the handle's centre."""
+        return np.zeros(3)
+
+    def spatula_extent_x(self) -> float:
+        """How far the spatula reaches along x from the handle's centre at the largest
+        yaw, metres (the blade's front corner)."""
+        a = self.max_spatula_yaw
+        return float(self.bevel_front()[0] * np.cos(a) + self.blade_half[1] * np.sin(a))
+
+    def asset_xml(self) -> str:
+        """``<material>`` elements of the cube and the spatula."""
+        return (
+            f'<material name="{CUBE}" rgba="{robot.fmt(*self.cube_rgb)} 1"/>\n'
+            f'<material name="{HANDLE}" rgba="{robot.fmt(*self.handle_rgb)} 1"/>\n'
+            f'<material name="{BLADE}" rgba="{robot.fmt(*self.blade_rgb)} 1"/>'
+        )
+
+    def _spatula_geoms(self) -> str:
+        """The handle, neck (visual), blade, bevel and lip in the spatula's frame."""
+        hl, hw, hh = self.handle_half
+        bl, bw, bt = self.blade_half
+        bc, top = self.blade_centre(), self.blade_top()
+        lt, lh = self.lip_half_thickness, self.lip_height / 2
+        back = bc[0] - bl  # the blade's back edge
+        friction = (
+            f'condim="3" friction="{self.blade_friction:.6g} 0.005 0.0001" '
+            f'solref="{robot.fmt(*self.blade_solref)}" solimp="{robot.fmt(*self.blade_solimp)}" '
+            'priority="1"'
+        )
+        # The blade touches the table and the cube; the bevel and lip the cube only.
+        blade = f'contype="{BLADE_BIT}" conaffinity="1" group="0" {friction} material="{BLADE}"'
+        lip = f'contype="{LIP_BIT}" conaffinity="0" group="0" {friction} material="{BLADE}"'
+        stiff = friction.replace(
+            f'solref="{robot.fmt(*self.blade_solref)}"', f'solref="{robot.fmt(*self.bevel_solref)}"'
+        ).replace(
+            f'solimp="{robot.fmt(*self.blade_solimp)}"', f'solimp="{robot.fmt(*self.bevel_solimp)}"'
+        )
+        bevel = f'contype="{BLADE_BIT}" conaffinity="0" group="0" {stiff} material="{BLADE}"'
+        # The bevel: a box turned nose down by its slope about the spatula's y axis, its
+        # top face from the blade's top front edge to the bevel's front edge.
+        tip, front, slope = self.blade_tip(), self.bevel_front(), self.bevel_slope()
+        # The slope runs on behind the blade's front edge until BEVEL_RIDGE above its top:
+        # a cube edge pressed a little into the slope then drops onto the blade's top
+        # instead of meeting its front face (a step, whose contact pushes the cube away).
+        along = (front - tip) / np.linalg.norm(front - tip)
+        back_top = tip - BEVEL_RIDGE / np.sin(slope) * along
+        normal = np.array([np.sin(slope), 0.0, np.cos(slope)])
+        bevel_pos = (back_top + front) / 2 - bt * normal
+        bevel_half = (np.linalg.norm(front - back_top) / 2, bw, bt)
+        bevel_quat = (np.cos(slope / 2), 0.0, np.sin(slope / 2), 0.0)
+        # The neck, a narrow shaft, rises from the blade's top to halfway up the handle.
+        neck_half = (self.neck_length / 2, 0.006, (0.5 * hh - top) / 2)
+        return "\n  ".join(
+            [
+                f'<geom name="{HANDLE}" type="box" size="{robot.fmt(*self.handle_half)}" '
+                f'mass="{self.handle_mass:.6g}" contype="{HANDLE_BIT}" conaffinity="3" '
+                f'group="0" condim="4" '
+                f'friction="{self.handle_friction:.6g} {self.handle_torsion:.6g} 0.0001" '
+                f'solref="{robot.fmt(*self.handle_solref)}" '
+                f'solimp="{robot.fmt(*self.handle_solimp)}" solmix="10" material="{HANDLE}"/>',
+                f'<geom name="{NECK}" type="box" size="{robot.fmt(*neck_half)}" '
+                f'pos="{robot.fmt(hl + self.neck_length / 2, 0, (0.5 * hh + top) / 2)}" '
+                f'mass="{NECK_MASS:g}" material="{HANDLE}"/>',
+                f'<geom name="{BLADE}" type="box" size="{robot.fmt(bl, bw, bt)}" '
+                f'pos="{robot.fmt(*bc)}" mass="{self.blade_mass:.6g}" {blade}/>',
+                f'<geom name="{BEVEL}" type="box" size="{robot.fmt(*bevel_half)}" '
+                f'pos="{robot.fmt(*bevel_pos)}" quat="{robot.fmt(*bevel_quat)}" '
+                f'mass="{BEVEL_MASS:g}" {bevel}/>',
+                f'<geom name="{LIP}" type="box" size="{robot.fmt(lt, bw, lh)}" '
+                f'pos="{robot.fmt(back + lt, 0, top + lh)}" '
+                f'mass="{LIP_MASS_RATIO * self.blade_mass:.6g}" {lip}/>',
+            ]
+        )
+
+    def body_xml(self) -> str:
+        """The cube (its box and the rounded bottom edges that meet the spatula) and the
+        spatula (free bodies)."""
+        h, r = self.cube_half, EDGE_RADIUS
+        c = h - r  # the edges' axes, inset by their radius
+        edges = ((-c, -c, c, -c), (-c, c, c, c), (-c, -c, -c, c), (c, -c, c, c))
+        edge_xml = "\n  ".join(
+            f'<geom name="{EDGE_GEOMS[i]}" type="capsule" size="{r:g}" '
+            f'fromto="{robot.fmt(x0, y0, r - h, x1, y1, r - h)}" mass="0" contype="0" '
+            f'conaffinity="{BLADE_BIT}" group="3" condim="3" rgba="0 0 0 0"/>'
+            for i, (x0, y0, x1, y1) in enumerate(edges)
+        )
+        return f"""
+<body name="{CUBE}" pos="0 0 {h:.6g}">
+  <freejoint name="{CUBE}"/>
+  <geom name="{CUBE}" type="box" size="{robot.fmt(h, h, h)}" mass="{self.cube_mass:.6g}"
+        contype="0" conaffinity="{1 | LIP_BIT}" group="0" condim="3"
+        friction="{self.cube_friction:.6g} 0.005 0.0001"
+        material="{CUBE}"/>
+  {edge_xml}
+</body>
+<body name="{SPATULA}" pos="0 0 {self.handle_half[2]:.6g}">
+  <joint name="{SPATULA}" type="free" damping="{self.spatula_damping:.6g}"/>
+  {self._spatula_geoms()}
+</body>"""
+
+    # -- layout, poses, success ---------------------------------------------------------
+
+    def sample_layout(self, key: jax.Array) -> ScoopLayout:
+        """A random layout: cube xy ~ U(cube region), yaw ~ U(+-max_cube_yaw); handle
+        centre ~ U(spatula region), yaw ~ U(+-max_spatula_yaw). The regions are apart
+        (``validate``), so no draw overlaps."""
+        k_cube, k_cube_yaw, k_spatula, k_yaw = jax.random.split(key, 4)
+
+        def uniform(k, rx, ry):
+            lo = jnp.asarray([rx[0], ry[0]], jnp.float32)
+            hi = jnp.asarray([rx[1], ry[1]], jnp.float32)
+            return jax.random.uniform(k, (2,), minval=lo, maxval=hi)
+
+        cube_xy = uniform(k_cube, self.cube_region_x, self.cube_region_y)
+        m = self.max_cube_yaw
+        cube_yaw = jax.random.uniform(k_cube_yaw, (1,), minval=-m, maxval=m)
+        spatula_xy = uniform(k_spatula, self.spatula_region_x, self.spatula_region_y)
+        m = self.max_spatula_yaw
+        spatula_yaw = jax.random.uniform(k_yaw, (1,), minval=-m, maxval=m)
+        cube_z = jnp.full((1,), self.cube_half, jnp.float32)
+        return ScoopLayout(
+            cube_pose=jnp.concatenate([cube_xy, cube_z, cube_yaw]),
+            spatula_pose=jnp.concatenate([spatula_xy, spatula_yaw]),
+        )
+
+    def layout_qpos(self, layout: ScoopLayout) -> jax.Array:
+        """The task's ``q`` [14] at rest in ``layout``: cube position and yaw quaternion,
+        then the handle's centre (lying on the table) and the spatula's yaw quaternion."""
+        cube, spatula = layout.cube_pose, layout.spatula_pose
+        z = jnp.full((1,), self.handle_half[2], jnp.float32)
+        return jnp.concatenate([cube[:3], yaw_quat(cube[3]), spatula[:2], z, yaw_quat(spatula[2])])
+
+    def cube_in_blade(self, q: jax.Array) -> jax.Array:
+        """The cube centre [3] in the blade's frame: from the blade's top centre, along
+        the spatula's axes (x towards the tip, z normal to the top face)."""
+        rot = quat_to_mat(q[10:14])
+        top = jnp.asarray(self.blade_centre(), q.dtype).at[2].set(self.blade_top())
+        return rot.T @ (q[:3] - q[7:10]) - top
+
+    def on_blade(self, q: jax.Array) -> jax.Array:
+        """Whether the cube centre lies over the blade's rectangle at the height of a
+        cube resting on its top (``rest_tol``), in the blade's frame."""
+        local = self.cube_in_blade(q)
+        bl, bw, _ = self.blade_half
+        over = (local[0] >= -bl) & (local[0] <= bl + self.bevel_length) & (jnp.abs(local[1]) <= bw)
+        return over & (jnp.abs(local[2] - self.cube_half) < self.rest_tol)
+
+    def object_pose(self, q: jax.Array) -> jax.Array:
+        """Cube (x, y, z, yaw) [4]."""
+        return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
+
+    def target_pose(self, q: jax.Array) -> jax.Array:
+        """Where the cube centre rests on the blade's centre [4], with the spatula's yaw."""
+        rot = quat_to_mat(q[10:14])
+        local = jnp.asarray(self.blade_centre(), q.dtype)
+        local = local.at[2].set(self.blade_top() + self.cube_half)
+        return jnp.concatenate([q[7:10] + rot @ local, yaw_of_quat(q[10:14])[None]])
+
+    def success(self, q: jax.Array) -> jax.Array:
+        """1.0 when the cube rests on the blade (``on_blade``) with its centre at least
+        ``lift_height`` above its resting height on the table, else 0.0."""
+        lifted = q[2] - self.cube_half >= self.lift_height
+        return (self.on_blade(q) & lifted).astype(jnp.float32)
+
+    def reward(self, success: jax.Array) -> jax.Array:
+        """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
+        return success
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig(tabletop_expert.GraspConfig):
+    """The grasp phases' settings (``tabletop_expert.GraspConfig``) plus the scoop.
+
+    Attributes:
+      grasp_offset: as ``GraspConfig``'s, the TCP 4 mm above the handle's centre (the
+        pads' tips 5 mm above the table).
+      squeeze: as ``GraspConfig``'s, below the handle's 2.4 cm thickness (shut on
+        nothing, the opening is 0).
+      yaw_tol: the hand descends onto the handle once turned within this of a quarter
+        turn from the spatula, radians.
+      lift_tilt: the spatula tilted nose up by this while the cube is lifted, radians
+        (level before).
+      pitch_gain: the hand turns by this fraction of the spatula's pitch error a step.
+      hover: the blade's bottom this far above the table while scooping (the cube's
+        weight, pressing the blade onto the table, closes the gap), metres.
+      travel_height: the blade's front edge this high when moving above the table.
+      approach: the bevel's front edge this far behind the cube's near face when
+        lowered, metres.
+      lateral_tol: the cube counts as on the spatula's line within this, metres.
+      low_tol: the blade counts as low below its scoop height + ``low_tol``.
+      scoop_speed: blade advance per step while scooping, metres.
+      aim_tol: the spatula counts as square to the cube's face within this, radians.
+      depth: the cube counts as carried once its centre is this far behind the blade's
+        front edge (negative: ahead of it, over the bevel), metres.
+      carry_tol: the cube counts as carried while its centre is within this of its
+        height resting on the blade (in the blade's frame), metres.
+      lift_speed: the loaded blade rises at most this a step, metres.
+      tilt_height: the blade tilts back once its front edge is this far above its
+        scoop height (the handle's back end, dropping as it tilts, clear of the table),
+        metres.
+      lift_clearance: the cube is lifted this far above ``lift_height``, metres.
+    """
+
+    grasp_offset: float = 0.004
+    squeeze: float = 0.014
+    yaw_tol: float = 0.06
+    lift_tilt: float = float(np.deg2rad(8.0))
+    pitch_gain: float = 0.5
+    hover: float = 0.0005
+    travel_height: float = 0.06
+    approach: float = 0.03
+    lateral_tol: float = 0.01
+    low_tol: float = 0.008
+    scoop_speed: float = 0.006
+    aim_tol: float = 0.1
+    depth: float = -0.01
+    tilt_height: float = 0.04
+    carry_tol: float = 0.012
+    lift_speed: float = 0.004
+    lift_clearance: float = 0.02
+
+
+def spatula_frame(
+    task: ScoopWithSpatula, q: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The blade's top front edge's middle ``tip`` [3], the bevel's front edge's middle
+    ``front`` [3], the spatula's horizontal direction ``d`` [2] (handle to blade, unit)
+    and its pitch [] (nose down > 0)."""
+    pos, rot = q[7:10], quat_to_mat(q[10:14])
+    tip = pos + rot @ jnp.asarray(task.blade_tip(), q.dtype)
+    front = pos + rot @ jnp.asarray(task.bevel_front(), q.dtype)
+    axis = rot[:2, 0]
+    d = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)
+    pitch = jnp.arctan2(-rot[2, 0], jnp.linalg.norm(axis))
+    return tip, front, d, pitch
+
+
+def wrap_quarter_turn(angle: jax.Array) -> jax.Array:
+    """``angle`` modulo pi/2, in [-pi/4, pi/4): a cube's faces repeat every quarter turn."""
+    return jnp.mod(angle + np.pi / 4, np.pi / 2) - np.pi / 4
+
+
+def _held_waypoint(
+    task: ScoopWithSpatula, tcp: jax.Array, q: jax.Array, cfg: ExpertConfig
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], spatula pitch [] and turn [] (of the spatula's yaw, so
+    it meets the cube square to a face) while the spatula is held.
+
+    With ``d`` the spatula's direction (handle to blade, horizontal) turned square to
+    the cube's nearest face, ``front`` the bevel's front edge and the cube centre ``s``
+    along ``d`` and ``l`` across it from ``front``:
+
+    1. Cube carried (its centre over the blade or the bevel's first ``-depth``, within
+       ``carry_tol`` of resting on the blade, its bottom off the table): lift it, at
+       most ``lift_speed`` a step, to ``lift_height`` + ``lift_clearance``, tilting the
+       blade back by ``lift_tilt`` once it is ``tilt_height`` up.
+    2. Low, ``front`` from ``approach + 2 cm`` behind the cube's near face to the
+       head's length past it, and the cube on the line (``|l| < lateral_tol``; once
+       ``front`` is under the cube, within the blade's width): advance along ``d`` by
+       ``scoop_speed`` a step, closing ``l``, the blade flat on the table.
+    3. On the line and turned square (``aim_tol``), ``front`` behind the cube's near
+       face but high: descend flat onto the table at the approach point.
+    4. Otherwise low: lift straight up to ``travel_height``; high: move at it to
+       above the approach point, turning square.
+
+    Waypoints are for the blade's top front edge, the TCP keeping its offset from it.
+    """
+    cube = q[:3]
+    tip, front, axis, _ = spatula_frame(task, q)
+    heading = jnp.arctan2(axis[1], axis[0])
+    turn = wrap_quarter_turn(yaw_of_quat(q[3:7]) - heading)
+    d = jnp.stack([jnp.cos(heading + turn), jnp.sin(heading + turn)])
+    n = jnp.stack([-d[1], d[0]])
+    rel = cube[:2] - front[:2]
+    s, lat = rel @ d, rel @ n
+    h = task.cube_half
+    on_line = (jnp.abs(lat) < cfg.lateral_tol) & (jnp.abs(turn) < cfg.aim_tol)
+    # Under the cube the blade carries it anywhere across its width.
+    under = (s < h) & (jnp.abs(lat) < task.blade_half[1] - 0.5 * h)
+    reach = 2.0 * task.blade_half[0] + task.bevel_length
+    scooping = (on_line | under) & (s < h + cfg.approach + 0.02) & (s > h - reach)
+    behind = on_line & (s > h + 0.5 * cfg.approach) & (s < h + cfg.approach + 0.02)
+    # The blade flat on the table: its top front edge 2 blade_half[2] up, plus hover.
+    scoop_z = 2.0 * task.blade_half[2] + cfg.hover
+    low = tip[2] < scoop_z + cfg.low_tol
+    # Waypoints of the blade's top front edge, ``front - tip`` behind the bevel's front.
+    back = tip[:2] - front[:2]
+    approach_xy = cube[:2] - (h + cfg.approach) * d + jnp.linalg.norm(back) * (-d)
+    # Along the line to the cube, closing any offset across it.
+    advance_xy = tip[:2] + cfg.scoop_speed * d + lat * n
+    advance = jnp.concatenate([advance_xy, jnp.asarray([scoop_z])])
+    descend = jnp.concatenate([approach_xy, jnp.asarray([scoop_z])])
+    lift = jnp.concatenate([tip[:2], jnp.asarray([cfg.travel_height])])
+    travel = jnp.concatenate([approach_xy, jnp.asarray([cfg.travel_height])])
+    way = jnp.where(low, jnp.where(scooping, advance, lift), jnp.where(behind, descend, travel))
+    # Scooped: the cube resting on the blade, its centre ``depth`` behind the blade's
+    # front edge. Lift it, straight up, tilting the blade back once clear of the table.
+    # (Loosely: a cube riding on the bevel or tipped against the lip is lifted too.)
+    local = task.cube_in_blade(q)
+    over = (local[0] > -task.blade_half[0]) & (local[0] < task.blade_half[0] - cfg.depth)
+    over = over & (jnp.abs(local[1]) < task.blade_half[1])
+    on = jnp.abs(local[2] - h) < cfg.carry_tol
+    off_table = cube[2] > h + 1.5 * task.blade_half[2]
+    loaded = over & on & off_table
+    lift_z = tip[2] + (h + task.lift_height + cfg.lift_clearance - cube[2])
+    lift_z = jnp.minimum(lift_z, tip[2] + cfg.lift_speed)
+    way = jnp.where(loaded, jnp.concatenate([tip[:2], lift_z[None]]), way)
+    clear = tip[2] > scoop_z + cfg.tilt_height
+    pitch = jnp.where(loaded & clear, -cfg.lift_tilt, 0.0)
+    turn = jnp.where(loaded | (low & scooping), 0.0, turn)
+    # The TCP keeps its offset from the tip (slip and the pitch's turn included).
+    return way + (tcp - tip), pitch, turn
+
+
+def scoop_waypoint(
+    task: ScoopWithSpatula,
+    tcp: jax.Array,
+    width: jax.Array,
+    yaw: jax.Array,
+    q: jax.Array,
+    cfg: ExpertConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], gripper command [] (-1 closed, +1 open), hand yaw [],
+    spatula pitch [] (nose down > 0; 0 while not held) and whether the spatula is held.
+
+    1. Spatula held (``holding`` its ``grasp_point``): ``_held_waypoint``, the scoop.
+    2. Otherwise ``grasp_waypoint``'s phases on the grasp point, the hand level and
+       turned a quarter turn from the spatula so the pads close across the handle's
+       thickness; it waits above the handle until turned within ``yaw_tol``.
+    """
+    grasp = q[7:10] + quat_to_mat(q[10:14]) @ jnp.asarray(task.grasp_point(), q.dtype)
+    phi = yaw_of_quat(q[10:14])
+    # At rest the pads close along world y: they close along the spatula (across the
+    # handle's thickness) a quarter turn from its yaw. Of the two turns (a half turn
+    # apart) take the one within pi/2 of none.
+    grasp_yaw = wrap_half_turn(phi + np.pi / 2)
+    r = task.handle_half[0]
+    held = tabletop_expert.holding(tcp, grasp, width, r, cfg)
+    carry, pitch, turn = _held_waypoint(task, tcp, q, cfg)
+    way, grip = tabletop_expert.grasp_waypoint(tcp, grasp, width, carry, r, cfg)
+    above = grasp + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
+    turning = (grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
+    way = jnp.where(turning, above, way)
+    return way, grip, jnp.where(held, yaw + turn, grasp_yaw), pitch, held
+
+
+def hand_pitch(mat: jax.Array, direction: jax.Array) -> jax.Array:
+    """The hand's pitch [] about the horizontal axis normal to ``direction`` [2] (nose
+    down > 0: the approach axis, straight down at rest, tipped towards ``direction``),
+    from the TCP's rotation ``mat`` [3, 3]."""
+    approach = mat[:, 2]
+    return jnp.arctan2(-(approach[:2] @ direction), -approach[2])
+
+
+def pitched_action(
+    env,
+    data,
+    way: jax.Array,
+    gain: float,
+    gripper: jax.Array,
+    yaw: jax.Array,
+    pitch: jax.Array,
+    direction: jax.Array,
+) -> jax.Array:
+    """Action [7] moving the TCP towards ``way`` [3] with the hand at the rest pose's
+    orientation turned by ``yaw`` about world z and then by ``pitch`` about the
+    horizontal axis normal to ``direction`` [2] (positive: ``direction`` tips down), as
+    ``tabletop_expert.waypoint_action`` (``clip(gain x error / scale)``)."""
+    ctrl = env.controller
+    tcp = data.site_xpos[env.ids.tcp_site]
+    mat = data.site_xmat[env.ids.tcp_site]
+    rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
+    turned = robot.euler_to_mat(jnp.stack([0.0 * yaw, 0.0 * yaw, yaw])) @ rest_rot
+    # z x d: a positive turn about it takes d downwards.
+    axis = jnp.stack([-direction[1], direction[0], 0.0 * pitch])
+    target = axis_angle_mat(axis, pitch) @ turned
+    dpos = gain * (way - tcp) / ctrl.pos_scale
+    drot = gain * robot.rotation_log(target @ mat.T) / ctrl.rot_scale
+    return jnp.clip(jnp.concatenate([dpos, drot, gripper[None]]), -1.0, 1.0)
+
+
+def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
+    """The expert ``(state, key) -> action [7]`` for a scoop-with-spatula ``Tabletop`` env
+    (key unused): ``scoop_waypoint`` from the TCP, the hand's yaw, the finger opening
+    and the task's ``qpos``, through ``pitched_action``. While the spatula is held the
+    hand's pitch target is its current pitch plus ``pitch_gain`` times the spatula's
+    pitch error, so a spatula turned in the hand is still brought to the pitch the law
+    asks for."""
+    cfg = config or ExpertConfig()
+
+    def expert(state: State, key: jax.Array) -> jax.Array:
+        del key  # deterministic
+        data = state.pipeline_state
+        tcp = data.site_xpos[env.ids.tcp_site]
+        mat = data.site_xmat[env.ids.tcp_site]
+        yaw = hand_yaw(mat)
+        width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
+        q = env.task_q(data.qpos)
+        way, grip, yaw_to, pitch, held = scoop_waypoint(env.task, tcp, width, yaw, q, cfg)
+        _, _, direction, spatula_pitch = spatula_frame(env.task, q)
+        # Half the spatula's pitch error per step: a full correction rings (the spatula
+        # lags the hand's turn in the grasp).
+        correction = cfg.pitch_gain * (pitch - spatula_pitch)
+        hand_to = jnp.where(held, hand_pitch(mat, direction) + correction, 0.0)
+        return pitched_action(env, data, way, cfg.gain, grip, yaw_to, hand_to, direction)
+
+    return expert

@@ -1,0 +1,242 @@
+"""Scoop with spatula: success, layouts, poses, geometry, collision pairs, the scripted
+expert in MJX, registration.
+
+One module fixture rolls the expert out for 8 episodes with one jitted vmapped step
+and one jitted vmapped expert in a host loop (``tabletop_sim.expert_rollout``). Under
+pytest-xdist the module stays on one worker (``conftest.py`` groups by module), so the
+step compiles once.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from tabletop_sim import expert_rollout
+
+from envs import registry
+from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import robot, scoop, tasks
+from envs.tabletop.env import Tabletop
+
+# The expert rarely completes the task (the module doc of ``envs.tabletop.scoop`` gives
+# its success rate and failure modes); the rollout checks what it does reliably.
+NUM_EPISODES = 8
+STEPS = 100
+CUBE = slice(robot.NQ, robot.NQ + 3)  # the cube centre in qpos
+SPATULA = slice(robot.NQ + 7, robot.NQ + 10)  # the handle's centre in qpos
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return expert_rollout("scoop_with_spatula", scoop.make_expert, NUM_EPISODES, STEPS, seed=0)
+
+
+def _q(cube, spatula, pitch=0.0):
+    """The task's ``q`` [14]: cube centre (upright, yaw 0) and the spatula's handle centre
+    at yaw 0, pitched nose down by ``pitch`` (a turn about its y axis)."""
+    quat = [np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]
+    return jnp.asarray(list(cube) + [1.0, 0.0, 0.0, 0.0] + list(spatula) + quat, jnp.float32)
+
+
+def test_success_false_at_reset_true_on_hand_set_state(sim):
+    env, task = sim.env, sim.env.task
+    assert env.instruction == "scoop up the cube and lift it with the spatula"
+    assert float(sim.start.metrics["success"].max()) == 0.0
+    assert float(sim.start.done.max()) == 0.0
+    # The spatula lifted 8 cm, level: its blade's top centre is 0.117 m ahead of the
+    # handle's centre and 6 mm below it, so a cube resting there has its centre at
+    # 0.08 - 0.006 + 0.018 = 0.092 m, 0.074 m above its resting height on the table.
+    lifted = (0.0, 0.0, 0.08)
+    assert float(task.success(_q((0.117, 0.0, 0.092), lifted))) == 1.0
+    # Over the bevel (0.065 of the blade's centre, inside its 0.045 + 0.025): still on it.
+    assert float(task.success(_q((0.117 + 0.065, 0.0, 0.092), lifted))) == 1.0
+    # Tilted back by 8 deg, the cube resting on the tilted blade: the blade's frame counts.
+    a = np.deg2rad(-8.0)
+    centre = np.array([0.117 * np.cos(a) + 0.012 * np.sin(a), 0.0, 0.08 - 0.117 * np.sin(a)])
+    centre[2] += 0.012 * np.cos(a)
+    assert float(task.success(_q(centre, lifted, pitch=a))) == 1.0
+    for cube, spatula in (
+        ((0.117, 0.0, 0.102), lifted),  # 1 cm above the blade: not resting on it
+        ((0.117, 0.045, 0.092), lifted),  # beside the blade (half width 0.04)
+        ((0.117 + 0.075, 0.0, 0.092), lifted),  # past the bevel's front edge
+        ((0.117, 0.0, 0.022), (0.0, 0.0, 0.01)),  # on the blade, spatula on the table
+    ):
+        assert float(task.success(_q(cube, spatula))) == 0.0
+
+
+def test_poses_by_hand():
+    task = scoop.ScoopWithSpatula()
+    layout = scoop.ScoopLayout(
+        cube_pose=jnp.asarray([0.13, 0.02, 0.018, 0.4], jnp.float32),
+        spatula_pose=jnp.asarray([-0.14, 0.01, 0.2], jnp.float32),
+    )
+    q = task.layout_qpos(layout)
+    # Yaw quaternions (cos(yaw / 2), 0, 0, sin(yaw / 2)): cos 0.2 = 0.980067, sin 0.2 =
+    # 0.198669, cos 0.1 = 0.995004, sin 0.1 = 0.099833. The handle lies on the table
+    # (z = its half height 0.01).
+    expected = [0.13, 0.02, 0.018, 0.980067, 0, 0, 0.198669]
+    expected += [-0.14, 0.01, 0.01, 0.995004, 0, 0, 0.099833]
+    np.testing.assert_allclose(np.asarray(q), expected, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(task.object_pose(q)), [0.13, 0.02, 0.018, 0.4], atol=1e-6)
+    # The blade's centre 0.012 + 0.06 + 0.045 = 0.117 m along the spatula; its top
+    # -0.01 + 2 x 0.002 = -0.006 m; a cube resting there 0.018 higher. At yaw 0.2:
+    # x = -0.14 + 0.117 cos 0.2 = -0.025332, y = 0.01 + 0.117 sin 0.2 = 0.033244,
+    # z = 0.01 - 0.006 + 0.018 = 0.022.
+    np.testing.assert_allclose(
+        np.asarray(task.target_pose(q)), [-0.025332, 0.033244, 0.022, 0.2], atol=1e-5
+    )
+    np.testing.assert_allclose(task.blade_tip(), [0.162, 0.0, -0.006], atol=1e-9)
+    np.testing.assert_allclose(task.bevel_front(), [0.187, 0.0, -0.012], atol=1e-9)
+    # The bevel drops 0.006 m (the blade's 4 mm and 2 mm below the table) over 0.025 m.
+    assert task.bevel_slope() == pytest.approx(np.arctan2(0.006, 0.025))
+    # Largest reach along x at 15 deg: 0.187 cos 15 deg + 0.04 sin 15 deg = 0.190981.
+    assert task.spatula_extent_x() == pytest.approx(0.190981, abs=1e-6)
+
+
+def test_spatula_and_cube_in_mujoco(sim):
+    """The blade, bevel and lip sit where the task's geometry puts them, the bevel's top
+    face running from the blade's top front edge down to ``bevel_front``; the cube's
+    rounded bottom edges are flush with its bottom; no cylinders (``mjx.ray`` would not
+    see them)."""
+    env, task = sim.env, sim.env.task
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[: robot.NQ] = env.rest_qpos
+    d.qpos[robot.NQ :] = [0.13, 0.0, 0.018, 1, 0, 0, 0, -0.14, 0.0, 0.01, 1, 0, 0, 0]
+    mujoco.mj_kinematics(m, d)
+    blade = m.geom(scoop.BLADE).id
+    np.testing.assert_allclose(m.geom_size[blade], task.blade_half)
+    np.testing.assert_allclose(d.geom_xpos[blade], [-0.14 + 0.117, 0.0, 0.002], atol=1e-6)
+    bevel = m.geom(scoop.BEVEL).id
+    rot, half = d.geom_xmat[bevel].reshape(3, 3), m.geom_size[bevel]
+    top_front = d.geom_xpos[bevel] + rot @ np.array([half[0], 0.0, half[2]])
+    # The bevel's front edge: 0.187 m ahead of the handle's centre, 2 mm below the table.
+    np.testing.assert_allclose(top_front, [-0.14 + 0.187, 0.0, -0.002], atol=1e-6)
+    # Its top face passes through the blade's top front edge (0.162 m ahead, 4 mm up).
+    normal = rot[:, 2]
+    tip = np.array([-0.14 + 0.162, 0.0, 0.004])
+    assert (tip - top_front) @ normal == pytest.approx(0.0, abs=1e-7)
+    lip = m.geom(scoop.LIP).id
+    assert d.geom_xpos[lip][0] == pytest.approx(-0.14 + 0.072 + task.lip_half_thickness)
+    for name in scoop.EDGE_GEOMS:
+        g = m.geom(name).id
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        # Axis 3 mm up, radius 3 mm: the capsule's bottom is the cube's, on the table.
+        assert d.geom_xpos[g][2] - m.geom_size[g, 0] == pytest.approx(0.0, abs=1e-7)
+    assert mujoco.mjtGeom.mjGEOM_CYLINDER not in set(m.geom_type)
+
+
+def test_colliding_pairs(sim):
+    m = sim.env.mj_model
+
+    def collide(i, j):
+        return bool(
+            (m.geom_contype[i] & m.geom_conaffinity[j])
+            or (m.geom_contype[j] & m.geom_conaffinity[i])
+        )
+
+    body = m.geom_bodyid
+    pairs = {
+        tuple(sorted((m.geom(i).name, m.geom(j).name)))
+        for i in range(m.ngeom)
+        for j in range(i + 1, m.ngeom)
+        if collide(i, j) and body[i] != body[j]
+    }
+
+    def partners(name):
+        return {p[0] if p[1] == name else p[1] for p in pairs if name in p}
+
+    edges = set(scoop.EDGE_GEOMS)
+    # The handle touches the table and the gripper; the blade the table and the cube's
+    # edges; the bevel the edges; the lip the cube's box, which otherwise touches the
+    # table only (never the gripper); the neck nothing.
+    assert partners(scoop.HANDLE) == {"table"} | set(robot.COLLISION_GEOMS)
+    assert partners(scoop.BLADE) == {"table"} | edges
+    assert partners(scoop.BEVEL) == edges
+    assert partners(scoop.LIP) == {scoop.CUBE}
+    assert partners(scoop.CUBE) == {"table", scoop.LIP}
+    assert partners(scoop.NECK) == set()
+    for name in edges:
+        assert partners(name) == {scoop.BLADE, scoop.BEVEL}
+    # 4 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's and the cube's table
+    # pair on top of the scene's gripper x table: 18.
+    assert len(pairs) == 4 + 5 + 4 + 1 + 1 + len(robot.COLLISION_GEOMS) == 18
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = sim.env.task
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    cube, spatula = np.asarray(lay.cube_pose), np.asarray(lay.spatula_pose)
+    for values, (lo, hi) in (
+        (cube[:, 0], task.cube_region_x),
+        (cube[:, 1], task.cube_region_y),
+        (cube[:, 3], (-task.max_cube_yaw, task.max_cube_yaw)),
+        (spatula[:, 0], task.spatula_region_x),
+        (spatula[:, 1], task.spatula_region_y),
+        (spatula[:, 2], (-task.max_spatula_yaw, task.max_spatula_yaw)),
+    ):
+        assert values.min() >= lo - 1e-6 and values.max() <= hi + 1e-6
+        assert np.ptp(values) > 0.8 * (hi - lo)  # actually random over the range
+    np.testing.assert_allclose(cube[:, 2], task.cube_half)  # on the table
+    # The bevel's front corners stay 1 cm short of the cube's back (at any yaws).
+    front = task.bevel_front()[0]
+    far = (
+        spatula[:, 0]
+        + front * np.cos(spatula[:, 2])
+        + task.blade_half[1] * np.abs(np.sin(spatula[:, 2]))
+    )
+    assert (far < cube[:, 0] - task.cube_half * np.sqrt(2.0) - 0.01).all()
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_expert_grasps_the_spatula_and_scoops_the_cube_onto_it(sim):
+    """What the expert does reliably (the module doc gives its 0.023 success rate over
+    1,000 episodes and its failure modes): it closes the gripper on the handle, lifts
+    the spatula and slides it under the cube, which rides onto the spatula's head."""
+    task = sim.env.task
+    q = sim.qpos
+    # The gripper closed on the handle (opening about its 2.4 cm thickness) in every
+    # episode, and the spatula was carried above the table in nearly every one.
+    on_handle = np.abs(sim.width - 2 * task.handle_half[0]) < 0.004
+    assert on_handle.any(axis=1).all()
+    assert (q[:, :, SPATULA][..., 2].max(axis=1) > 0.05).sum() >= NUM_EPISODES - 1
+    # The cube rode onto the spatula's head, off the table (in 754 of 1,000 episodes).
+    qs = jnp.asarray(q[..., robot.NQ :].reshape(-1, scoop.ScoopWithSpatula.nq))
+    on = np.asarray(jax.vmap(task.on_blade)(qs)).reshape(q.shape[:2])
+    off_table = q[:, :, CUBE][..., 2] > task.cube_half + 1.5 * task.blade_half[2]
+    assert (on & off_table).any(axis=1).sum() >= 2, (on & off_table).any(axis=1)
+
+
+def test_registered():
+    assert "scoop_with_spatula" in registry.names()
+    assert tasks.TASKS["scoop_with_spatula"] is scoop.ScoopWithSpatula
+    env = registry.make("scoop_with_spatula", render=False)
+    assert isinstance(env, Tabletop) and env.task.name == "scoop_with_spatula"
+    assert env.mj_model.nq == robot.NQ + scoop.ScoopWithSpatula.nq
+    assert callable(registry.make_expert("scoop_with_spatula", env, lift_tilt=0.1))
+    cfg = registry.spec("scoop_with_spatula").expert_config_cls()
+    assert isinstance(cfg, scoop.ExpertConfig)
+    assert isinstance(cfg, tabletop_expert.GraspConfig)
+
+
+def test_bad_task_settings_error():
+    bad = {
+        "cube_region_x": dict(cube_region_x=(0.15, 0.1)),
+        "spatula_region_y": dict(spatula_region_y=(0.02, 0.02)),
+        "cube_half": dict(cube_half=0.05),
+        "handle_half": dict(handle_half=(0.045, 0.03, 0.01)),  # wider than the open gripper
+        "blade_half": dict(blade_half=(0.03, 0.04, 0.002)),  # shorter than the cube
+        "bevel_length": dict(bevel_length=0.1),
+        "positive": dict(cube_mass=0.0),
+        "solref": dict(handle_solref=(0.002, 1.0)),
+        "max_cube_yaw": dict(max_cube_yaw=1.0),
+        "spatula_region_x": dict(spatula_region_x=(-0.1, -0.05)),  # the bevel on the cube
+    }
+    for match, kwargs in bad.items():
+        with pytest.raises(ValueError, match=match):
+            scoop.ScoopWithSpatula(**kwargs).validate()
+    scoop.ScoopWithSpatula().validate()  # the defaults are valid
