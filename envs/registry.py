@@ -24,6 +24,7 @@ from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import meat as tabletop_meat
+from envs.tabletop import scoop as tabletop_scoop
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +121,7 @@ TASKS: dict[str, TaskSpec] = {
     "meat_on_grill": _tabletop(tabletop_meat.MeatOnGrill, tabletop_meat),
     "move_hanger": _tabletop(tabletop_hanger.MoveHanger, tabletop_hanger),
     "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
+    "scoop_with_spatula": _tabletop(tabletop_scoop.ScoopWithSpatula, tabletop_scoop),
     **{name: _tabletop(task, tabletop_libero) for name, task in tabletop_libero.TASKS.items()},
 }
 

@@ -69,6 +69,7 @@ from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
+from envs.tabletop import scoop as tabletop_scoop
 from envs.tabletop import tasks as tabletop_tasks
 from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
@@ -116,6 +117,8 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
         (tabletop_hockey.BALL, tabletop_hockey.STICK, tabletop_hockey.BLADE)
         + tabletop_hockey.GOAL_GEOMS
     ),
+    # The cube, and the spatula's handle, shaft, blade, bevel and lip.
+    "scoop_with_spatula": _tabletop_roles((tabletop_scoop.CUBE,) + tabletop_scoop.SPATULA_GEOMS),
 }
 
 # The LIBERO-style tasks: the item to move and its receptacle.
@@ -141,6 +144,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "meat_on_grill": tabletop_scene.DISTRACTOR_REGION,
     "move_hanger": tabletop_scene.DISTRACTOR_REGION,
     "hockey": tabletop_scene.DISTRACTOR_REGION,
+    "scoop_with_spatula": tabletop_scene.DISTRACTOR_REGION,
     **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero.TASKS},
 }
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from envs import registry
 from mjxrobust.agents import imitation as im
 from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
 from mjxrobust.data import normalize as norm_lib
@@ -159,6 +160,9 @@ def test_joint_normalizers_equal_a_numpy_fit_over_all_tasks():
 def test_colosseum_presets_cover_the_registered_disdp_tasks():
     tasks = colosseum_tasks()
     assert set(TASKS) <= set(tasks) and "pusht" not in tasks
+    # Registered, but its expert does not work yet: no demos of it in the presets.
+    assert "scoop_with_spatula" in registry.names() and "scoop_with_spatula" not in tasks
+    assert len(tasks) == 9
     for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
         cfg = PRESETS[f"colosseum-{method}"]().validate()
         assert cfg.data.tasks == tasks and cfg.policy.num_tasks == len(tasks)

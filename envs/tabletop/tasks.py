@@ -41,6 +41,7 @@ from envs.tabletop.hanger import MoveHanger
 from envs.tabletop.hockey import Hockey
 from envs.tabletop.laptop import CloseLaptopLid
 from envs.tabletop.meat import MeatOnGrill
+from envs.tabletop.scoop import ScoopWithSpatula
 
 BLOCK = "block"  # body (with a free joint of the same name) of the pushed cube
 TARGET = "target"  # body of the target patch, on slide joints TARGET_JOINTS
@@ -247,6 +248,7 @@ TASKS: dict[str, Callable[[], Task]] = {
     MeatOnGrill.name: MeatOnGrill,
     MoveHanger.name: MoveHanger,
     Hockey.name: Hockey,
+    ScoopWithSpatula.name: ScoopWithSpatula,
 }
 
 

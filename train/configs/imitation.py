@@ -298,9 +298,16 @@ COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
 LIBERO_SUITES = ("object", "spatial", "goal")  # envs.tabletop.libero.SUITES, short names
 
 
+# Registered tasks left out of the presets while their expert's demos would teach
+# failure (success at the end of the episode over 1,000 episodes in docs/results.md:
+# scoop with spatula 0.000).
+EXPERT_PENDING = ("scoop_with_spatula",)
+
+
 def colosseum_tasks() -> tuple[str, ...]:
-    """DisDP's ten tasks that are registered now, in DisDP's order."""
-    return tuple(t for t in DISDP_TASKS if t in registry.TASKS)
+    """DisDP's ten tasks that are registered now and whose expert works (not in
+    ``EXPERT_PENDING``), in DisDP's order."""
+    return tuple(t for t in DISDP_TASKS if t in registry.TASKS and t not in EXPERT_PENDING)
 
 
 def _epoch_steps(policy: PolicyConfig, batch_size: int, num_demos: int, tasks, steps: int) -> int:
