@@ -1,4 +1,5 @@
-"""The expert rollout that the tabletop task test modules share as their module fixture.
+"""The expert rollout that the tabletop task test modules share as their module fixture,
+and the colliding geom pairs their collision tests read.
 
 One jitted vmapped env step and one jitted vmapped expert, called from a host loop:
 a ``lax.scan`` over vmapped MJX steps compiles far slower on XLA:CPU, and a test
@@ -11,6 +12,7 @@ from collections.abc import Callable
 from types import SimpleNamespace
 
 import jax
+import mujoco
 import numpy as np
 
 from envs.tabletop.env import Tabletop, TabletopConfig
@@ -50,3 +52,16 @@ def expert_rollout(
         width=np.stack(width, 1),
         tcp=np.stack(tcp, 1),
     )
+
+
+def colliding_pairs(m: mujoco.MjModel) -> set[tuple[str, str]]:
+    """Name pairs (sorted) of the geoms on different bodies that MuJoCo's contype /
+    conaffinity filter lets collide: ``contype_i & conaffinity_j or contype_j &
+    conaffinity_i``."""
+    ct, ca, body = m.geom_contype, m.geom_conaffinity, m.geom_bodyid
+    return {
+        tuple(sorted((m.geom(i).name, m.geom(j).name)))
+        for i in range(m.ngeom)
+        for j in range(i + 1, m.ngeom)
+        if ((ct[i] & ca[j]) or (ct[j] & ca[i])) and body[i] != body[j]
+    }

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout
 
 from envs import registry
 from envs.tabletop import expert as tabletop_expert
@@ -142,19 +142,7 @@ def test_rack_and_hanger_geometry_in_mujoco(sim):
 def test_colliding_pairs(sim):
     m = sim.env.mj_model
 
-    def collide(i, j):
-        return bool(
-            (m.geom_contype[i] & m.geom_conaffinity[j])
-            or (m.geom_contype[j] & m.geom_conaffinity[i])
-        )
-
-    body = m.geom_bodyid
-    pairs = {
-        tuple(sorted((m.geom(i).name, m.geom(j).name)))
-        for i in range(m.ngeom)
-        for j in range(i + 1, m.ngeom)
-        if collide(i, j) and body[i] != body[j]
-    }
+    pairs = colliding_pairs(m)
 
     def partners(name):
         return {p[0] if p[1] == name else p[1] for p in pairs if name in p}

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout
 
 from envs import registry
 from envs.tabletop import libero, robot, scene, tasks
@@ -187,19 +187,7 @@ def test_colliding_pairs(milk_sim):
     m = milk_sim.env.mj_model
     task = milk_sim.env.task
 
-    def collide(i, j):
-        return bool(
-            (m.geom_contype[i] & m.geom_conaffinity[j])
-            or (m.geom_contype[j] & m.geom_conaffinity[i])
-        )
-
-    body = m.geom_bodyid
-    pairs = {
-        tuple(sorted((m.geom(i).name, m.geom(j).name)))
-        for i in range(m.ngeom)
-        for j in range(i + 1, m.ngeom)
-        if collide(i, j) and body[i] != body[j]
-    }
+    pairs = colliding_pairs(m)
     names = {it.name for it in task.items}
     for it in task.items:  # table, hand, pads, the basket's hidden floor; no other item
         touching = {p[0] if p[1] == it.name else p[1] for p in pairs if it.name in p}

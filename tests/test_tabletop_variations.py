@@ -21,7 +21,7 @@ import pytest
 from mujoco import mjx
 
 from envs import registry
-from envs.tabletop import robot, scene, tasks
+from envs.tabletop import libero, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
 from eval import contact_sheet, robustness, suites
 from mjxrobust import perturb
@@ -30,6 +30,9 @@ from mjxrobust import render as render_lib
 SIDE = 24
 # Every registered tabletop task: a new one needs its geom roles in eval/suites.py.
 TASK_NAMES = tuple(contact_sheet.tabletop_tasks())
+# The Colosseum's tasks, on DisDP's four cameras (the LIBERO-style ones have two and
+# their own suites: tests/test_tabletop_libero.py).
+COLOSSEUM_NAMES = tuple(t for t in TASK_NAMES if t not in libero.TASKS)
 
 
 def _layout_qpos(env):
@@ -296,10 +299,10 @@ MASKS = {  # DisDP Table 3's columns name the masked cameras
 
 @pytest.fixture(scope="module")
 def envs():
-    return {t: registry.make(t, render=False) for t in TASK_NAMES}
+    return {t: registry.make(t, render=False) for t in COLOSSEUM_NAMES}
 
 
-@pytest.mark.parametrize("task_name", TASK_NAMES)
+@pytest.mark.parametrize("task_name", COLOSSEUM_NAMES)
 def test_tabletop_suites_expand_to_the_expected_conditions(envs, task_name):
     env = envs[task_name]
     noise = suites.make_suite("colosseum-noise", env)
