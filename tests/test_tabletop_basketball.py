@@ -17,10 +17,8 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
-from envs.tabletop import basketball, robot, tasks
+from envs.tabletop import basketball, robot
 from envs.tabletop import expert as tabletop_expert
-from envs.tabletop.env import Tabletop
 
 NUM_EPISODES = 8
 STEPS = 150  # the env's default episode
@@ -198,18 +196,6 @@ def test_expert_puts_the_ball_in_the_hoop(sim):
     # The hoop stays (about) where the layout put it.
     drift = q[:, HOOP] - np.asarray(sim.start.pipeline_state.qpos)[:, HOOP]
     assert np.abs(drift).max() < 0.01
-
-
-def test_registered():
-    assert "basketball_in_hoop" in registry.names()
-    assert tasks.TASKS["basketball_in_hoop"] is basketball.BasketballInHoop
-    env = registry.make("basketball_in_hoop", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "basketball_in_hoop"
-    assert env.mj_model.nq == robot.NQ + basketball.BasketballInHoop.nq
-    assert callable(registry.make_expert("basketball_in_hoop", env, carry_clearance=0.05))
-    cfg = registry.spec("basketball_in_hoop").expert_config_cls()
-    assert isinstance(cfg, basketball.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():

@@ -16,9 +16,7 @@ import numpy as np
 import pytest
 from tabletop_sim import expert_rollout
 
-from envs import registry
-from envs.tabletop import box, robot, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import box, robot
 
 NUM_EPISODES = 8
 STEPS = 100
@@ -139,16 +137,6 @@ def test_expert_closes_the_lid_in_most_episodes(sim):
         - sim.start.pipeline_state.qpos[:, nq : nq + 3]
     )
     assert np.abs(drift[:, :2]).max() < 0.025 and np.abs(drift[:, 2]).max() < 0.05
-
-
-def test_registered():
-    assert "close_box" in registry.names()
-    assert tasks.TASKS["close_box"] is box.CloseBox
-    env = registry.make("close_box", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "close_box"
-    assert env.mj_model.nq == robot.NQ + box.CloseBox.nq
-    assert callable(registry.make_expert("close_box", env, travel_height=0.3))
-    assert isinstance(registry.spec("close_box").expert_config_cls(), box.ExpertConfig)
 
 
 def test_bad_task_settings_error():

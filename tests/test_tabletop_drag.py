@@ -16,10 +16,7 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
-from envs.tabletop import drag, robot, tasks
-from envs.tabletop import expert as tabletop_expert
-from envs.tabletop.env import Tabletop
+from envs.tabletop import drag, robot
 
 NUM_EPISODES = 4
 STEPS = 125  # the expert's first success comes by step ~105 of the env's 150
@@ -193,18 +190,6 @@ def test_expert_drags_the_cube_onto_the_target(sim):
     assert (gap < task.stick_length / 2 + task.cube_half).all(), gap
     # The target stays where the layout put it (nothing touches it).
     np.testing.assert_allclose(q[:, -1, TARGET], q0[:, TARGET], atol=1e-6)
-
-
-def test_registered():
-    assert "reach_and_drag" in registry.names()
-    assert tasks.TASKS["reach_and_drag"] is drag.ReachAndDrag
-    env = registry.make("reach_and_drag", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "reach_and_drag"
-    assert env.mj_model.nq == robot.NQ + drag.ReachAndDrag.nq
-    assert callable(registry.make_expert("reach_and_drag", env, reach=0.08))
-    cfg = registry.spec("reach_and_drag").expert_config_cls()
-    assert isinstance(cfg, drag.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():

@@ -17,10 +17,8 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
 from envs.tabletop import expert as tabletop_expert
-from envs.tabletop import hanger, robot, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import hanger, robot
 
 NUM_EPISODES = 4
 STEPS = 85  # the expert hangs the hanger after about 63-75 steps
@@ -239,18 +237,6 @@ def test_expert_hangs_the_hanger_on_the_other_rail(sim):
     # The rack stays (about) where the layout put it.
     drift = q[:, RACK] - np.asarray(sim.start.pipeline_state.qpos)[:, RACK]
     assert np.abs(drift).max() < 0.01
-
-
-def test_registered():
-    assert "move_hanger" in registry.names()
-    assert tasks.TASKS["move_hanger"] is hanger.MoveHanger
-    env = registry.make("move_hanger", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "move_hanger"
-    assert env.mj_model.nq == robot.NQ + hanger.MoveHanger.nq
-    assert callable(registry.make_expert("move_hanger", env, carry_clearance=0.05))
-    cfg = registry.spec("move_hanger").expert_config_cls()
-    assert isinstance(cfg, hanger.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():

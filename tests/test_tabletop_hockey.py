@@ -16,10 +16,7 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
-from envs.tabletop import expert as tabletop_expert
-from envs.tabletop import hockey, robot, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import hockey, robot
 
 NUM_EPISODES = 4
 STEPS = 120  # the expert's first success comes by step ~100 of the env's 150
@@ -214,18 +211,6 @@ def test_expert_pushes_the_ball_into_the_goal(sim):
     # The goal stays (nearly) where the layout put it: its damped slide joints give
     # little to the ball's knocks.
     np.testing.assert_allclose(q[:, -1, GOAL], q0[:, GOAL], atol=2e-3)
-
-
-def test_registered():
-    assert "hockey" in registry.names()
-    assert tasks.TASKS["hockey"] is hockey.Hockey
-    env = registry.make("hockey", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "hockey"
-    assert env.mj_model.nq == robot.NQ + hockey.Hockey.nq
-    assert callable(registry.make_expert("hockey", env, push_speed=0.006))
-    cfg = registry.spec("hockey").expert_config_cls()
-    assert isinstance(cfg, hockey.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():

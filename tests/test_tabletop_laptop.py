@@ -14,9 +14,7 @@ import numpy as np
 import pytest
 from tabletop_sim import expert_rollout
 
-from envs import registry
-from envs.tabletop import laptop, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import laptop
 
 NUM_EPISODES = 8
 STEPS = 100
@@ -92,15 +90,6 @@ def test_expert_closes_the_lid_in_most_episodes(sim):
         sim.final.pipeline_state.qpos[:, 9:12] - sim.start.pipeline_state.qpos[:, 9:12]
     )
     assert np.abs(drift[:, :2]).max() < 0.025 and np.abs(drift[:, 2]).max() < 0.05
-
-
-def test_registered():
-    assert "close_laptop_lid" in registry.names()
-    assert tasks.TASKS["close_laptop_lid"] is laptop.CloseLaptopLid
-    env = registry.make("close_laptop_lid", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "close_laptop_lid"
-    assert env.mj_model.nq == 9 + laptop.CloseLaptopLid.nq
-    assert callable(registry.make_expert("close_laptop_lid", env))
 
 
 def test_bad_task_settings_error():

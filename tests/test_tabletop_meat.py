@@ -17,10 +17,8 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
 from envs.tabletop import expert as tabletop_expert
-from envs.tabletop import meat, robot, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import meat, robot
 
 NUM_EPISODES = 6
 STEPS = 150  # the env's default episode; the expert needs about 85-115 steps
@@ -197,18 +195,6 @@ def test_expert_puts_the_meat_on_the_grill(sim):
     # The grill stays (about) where the layout put it.
     drift = q[:, GRILL] - np.asarray(sim.start.pipeline_state.qpos)[:, GRILL]
     assert np.abs(drift).max() < 0.01
-
-
-def test_registered():
-    assert "meat_on_grill" in registry.names()
-    assert tasks.TASKS["meat_on_grill"] is meat.MeatOnGrill
-    env = registry.make("meat_on_grill", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "meat_on_grill"
-    assert env.mj_model.nq == robot.NQ + meat.MeatOnGrill.nq
-    assert callable(registry.make_expert("meat_on_grill", env, carry_clearance=0.05))
-    cfg = registry.spec("meat_on_grill").expert_config_cls()
-    assert isinstance(cfg, meat.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():

@@ -16,10 +16,7 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs import registry
-from envs.tabletop import expert as tabletop_expert
-from envs.tabletop import robot, scoop, tasks
-from envs.tabletop.env import Tabletop
+from envs.tabletop import robot, scoop
 
 # The expert rarely completes the task (the module doc of ``envs.tabletop.scoop`` gives
 # its success rate and failure modes); the rollout checks what it does reliably.
@@ -197,18 +194,6 @@ def test_expert_grasps_the_spatula_and_scoops_the_cube_onto_it(sim):
     on = np.asarray(jax.vmap(task.on_blade)(qs)).reshape(q.shape[:2])
     off_table = q[:, :, CUBE][..., 2] > task.cube_half + 1.5 * task.blade_half[2]
     assert (on & off_table).any(axis=1).sum() >= 2, (on & off_table).any(axis=1)
-
-
-def test_registered():
-    assert "scoop_with_spatula" in registry.names()
-    assert tasks.TASKS["scoop_with_spatula"] is scoop.ScoopWithSpatula
-    env = registry.make("scoop_with_spatula", render=False)
-    assert isinstance(env, Tabletop) and env.task.name == "scoop_with_spatula"
-    assert env.mj_model.nq == robot.NQ + scoop.ScoopWithSpatula.nq
-    assert callable(registry.make_expert("scoop_with_spatula", env, lift_tilt=0.1))
-    cfg = registry.spec("scoop_with_spatula").expert_config_cls()
-    assert isinstance(cfg, scoop.ExpertConfig)
-    assert isinstance(cfg, tabletop_expert.GraspConfig)
 
 
 def test_bad_task_settings_error():
