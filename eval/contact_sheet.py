@@ -28,7 +28,6 @@ from envs.tabletop import env as tabletop_env
 from eval import suites
 from mjxrobust import viz
 
-SUITE = "colosseum-variations"
 TILE_INCHES = 1.6  # each image's side in the sheet (160 px at the sheet's 100 dpi)
 
 
@@ -75,9 +74,8 @@ def reset_qpos(env: tabletop_env.Tabletop, key: jax.Array) -> jax.Array:
 
 
 def variation_rows(env: Any, key: jax.Array) -> tuple[list[str], Any]:
-    """The variation settings of ``SUITE`` (its conditions with every camera reliable,
-    whatever cameras the env has):
-    labels [N] and the N variations stacked into one ``RenderVariation`` [N, ...],
+    """The Colosseum's variation settings (``suites.colosseum_variations``: no variation
+    and its 7 factors, every camera reliable, whatever cameras the env has): labels [N] and the N variations stacked into one ``RenderVariation`` [N, ...],
     condition i drawn with ``fold_in(key, i)``."""
     rows = suites.colosseum_variations(env, suites.task_of(env))
     base = env.default_variation(key)

@@ -552,14 +552,6 @@ def colosseum_variations_suite(env: Any) -> Suite:
     return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
-def libero_mask(env: Any) -> Suite:
-    """Nominal + camera 0 (agent view) dropped + camera 1 (eye-in-hand) dropped (M = 0),
-    for a LIBERO-style task's two cameras."""
-    task = _require_libero_cameras(env, "libero-mask")
-    conditions = (nominal(),) + _libero_masks(env)
-    return Suite("libero-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
-
-
 def _libero_masks(env: Any) -> tuple[Condition, ...]:
     labels = ("agent view", "eye-in-hand")
     return tuple(
@@ -576,6 +568,14 @@ def _require_libero_cameras(env: Any, suite: str) -> str:
             f"(agent view, eye-in-hand), the env renders {list(env.camera_names)}"
         )
     return task
+
+
+def libero_mask(env: Any) -> Suite:
+    """Nominal + camera 0 (agent view) dropped + camera 1 (eye-in-hand) dropped (M = 0),
+    for a LIBERO-style task's two cameras."""
+    task = _require_libero_cameras(env, "libero-mask")
+    conditions = (nominal(),) + _libero_masks(env)
+    return Suite("libero-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
 
 
 def libero_variations(env: Any) -> Suite:

@@ -118,8 +118,9 @@ class Fixture:
     rgb: tuple[float, float, float]
 
     # Per kind: (footprint half extent, top height, inner half extent of the success
-    # square; 0 for landmarks), metres. The plate is a dome of radius 7.5 cm whose top
-    # collides as a 5.5 cm square; the basket's floor is 7 cm square inside 6 cm walls.
+    # square; 0 for landmarks), metres. A receptacle's hidden colliding top reaches 1 cm
+    # beyond its success square (the plate: a dome of radius 7.5 cm, a top of 5.5 cm half
+    # side; the basket: walls 6 cm high at 7.5 cm, a floor of 6.5 cm half side).
     SIZES = {
         PLATE: (0.075, 0.01, 0.045),
         BASKET: (0.075, 0.008, 0.055),
@@ -158,11 +159,7 @@ class Fixture:
         r, top, _ = self.SIZES[self.kind]
         vis = f'contype="0" conaffinity="0" mass="0.1" rgba="{robot.fmt(*self.rgb)} 1"'
         out = []
-        if self.kind == PLATE:  # a dome, its top at ``top``: the renderer has no cylinders
-            out.append(
-                f'<geom name="{self.name}_body" type="ellipsoid" size="{robot.fmt(r, r, top)}" {vis}/>'
-            )
-        elif self.kind == RAMEKIN:
+        if self.kind in (PLATE, RAMEKIN):  # domes, tops at ``top``: the renderer has no cylinders
             out.append(
                 f'<geom name="{self.name}_body" type="ellipsoid" size="{robot.fmt(r, r, top)}" {vis}/>'
             )

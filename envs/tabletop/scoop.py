@@ -105,6 +105,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
+from brax.math import quat_to_3x3
 from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
@@ -128,18 +129,6 @@ NECK_MASS = 0.005  # kg
 LIP_MASS_RATIO = 0.2  # the lip's mass, of the blade's
 BEVEL_MASS = 0.002  # kg
 BEVEL_RIDGE = 0.0  # the bevel's back edge stands this far above the blade's top, m
-
-
-def quat_to_mat(quat: jax.Array) -> jax.Array:
-    """Rotation matrix [3, 3] of a unit quaternion (w, x, y, z) [4]."""
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-        ]
-    )
 
 
 def axis_angle_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
@@ -487,7 +476,7 @@ class ScoopWithSpatula:
     def cube_in_blade(self, q: jax.Array) -> jax.Array:
         """The cube centre [3] in the blade's frame: from the blade's top centre, along
         the spatula's axes (x towards the tip, z normal to the top face)."""
-        rot = quat_to_mat(q[10:14])
+        rot = quat_to_3x3(q[10:14])
         top = jnp.asarray(self.blade_centre(), q.dtype).at[2].set(self.blade_top())
         return rot.T @ (q[:3] - q[7:10]) - top
 
@@ -505,7 +494,7 @@ class ScoopWithSpatula:
 
     def target_pose(self, q: jax.Array) -> jax.Array:
         """Where the cube centre rests on the blade's centre [4], with the spatula's yaw."""
-        rot = quat_to_mat(q[10:14])
+        rot = quat_to_3x3(q[10:14])
         local = jnp.asarray(self.blade_centre(), q.dtype)
         local = local.at[2].set(self.blade_top() + self.cube_half)
         return jnp.concatenate([q[7:10] + rot @ local, yaw_of_quat(q[10:14])[None]])
@@ -580,7 +569,7 @@ def spatula_frame(
     """The blade's top front edge's middle ``tip`` [3], the bevel's front edge's middle
     ``front`` [3], the spatula's horizontal direction ``d`` [2] (handle to blade, unit)
     and its pitch [] (nose down > 0)."""
-    pos, rot = q[7:10], quat_to_mat(q[10:14])
+    pos, rot = q[7:10], quat_to_3x3(q[10:14])
     tip = pos + rot @ jnp.asarray(task.blade_tip(), q.dtype)
     front = pos + rot @ jnp.asarray(task.bevel_front(), q.dtype)
     axis = rot[:2, 0]
@@ -682,7 +671,7 @@ def scoop_waypoint(
        turned a quarter turn from the spatula so the pads close across the handle's
        thickness; it waits above the handle until turned within ``yaw_tol``.
     """
-    grasp = q[7:10] + quat_to_mat(q[10:14]) @ jnp.asarray(task.grasp_point(), q.dtype)
+    grasp = q[7:10] + quat_to_3x3(q[10:14]) @ jnp.asarray(task.grasp_point(), q.dtype)
     phi = yaw_of_quat(q[10:14])
     # At rest the pads close along world y: they close along the spatula (across the
     # handle's thickness) a quarter turn from its yaw. Of the two turns (a half turn

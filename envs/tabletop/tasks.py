@@ -22,7 +22,6 @@ target patch.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 from typing import Any, ClassVar, Protocol
 
@@ -253,7 +252,7 @@ TASKS: dict[str, Callable[[], Task]] = {
 
 
 # The LIBERO-style tasks are instances of one parametrised task (``libero.PickPlace``).
-TASKS.update({name: functools.partial(lambda t: t, task) for name, task in libero.TASKS.items()})
+TASKS.update({name: (lambda t=task: t) for name, task in libero.TASKS.items()})
 
 
 def make_task(name: str) -> Task:

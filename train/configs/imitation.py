@@ -295,7 +295,8 @@ COLOSSEUM_METHODS = ("bc", "disbc", "beso", "beso-dropout", "disdp")
 # Per-task rows of a colosseum batch (the batch is this times the task count).
 COLOSSEUM_TASK_BATCH = 64
 COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
-LIBERO_SUITES = ("object", "spatial", "goal")  # envs.tabletop.libero.SUITES, short names
+# envs.tabletop.libero.SUITES by their short names ("object", "spatial", "goal")
+LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
 
 
 # Registered tasks left out of the presets while their expert's demos would teach
