@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
-from envs.tabletop import robot, scoop
+from envs.tabletop import robot, scoop, tasks
+from envs.tabletop.env import build_mj_model
 
 # The expert rarely completes the task (the module doc of ``envs.tabletop.scoop`` gives
 # its success rate and failure modes); the rollout checks what it does reliably.
@@ -179,9 +180,10 @@ def test_layouts_in_range_and_unsolved(sim):
 
 
 def test_expert_grasps_the_spatula_and_scoops_the_cube_onto_it(sim):
-    """What the expert does reliably (the module doc gives its 0.023 success rate over
-    1,000 episodes and its failure modes): it closes the gripper on the handle, lifts
-    the spatula and slides it under the cube, which rides onto the spatula's head."""
+    """What the expert does reliably (the module doc gives its success rates over 200
+    episodes, 0.090 at the end and 0.490 at any step, and its failure modes): it
+    closes the gripper on the handle, lifts the spatula and slides it under the cube,
+    which rides onto the spatula's head without being thrown off it."""
     task = sim.env.task
     q = sim.qpos
     # The gripper closed on the handle (opening about its 2.4 cm thickness) in every
@@ -189,11 +191,62 @@ def test_expert_grasps_the_spatula_and_scoops_the_cube_onto_it(sim):
     on_handle = np.abs(sim.width - 2 * task.handle_half[0]) < 0.004
     assert on_handle.any(axis=1).all()
     assert (q[:, :, SPATULA][..., 2].max(axis=1) > 0.05).sum() >= NUM_EPISODES - 1
-    # The cube rode onto the spatula's head, off the table (in 754 of 1,000 episodes).
+    # The cube rode onto the spatula's head, off the table.
     qs = jnp.asarray(q[..., robot.NQ :].reshape(-1, scoop.ScoopWithSpatula.nq))
     on = np.asarray(jax.vmap(task.on_blade)(qs)).reshape(q.shape[:2])
     off_table = q[:, :, CUBE][..., 2] > task.cube_half + 1.5 * task.blade_half[2]
     assert (on & off_table).any(axis=1).sum() >= 2, (on & off_table).any(axis=1)
+    # Never thrown: with the scene's 4 solver iterations 243 of 1,000 cubes were thrown
+    # more than 20 cm up as they mounted the bevel (none with ``solver_iterations``).
+    assert q[:, :, CUBE][..., 2].max() < 0.2, q[:, :, CUBE][..., 2].max(axis=1)
+
+
+def test_scene_takes_the_task_solver_iterations(sim):
+    """The scoop's scene runs the constraint solver for ``solver_iterations`` (the
+    scene's default 4 threw the cube off the bevel); a task without the attribute keeps
+    the scene's 4 iterations and 8 line-search iterations."""
+    m = sim.env.mj_model
+    assert sim.env.task.solver_iterations == 10
+    assert (m.opt.iterations, m.opt.ls_iterations) == (10, 10)
+    other = build_mj_model(tasks.make_task("slide_block_to_target"))
+    assert (other.opt.iterations, other.opt.ls_iterations) == (4, 8)
+
+
+@pytest.mark.parametrize("spatula_yaw_deg", [-15.0, -5.0, 0.0, 5.0, 15.0])
+def test_grasp_turns_the_hand_the_roomy_way(spatula_yaw_deg):
+    """Of the two hand yaws that close the pads along the spatula (a half turn apart)
+    the expert takes the one in [0, 180) deg: with the scoop's further turn of up to
+    45 deg it stays inside the wrist's -121 to 211 deg. (The other, e.g. -80 deg for a
+    spatula at +10 deg, left the hand stuck at -121 deg short of its target.)"""
+    task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
+    phi = np.deg2rad(spatula_yaw_deg)
+    q = _q((0.13, 0.0, 0.018), (-0.14, 0.0, 0.01))
+    q = q.at[10:14].set(jnp.asarray([np.cos(phi / 2), 0.0, 0.0, np.sin(phi / 2)]))
+    tcp = jnp.asarray([-0.14, 0.0, 0.2])  # high above the handle, the gripper open
+    *_, yaw, _, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.08), 0.0, q, cfg)
+    assert not bool(held)
+    assert float(yaw) == pytest.approx(np.pi / 2 + phi, abs=1e-6)
+    lo = robot.REST_Q[6] - robot.JOINT_UPPER[6]  # the wrist's range of hand yaw
+    hi = robot.REST_Q[6] - robot.JOINT_LOWER[6]
+    assert lo < float(yaw) - np.pi / 4 and float(yaw) + np.pi / 4 < hi
+
+
+def test_a_cube_sunk_into_the_blade_is_lifted():
+    """A cube over the blade's rectangle at its resting height counts as carried however
+    low the blade: centred on a blade lying on the table, sunk 2 mm into the soft
+    contact (centre 0.020 m, under the 0.021 m off-the-table bar), the law lifts by
+    ``lift_speed`` instead of pushing on. (Before, it pushed the loaded spatula along
+    the table until the time ran out.)"""
+    task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
+    # The spatula flat on the table at yaw 0, its blade's centre 0.117 m ahead of the
+    # handle's; the TCP grasp_offset above the handle's centre.
+    q = _q((-0.14 + 0.117, 0.0, 0.020), (-0.14, 0.0, 0.01))
+    tcp = jnp.asarray([-0.14, 0.0, 0.01 + cfg.grasp_offset])
+    way, pitch, turn = scoop._held_waypoint(task, tcp, q, cfg)
+    np.testing.assert_allclose(
+        np.asarray(way), np.asarray(tcp) + [0.0, 0.0, cfg.lift_speed], atol=1e-6
+    )
+    assert float(pitch) == 0.0 and float(turn) == 0.0  # level until clear of the table
 
 
 def test_bad_task_settings_error():
@@ -208,6 +261,7 @@ def test_bad_task_settings_error():
         "solref": dict(handle_solref=(0.002, 1.0)),
         "max_cube_yaw": dict(max_cube_yaw=1.0),
         "spatula_region_x": dict(spatula_region_x=(-0.1, -0.05)),  # the bevel on the cube
+        "solver_iterations": dict(solver_iterations=0),
     }
     for match, kwargs in bad.items():
         with pytest.raises(ValueError, match=match):

@@ -103,8 +103,18 @@ def default_config() -> TabletopConfig:
 
 
 def build_mj_model(task: tasks.Task) -> mujoco.MjModel:
-    """The MuJoCo model of the scene with ``task``'s objects."""
-    return mujoco.MjModel.from_xml_string(scene.build_xml(task.asset_xml(), task.body_xml()))
+    """The MuJoCo model of the scene with ``task``'s objects.
+
+    A task with a ``solver_iterations`` attribute (a positive int) raises the
+    constraint solver's iterations and line-search iterations to it for its scene
+    (the scene's default is ``robot.build_xml``'s few iterations).
+    """
+    m = mujoco.MjModel.from_xml_string(scene.build_xml(task.asset_xml(), task.body_xml()))
+    iterations = getattr(task, "solver_iterations", None)
+    if iterations is not None:
+        m.opt.iterations = max(m.opt.iterations, iterations)
+        m.opt.ls_iterations = max(m.opt.ls_iterations, iterations)
+    return m
 
 
 def quat_canonical(q: jax.Array) -> jax.Array:

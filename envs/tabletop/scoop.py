@@ -76,23 +76,37 @@ tilting the blade back once clear of the table. The hand's pitch follows the
 spatula's (``pitched_action``, ``pitch_gain``), so a spatula turned in the hand
 is still brought level.
 
-Measured over 1,000 batched episodes on the CPU (``docs/results.md``), this expert
-falls far short of the other tasks': success at the end of the episode 0.000, at any
-step 0.023 (23 episodes, first at steps 79-147). It grasps the spatula in every
-episode and the cube rides onto the spatula's head, off the table, in 754, but the
-scoop rarely survives the lift. The failure modes, none solved here:
+Measured over 200 batched episodes on the CPU (``docs/results.md``), this expert
+still falls far short of the other tasks': success at the end of the episode 0.090,
+at any step 0.490 (first at steps 129-145; the first version scored 0.000 and 0.023
+over 1,000). Two changes made that difference:
 
-1. The grasp does not hold the spatula through the scoop: in every failed episode
-   the gripper reopened after its first grasp (the spatula had slid or been knocked
-   more than ``hold_tol`` from the grasp point) and the law started over.
-2. In 243 episodes the cube was thrown more than 20 cm up (84 of them went more than
-   1 m from the table's centre); in the episodes examined this happened as the cube
-   mounted the bevel, an impulse of the 4-iteration solver with arm, grasp, spatula
-   and cube in one constraint island (an earlier version of this spatula, driven
-   kinematically without the arm, carried the cube onto its head without throwing
-   it, in MuJoCo and in MJX).
-3. In 246 episodes the cube never mounted the spatula.
-4. 22 of the 23 successes were lost before the end: the cube left the lifted head.
+* ``solver_iterations`` 10 instead of the scene's 4. With 4, the cube was thrown off
+  the bevel as it mounted it (more than 20 cm up in 243 of 1,000 episodes): an
+  impulse of the unconverged solver with arm, grasp, spatula and cube in one
+  constraint island. With 10, none of these 200 was (nor any of 32 trial episodes
+  each with 20 and 50).
+* The grasp's hand yaw in [0, pi) (``scoop_waypoint``): the other of the two yaws
+  left the scoop's further turn past the wrist's joint limit, and the hand hovered
+  short of its target until the time ran out.
+
+The failure modes left, none solved here:
+
+1. The cube stalls on the spatula's front edge. Pushed, it climbs the bevel while
+   its front edge drags on the table; once the blade's front edge is within about
+   1 cm of the cube's centre, the table's friction no longer holds the cube back
+   and the spatula carries it, straddling that edge, its centre 0.5-1.5 cm ahead.
+   Lifting it there slides it forwards off the bevel. In 32-episode trials a higher
+   cube friction (2.0), a lower spatula friction (0.2), a longer bevel (4 cm) and a
+   deeper ``depth`` did not change this.
+2. The grasp slips: the gripper reopens after its first grasp in about 80% of the
+   episodes (the spatula slid more than ``hold_tol`` from the grasp point) and the
+   law starts over. Most successes come after such a regrasp, the cube having
+   settled on the blade meanwhile. Holding the spatula by a weld from the moment of
+   grasp (RLBench's grasp attaches the object to the gripper) ended the slips in a
+   32-episode trial but scooped no cube at all: the stall of 1 stayed.
+3. A success is often lost: on the lifted, tilted blade the cube slides sideways as
+   the spatula rolls in the grasp, until the grasp slips.
 """
 
 from __future__ import annotations
@@ -198,6 +212,9 @@ class ScoopWithSpatula:
       max_spatula_yaw: spatula yaw ~ U(-max_spatula_yaw, max_spatula_yaw) (the blade
         pointing away from the robot), radians.
       cube_rgb, handle_rgb, blade_rgb: colours.
+      solver_iterations: the constraint solver's iterations (and line-search
+        iterations) in this task's scene (``env.build_mj_model``); the scene's default
+        4 threw the cube off the bevel (module doc).
     """
 
     cube_half: float = 0.018
@@ -233,6 +250,7 @@ class ScoopWithSpatula:
     cube_rgb: tuple[float, float, float] = (0.85, 0.15, 0.12)
     handle_rgb: tuple[float, float, float] = (0.2, 0.2, 0.22)
     blade_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
+    solver_iterations: int = 10
 
     name: ClassVar[str] = "scoop_with_spatula"
     nq: ClassVar[int] = 14  # cube free joint [7]; spatula free joint [7]
@@ -288,6 +306,8 @@ class ScoopWithSpatula:
                 "the masses, frictions, spatula_damping, lip sizes, rest_tol, lift_height "
                 "and neck_length must be positive"
             )
+        if not 1 <= self.solver_iterations <= 100:
+            raise ValueError(f"solver_iterations must be in [1, 100], got {self.solver_iterations}")
         if self.handle_solref[0] < 2 * robot.TIMESTEP:
             raise ValueError(
                 f"handle_solref's time constant must be at least two {robot.TIMESTEP} s "
@@ -643,8 +663,12 @@ def _held_waypoint(
     over = (local[0] > -task.blade_half[0]) & (local[0] < task.blade_half[0] - cfg.depth)
     over = over & (jnp.abs(local[1]) < task.blade_half[1])
     on = jnp.abs(local[2] - h) < cfg.carry_tol
+    # Over the blade's rectangle at its resting height the cube is on the blade, however
+    # low the blade (a cube sunk into the soft contact sits under ``off_table``'s bar);
+    # over the bevel only once off the table (a cube wedged between slope and table is
+    # pushed on).
     off_table = cube[2] > h + 1.5 * task.blade_half[2]
-    loaded = over & on & off_table
+    loaded = over & on & ((local[0] < task.blade_half[0]) | off_table)
     lift_z = tip[2] + (h + task.lift_height + cfg.lift_clearance - cube[2])
     lift_z = jnp.minimum(lift_z, tip[2] + cfg.lift_speed)
     way = jnp.where(loaded, jnp.concatenate([tip[:2], lift_z[None]]), way)
@@ -675,8 +699,9 @@ def scoop_waypoint(
     phi = yaw_of_quat(q[10:14])
     # At rest the pads close along world y: they close along the spatula (across the
     # handle's thickness) a quarter turn from its yaw. Of the two turns (a half turn
-    # apart) take the one within pi/2 of none.
-    grasp_yaw = wrap_half_turn(phi + np.pi / 2)
+    # apart) take the one in [0, pi): the wrist's range of hand yaw is -121 to 211 deg,
+    # so the scoop's further turn (up to 45 deg either way) stays inside it.
+    grasp_yaw = np.pi / 2 + wrap_half_turn(phi)
     r = task.handle_half[0]
     held = tabletop_expert.holding(tcp, grasp, width, r, cfg)
     carry, pitch, turn = _held_waypoint(task, tcp, q, cfg)
