@@ -60,7 +60,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import wrap_half_turn, yaw_quat
+from envs.tabletop.geometry import grasp_yaw_in_reach, wrap_half_turn, yaw_quat
 
 CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
 STICK = "stick"  # body (free joint of the same name) and geom of the stick
@@ -454,9 +454,8 @@ def drag_waypoint(
     """
     stick = q[7:10]
     phi = jnp.arctan2(*stick_axis(q[10:14])[1::-1])
-    # At rest the pads close along world y: a stick along x is grasped at yaw 0. Of the
-    # two turns (a half turn apart) take the one within pi/2 of a quarter turn.
-    grasp_yaw = np.pi / 2 + wrap_half_turn(phi - np.pi / 2)
+    # At rest the pads close along world y: a stick along x is grasped at yaw 0.
+    grasp_yaw = grasp_yaw_in_reach(phi)
     r = task.stick_radius
     held = tabletop_expert.holding(tcp, stick, width, r, cfg)
     carry, held_yaw = _stick_waypoint(task, tcp, q, yaw, cfg)

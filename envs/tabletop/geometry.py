@@ -31,6 +31,14 @@ def wrap_half_turn(angle: jax.Array) -> jax.Array:
     return jnp.mod(angle + np.pi / 2, np.pi) - np.pi / 2
 
 
+def grasp_yaw_in_reach(yaw: jax.Array) -> jax.Array:
+    """``yaw`` modulo pi, in [0, pi): of a grasp's two hand yaws a half turn apart, the
+    one within pi/2 of a quarter turn. The wrist's range of hand yaw is -121 to 211 deg
+    (``robot.JOINT_LOWER``/``JOINT_UPPER`` of joint 7 about ``robot.REST_Q``), so from
+    there the hand can still turn 45 deg either way."""
+    return np.pi / 2 + wrap_half_turn(yaw - np.pi / 2)
+
+
 def hand_yaw(mat: jax.Array) -> jax.Array:
     """The hand's turn about world z from the rest pose's orientation [], radians, from
     the TCP's rotation ``mat`` [3, 3] (``expert.waypoint_action``'s ``yaw``)."""

@@ -86,7 +86,7 @@ over 1,000). Two changes made that difference:
   impulse of the unconverged solver with arm, grasp, spatula and cube in one
   constraint island. With 10, none of these 200 was (nor any of 32 trial episodes
   each with 20 and 50).
-* The grasp's hand yaw in [0, pi) (``scoop_waypoint``): the other of the two yaws
+* The grasp's hand yaw in [0, pi) (``geometry.grasp_yaw_in_reach``): the other of the two yaws
   left the scoop's further turn past the wrist's joint limit, and the hand hovered
   short of its target until the time ran out.
 
@@ -124,7 +124,13 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import hand_yaw, wrap_half_turn, yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import (
+    grasp_yaw_in_reach,
+    hand_yaw,
+    wrap_half_turn,
+    yaw_of_quat,
+    yaw_quat,
+)
 
 CUBE = "scoop_cube"  # body (free joint of the same name) and geom of the cube
 SPATULA = "spatula"  # body (free joint of the same name) of the spatula
@@ -698,10 +704,9 @@ def scoop_waypoint(
     grasp = q[7:10] + quat_to_3x3(q[10:14]) @ jnp.asarray(task.grasp_point(), q.dtype)
     phi = yaw_of_quat(q[10:14])
     # At rest the pads close along world y: they close along the spatula (across the
-    # handle's thickness) a quarter turn from its yaw. Of the two turns (a half turn
-    # apart) take the one in [0, pi): the wrist's range of hand yaw is -121 to 211 deg,
-    # so the scoop's further turn (up to 45 deg either way) stays inside it.
-    grasp_yaw = np.pi / 2 + wrap_half_turn(phi)
+    # handle's thickness) a quarter turn from its yaw. In reach, the scoop's further
+    # turn (up to 45 deg either way) stays inside the wrist's range.
+    grasp_yaw = grasp_yaw_in_reach(phi + np.pi / 2)
     r = task.handle_half[0]
     held = tabletop_expert.holding(tcp, grasp, width, r, cfg)
     carry, pitch, turn = _held_waypoint(task, tcp, q, cfg)

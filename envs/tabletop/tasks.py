@@ -56,7 +56,8 @@ class Task(Protocol):
     ``q`` is the task's part of ``qpos`` (module doc) and ``nq`` its length. Poses
     are (x, y, z, yaw) [4] in the world frame, metres and radians; ``object_pose``
     is the object the task moves, ``target_pose`` where it should go (the STL
-    metrics follow the pair).
+    metrics follow the pair). Optional: ``cameras`` (the env's default camera list)
+    and ``solver_iterations`` (``env.build_mj_model``).
     """
 
     name: ClassVar[str]
