@@ -32,7 +32,7 @@ CASES = [
     ("move_hanger", hanger.MoveHanger, hanger, {"carry_clearance": 0.05}, True),
     ("hockey", hockey.Hockey, hockey, {"push_speed": 0.006}, True),
     ("meat_on_grill", meat.MeatOnGrill, meat, {"carry_clearance": 0.05}, True),
-    ("scoop_with_spatula", scoop.ScoopWithSpatula, scoop, {"lift_tilt": 0.1}, True),
+    ("scoop_with_spatula", scoop.ScoopWithSpatula, scoop, {"lift_speed": 0.003}, True),
 ]  # fmt: skip
 
 

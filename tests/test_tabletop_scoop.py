@@ -223,7 +223,7 @@ def test_grasp_turns_the_hand_the_roomy_way(spatula_yaw_deg):
     q = _q((0.13, 0.0, 0.018), (-0.14, 0.0, 0.01))
     q = q.at[10:14].set(jnp.asarray([np.cos(phi / 2), 0.0, 0.0, np.sin(phi / 2)]))
     tcp = jnp.asarray([-0.14, 0.0, 0.2])  # high above the handle, the gripper open
-    *_, yaw, _, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.08), 0.0, q, cfg)
+    *_, yaw, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.08), 0.0, q, cfg)
     assert not bool(held)
     assert float(yaw) == pytest.approx(np.pi / 2 + phi, abs=1e-6)
     lo = robot.REST_Q[6] - robot.JOINT_UPPER[6]  # the wrist's range of hand yaw
@@ -242,11 +242,28 @@ def test_a_cube_sunk_into_the_blade_is_lifted():
     # handle's; the TCP grasp_offset above the handle's centre.
     q = _q((-0.14 + 0.117, 0.0, 0.020), (-0.14, 0.0, 0.01))
     tcp = jnp.asarray([-0.14, 0.0, 0.01 + cfg.grasp_offset])
-    way, pitch, turn = scoop._held_waypoint(task, tcp, q, cfg)
+    way, turn = scoop._held_waypoint(task, tcp, q, cfg)
     np.testing.assert_allclose(
         np.asarray(way), np.asarray(tcp) + [0.0, 0.0, cfg.lift_speed], atol=1e-6
     )
-    assert float(pitch) == 0.0 and float(turn) == 0.0  # level until clear of the table
+    assert float(turn) == 0.0
+
+
+def test_the_loaded_spatula_rises_straight_up_level():
+    """Clear of the table the loaded spatula still rises straight up, by ``lift_speed``
+    a step, with no turn, to the cube ``lift_clearance`` above ``lift_height``; the hand keeps it level (a tilt back once clear of the table
+    flung the cube off in most successes, ``docs/results.md``)."""
+    task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
+    for rise in (0.04, 0.08):
+        # Handle centre ``rise`` above its resting height, the cube resting on the blade.
+        q = _q((-0.14 + 0.117, 0.0, 0.022 + rise), (-0.14, 0.0, 0.01 + rise))
+        tcp = jnp.asarray([-0.14, 0.0, 0.01 + rise + cfg.grasp_offset])
+        way, turn = scoop._held_waypoint(task, tcp, q, cfg)
+        # 0.04 up (cube centre 0.062) it rises by lift_speed; 0.08 up the cube (0.102) is
+        # past 0.018 + 0.05 + 0.02 = 0.088, and the law lowers it back to that height.
+        target = min(cfg.lift_speed, 0.088 - (0.022 + rise))
+        np.testing.assert_allclose(np.asarray(way), np.asarray(tcp) + [0.0, 0.0, target], atol=1e-6)
+        assert float(turn) == 0.0
 
 
 def test_bad_task_settings_error():

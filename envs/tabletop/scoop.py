@@ -46,8 +46,7 @@ riding on the bevel stays there as the level spatula lifts. The cube's rounded
 edges meet the spatula instead of its box: box-on-thin-box contacts at the bevel
 threw the cube off the table (its edge sank into the slope, then the contact
 found the blade's front face), spheres at its corners did too. The lip stops a
-cube riding off the blade's back; once clear of the table the blade tilts back
-by ``lift_tilt``.
+cube riding off the blade's back.
 
 Grasping: the pads close along the spatula, on the handle's front and back faces,
 so the spatula's pitch in the hand is a turn about an axis in the pads' plane,
@@ -71,15 +70,17 @@ a quarter turn from the spatula so the pads close along it; once held, the push
 law of ``envs.tabletop.expert`` with the bevel's front edge as the pusher (lift,
 carry above the approach point behind the cube, the spatula turned square to the
 cube's nearest face, lower flat onto the table, advance along the line to the
-cube), until the cube rides on the spatula's head; then it lifts the cube,
-tilting the blade back once clear of the table. The hand's pitch follows the
-spatula's (``pitched_action``, ``pitch_gain``), so a spatula turned in the hand
-is still brought level.
+cube), until the cube rides on the spatula's head; then it lifts the cube with
+the blade level. The hand's pitch follows the spatula's (``pitched_action``,
+``pitch_gain``), so a spatula turned in the hand is still brought level. (Tilting
+the blade back once clear of the table, as a first version did by 8 deg, lost most
+successes: the quick turn flung the cube forwards, and the spatula, lagging the
+hand's turn in the grasp, swung back nose down.)
 
 Measured over 200 batched episodes on the CPU (``docs/results.md``), this expert
-still falls far short of the other tasks': success at the end of the episode 0.090,
-at any step 0.490 (first at steps 129-145; the first version scored 0.000 and 0.023
-over 1,000). Two changes made that difference:
+still falls short of the other tasks': success at the end of the episode 0.460, at
+any step 0.480 (first at steps 130-146; the first version scored 0.000 and 0.023
+over 1,000). Three changes made that difference:
 
 * ``solver_iterations`` 10 instead of the scene's 4. With 4, the cube was thrown off
   the bevel as it mounted it (more than 20 cm up in 243 of 1,000 episodes): an
@@ -89,8 +90,10 @@ over 1,000). Two changes made that difference:
 * The grasp's hand yaw in [0, pi) (``geometry.grasp_yaw_in_reach``): the other of the two yaws
   left the scoop's further turn past the wrist's joint limit, and the hand hovered
   short of its target until the time ran out.
+* The blade kept level while lifted (above): 92 of the 96 successes lasted to the
+  end, against 18 of 98 with the tilt.
 
-The failure modes left, none solved here:
+The failure modes left, none solved here (traced over single episodes):
 
 1. The cube stalls on the spatula's front edge. Pushed, it climbs the bevel while
    its front edge drags on the table; once the blade's front edge is within about
@@ -98,15 +101,25 @@ The failure modes left, none solved here:
    and the spatula carries it, straddling that edge, its centre 0.5-1.5 cm ahead.
    Lifting it there slides it forwards off the bevel. In 32-episode trials a higher
    cube friction (2.0), a lower spatula friction (0.2), a longer bevel (4 cm) and a
-   deeper ``depth`` did not change this.
-2. The grasp slips: the gripper reopens after its first grasp in about 80% of the
-   episodes (the spatula slid more than ``hold_tol`` from the grasp point) and the
-   law starts over. Most successes come after such a regrasp, the cube having
-   settled on the blade meanwhile. Holding the spatula by a weld from the moment of
-   grasp (RLBench's grasp attaches the object to the gripper) ended the slips in a
-   32-episode trial but scooped no cube at all: the stall of 1 stayed.
-3. A success is often lost: on the lifted, tilted blade the cube slides sideways as
-   the spatula rolls in the grasp, until the grasp slips.
+   deeper ``depth`` did not change this; a bevel friction of 0.6 (the blade's 0.3)
+   lowered success at any step from 0.69 to 0.41, and 0.6 on the whole spatula to
+   0.16.
+2. What ends the stall is the grasp giving way: while the stalled spatula is
+   pushed, the handle creeps about 1 cm up between the pads and the spatula pitches
+   nose down, until the handle squeezes out of them; released, the spatula shoots
+   about 2 cm forwards under the cube, which then rests on the blade, and the law
+   grasps it again and lifts. Most successes come this way, late (the regrasp takes
+   about 15 steps), and episodes whose grasp holds push the cube on across the table
+   until the time runs out. Done on purpose it did not work (32-episode trials, no
+   success at all): opening the gripper at the stall (the unloaded spatula only
+   settled), with the hand first pitched nose down by 0.1-0.15 rad, or pressing the
+   blade's front edge 5 mm into the table. Holding the spatula by a weld from the
+   moment of grasp (RLBench's grasp attaches the object to the gripper) ended the
+   slips in a 32-episode trial but scooped no cube at all: the stall stayed.
+3. The same creep of the handle in the pads later drops a lifted cube: held still at
+   its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
+   second, the grasp gives way and the cube falls (in a 220-step trial of 32
+   episodes, none of the 22 successes lasted to step 220).
 """
 
 from __future__ import annotations
@@ -547,8 +560,6 @@ class ExpertConfig(tabletop_expert.GraspConfig):
         nothing, the opening is 0).
       yaw_tol: the hand descends onto the handle once turned within this of a quarter
         turn from the spatula, radians.
-      lift_tilt: the spatula tilted nose up by this while the cube is lifted, radians
-        (level before).
       pitch_gain: the hand turns by this fraction of the spatula's pitch error a step.
       hover: the blade's bottom this far above the table while scooping (the cube's
         weight, pressing the blade onto the table, closes the gap), metres.
@@ -564,16 +575,12 @@ class ExpertConfig(tabletop_expert.GraspConfig):
       carry_tol: the cube counts as carried while its centre is within this of its
         height resting on the blade (in the blade's frame), metres.
       lift_speed: the loaded blade rises at most this a step, metres.
-      tilt_height: the blade tilts back once its front edge is this far above its
-        scoop height (the handle's back end, dropping as it tilts, clear of the table),
-        metres.
       lift_clearance: the cube is lifted this far above ``lift_height``, metres.
     """
 
     grasp_offset: float = 0.004
     squeeze: float = 0.014
     yaw_tol: float = 0.06
-    lift_tilt: float = float(np.deg2rad(8.0))
     pitch_gain: float = 0.5
     hover: float = 0.0005
     travel_height: float = 0.06
@@ -583,7 +590,6 @@ class ExpertConfig(tabletop_expert.GraspConfig):
     scoop_speed: float = 0.006
     aim_tol: float = 0.1
     depth: float = -0.01
-    tilt_height: float = 0.04
     carry_tol: float = 0.012
     lift_speed: float = 0.004
     lift_clearance: float = 0.02
@@ -611,9 +617,9 @@ def wrap_quarter_turn(angle: jax.Array) -> jax.Array:
 
 def _held_waypoint(
     task: ScoopWithSpatula, tcp: jax.Array, q: jax.Array, cfg: ExpertConfig
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Desired TCP position [3], spatula pitch [] and turn [] (of the spatula's yaw, so
-    it meets the cube square to a face) while the spatula is held.
+) -> tuple[jax.Array, jax.Array]:
+    """Desired TCP position [3] and turn [] (of the spatula's yaw, so it meets the cube
+    square to a face) while the spatula is held, the blade level throughout.
 
     With ``d`` the spatula's direction (handle to blade, horizontal) turned square to
     the cube's nearest face, ``front`` the bevel's front edge and the cube centre ``s``
@@ -621,8 +627,7 @@ def _held_waypoint(
 
     1. Cube carried (its centre over the blade or the bevel's first ``-depth``, within
        ``carry_tol`` of resting on the blade, its bottom off the table): lift it, at
-       most ``lift_speed`` a step, to ``lift_height`` + ``lift_clearance``, tilting the
-       blade back by ``lift_tilt`` once it is ``tilt_height`` up.
+       most ``lift_speed`` a step, to ``lift_height`` + ``lift_clearance``.
     2. Low, ``front`` from ``approach + 2 cm`` behind the cube's near face to the
        head's length past it, and the cube on the line (``|l| < lateral_tol``; once
        ``front`` is under the cube, within the blade's width): advance along ``d`` by
@@ -663,7 +668,7 @@ def _held_waypoint(
     travel = jnp.concatenate([approach_xy, jnp.asarray([cfg.travel_height])])
     way = jnp.where(low, jnp.where(scooping, advance, lift), jnp.where(behind, descend, travel))
     # Scooped: the cube resting on the blade, its centre ``depth`` behind the blade's
-    # front edge. Lift it, straight up, tilting the blade back once clear of the table.
+    # front edge. Lift it, straight up.
     # (Loosely: a cube riding on the bevel or tipped against the lip is lifted too.)
     local = task.cube_in_blade(q)
     over = (local[0] > -task.blade_half[0]) & (local[0] < task.blade_half[0] - cfg.depth)
@@ -678,11 +683,9 @@ def _held_waypoint(
     lift_z = tip[2] + (h + task.lift_height + cfg.lift_clearance - cube[2])
     lift_z = jnp.minimum(lift_z, tip[2] + cfg.lift_speed)
     way = jnp.where(loaded, jnp.concatenate([tip[:2], lift_z[None]]), way)
-    clear = tip[2] > scoop_z + cfg.tilt_height
-    pitch = jnp.where(loaded & clear, -cfg.lift_tilt, 0.0)
     turn = jnp.where(loaded | (low & scooping), 0.0, turn)
     # The TCP keeps its offset from the tip (slip and the pitch's turn included).
-    return way + (tcp - tip), pitch, turn
+    return way + (tcp - tip), turn
 
 
 def scoop_waypoint(
@@ -692,9 +695,9 @@ def scoop_waypoint(
     yaw: jax.Array,
     q: jax.Array,
     cfg: ExpertConfig,
-) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
-    """Desired TCP position [3], gripper command [] (-1 closed, +1 open), hand yaw [],
-    spatula pitch [] (nose down > 0; 0 while not held) and whether the spatula is held.
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Desired TCP position [3], gripper command [] (-1 closed, +1 open), hand yaw []
+    and whether the spatula is held.
 
     1. Spatula held (``holding`` its ``grasp_point``): ``_held_waypoint``, the scoop.
     2. Otherwise ``grasp_waypoint``'s phases on the grasp point, the hand level and
@@ -709,12 +712,12 @@ def scoop_waypoint(
     grasp_yaw = grasp_yaw_in_reach(phi + np.pi / 2)
     r = task.handle_half[0]
     held = tabletop_expert.holding(tcp, grasp, width, r, cfg)
-    carry, pitch, turn = _held_waypoint(task, tcp, q, cfg)
+    carry, turn = _held_waypoint(task, tcp, q, cfg)
     way, grip = tabletop_expert.grasp_waypoint(tcp, grasp, width, carry, r, cfg)
     above = grasp + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
     turning = (grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
     way = jnp.where(turning, above, way)
-    return way, grip, jnp.where(held, yaw + turn, grasp_yaw), pitch, held
+    return way, grip, jnp.where(held, yaw + turn, grasp_yaw), held
 
 
 def hand_pitch(mat: jax.Array, direction: jax.Array) -> jax.Array:
@@ -756,9 +759,8 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     """The expert ``(state, key) -> action [7]`` for a scoop-with-spatula ``Tabletop`` env
     (key unused): ``scoop_waypoint`` from the TCP, the hand's yaw, the finger opening
     and the task's ``qpos``, through ``pitched_action``. While the spatula is held the
-    hand's pitch target is its current pitch plus ``pitch_gain`` times the spatula's
-    pitch error, so a spatula turned in the hand is still brought to the pitch the law
-    asks for."""
+    hand's pitch target is its current pitch less ``pitch_gain`` times the spatula's
+    pitch, so a spatula turned in the hand is still brought level."""
     cfg = config or ExpertConfig()
 
     def expert(state: State, key: jax.Array) -> jax.Array:
@@ -769,11 +771,11 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
         yaw = hand_yaw(mat)
         width = data.qpos[np.asarray(env.ids.finger_qpos)].sum()
         q = env.task_q(data.qpos)
-        way, grip, yaw_to, pitch, held = scoop_waypoint(env.task, tcp, width, yaw, q, cfg)
+        way, grip, yaw_to, held = scoop_waypoint(env.task, tcp, width, yaw, q, cfg)
         _, _, direction, spatula_pitch = spatula_frame(env.task, q)
         # Half the spatula's pitch error per step: a full correction rings (the spatula
         # lags the hand's turn in the grasp).
-        correction = cfg.pitch_gain * (pitch - spatula_pitch)
+        correction = -cfg.pitch_gain * spatula_pitch
         hand_to = jnp.where(held, hand_pitch(mat, direction) + correction, 0.0)
         return pitched_action(env, data, way, cfg.gain, grip, yaw_to, hand_to, direction)
 
