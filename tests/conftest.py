@@ -4,12 +4,41 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
 import mjxrobust  # noqa: F401  (its XLA:CPU defaults must precede any test's first computation)
+
+
+def _share_compilation_cache() -> str | None:
+    """One persistent XLA compilation cache for the whole test run: the xdist workers and
+    every launcher subprocess they start inherit the variable set here (the controller
+    imports this file before it starts the workers), so they load the programs another
+    test already compiled (the same train step in a resumed run, the same env step in
+    several CLI runs) instead of compiling them again. A user's own
+    ``JAX_COMPILATION_CACHE_DIR`` wins. Returns the directory this process created, if
+    any, for ``pytest_unconfigure`` to remove."""
+    import jax
+
+    created = None
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        created = tempfile.mkdtemp(prefix="mjxrobust-tests-xla-cache-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = created
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    return created
+
+
+_CREATED_CACHE = _share_compilation_cache()
+
+
+def pytest_unconfigure(config):
+    """The controller (or a plain run) removes the cache it created once the run ends."""
+    if _CREATED_CACHE is not None:
+        shutil.rmtree(_CREATED_CACHE, ignore_errors=True)
 
 
 @contextlib.contextmanager
