@@ -111,9 +111,10 @@ The failure modes left, none solved here (traced over single episodes):
    grasps it again and lifts. Most successes come this way, late (the regrasp takes
    about 15 steps), and episodes whose grasp holds push the cube on across the table
    until the time runs out. Done on purpose it did not work (32-episode trials, no
-   success at all): opening the gripper at the stall (the unloaded spatula only
-   settled), with the hand first pitched nose down by 0.1-0.15 rad, or pressing the
-   blade's front edge 5 mm into the table. Holding the spatula by a weld from the
+   success at all): opening the gripper at the stall (the spatula, not yet pressed,
+   settled flat with the cube still straddling its edge), also with the hand first
+   pitched nose down by 0.1-0.15 rad, and pressing the blade's front edge 5 mm into
+   the table. Holding the spatula by a weld from the
    moment of grasp (RLBench's grasp attaches the object to the gripper) ended the
    slips in a 32-episode trial but scooped no cube at all: the stall stayed.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
