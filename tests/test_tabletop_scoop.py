@@ -251,8 +251,9 @@ def test_a_cube_sunk_into_the_blade_is_lifted():
 
 def test_the_loaded_spatula_rises_straight_up_level():
     """Clear of the table the loaded spatula still rises straight up, by ``lift_speed``
-    a step, with no turn, to the cube ``lift_clearance`` above ``lift_height``; the hand keeps it level (a tilt back once clear of the table
-    flung the cube off in most successes, ``docs/results.md``)."""
+    a step, with no turn, to the cube ``lift_clearance`` above ``lift_height``. (The law
+    no longer tilts the blade back there: that flung the cube off in most successes,
+    ``docs/results.md``.)"""
     task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
     for rise in (0.04, 0.08):
         # Handle centre ``rise`` above its resting height, the cube resting on the blade.

@@ -114,9 +114,9 @@ The failure modes left, none solved here (traced over single episodes):
    success at all): opening the gripper at the stall (the spatula, not yet pressed,
    settled flat with the cube still straddling its edge), also with the hand first
    pitched nose down by 0.1-0.15 rad, and pressing the blade's front edge 5 mm into
-   the table. Holding the spatula by a weld from the
-   moment of grasp (RLBench's grasp attaches the object to the gripper) ended the
-   slips in a 32-episode trial but scooped no cube at all: the stall stayed.
+   the table. Holding the spatula by a weld from the moment of grasp (RLBench's
+   grasp attaches the object to the gripper) ended the slips in a 32-episode trial
+   but scooped no cube at all: the stall stayed.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
