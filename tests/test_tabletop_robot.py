@@ -279,3 +279,24 @@ def test_closed_loop_reaches_pose_holds_and_grips(sim):
     assert np.degrees(rot_angle(held[:3, :3], reached[:3, :3])) < 0.5
     np.testing.assert_allclose(np.asarray(d.qpos[7:]), 0.0, atol=1e-3)
     assert np.all(np.isfinite(np.asarray(d.qvel)))
+
+
+def test_controller_trusts_poses_at_qpos_only_when_told(sim):
+    """``poses_at_qpos=True`` on a state whose poses are at its qpos (``mjx.forward``)
+    gives the targets of the default path, which recomputes them; on a state whose
+    qpos was moved without updating its poses it does not (the flag is honoured)."""
+    action = jnp.asarray([0.5, -0.3, 0.2, 0.1, -0.2, 0.3, 0.0], jnp.float32)
+
+    @jax.jit
+    def both(d):
+        trust = robot.ee_delta_to_joint_targets(mx, d, action, sim.ids, sim.cfg, True)
+        return robot.ee_delta_to_joint_targets(mx, d, action, sim.ids, sim.cfg), trust
+
+    mx = mjx.put_model(sim.mj)
+    fresh = sim.init(jnp.asarray(np.r_[REST + 0.2, 0.02, 0.02], jnp.float32))
+    recomputed, trusted = both(fresh)
+    np.testing.assert_allclose(np.asarray(trusted), np.asarray(recomputed), atol=1e-6)
+    stale = _at(sim, REST + 0.2)  # qpos of ``fresh``, poses of the rest state
+    recomputed_stale, trusted_stale = both(stale)
+    np.testing.assert_allclose(np.asarray(recomputed_stale), np.asarray(recomputed), atol=1e-6)
+    assert np.abs(np.asarray(trusted_stale) - np.asarray(recomputed)).max() > 1e-3

@@ -44,6 +44,7 @@ from mujoco import mjx
 
 from envs.tabletop import robot, scene, tasks
 from mjxrobust import render as render_lib
+from mjxrobust import sim
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,21 +192,21 @@ class Tabletop(Env):
         qpos = jnp.concatenate([jnp.asarray(self.rest_qpos), task_q])
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.rest_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
-        # mjx.step, and a reset compiles in seconds instead of tens of seconds.
+        # mjx.step, and a reset compiles in seconds instead of tens of seconds. Poses
+        # at qpos, as ``sim.advance`` leaves them after a step.
         data = mjx.kinematics(self.sys, data)
+        if self.config.render:
+            data = mjx.camlight(self.sys, data)
         info = {"variation": variation, "step": jnp.zeros((), jnp.int32)}
         return self._finish(data, info, done=jnp.zeros(()))
 
     def step(self, state: State, action: jax.Array) -> State:
         """Joint targets from ``action`` (module doc), then ``n_substeps`` physics steps."""
         data = state.pipeline_state
-        ctrl = robot.ee_delta_to_joint_targets(self.sys, data, action, self.ids, self.controller)
-        data = data.replace(ctrl=ctrl)
-
-        def substep_body(d, _):
-            return mjx.step(self.sys, d), None
-
-        data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
+        ctrl = robot.ee_delta_to_joint_targets(
+            self.sys, data, action, self.ids, self.controller, poses_at_qpos=True
+        )
+        data = sim.advance(self.sys, data.replace(ctrl=ctrl), self.n_substeps)
         info = dict(state.info, step=state.info["step"] + 1)
         return self._finish(data, info, done=state.done)
 
@@ -247,11 +248,8 @@ class Tabletop(Env):
         return obs
 
     def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
-        # mjx.step leaves geom/site/camera poses at the pre-integration qpos: refresh
-        # them so frames and proprio match the reported state.
-        data = mjx.kinematics(self.sys, data)
-        if self.config.render:
-            data = mjx.camlight(self.sys, data)
+        # ``data``'s poses are at its qpos (``state_at``, ``sim.advance``), so frames and
+        # proprio match the reported state.
         q = self.task_q(data.qpos)
         success = self.task.success(q)
         truncated = (info["step"] >= self.config.episode_steps).astype(jnp.float32)

@@ -439,9 +439,13 @@ def tcp_pose(model: mjx.Model, data: mjx.Data, ids: RobotIds) -> tuple[jax.Array
     return d.site_xpos[ids.tcp_site], d.site_xmat[ids.tcp_site]
 
 
-def _arm_jacobian(model: mjx.Model, data: mjx.Data, ids: RobotIds) -> tuple[jax.Array, ...]:
-    """TCP position, rotation and the [6, 7] world-frame Jacobian (linear; angular)."""
-    d = mjx.com_pos(model, mjx.kinematics(model, data))
+def _arm_jacobian(
+    model: mjx.Model, data: mjx.Data, ids: RobotIds, poses_at_qpos: bool = False
+) -> tuple[jax.Array, ...]:
+    """TCP position, rotation and the [6, 7] world-frame Jacobian (linear; angular);
+    ``poses_at_qpos``: ``data``'s kinematics are already at its ``qpos``."""
+    d = data if poses_at_qpos else mjx.kinematics(model, data)
+    d = mjx.com_pos(model, d)  # cheap, and a reset leaves it out
     pos, mat = d.site_xpos[ids.tcp_site], d.site_xmat[ids.tcp_site]
     jacp, jacr = mjx.jac(model, d, pos, ids.tcp_body)  # [nv, 3] each
     dof = np.asarray(ids.arm_dof)
@@ -454,6 +458,7 @@ def ee_delta_to_joint_targets(
     action: jax.Array,
     ids: RobotIds,
     config: ControllerConfig,
+    poses_at_qpos: bool = False,
 ) -> jax.Array:
     """Joint position targets [9] (7 arm, 2 fingers; actuator order) for a TCP delta pose.
 
@@ -470,14 +475,17 @@ def ee_delta_to_joint_targets(
     ``max_joint_step`` and the targets clipped ``limit_margin`` inside the joint
     limits: ``q_target = clip(q + dq)``, linearised at the measured ``q``. It reads
     ``data.qpos`` only (kinematics are recomputed), so ``data`` may come straight
-    from ``mjx.step``. Pure and jit-able; ``ids`` and ``config`` are static.
+    from ``mjx.step``; with ``poses_at_qpos`` it trusts ``data``'s kinematics to be
+    at ``qpos`` (the env's states: ``sim.advance``) and skips that pass, which on
+    XLA:CPU compiles for seconds per jitted step. Pure and
+    jit-able; ``ids``, ``config`` and ``poses_at_qpos`` are static.
     """
     action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
     qadr = np.asarray(ids.arm_qpos)
     lo = jnp.asarray(JOINT_LOWER) + config.limit_margin
     hi = jnp.asarray(JOINT_UPPER) - config.limit_margin
     q0 = data.qpos[qadr]
-    _, _, jac = _arm_jacobian(model, data, ids)
+    _, _, jac = _arm_jacobian(model, data, ids, poses_at_qpos)
     # The error is the commanded delta itself: position, and the rotation vector of
     # R_target R^T = R_delta.
     err = jnp.concatenate(
