@@ -64,28 +64,37 @@ def compilation_cache():
     return _persistent_compilation_cache
 
 
+def _smoke_command(tmp) -> tuple[list[str], dict[str, str]]:
+    """The ``train.imitation smoke`` command of ``trained_run`` and its environment: the
+    preset as it is (collecting its 4 demos, training 40 steps, evaluating 4 episodes),
+    with 24-step demos so collecting them takes seconds; CPU, and the compilation cache
+    in ``tmp / "cache"``, which later CLI runs of the tests reuse."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(tmp / "cache"))
+    return [sys.executable, "-m", "train.imitation", "smoke", "--run-dir",
+            str(tmp / "runs" / "smoke"), "--data.demos", str(tmp / "demos"),
+            "--data.collect-steps", "24"], env  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def smoke_command():
+    """``smoke_command(tmp) -> (argv, env)``: ``trained_run``'s command (a re-run resumes)."""
+    return _smoke_command
+
+
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory):
-    """A smoke-preset run (beso, two 16 px cameras, CNN + spatial softmax) on 3 short demos,
-    trained once for the evaluation and inspection tests (about a minute on a CPU).
+    """The smoke preset (beso, two 16 px cameras, CNN + spatial softmax) end to end in a
+    subprocess, run once for the training, evaluation and inspection tests (about two
+    minutes on a CPU): demos collected into ``tmp / "demos"``, the run in
+    ``tmp / "runs" / "smoke"`` with its ``eval.json`` and ``report.md``.
 
-    Returns ``(tmp, run_dir)``; ``tmp / "cache"`` holds a persistent XLA compilation cache
-    that later CLI runs of the tests reuse.
+    Returns ``(tmp, run_dir)``; the ``smoke_command`` fixture gives the command again.
     """
     tmp = tmp_path_factory.mktemp("trained")
-    demos, run_dir = tmp / "demos", tmp / "runs" / "smoke"
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(tmp / "cache"))
-    for args in (
-        ["train.collect", "--episodes", "3", "--steps", "24", "--resolution", "16",
-         "--views", "0", "--out", str(demos)],
-        ["train.imitation", "smoke", "--run-dir", str(run_dir), "--data.demos", str(demos),
-         "--data.num-demos", "3", "--eval.episodes", "0"],
-    ):  # fmt: skip
-        proc = subprocess.run(
-            [sys.executable, "-m", *args], capture_output=True, text=True, env=env
-        )
-        assert proc.returncode == 0, proc.stderr[-3000:]
-    return tmp, run_dir
+    argv, env = _smoke_command(tmp)
+    proc = subprocess.run(argv, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp, tmp / "runs" / "smoke"
 
 
 def pytest_collection_modifyitems(config, items):

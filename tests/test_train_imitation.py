@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import subprocess
-import sys
 
 import jax
 import numpy as np
@@ -92,19 +90,35 @@ def test_too_few_demos_is_reported(demos, tmp_path):
         imitation.load_demos(cfg)
 
 
-def test_smoke_preset_end_to_end_and_resume(tmp_path):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    args = [sys.executable, "-m", "train.imitation", "smoke", "--run-dir", str(tmp_path / "run"),
-            "--data.demos", str(tmp_path / "demos")]  # fmt: skip
-    proc = subprocess.run(args, capture_output=True, text=True, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    result = json.loads((tmp_path / "run" / "eval.json").read_text())
+def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
+    """The ``smoke`` CLI run of the session (collect, train, evaluate, report); the same
+    command again resumes and, the run being finished, repeats no evaluation."""
+    tmp, run_dir = trained_run
+    result = json.loads((run_dir / "eval.json").read_text())
     assert result["episodes"] == 4 and 0.0 <= result["success_rate"] <= 1.0
-    assert "success" in (tmp_path / "run" / "report.md").read_text()
-    again = subprocess.run(args, capture_output=True, text=True, env=env)
-    assert again.returncode == 0 and "resuming" in again.stdout
-    bad = subprocess.run(args + ["--train.batchsize", "3"], capture_output=True, text=True, env=env)
+    assert result["train_steps"] == 40 and result["eval_config"]["episodes"] == 4
+    assert "success" in (run_dir / "report.md").read_text()
+    written = (run_dir / "eval.json").stat().st_mtime_ns
+    argv, env = smoke_command(tmp)
+    again = subprocess.run(argv, capture_output=True, text=True, env=env)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "resuming" in again.stdout and "holds step 40 with these --eval settings" in again.stdout
+    assert (run_dir / "eval.json").stat().st_mtime_ns == written
+    assert json.loads(again.stdout[again.stdout.index("{") :]) == result
+    bad = subprocess.run(argv + ["--train.batchsize", "3"], capture_output=True, text=True, env=env)
     assert bad.returncode != 0
+
+
+def test_finished_evaluation_needs_the_same_step_and_eval_settings(tmp_path):
+    cfg = PRESETS["smoke"]()
+    assert imitation.finished_evaluation(tmp_path, cfg, 40) is None  # no eval.json
+    settings = json.loads(json.dumps(dataclasses.asdict(cfg.eval)))
+    saved = {"train_steps": 40, "eval_config": settings, "success_rate": 0.5}
+    (tmp_path / "eval.json").write_text(json.dumps(saved))
+    assert imitation.finished_evaluation(tmp_path, cfg, 40) == saved
+    assert imitation.finished_evaluation(tmp_path, cfg, 20) is None  # training went on
+    more = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes=8))
+    assert imitation.finished_evaluation(tmp_path, more, 40) is None
 
 
 def test_method_presets_differ_from_their_kind_only_where_the_papers_say():

@@ -9,7 +9,9 @@ Examples::
 
 The run directory holds ``config.json``, ``metrics.jsonl``, TensorBoard events,
 orbax checkpoints (latest k), ``eval.json`` and ``report.md``. Re-running the
-same command resumes from the latest checkpoint. Camera frames are rendered
+same command resumes from the latest checkpoint; a finished run whose
+``eval.json`` holds the evaluation of its last step with the same ``--eval.*``
+settings is not evaluated again. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
 one jitted, receding-horizon rollout.
@@ -260,13 +262,31 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     ckpt.close()
     if cfg.eval.episodes == 0:
         return {"step": int(state.step)}
+    previous = finished_evaluation(run_dir, cfg, int(state.step))
+    if previous is not None:
+        print(f"{run_dir / 'eval.json'} holds step {int(state.step)} with these --eval settings")
+        return previous
     if cfg.multitask:
         result = evaluate_tasks(cfg, policy, envs, state.ema_params, norms, mesh, progress)
     else:
         result = evaluate(cfg, policy, envs[0], state.ema_params, norms, mesh, progress)
     result["train_steps"] = int(state.step)
+    result["eval_config"] = _as_json(cfg)["eval"]
     write_report(run_dir, cfg, result)
     return result
+
+
+def finished_evaluation(
+    run_dir: pathlib.Path, cfg: ExperimentConfig, step: int
+) -> dict[str, Any] | None:
+    """The run's ``eval.json`` if it evaluated training step ``step`` with ``cfg.eval``
+    (re-running a finished command then costs no evaluation), else None."""
+    path = run_dir / "eval.json"
+    if not path.exists():
+        return None
+    result = json.loads(path.read_text())
+    same = result.get("train_steps") == step and result.get("eval_config") == _as_json(cfg)["eval"]
+    return result if same else None
 
 
 def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
