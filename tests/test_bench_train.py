@@ -10,24 +10,29 @@ import pytest
 from eval import bench_train
 
 
-def test_train_bench_times_the_smoke_preset_and_writes_json(trained_run, tmp_path):
+def test_train_bench_times_the_smoke_preset_and_writes_json(
+    trained_run, tmp_path, compilation_cache
+):
+    """The smoke run's own data, batch and chunk: the benchmark builds the program the
+    run trained with, which it loads from the run's compilation cache."""
     tmp, _ = trained_run
     out = tmp_path / "train.json"
     cfg = bench_train.TrainBench(
         preset="smoke",
         demos=tmp / "demos",
-        num_demos=3,
+        num_demos=4,
         compute_dtype=("float32",),
-        batch_size=4,
-        chunk=2,
-        repeats=1,
+        batch_size=8,
+        chunk=1,
+        repeats=2,
         out=out,
     )
-    results = bench_train.run_train_bench(cfg)
+    with compilation_cache(tmp / "cache"):
+        results = bench_train.run_train_bench(cfg)
     assert json.loads(out.read_text()) == results
     (row,) = results["runs"]
     assert row["compute_dtype"] == "float32" and row["samples_per_s"] > 0
-    assert row["samples_per_s"] == pytest.approx(4 * row["steps_per_s"])
+    assert row["samples_per_s"] == pytest.approx(8 * row["steps_per_s"])
     assert math.isfinite(row["loss"])
 
 
