@@ -196,14 +196,19 @@ def _run(args, tmp):
 
 def _write_store(path, task, num_episodes=1, steps=24):
     """A tiny demo store of ``task`` written directly (no expert rollout, which would cost a
-    compile per task): reset states of the task's env, arm joints jittered per step, random
-    actions in [-1, 1]. The pipeline under test only needs valid states and actions."""
+    compile per task): the qpos of reset states (the arm at rest, a sampled layout; what
+    ``env.reset`` starts from, without its kinematics pass), arm joints jittered per step,
+    random actions in [-1, 1]. The pipeline under test only needs valid states and
+    actions."""
     from envs import registry
     from mjxrobust.data import save_store
 
     env = registry.make(task, render=False)
     keys = jax.random.split(jax.random.key(7), num_episodes)
-    qpos = np.asarray(jax.vmap(env.reset)(keys).pipeline_state.qpos)  # [E, nq]
+    layouts = jax.vmap(env.task.sample_layout)(keys)
+    task_q = np.asarray(jax.vmap(env.task.layout_qpos)(layouts))
+    rest = np.broadcast_to(env.rest_qpos, (num_episodes, env.rest_qpos.size))
+    qpos = np.concatenate([rest, task_q], axis=1)
     rng = np.random.default_rng(0)
     qpos = np.repeat(qpos[:, None], steps, axis=1)
     qpos[..., :7] += rng.normal(0.0, 0.02, qpos[..., :7].shape)

@@ -270,17 +270,17 @@ def test_resnet18_bfloat16_trunk_tracks_float32_with_float32_params_and_output()
     f32 = ResNet18(pool="avg", widths=TINY_WIDTHS, out_dim=8)
     bf16 = ResNet18(pool="avg", widths=TINY_WIDTHS, out_dim=8, dtype=jnp.bfloat16)
     x = jax.random.uniform(jax.random.key(3), (B, 32, 32, 3))
-    params = f32.init(jax.random.key(0), x)
-    assert jax.tree.structure(params) == jax.tree.structure(bf16.init(jax.random.key(0), x))
-    assert {p.dtype for p in jax.tree.leaves(bf16.init(jax.random.key(0), x))} == {
-        jnp.dtype(jnp.float32)
-    }
-    ref, out = f32.apply(params, x), bf16.apply(params, x)
+    # Jitted, not op by op: each eager ResNet op would compile on its own.
+    params = jax.jit(f32.init)(jax.random.key(0), x)
+    bf16_params = jax.eval_shape(bf16.init, jax.random.key(0), x)
+    assert jax.tree.structure(params) == jax.tree.structure(bf16_params)
+    assert {p.dtype for p in jax.tree.leaves(bf16_params)} == {jnp.dtype(jnp.float32)}
+    ref, out = jax.jit(f32.apply)(params, x), jax.jit(bf16.apply)(params, x)
     assert out.dtype == jnp.float32 and out.shape == ref.shape
     scale = float(jnp.max(jnp.abs(ref)))
     assert float(jnp.max(jnp.abs(out - ref))) < 0.05 * scale
     assert not np.array_equal(np.asarray(out), np.asarray(ref))  # bfloat16 really ran
-    grads = jax.grad(lambda p: jnp.sum(bf16.apply(p, x) ** 2))(params)
+    grads = jax.jit(jax.grad(lambda p: jnp.sum(bf16.apply(p, x) ** 2)))(params)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
     assert {g.dtype for g in jax.tree.leaves(grads)} == {jnp.dtype(jnp.float32)}
 

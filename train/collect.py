@@ -135,9 +135,11 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         bar = tqdm(total=cfg.episodes, unit="ep", desc=f"collect {cfg.env}", disable=not progress)
         for first in range(0, cfg.episodes, batch):
             count = min(batch, cfg.episodes - first)
-            keys = episode_keys(cfg.seed, "train", first, count)
-            init, final, records = rollout(keys)
-            records = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), records)
+            # A short last batch runs whole (the episodes after the last are dropped):
+            # one compiled rollout serves every batch.
+            init, final, records = rollout(episode_keys(cfg.seed, "train", first, batch))
+            init, final = jax.tree.map(lambda x, n=count: x[:n], (init, final))
+            records = jax.tree.map(lambda x, n=count: np.swapaxes(np.asarray(x), 0, 1)[:n], records)
             summary = episode_summary(cfg.env, records, final)
             episodes = {
                 "variation": _flat(init.info["variation"]),
@@ -217,16 +219,17 @@ def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:
     store = load_store(cfg.out, cfg.env)
     n = min(cfg.views, store.num_episodes)
     env = registry.make(cfg.env, **(dataclasses.asdict(env_config) | {"render": True}))
-    qpos = np.asarray(store.steps["qpos"][:n])[:, [0, -1]]  # [n, 2, nq]
-    variation = env.default_variation(jax.random.key(0))
-    frames = jax.jit(jax.vmap(jax.vmap(lambda q: env.render_qpos(q, variation).rgb)))(qpos)
-    titles = [f"ep {i} {t}" for i in range(n) for t in ("start", "end")]
-    frames = np.asarray(frames).reshape((2 * n,) + frames.shape[2:])
-    out = pathlib.Path(cfg.out)
+    qpos = np.asarray(store.steps["qpos"][:n])[:, [0, -1]].reshape(2 * n, -1)  # start, end
     # The first episode as an animation, every other step (5 Hz), to see the pushing.
     episode = np.asarray(store.steps["qpos"][0, ::2])
-    movie = jax.jit(jax.vmap(lambda q: env.render_qpos(q, variation).rgb))(episode)
-    viz.save_episode_gif(out / "episode0.gif", np.asarray(movie), fps=10.0)
+    variation = env.default_variation(jax.random.key(0))
+    # One rendering call (one compile) for the grid and the animation together.
+    render = jax.jit(jax.vmap(lambda q: env.render_qpos(q, variation).rgb))
+    rendered = np.asarray(render(np.concatenate([qpos, episode])))
+    frames, movie = rendered[: 2 * n], rendered[2 * n :]
+    titles = [f"ep {i} {t}" for i in range(n) for t in ("start", "end")]
+    out = pathlib.Path(cfg.out)
+    viz.save_episode_gif(out / "episode0.gif", movie, fps=10.0)
     return viz.save_camera_grid(out / "views.png", frames, titles, env.camera_names)
 
 
