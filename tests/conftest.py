@@ -35,6 +35,23 @@ def _share_compilation_cache() -> str | None:
 _CREATED_CACHE = _share_compilation_cache()
 
 
+def _fast_compiling_prng() -> None:
+    """The suite runs JAX's non-partitionable threefry PRNG (``jax_threefry_partitionable``
+    off), in this process and, through the environment, in the workers and launcher
+    subprocesses. With XLA:CPU's fusion emitters off (``mjxrobust.xla_flags``) the
+    partitionable threefry compiles slowly: random bits for the 21 kernel shapes of a
+    ResNet-18 compile in 31 s against 2.8 s (2-core x86, jaxlib 0.10.2), and the smoke
+    preset's train step and rollout compile ~25% faster. Only the random streams differ
+    (no test pins a value drawn from one); a user's own setting wins."""
+    import jax
+
+    os.environ.setdefault("JAX_THREEFRY_PARTITIONABLE", "0")
+    jax.config.update("jax_threefry_partitionable", os.environ["JAX_THREEFRY_PARTITIONABLE"] != "0")
+
+
+_fast_compiling_prng()
+
+
 def pytest_unconfigure(config):
     """The controller (or a plain run) removes the cache it created once the run ends."""
     if _CREATED_CACHE is not None:

@@ -103,7 +103,10 @@ class TinyMLP(nn.Module):
 
 
 def train_tiny(loss_fn, key, num_steps, batch_size):
-    """Adam on ``loss_fn(params, data [B, 1, 1], key)`` inside one jitted scan."""
+    """Adam on ``loss_fn(params, data [B, 1, 1], key)`` inside one jitted scan; returns the
+    net, the trained params and the loss before and after training on one fixed held-out
+    batch and noise draw (the per-step losses, each on its own batch and noise levels,
+    scatter too much to compare a few of them)."""
     key_init, key_train = jax.random.split(key)
     net = TinyMLP()
     params = net.init(key_init, jnp.zeros((1, 1, 1)), jnp.zeros((1,)))
@@ -123,8 +126,12 @@ def train_tiny(loss_fn, key, num_steps, batch_size):
         (params, _), losses = jax.lax.scan(train_body, carry, jax.random.split(key, num_steps))
         return params, losses
 
-    params, losses = train(params, key_train)
-    return net, params, losses
+    held_out = jax.jit(
+        lambda p: loss_fn(p, sample_mixture(jax.random.key(1001), 8192), jax.random.key(1002))
+    )
+    before = float(held_out(params))
+    params, _ = train(params, key_train)
+    return net, params, (before, float(held_out(params)))
 
 
 # ------------------------------------------------------------ preconditioning
@@ -325,8 +332,10 @@ def test_learned_edm_sampler_recovers_both_modes():
         denoise_fn = functools.partial(edm.denoise, model_fn, sigma_data=cfg.sigma_data)
         return edm.score_matching_loss(denoise_fn, key, data, cfg)
 
-    net, params, losses = train_tiny(loss_fn, jax.random.key(11), num_steps=2000, batch_size=512)
-    assert float(jnp.mean(losses[-200:])) < 0.5 * float(jnp.mean(losses[:20]))
+    net, params, (before, after) = train_tiny(
+        loss_fn, jax.random.key(11), num_steps=2000, batch_size=512
+    )
+    assert after < 0.5 * before
     denoise_fn = functools.partial(
         edm.denoise, functools.partial(net.apply, params), sigma_data=cfg.sigma_data
     )
@@ -443,8 +452,10 @@ def test_learned_ddpm_sampler_recovers_both_modes():
     def loss_fn(params, data, key):
         return ddpm.epsilon_loss(make_eps_fn(params), key, data / DDPM_SCALE, schedule)
 
-    _, params, losses = train_tiny(loss_fn, jax.random.key(16), num_steps=1500, batch_size=512)
-    assert float(jnp.mean(losses[-200:])) < 0.5 * float(jnp.mean(losses[:20]))
+    _, params, (before, after) = train_tiny(
+        loss_fn, jax.random.key(16), num_steps=1500, batch_size=512
+    )
+    assert after < 0.5 * before
     eps_fn = make_eps_fn(params)
     ddim_fn = jax.jit(ddpm.sample_ddim, static_argnums=(0, 2, 4))
     ddpm_fn = jax.jit(ddpm.sample_ddpm, static_argnums=(0, 2))
