@@ -116,7 +116,18 @@ The failure modes left, none solved here (traced over single episodes):
    pitched nose down by 0.1-0.15 rad, and pressing the blade's front edge 5 mm into
    the table. Holding the spatula by a weld from the moment of grasp (RLBench's
    grasp attaches the object to the gripper) ended the slips in a 32-episode trial
-   but scooped no cube at all: the stall stayed.
+   but scooped no cube at all: the stall stayed. So did fingers four times stiffer
+   (position gain 4,000 N/m instead of 1,000, so about 48 N instead of 12 N on the
+   handle): no success in 32 episodes.
+   Lifting the straddling cube at once (``depth`` -2 cm) while tipping the spatula
+   back by the bevel's slope (0.25 rad, at 0.01-0.05 rad a step) did not hold it
+   either: the spatula lagged the hand's turn by about 0.07 rad in the grasp, and the
+   cube, its centre about 1 cm past the blade's front edge, slid forwards down the
+   bevel as soon as its front edge left the table (success 0.09 over 32 episodes at
+   0.01 rad a step, none over 8 at 0.05; this expert: 0.25 at the end and 0.31 at any
+   step over the same 32). Tipping back by the same 0.25 rad only once the cube
+   counts as carried (``depth`` -1 cm, as now): 0.34 at the end and at any step, within
+   the noise of 32 episodes.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
