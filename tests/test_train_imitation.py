@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import subprocess
 
 import jax
@@ -102,11 +103,36 @@ def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     argv, env = smoke_command(tmp)
     again = subprocess.run(argv, capture_output=True, text=True, env=env)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert "resuming" in again.stdout and "holds step 40 with these --eval settings" in again.stdout
+    assert (
+        "is finished" in again.stdout and "holds step 40 with these --eval settings" in again.stdout
+    )
     assert (run_dir / "eval.json").stat().st_mtime_ns == written
     assert json.loads(again.stdout[again.stdout.index("{") :]) == result
     bad = subprocess.run(argv + ["--train.batchsize", "3"], capture_output=True, text=True, env=env)
     assert bad.returncode != 0
+
+
+def test_a_finished_run_loads_no_demos_and_builds_no_model(trained_run, monkeypatch, tmp_path):
+    """``train`` on the finished smoke run, moved to another directory (a copy), with
+    ``trained_run``'s config and in process, returns its ``eval.json`` before touching
+    the demonstrations or the policy."""
+    tmp, finished = trained_run
+    run_dir = shutil.copytree(finished, tmp_path / "smoke")
+    cfg = PRESETS["smoke"]()
+    data = dataclasses.replace(cfg.data, demos=tmp / "demos", collect_steps=24)
+    cfg = dataclasses.replace(cfg, run_dir=run_dir, data=data)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a finished run must not get this far")
+
+    monkeypatch.setattr(imitation, "load_demos", forbidden)
+    monkeypatch.setattr(imitation.learner, "init", forbidden)
+    saved = json.loads((run_dir / "eval.json").read_text())
+    assert imitation.train(cfg, progress=False) == saved
+    # Training asked to go on: the run is not finished, so it gets as far as its data.
+    longer = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=80))
+    with pytest.raises(AssertionError, match="must not get this far"):
+        imitation.train(longer, progress=False)
 
 
 def test_finished_evaluation_needs_the_same_step_and_eval_settings(tmp_path):

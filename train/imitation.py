@@ -58,55 +58,18 @@ from mjxrobust.logging import (
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
 from train import collect as collect_lib
+from train import rundir
 from train.configs.imitation import PRESETS, ExperimentConfig
 
-# Fields that may change between a run and its resumption.
-RESUMABLE_CHANGES = ("train.steps", "train.max_minutes", "eval")
-
-
-def _as_json(cfg: ExperimentConfig) -> dict[str, Any]:
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+# Fields that may change between a run and its resumption (``run_dir``: a run directory
+# moved elsewhere resumes there).
+RESUMABLE_CHANGES = ("run_dir", "train.steps", "train.max_minutes", "eval")
 
 
 def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
-    """Creates the run directory, or checks that an existing one holds the same experiment."""
-    run_dir = cfg.resolved_run_dir
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / "config.json"
-    new = _as_json(cfg)
-    if path.exists():
-        old = _with_new_defaults(json.loads(path.read_text()), new)
-        for d in (old, new):
-            for field in RESUMABLE_CHANGES:
-                part, _, key = field.partition(".")
-                if key:
-                    d.get(part, {}).pop(key, None)
-                else:
-                    d.pop(part, None)
-        if old != new:
-            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-            raise ValueError(
-                f"{run_dir} holds a different experiment (fields {diff} differ); "
-                "pass another --run-dir or delete it"
-            )
-    path.write_text(json.dumps(_as_json(cfg), indent=2) + "\n")
-    return run_dir
-
-
-def _with_new_defaults(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
-    """``old`` (a saved config.json) with the fields added to the configs since it was
-    written, where ``new`` holds their default, so runs from before still resume."""
-    defaults = _as_json(ExperimentConfig())
-    out = dict(old)
-    for section, fields in new.items():
-        if not isinstance(fields, dict) or not isinstance(old.get(section), dict):
-            continue
-        out[section] = dict(old[section])
-        base = defaults.get(section, {})
-        for key, value in fields.items():
-            if key not in old[section] and key in base and base[key] == value:
-                out[section][key] = value
-    return out
+    """Creates the run directory, or checks that an existing one holds the same experiment
+    (``train.rundir``)."""
+    return rundir.prepare(cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig())
 
 
 def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
@@ -240,6 +203,9 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     if cfg.multitask:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
     run_dir = prepare_run_dir(cfg)
+    done = finished_run(run_dir, cfg)
+    if done is not None:
+        return done
     mesh = sharding.make_mesh()
     sharding.check_divisible(cfg.train.batch_size, mesh, "--train.batch-size")
     envs = [make_env(cfg, t) for t in cfg.task_names]
@@ -271,9 +237,26 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     else:
         result = evaluate(cfg, policy, envs[0], state.ema_params, norms, mesh, progress)
     result["train_steps"] = int(state.step)
-    result["eval_config"] = _as_json(cfg)["eval"]
+    result["eval_config"] = rundir.as_json(cfg)["eval"]
     write_report(run_dir, cfg, result)
     return result
+
+
+def finished_run(run_dir: pathlib.Path, cfg: ExperimentConfig) -> dict[str, Any] | None:
+    """The run's ``eval.json`` when its latest checkpoint has trained all ``train.steps``
+    and that file evaluated it with ``cfg.eval``: re-running a finished command then
+    loads no demonstrations and builds no model. Else None."""
+    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
+    step = ckpt.latest_step
+    ckpt.close()
+    if step is None or step < cfg.train.steps or cfg.eval.episodes == 0:
+        return None
+    previous = finished_evaluation(run_dir, cfg, step)
+    if previous is not None:
+        print(
+            f"{run_dir} is finished: {run_dir / 'eval.json'} holds step {step} with these --eval settings"
+        )
+    return previous
 
 
 def finished_evaluation(
@@ -285,7 +268,10 @@ def finished_evaluation(
     if not path.exists():
         return None
     result = json.loads(path.read_text())
-    same = result.get("train_steps") == step and result.get("eval_config") == _as_json(cfg)["eval"]
+    same = (
+        result.get("train_steps") == step
+        and result.get("eval_config") == rundir.as_json(cfg)["eval"]
+    )
     return result if same else None
 
 

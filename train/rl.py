@@ -54,10 +54,12 @@ from mjxrobust.logging import (
     make_progress_fn,
 )
 from mjxrobust.rollout import episode_keys
+from train import rundir
 from train.configs.rl import PRESETS, ExperimentConfig
 
-# Fields that may change between a run and its resumption.
-RESUMABLE_CHANGES = ("train.env_steps", "train.max_minutes", "eval")
+# Fields that may change between a run and its resumption (``run_dir``: a run directory
+# moved elsewhere resumes there).
+RESUMABLE_CHANGES = ("run_dir", "train.env_steps", "train.max_minutes", "eval")
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 TASK = "insertion"
 
@@ -65,37 +67,10 @@ TASK = "insertion"
 # -- run directory ---------------------------------------------------------------------
 
 
-def _as_json(cfg: ExperimentConfig) -> dict[str, Any]:
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
-
-
-def _drop_resumable(d: dict[str, Any]) -> dict[str, Any]:
-    d = copy.deepcopy(d)
-    for field in RESUMABLE_CHANGES:
-        part, _, key = field.partition(".")
-        if key:
-            d.get(part, {}).pop(key, None)
-        else:
-            d.pop(part, None)
-    return d
-
-
 def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
-    """Creates the run directory, or checks that an existing one holds the same experiment."""
-    run_dir = cfg.resolved_run_dir
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / "config.json"
-    new = _as_json(cfg)
-    if path.exists():
-        old, cur = _drop_resumable(json.loads(path.read_text())), _drop_resumable(new)
-        if old != cur:
-            diff = sorted(k for k in set(old) | set(cur) if old.get(k) != cur.get(k))
-            raise ValueError(
-                f"{run_dir} holds a different experiment (fields {diff} differ); "
-                "pass another --run-dir or delete it"
-            )
-    path.write_text(json.dumps(new, indent=2) + "\n")
-    return run_dir
+    """Creates the run directory, or checks that an existing one holds the same experiment
+    (``train.rundir``)."""
+    return rundir.prepare(cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig())
 
 
 def load_config(run_dir: str | pathlib.Path) -> ExperimentConfig:

@@ -1,0 +1,77 @@
+"""The launchers' run directories (``train.rundir``): one experiment each, resumable."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import shutil
+
+import pytest
+
+from train import rundir
+
+
+@dataclasses.dataclass(frozen=True)
+class Train:
+    steps: int = 10
+    lr: float = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    run_dir: pathlib.Path | None = None
+    seed: int = 0
+    train: Train = Train()
+
+
+RESUMABLE = ("run_dir", "train.steps")
+
+
+def _prepare(cfg: Experiment) -> pathlib.Path:
+    return rundir.prepare(cfg.run_dir, cfg, RESUMABLE, Experiment())
+
+
+def test_a_run_directory_holds_one_experiment(tmp_path):
+    cfg = Experiment(run_dir=tmp_path / "run")
+    assert _prepare(cfg) == tmp_path / "run"
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved == {
+        "run_dir": str(tmp_path / "run"),
+        "seed": 0,
+        "train": {"steps": 10, "lr": 1e-3},
+    }
+    _prepare(cfg)  # the same experiment again
+    longer = dataclasses.replace(cfg, train=Train(steps=20))
+    _prepare(longer)  # a resumable change, written back
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["train"]["steps"] == 20
+    with pytest.raises(ValueError, match=r"different experiment \(fields \['seed'\] differ\)"):
+        _prepare(dataclasses.replace(cfg, seed=1))
+    with pytest.raises(ValueError, match=r"fields \['train'\] differ"):
+        _prepare(dataclasses.replace(cfg, train=Train(lr=1e-4)))
+
+
+def test_a_moved_run_directory_resumes(tmp_path):
+    cfg = Experiment(run_dir=tmp_path / "run")
+    _prepare(cfg)
+    moved = shutil.copytree(tmp_path / "run", tmp_path / "elsewhere")
+    _prepare(dataclasses.replace(cfg, run_dir=moved))
+    assert json.loads((moved / "config.json").read_text())["run_dir"] == str(moved)
+
+
+def test_fields_added_since_a_run_began_resume_at_their_default(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    # A config.json written before ``train.lr`` existed.
+    old = {"run_dir": str(run), "seed": 0, "train": {"steps": 10}}
+    (run / "config.json").write_text(json.dumps(old))
+    _prepare(Experiment(run_dir=run))
+    (run / "config.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=r"fields \['train'\] differ"):
+        _prepare(Experiment(run_dir=run, train=Train(lr=0.5)))
+
+
+def test_drop_fields_leaves_its_input_alone():
+    d = {"a": {"b": 1, "c": 2}, "d": 3}
+    assert rundir.drop_fields(d, ("a.b", "d", "missing", "a.missing")) == {"a": {"c": 2}}
+    assert d == {"a": {"b": 1, "c": 2}, "d": 3}
