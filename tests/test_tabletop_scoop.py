@@ -127,6 +127,28 @@ def test_spatula_and_cube_in_mujoco(sim):
     assert mujoco.mjtGeom.mjGEOM_CYLINDER not in set(m.geom_type)
 
 
+def _sunk_into_table(task: scoop.ScoopWithSpatula) -> float:
+    """How far the cube's box sinks into the table, metres, after 0.5 s of MuJoCo
+    physics from resting on one bottom edge, tipped by the bevel's 14 deg."""
+    m = build_mj_model(task)
+    d = mujoco.MjData(m)
+    tilt, h = np.deg2rad(14.0), task.cube_half
+    cube = [0.13, 0.0, h * (np.cos(tilt) + np.sin(tilt)), np.cos(tilt / 2), 0, np.sin(tilt / 2), 0]
+    d.qpos[robot.NQ :] = cube + [-0.14, 0.0, 0.01, 1, 0, 0, 0]
+    for _ in range(250):
+        mujoco.mj_step(m, d)
+    box, table = m.geom(scoop.CUBE).id, m.geom("table").id
+    return max(-c.dist for c in d.contact[: d.ncon] if {c.geom1, c.geom2} == {box, table})
+
+
+def test_the_cube_box_barely_sinks_into_the_table():
+    """The cube's harder table contact (``cube_solref``, module doc) keeps its box within
+    0.03 mm of the table top; MuJoCo's default softness lets it sink over 0.05 mm."""
+    assert _sunk_into_table(scoop.ScoopWithSpatula()) < 3e-5
+    soft = scoop.ScoopWithSpatula(cube_solref=(0.02, 1.0), cube_solimp=(0.9, 0.95, 0.001))
+    assert _sunk_into_table(soft) > 5e-5
+
+
 def test_colliding_pairs(sim):
     m = sim.env.mj_model
 
@@ -277,6 +299,7 @@ def test_bad_task_settings_error():
         "bevel_length": dict(bevel_length=0.1),
         "positive": dict(cube_mass=0.0),
         "solref": dict(handle_solref=(0.002, 1.0)),
+        "cube_solref": dict(cube_solref=(0.003, 1.0)),
         "max_cube_yaw": dict(max_cube_yaw=1.0),
         "spatula_region_x": dict(spatula_region_x=(-0.1, -0.05)),  # the bevel on the cube
         "solver_iterations": dict(solver_iterations=0),

@@ -78,9 +78,9 @@ successes: the quick turn flung the cube forwards, and the spatula, lagging the
 hand's turn in the grasp, swung back nose down.)
 
 Measured over 200 batched episodes on the CPU (``docs/results.md``), this expert
-still falls short of the other tasks': success at the end of the episode 0.460, at
-any step 0.480 (first at steps 130-146; the first version scored 0.000 and 0.023
-over 1,000). Three changes made that difference:
+still falls short of the other tasks': success at the end of the episode 0.565, at
+any step 0.580 (first at steps 129-149; the first version scored 0.000 and 0.023
+over 1,000). Four changes made that difference:
 
 * ``solver_iterations`` 10 instead of the scene's 4. With 4, the cube was thrown off
   the bevel as it mounted it (more than 20 cm up in 243 of 1,000 episodes): an
@@ -92,6 +92,12 @@ over 1,000). Three changes made that difference:
   short of its target until the time ran out.
 * The blade kept level while lifted (above): 92 of the 96 successes lasted to the
   end, against 18 of 98 with the tilt.
+* A harder contact between the cube's box and the table (``cube_solref``): at the
+  stall below, the cube lies tipped on the bevel's slope with its front edge on the
+  table, and with MuJoCo's default softness that edge sank about 0.9 mm into the
+  table, far enough for its rounded edge to rest on the bevel's front, which lies
+  below the table top (0.15 mm with the harder contact). Success at the end went
+  from 0.460 to 0.565 over 200 episodes; the stall itself remains.
 
 The failure modes left, none solved here (traced over single episodes):
 
@@ -118,20 +124,22 @@ The failure modes left, none solved here (traced over single episodes):
    grasp attaches the object to the gripper) ended the slips in a 32-episode trial
    but scooped no cube at all: the stall stayed. So did fingers four times stiffer
    (position gain 4,000 N/m instead of 1,000, so about 48 N instead of 12 N on the
-   handle): no success in 32 episodes.
-   Lifting the straddling cube at once (``depth`` -2 cm) while tipping the spatula
+   handle): no success in 32 episodes. With MuJoCo's default cube contact (before
+   ``cube_solref``), lifting the straddling cube at once (``depth`` -2 cm) while tipping the spatula
    back by the bevel's slope (0.25 rad, at 0.01-0.05 rad a step) did not hold it
    either: the spatula lagged the hand's turn by about 0.07 rad in the grasp, and the
    cube, its centre about 1 cm past the blade's front edge, slid forwards down the
    bevel as soon as its front edge left the table (success 0.09 over 32 episodes at
-   0.01 rad a step, none over 8 at 0.05; this expert: 0.25 at the end and 0.31 at any
-   step over the same 32). Tipping back by the same 0.25 rad only once the cube
+   0.01 rad a step, none over 8 at 0.05; the expert then: 0.25 at the end and 0.31 at
+   any step over the same 32). Tipping back by the same 0.25 rad only once the cube
    counts as carried (``depth`` -1 cm, as now): 0.34 at the end and at any step, within
-   the noise of 32 episodes.
+   the noise of 32 episodes. With the harder contact, pressing the blade 1 mm into
+   the table (``hover`` -1 mm) scored nothing in 32 episodes.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
-   episodes, none of the 22 successes lasted to step 220).
+   episodes, none of the 22 successes lasted to step 220; with the harder contact, 1
+   of 18).
 """
 
 from __future__ import annotations
@@ -207,6 +215,10 @@ class ScoopWithSpatula:
       cube_friction: sliding friction of the cube on the table (MuJoCo takes the larger
         of the two geoms' coefficients, the table's is 0.5); on the spatula, whose
         geoms have priority, ``blade_friction`` holds.
+      cube_solref, cube_solimp: the contact softness of the cube's box (on the table),
+        weighted ``solmix`` 10 to 1 against the table's: harder than MuJoCo's default,
+        so the box's front edge does not sink into the table below the bevel's front
+        edge (module doc).
       handle_half: half extents of the handle box (thickness along the spatula, width
         across it, height), metres; the pads close across its thickness (the gripper
         opens 8 cm).
@@ -251,6 +263,8 @@ class ScoopWithSpatula:
     cube_half: float = 0.018
     cube_mass: float = 0.05
     cube_friction: float = 1.0
+    cube_solref: tuple[float, float] = (0.005, 1.0)
+    cube_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     handle_half: tuple[float, float, float] = (0.012, 0.03, 0.01)
     handle_mass: float = 0.06
     handle_friction: float = 1.0
@@ -339,6 +353,11 @@ class ScoopWithSpatula:
             )
         if not 1 <= self.solver_iterations <= 100:
             raise ValueError(f"solver_iterations must be in [1, 100], got {self.solver_iterations}")
+        if self.cube_solref[0] < 2 * robot.TIMESTEP:
+            raise ValueError(
+                f"cube_solref's time constant must be at least two {robot.TIMESTEP} s "
+                f"steps, got {self.cube_solref[0]}"
+            )
         if self.handle_solref[0] < 2 * robot.TIMESTEP:
             raise ValueError(
                 f"handle_solref's time constant must be at least two {robot.TIMESTEP} s "
@@ -484,7 +503,8 @@ class ScoopWithSpatula:
   <geom name="{CUBE}" type="box" size="{robot.fmt(h, h, h)}" mass="{self.cube_mass:.6g}"
         contype="0" conaffinity="{1 | LIP_BIT}" group="0" condim="3"
         friction="{self.cube_friction:.6g} 0.005 0.0001"
-        material="{CUBE}"/>
+        solref="{robot.fmt(*self.cube_solref)}" solimp="{robot.fmt(*self.cube_solimp)}"
+        solmix="10" material="{CUBE}"/>
   {edge_xml}
 </body>
 <body name="{SPATULA}" pos="0 0 {self.handle_half[2]:.6g}">

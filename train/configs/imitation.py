@@ -299,9 +299,9 @@ COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
 LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
 
 
-# Registered tasks left out of the presets while their expert's demos would teach
-# failure (success at the end of the episode over 1,000 episodes in docs/results.md:
-# scoop with spatula 0.000).
+# Registered tasks left out of the presets while their expert fails too often for its
+# demos to teach the task (success at the end of the episode in docs/results.md: scoop
+# with spatula 0.565 over 200 episodes, the others about 0.99 or more over 1,000).
 EXPERT_PENDING = ("scoop_with_spatula",)
 
 
