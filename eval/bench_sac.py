@@ -7,8 +7,8 @@ and updates per collected transition:
 
 - ours: ``agents.rl.make_train_chunk`` (collection, replay insert and
   ``updates_per_step`` SAC updates per env step, ``lax.scan``-ned), jitted once;
-  timed over ``--timed-steps`` train steps after the replay buffer passed
-  ``learning_starts`` and the chunk compiled;
+  timed over ``--timed-env-steps`` env steps (whole train steps) after the replay
+  buffer passed ``learning_starts`` and the chunk compiled;
 - brax: ``brax.training.agents.sac.train`` on the same ``brax.envs.base.Env``
   (brax's own episode, vmap and auto-reset wrappers); its ``training/sps`` of the
   last training epoch (the first one includes compilation).
@@ -58,7 +58,9 @@ class SacBench:
       latent_dim: our encoder's latent size.
       learning_starts: transitions collected before updates begin (both).
       replay_capacity: replay buffer size (both).
-      timed_steps: train steps per timed measurement (each ``num_envs`` env steps).
+      timed_env_steps: env steps per timed measurement, rounded up to whole train steps
+        (``timed_train_steps``): every env count is timed over about the same number
+        of transitions and updates (500 train steps at 8 envs, 32 at 128).
       episode_length: env steps per episode (both).
       skip_brax: measure ours only.
       out: JSON file to write (rewritten after every measurement).
@@ -71,7 +73,7 @@ class SacBench:
     latent_dim: int = 64
     learning_starts: int = 1024
     replay_capacity: int = 100_000
-    timed_steps: int = 500
+    timed_env_steps: int = 4000
     episode_length: int = 150
     skip_brax: bool = False
     out: pathlib.Path = pathlib.Path("bench_results/sac.json")
@@ -82,8 +84,8 @@ class SacBench:
             problems.append("--num-envs needs positive env counts")
         if self.updates_per_transition <= 0:
             problems.append("--updates-per-transition must be > 0")
-        if self.timed_steps < 1 or self.batch_size < 1 or self.episode_length < 1:
-            problems.append("--timed-steps, --batch-size and --episode-length must be >= 1")
+        if self.timed_env_steps < 1 or self.batch_size < 1 or self.episode_length < 1:
+            problems.append("--timed-env-steps, --batch-size and --episode-length must be >= 1")
         if self.learning_starts < self.batch_size:
             problems.append("--learning-starts must be >= --batch-size")
         if self.replay_capacity < self.learning_starts:
@@ -154,6 +156,11 @@ def our_config(cfg: SacBench, num_envs: int):
     )
 
 
+def timed_train_steps(cfg: SacBench, num_envs: int) -> int:
+    """Train steps of ``num_envs`` env steps each in one timed measurement."""
+    return -(-cfg.timed_env_steps // num_envs)
+
+
 def bench_ours(cfg: SacBench, num_envs: int) -> dict[str, Any]:
     """Env steps/s of ``agents.rl.make_train_chunk`` once updates run."""
     from mjxrobust.agents import rl
@@ -165,7 +172,8 @@ def bench_ours(cfg: SacBench, num_envs: int) -> dict[str, Any]:
     warm = jax.jit(rl.make_train_chunk(env, agent_cfg, warm_steps), donate_argnums=0)
     run, _ = warm(run)
     jax.block_until_ready(run)
-    timed = jax.jit(rl.make_train_chunk(env, agent_cfg, cfg.timed_steps), donate_argnums=0)
+    steps = timed_train_steps(cfg, num_envs)
+    timed = jax.jit(rl.make_train_chunk(env, agent_cfg, steps), donate_argnums=0)
     timed = timed.lower(run).compile()
     setup = time.perf_counter() - t0
     best = math.inf
@@ -174,10 +182,10 @@ def bench_ours(cfg: SacBench, num_envs: int) -> dict[str, Any]:
         run, metrics = timed(run)
         jax.block_until_ready((run, metrics))
         best = min(best, time.perf_counter() - t)
-    env_steps = cfg.timed_steps * num_envs
+    env_steps = steps * num_envs
     return {
         "env_steps_per_s": env_steps / best,
-        "updates_per_s": cfg.timed_steps * agent_cfg.updates_per_step / best,
+        "updates_per_s": steps * agent_cfg.updates_per_step / best,
         "timed_env_steps": env_steps,
         "seconds": best,
         "setup_seconds": setup,
@@ -210,7 +218,7 @@ def bench_brax(cfg: SacBench, num_envs: int) -> dict[str, Any]:
 
     updates = updates_per_step(cfg, num_envs)
     prefill = -(-cfg.learning_starts // num_envs) * num_envs
-    epoch_env_steps = cfg.timed_steps * num_envs
+    epoch_env_steps = timed_train_steps(cfg, num_envs) * num_envs
     records: list[dict[str, float]] = []
 
     def progress(step, metrics):

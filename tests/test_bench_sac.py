@@ -71,6 +71,12 @@ def test_our_config_matches_the_benchmark(num_envs, ratio, updates):
     assert agent.image_keys == () and agent.state_fusion == "concat"
 
 
+def test_every_env_count_is_timed_over_about_the_same_env_steps():
+    cfg = bench_sac.SacBench()
+    assert [bench_sac.timed_train_steps(cfg, n) for n in (1, 8, 128, 3000)] == [4000, 500, 32, 2]
+    assert bench_sac.timed_train_steps(bench_sac.SacBench(timed_env_steps=10), 128) == 1
+
+
 @pytest.mark.parametrize(
     "overrides, message",
     [
@@ -79,6 +85,7 @@ def test_our_config_matches_the_benchmark(num_envs, ratio, updates):
         ({"learning_starts": 8, "batch_size": 16}, "learning-starts"),
         ({"replay_capacity": 10}, "replay-capacity"),
         ({"hidden": ()}, "hidden"),
+        ({"timed_env_steps": 0}, "timed-env-steps"),
     ],
 )
 def test_bad_benchmark_settings(overrides, message):
