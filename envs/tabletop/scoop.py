@@ -133,8 +133,11 @@ The failure modes left, none solved here (traced over single episodes):
    0.01 rad a step, none over 8 at 0.05; the expert then: 0.25 at the end and 0.31 at
    any step over the same 32). Tipping back by the same 0.25 rad only once the cube
    counts as carried (``depth`` -1 cm, as now): 0.34 at the end and at any step, within
-   the noise of 32 episodes. With the harder contact, pressing the blade 1 mm into
-   the table (``hover`` -1 mm) scored nothing in 32 episodes.
+   the noise of 32 episodes. With the harder contact (0.53 at the end over the same 32
+   episodes), pressing the blade 1 mm into the table (``hover`` -1 mm) scored nothing;
+   ``depth`` 0, +1 cm and -1.5 cm scored 0.34, 0.03 and 0.22, ``lift_speed`` 2 and
+   6 mm a step 0.25 and 0.28: the short lifts that the present settings start at the
+   stall, which the cube slides back off, are part of how it gets on.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
