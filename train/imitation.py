@@ -228,10 +228,8 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     ckpt.close()
     if cfg.eval.episodes == 0:
         return {"step": int(state.step)}
-    previous = finished_evaluation(run_dir, cfg, int(state.step))
-    if previous is not None:
-        print(f"{run_dir / 'eval.json'} holds step {int(state.step)} with these --eval settings")
-        return previous
+    # A run that was finished and evaluated with these settings returned above
+    # (``finished_run``); here the checkpoint is new or its evaluation is.
     if cfg.multitask:
         result = evaluate_tasks(cfg, policy, envs, state.ema_params, norms, mesh, progress)
     else:
@@ -253,9 +251,8 @@ def finished_run(run_dir: pathlib.Path, cfg: ExperimentConfig) -> dict[str, Any]
         return None
     previous = finished_evaluation(run_dir, cfg, step)
     if previous is not None:
-        print(
-            f"{run_dir} is finished: {run_dir / 'eval.json'} holds step {step} with these --eval settings"
-        )
+        eval_json = run_dir / "eval.json"
+        print(f"{run_dir} is finished: {eval_json} holds step {step} with these --eval settings")
     return previous
 
 
