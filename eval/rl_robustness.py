@@ -19,6 +19,10 @@ initial poses in every condition), start at the run's ``env.start_height``
 time. Per condition: success rate and mean insertion time of the successful
 trials, as in the paper, plus return and the failure causes.
 
+Runs evaluated apart (in parallel processes, one per run or per set of
+``--conditions``, or on different machines) join into one report with
+``--merge DIR ...  --out DIR``, which reads their ``results.json``.
+
 Outputs (``RUN_DIR/robustness/<suite>/`` or ``--out``): ``paper_table.md``
 (methods x conditions, success rate [%] and mean time [s], the layout of
 Tables I-III), and through ``eval.report``: ``results.json``, ``table.md``,
@@ -28,6 +32,7 @@ Tables I-III), and through ``eval.report``: ``results.json``, ``table.md``,
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
 import time
 from typing import Annotated, Any
@@ -92,9 +97,11 @@ class RLRobustnessConfig:
       pad_adaptation: PAD runs adapt their encoder during the trials.
       plots: also write ``success.png`` (needs matplotlib).
       fast_compile: compile with XLA's backend optimisation off (faster CPU compiles).
+      merge: instead of evaluating, join these earlier outputs of one suite into one
+        report in ``--out`` (no run directories then).
     """
 
-    run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional]
+    run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional] = ()
     suite: str = "insertion-layouts"
     episodes: int = 100
     seeds: int = 1
@@ -106,9 +113,16 @@ class RLRobustnessConfig:
     pad_adaptation: bool = True
     plots: bool = False
     fast_compile: bool = False
+    merge: tuple[pathlib.Path, ...] = ()
 
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
+        if self.merge:
+            if self.run_dirs or self.out is None:
+                raise ValueError(
+                    "--merge joins earlier outputs: pass --out DIR and no run directories"
+                )
+            return
         if not self.run_dirs:
             raise ValueError("give at least one run directory")
         if self.suite not in SUITES:
@@ -295,10 +309,64 @@ def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]
     return result
 
 
+_SAME_IN_MERGE = ("suite", "episodes_per_seed", "seeds", "split", "steps")
+
+
+def merge_results(parts: list[dict]) -> dict[str, Any]:
+    """One suite's ``results.json`` dicts, evaluated apart, as one: runs side by side,
+    conditions in the suite's order, a run split over several parts (by ``--conditions``)
+    joined. ValueError when the parts differ in suite, trials or steps, or when a run
+    lacks a condition that another part has."""
+    if not parts:
+        raise ValueError("nothing to merge")
+    for key in _SAME_IN_MERGE:
+        values = {json.dumps(p[key]) for p in parts}
+        if len(values) > 1:
+            raise ValueError(f"the outputs differ in {key}: {', '.join(sorted(values))}")
+    by_name = {c["name"]: c for p in parts for c in p["conditions"]}
+    order = [n for n, _, _ in SUITES[parts[0]["suite"]][1] if n in by_name]
+    runs: dict[str, dict] = {}
+    for p in parts:
+        for r in p["runs"]:
+            if r["run_dir"] in runs:
+                runs[r["run_dir"]]["results"].update(r["results"])
+            else:
+                runs[r["run_dir"]] = {**r, "results": dict(r["results"])}
+    for r in runs.values():
+        missing = [n for n in order if n not in r["results"]]
+        if missing:
+            raise ValueError(f"run {r['run_dir']} lacks condition(s) {missing}")
+        r["results"] = {n: r["results"][n] for n in order}
+    return {**parts[0], "conditions": [by_name[n] for n in order], "runs": list(runs.values())}
+
+
+def merge(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
+    """``--merge``: reads each directory's results.json (and timing.json) and writes the
+    joined report to ``--out``."""
+    cfg.validate()
+    parts, timings = [], {}
+    for d in cfg.merge:
+        path = pathlib.Path(d) / "results.json"
+        if not path.is_file():
+            raise ValueError(
+                f"{path} does not exist: --merge takes output directories of this command"
+            )
+        parts.append(json.loads(path.read_text()))
+        tpath = pathlib.Path(d) / "timing.json"
+        timings[str(d)] = json.loads(tpath.read_text()) if tpath.is_file() else None
+    result = merge_results(parts)
+    report.write_all(cfg.out, result, {"merged": timings}, plots=cfg.plots)
+    (cfg.out / "paper_table.md").write_text(paper_table(result))
+    if progress:
+        print(f"{result['suite']}: {len(result['conditions'])} conditions x "
+              f"{len(result['runs'])} run(s) merged from {len(parts)} outputs into {cfg.out}")  # fmt: skip
+    return result
+
+
 def main() -> None:
     cfg = tyro.cli(RLRobustnessConfig)
     try:
-        robustness(cfg)
+        merge(cfg) if cfg.merge else robustness(cfg)
     except ValueError as err:  # bad flags, names or run directories: say what to change
         raise SystemExit(f"error: {err}") from None
 

@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -191,8 +192,9 @@ def test_rl_robustness_table_on_the_smoke_run(smoke, compilation_cache):
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp / "layouts"
     # 8 episodes of 20 steps, fast compile: the program of the smoke run's own evaluation.
-    args = ["eval.rl_robustness", str(run_dir), "--suite", "insertion-layouts", "--episodes",
-            "8", "--conditions", "layout-1", "layout-2", "--fast-compile", "--out", str(out)]  # fmt: skip
+    common = ["eval.rl_robustness", str(run_dir), "--suite", "insertion-layouts", "--episodes",
+              "8", "--fast-compile"]  # fmt: skip
+    args = [*common, "--conditions", "layout-1", "layout-2", "--out", str(out)]
     with compilation_cache(tmp / "cache"):
         _main(rl_robustness.main, *args)
     table = (out / "paper_table.md").read_text()
@@ -213,6 +215,40 @@ def test_rl_robustness_table_on_the_smoke_run(smoke, compilation_cache):
     )
     for name in ("table.md", "results.csv", "timing.json"):
         assert (out / name).exists()
+    # Layout 3 evaluated apart (the same compiled program), then joined with --merge.
+    out3, merged = tmp / "layout3", tmp / "merged"
+    with compilation_cache(tmp / "cache"):
+        _main(rl_robustness.main, *common, "--conditions", "layout-3", "--out", str(out3))
+    _main(rl_robustness.main, "eval.rl_robustness", "--merge", str(out3), str(out),
+          "--out", str(merged))  # fmt: skip
+    joined = json.loads((merged / "results.json").read_text())
+    assert [c["name"] for c in joined["conditions"]] == ["layout-1", "layout-2", "layout-3"]
+    assert len(joined["runs"]) == 1
+    part3 = json.loads((out3 / "results.json").read_text())["runs"][0]["results"]
+    assert joined["runs"][0]["results"] == {**cells, **part3}
+    assert "Layout 3" in (merged / "paper_table.md").read_text()
+
+
+def test_merge_refuses_outputs_that_do_not_fit_together():
+    def part(run: str, conds: list[str], episodes: int = 8) -> dict:
+        cell = {"per_seed": [], "mean": {"success": 0.5}, "std": {}}
+        return {"suite": "insertion-layouts", "episodes_per_seed": episodes, "seeds": [0],
+                "split": "eval", "steps": 20, "conditions": [{"name": c} for c in conds],
+                "runs": [{"run_dir": run, "results": {c: cell for c in conds}}]}  # fmt: skip
+
+    both = rl_robustness.merge_results(
+        [part("b", ["layout-3", "layout-1"]), part("a", ["layout-1", "layout-3"])]
+    )
+    assert [c["name"] for c in both["conditions"]] == ["layout-1", "layout-3"]
+    assert [r["run_dir"] for r in both["runs"]] == ["b", "a"]
+    with pytest.raises(ValueError, match="episodes_per_seed"):
+        rl_robustness.merge_results(
+            [part("a", ["layout-1"]), part("b", ["layout-1"], episodes=100)]
+        )
+    with pytest.raises(ValueError, match=r"run a lacks condition\(s\) \['layout-2'\]"):
+        rl_robustness.merge_results([part("a", ["layout-1"]), part("b", ["layout-2"])])
+    with pytest.raises(ValueError, match="--out"):
+        rl_robustness.RLRobustnessConfig(merge=(pathlib.Path("x"),)).validate()
 
 
 def test_model_families_group_stackable_variants():
