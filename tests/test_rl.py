@@ -194,6 +194,26 @@ def test_mvdeepmdp_loss_is_the_hand_combined_kl_and_reward_terms():
     assert float(terms["dyn"]) >= 0.0
 
 
+def test_balanced_kl_keeps_the_value_and_splits_the_gradient():
+    ks = iter(jax.random.split(jax.random.key(3), 4))
+    mq, lq, mp, lp = (jax.random.normal(next(ks), (5, 4)) for _ in range(4))
+    plain = lambda *a: jnp.sum(poe.kl_diag_gaussians(*a))  # noqa: E731
+    balanced = lambda *a: jnp.sum(losses.balanced_kl(0.8, *a))  # noqa: E731
+    assert float(balanced(mq, lq, mp, lp)) == pytest.approx(float(plain(mq, lq, mp, lp)), rel=1e-6)
+    g_plain = jax.grad(plain, argnums=(0, 1, 2, 3))(mq, lq, mp, lp)
+    g_bal = jax.grad(balanced, argnums=(0, 1, 2, 3))(mq, lq, mp, lp)
+    for i, share in enumerate((0.2, 0.2, 0.8, 0.8)):  # posterior (q) side, then prior (p) side
+        np.testing.assert_allclose(g_bal[i], share * g_plain[i], rtol=1e-5, atol=1e-6)
+    # The loss routes through it: the same value, a different gradient.
+    args = ((mq[:, None], lq[:, None]), (mp[:, None], lp[:, None]), (mq, lq), (mp, lp),
+            mq[:, 0], (mq[:, :1], lq[:, :1]), (mq[:, 0], lq[:, 0]), jnp.ones((5, 1)))  # fmt: skip
+    loss_plain, _ = losses.mvdeepmdp_loss(*args)
+    loss_bal, _ = losses.mvdeepmdp_loss(*args, kl_balance=0.8)
+    assert float(loss_bal) == pytest.approx(float(loss_plain), rel=1e-6)
+    with pytest.raises(ValueError, match="kl_balance"):
+        rl.tiny_config("mvdeepmdp", image_keys=(), state_keys=("a",), kl_balance=1.5).validate()
+
+
 def test_fusion_uses_poe_module():
     config = rl.tiny_config("mvdeepmdp", image_keys=(), state_keys=("a", "b"))
     mean, log_var = jax.random.normal(jax.random.key(0), (2, 2, 2, 8))  # [B=2, M=2, D=8] each
@@ -342,10 +362,14 @@ def _random_policy_return(env, num_envs, num_steps, key):
     return float(jnp.mean(jnp.sum(rewards, 0)))
 
 
-def test_sac_learns_point_mass():
+@pytest.mark.parametrize("objective", ["none", "mvdeepmdp"])
+def test_sac_learns_point_mass(objective):
+    """SAC, and MVDeepMDP's sampled latent with the balanced KL (``kl_balance``): with the
+    plain KL the posterior collapsed onto the prior (KL about 0.003, returns no better
+    than random play after 600 train steps, 3 of 3 seeds)."""
     env = PointMass1D()
     config = rl.tiny_config(
-        "none",
+        objective,
         image_keys=(),
         state_keys=("state",),
         hidden_dims=(64, 64),
@@ -365,12 +389,13 @@ def test_sac_learns_point_mass():
     evaluate = jax.jit(rl.make_evaluate(env, num_envs=32, num_steps=20))
     eval_key = jax.random.key(123)
     before = float(evaluate(run.agent, eval_key)["eval/episode_return"])
-    for _ in range(3):
+    chunks = 3 if objective == "none" else 6  # the model-based latent takes longer
+    for _ in range(chunks):
         run, metrics = chunk(run)
     after = float(evaluate(run.agent, eval_key)["eval/episode_return"])
     random = _random_policy_return(env, 32, 20, eval_key)
     assert np.isfinite(float(metrics["train/critic_loss"]))
-    assert int(metrics["collect/env_steps"]) == 2400
+    assert int(metrics["collect/env_steps"]) == 800 * chunks
     assert math.isfinite(float(metrics["collect/episode_return"]))
     # Random play scores about -11, the optimum about -1.5 over 20 steps.
     assert after > 0.5 * random, (before, after, random)

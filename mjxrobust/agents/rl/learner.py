@@ -328,6 +328,7 @@ def _mvdeepmdp_terms(
         joint_reward_dist=(r_joint[0][..., 0], r_joint[1][..., 0]),
         mask=enc.mask,
         beta=spec.config.beta,
+        kl_balance=spec.config.kl_balance,
     )
 
 

@@ -8,6 +8,7 @@ run in ``learner``.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -247,6 +248,23 @@ def _masked_modality_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(values * present, -1) / jnp.maximum(jnp.sum(present, -1), 1.0)
 
 
+def balanced_kl(
+    balance: float,
+    mean_q: jax.Array,
+    log_var_q: jax.Array,
+    mean_p: jax.Array,
+    log_var_p: jax.Array,
+) -> jax.Array:
+    """``KL(q || p)`` summed over the last axis, with KL balancing (DreamerV2, Hafner et
+    al. 2021, Sec. 2): ``balance KL(sg(q) || p) + (1 - balance) KL(q || sg(p))``. Its
+    value is the KL's; ``balance`` of the gradient trains the prior ``p`` (the transition
+    model) and ``1 - balance`` the posterior ``q`` (the encoder)."""
+    sg = jax.lax.stop_gradient
+    towards_q = poe.kl_diag_gaussians(sg(mean_q), sg(log_var_q), mean_p, log_var_p)
+    towards_p = poe.kl_diag_gaussians(mean_q, log_var_q, sg(mean_p), sg(log_var_p))
+    return balance * towards_q + (1.0 - balance) * towards_p
+
+
 def mvdeepmdp_loss(
     posterior_next: tuple[jax.Array, jax.Array],
     prior_next: tuple[jax.Array, jax.Array],
@@ -257,6 +275,7 @@ def mvdeepmdp_loss(
     joint_reward_dist: tuple[jax.Array, jax.Array],
     mask: jax.Array,
     beta: float = 1.0,
+    kl_balance: float | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Negative MVDeepMDP objective ``-J_M = beta J_DYN - J_REW`` (Eq. 9-11), batch mean.
 
@@ -266,7 +285,8 @@ def mvdeepmdp_loss(
     * Eq. 11: ``J_M = J_REW - beta J_DYN``.
 
     ``1/M sum_i`` runs over the modalities present in ``mask`` (all, without
-    masking). KLs are ``poe.kl_diag_gaussians`` summed over ``D``.
+    masking). KLs are ``poe.kl_diag_gaussians`` summed over ``D`` (``balanced_kl``
+    with ``kl_balance``: the same values, the gradient split between the two sides).
 
     Args:
       posterior_next: ``(mean, log_var)`` ``[B, M, D]``, per-modality encoders at ``t + 1``.
@@ -278,13 +298,15 @@ def mvdeepmdp_loss(
       joint_reward_dist: ``(mean, log_var)`` ``[B]`` of the decoder on ``z^joint_t``.
       mask: ``[B, M]`` modality presence at ``t`` and ``t + 1``.
       beta: KL weight.
+      kl_balance: None: the plain KL; else ``balanced_kl``'s share of the prior side.
 
     Returns:
       ``(loss, terms)`` with scalar terms ``kl_modality``, ``kl_joint``, ``dyn``
       (Eq. 9), ``rew_modality``, ``rew_joint`` and ``rew`` (Eq. 10).
     """
-    kl_mod = poe.kl_diag_gaussians(*posterior_next, *prior_next)  # [B, M]
-    kl_joint = poe.kl_diag_gaussians(*joint_posterior_next, *joint_prior_next)  # [B]
+    kl = poe.kl_diag_gaussians if kl_balance is None else functools.partial(balanced_kl, kl_balance)
+    kl_mod = kl(*posterior_next, *prior_next)  # [B, M]
+    kl_joint = kl(*joint_posterior_next, *joint_prior_next)  # [B]
     ll_mod = gaussian_log_likelihood(reward[:, None], *reward_dist)  # [B, M]
     ll_joint = gaussian_log_likelihood(reward, *joint_reward_dist)  # [B]
     kl_mod, ll_mod = _masked_modality_mean(kl_mod, mask), _masked_modality_mean(ll_mod, mask)
