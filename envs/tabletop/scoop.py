@@ -137,7 +137,11 @@ The failure modes left, none solved here (traced over single episodes):
    episodes), pressing the blade 1 mm into the table (``hover`` -1 mm) scored nothing;
    ``depth`` 0, +1 cm and -1.5 cm scored 0.34, 0.03 and 0.22, ``lift_speed`` 2 and
    6 mm a step 0.25 and 0.28: the short lifts that the present settings start at the
-   stall, which the cube slides back off, are part of how it gets on.
+   stall, which the cube slides back off, are part of how it gets on. Harder friction
+   (MuJoCo's ``impratio``, which ends the soft friction's creep that lets the grasp
+   give way) lost every success: over the same 32 episodes, ``impratio`` 2 and 3 scored
+   nothing; 10 scored 0.06 at any step and nothing at the end, with 6 cubes thrown;
+   10 with elliptic cones or with 30 solver iterations scored nothing.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
