@@ -141,7 +141,9 @@ The failure modes left, none solved here (traced over single episodes):
    (MuJoCo's ``impratio``, which ends the soft friction's creep that lets the grasp
    give way) lost every success: over the same 32 episodes, ``impratio`` 2 and 3 scored
    nothing; 10 scored 0.06 at any step and nothing at the end, with 6 cubes thrown;
-   10 with elliptic cones or with 30 solver iterations scored nothing.
+   10 with elliptic cones or with 30 solver iterations scored nothing. Nor did the
+   scoop's pace help: ``scoop_speed`` 3, 12 and 20 mm a step scored 0.44, 0.19 and
+   0.09 at the end, against 0.53 at the default 6 mm.
 3. The same creep of the handle in the pads later drops a lifted cube: held still at
    its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
    second, the grasp gives way and the cube falls (in a 220-step trial of 32
