@@ -319,6 +319,9 @@ def merge_results(parts: list[dict]) -> dict[str, Any]:
     lacks a condition that another part has."""
     if not parts:
         raise ValueError("nothing to merge")
+    if parts[0]["suite"] not in SUITES:
+        raise ValueError(f"{parts[0]['suite']!r} is not an insertion suite; suites: "
+                         f"{', '.join(sorted(SUITES))}")  # fmt: skip
     for key in _SAME_IN_MERGE:
         values = {json.dumps(p[key]) for p in parts}
         if len(values) > 1:

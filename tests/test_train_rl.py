@@ -247,6 +247,8 @@ def test_merge_refuses_outputs_that_do_not_fit_together():
         )
     with pytest.raises(ValueError, match=r"run a lacks condition\(s\) \['layout-2'\]"):
         rl_robustness.merge_results([part("a", ["layout-1"]), part("b", ["layout-2"])])
+    with pytest.raises(ValueError, match="not an insertion suite"):
+        rl_robustness.merge_results([{**part("a", ["layout-1"]), "suite": "pusht-ood"}])
     with pytest.raises(ValueError, match="--out"):
         rl_robustness.RLRobustnessConfig(merge=(pathlib.Path("x"),)).validate()
 
