@@ -71,6 +71,24 @@ def test_fields_added_since_a_run_began_resume_at_their_default(tmp_path):
         _prepare(Experiment(run_dir=run, train=Train(lr=0.5)))
 
 
+def test_an_added_field_that_changes_the_run_resumes_only_at_its_legacy_value(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    old = {"run_dir": str(run), "seed": 0, "train": {"steps": 10}}  # before train.lr
+    legacy = {"train.lr": 0.1}  # what runs from before did
+
+    def prepare(cfg):
+        return rundir.prepare(cfg.run_dir, cfg, RESUMABLE, Experiment(), legacy)
+
+    (run / "config.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=r"began before --train\.lr existed, which it ran as 0\.1"):
+        prepare(Experiment(run_dir=run))  # the new default 1e-3 would change the run
+    prepare(Experiment(run_dir=run, train=Train(lr=0.1)))
+    # A run that began with the field resumes at its default as before.
+    prepare(Experiment(run_dir=tmp_path / "new"))
+    prepare(Experiment(run_dir=tmp_path / "new"))
+
+
 def test_drop_fields_leaves_its_input_alone():
     d = {"a": {"b": 1, "c": 2}, "d": 3}
     assert rundir.drop_fields(d, ("a.b", "d", "missing", "a.missing")) == {"a": {"c": 2}}

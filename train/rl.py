@@ -60,6 +60,9 @@ from train.configs.rl import PRESETS, ExperimentConfig
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
 # moved elsewhere resumes there).
 RESUMABLE_CHANGES = ("run_dir", "train.env_steps", "train.max_minutes", "eval")
+# Fields added since runs began whose new default changes the objective, with the value
+# that reproduces those runs (``train.rundir.with_new_defaults``).
+LEGACY_VALUES = {"agent.kl_balance": None}
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 TASK = "insertion"
 
@@ -70,7 +73,9 @@ TASK = "insertion"
 def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
     (``train.rundir``)."""
-    return rundir.prepare(cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig())
+    return rundir.prepare(
+        cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig(), LEGACY_VALUES
+    )
 
 
 def load_config(run_dir: str | pathlib.Path) -> ExperimentConfig:
