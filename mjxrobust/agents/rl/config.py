@@ -100,9 +100,9 @@ class SACConfig:
     KL, whose gradient into the encoders collapsed the posterior onto the prior (KL
     about 0.003), so that the sampled latent carried no state: the agent learned
     nothing on a 1-D point mass (3 of 3 seeds, ``tests/test_rl.py``) nor on insertion.
-    On the point mass, 0.95 learned within 200-300 train steps on 3 of 3 seeds,
-    DreamerV2's 0.8 after 500-600 or later, 1.0 (no KL gradient into the encoders) as
-    fast as SAC."""
+    On the point mass, 0.95 learned within 200-300 train steps on 3 of 3 seeds; 0.8
+    (DreamerV2's) in one of four runs only at 600; 1.0 (no KL gradient into the
+    encoders) as fast as SAC."""
     num_augmentations: int = 2
     """DrQ's K = M: augmented copies averaged in the target and in the Q loss."""
     image_pad: int = 4
