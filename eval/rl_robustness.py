@@ -259,6 +259,12 @@ def paper_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def write_reports(out_dir: pathlib.Path, result: dict, timing: dict, plots: bool) -> None:
+    """``eval.report``'s files and ``paper_table.md`` of one suite's ``result``."""
+    report.write_all(out_dir, result, timing, plots=plots)
+    (pathlib.Path(out_dir) / "paper_table.md").write_text(paper_table(result))
+
+
 def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """Evaluates every run on the suite and writes the reports; returns ``results.json``'s dict."""
     cfg.validate()
@@ -301,8 +307,7 @@ def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]
     }
     seconds = time.perf_counter() - t0
     timing = {"runs": timing, "seconds": seconds, "device": jax.devices()[0].device_kind}
-    report.write_all(out_dir, result, timing, plots=cfg.plots)
-    (out_dir / "paper_table.md").write_text(paper_table(result))
+    write_reports(out_dir, result, timing, cfg.plots)
     if progress:
         print(f"{cfg.suite}: {len(conds)} conditions x {len(run_dirs)} run(s) in {seconds:.1f} s; "
               f"reports in {out_dir}")  # fmt: skip
@@ -358,8 +363,7 @@ def merge(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
         tpath = pathlib.Path(d) / "timing.json"
         timings[str(d)] = json.loads(tpath.read_text()) if tpath.is_file() else None
     result = merge_results(parts)
-    report.write_all(cfg.out, result, {"merged": timings}, plots=cfg.plots)
-    (cfg.out / "paper_table.md").write_text(paper_table(result))
+    write_reports(cfg.out, result, {"merged": timings}, cfg.plots)
     if progress:
         print(f"{result['suite']}: {len(result['conditions'])} conditions x "
               f"{len(result['runs'])} run(s) merged from {len(parts)} outputs into {cfg.out}")  # fmt: skip
