@@ -19,10 +19,10 @@ from tabletop_sim import colliding_pairs, expert_rollout
 from envs.tabletop import robot, scoop, tasks
 from envs.tabletop.env import build_mj_model
 
-# The expert rarely completes the task (the module doc of ``envs.tabletop.scoop`` gives
-# its success rate and failure modes); the rollout checks what it does reliably.
+# The expert's first successes come at steps 105-125 (the module doc of
+# ``envs.tabletop.scoop``); 130 steps leave it room.
 NUM_EPISODES = 8
-STEPS = 100
+STEPS = 130
 CUBE = slice(robot.NQ, robot.NQ + 3)  # the cube centre in qpos
 SPATULA = slice(robot.NQ + 7, robot.NQ + 10)  # the handle's centre in qpos
 
@@ -159,19 +159,20 @@ def test_colliding_pairs(sim):
 
     edges = set(scoop.EDGE_GEOMS)
     # The handle touches the table and the gripper; the blade the table and the cube's
-    # edges; the bevel the edges; the lip the cube's box, which otherwise touches the
-    # table only (never the gripper); the neck nothing.
-    assert partners(scoop.HANDLE) == {"table"} | set(robot.COLLISION_GEOMS)
+    # edges; the bevel the edges; the lip the cube's box, which also touches the table
+    # and the gripper (whose fingers push it); the neck nothing.
+    gripper = set(robot.COLLISION_GEOMS)
+    assert partners(scoop.HANDLE) == {"table"} | gripper
     assert partners(scoop.BLADE) == {"table"} | edges
     assert partners(scoop.BEVEL) == edges
     assert partners(scoop.LIP) == {scoop.CUBE}
-    assert partners(scoop.CUBE) == {"table", scoop.LIP}
+    assert partners(scoop.CUBE) == {"table", scoop.LIP} | gripper
     assert partners(scoop.NECK) == set()
     for name in edges:
         assert partners(name) == {scoop.BLADE, scoop.BEVEL}
-    # 4 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's and the cube's table
-    # pair on top of the scene's gripper x table: 18.
-    assert len(pairs) == 4 + 5 + 4 + 1 + 1 + len(robot.COLLISION_GEOMS) == 18
+    # 4 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's pair and the cube's 1
+    # table + 3 gripper pairs on top of the scene's gripper x table: 21.
+    assert len(pairs) == 4 + 5 + 4 + 1 + 4 + len(robot.COLLISION_GEOMS) == 21
 
 
 def test_layouts_in_range_and_unsolved(sim):
@@ -201,25 +202,28 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
-def test_expert_grasps_the_spatula_and_scoops_the_cube_onto_it(sim):
-    """What the expert does reliably (the module doc gives its success rates over 200
-    episodes, 0.090 at the end and 0.490 at any step, and its failure modes): it
-    closes the gripper on the handle, lifts the spatula and slides it under the cube,
-    which rides onto the spatula's head without being thrown off it."""
-    task = sim.env.task
-    q = sim.qpos
-    # The gripper closed on the handle (opening about its 2.4 cm thickness) in every
-    # episode, and the spatula was carried above the table in nearly every one.
-    on_handle = np.abs(sim.width - 2 * task.handle_half[0]) < 0.004
-    assert on_handle.any(axis=1).all()
-    assert (q[:, :, SPATULA][..., 2].max(axis=1) > 0.05).sum() >= NUM_EPISODES - 1
-    # The cube rode onto the spatula's head, off the table.
+def test_expert_pushes_the_cube_onto_the_spatula_then_lifts_it(sim):
+    """The expert pushes the cube onto the blade of the spatula lying on the table, then
+    grasps the handle and lifts the loaded spatula: in 7 of these 8 episodes within 130
+    steps (the module doc and ``docs/results.md`` give the rates over 32 and 1,000; the
+    eighth cube starts 14 cm aside of the spatula's axis, passes beside the blade and is
+    pushed on past it)."""
+    task, q = sim.env.task, sim.qpos
+    succeeded = sim.success.any(axis=1)
+    assert succeeded.sum() >= NUM_EPISODES - 1, succeeded
     qs = jnp.asarray(q[..., robot.NQ :].reshape(-1, scoop.ScoopWithSpatula.nq))
     on = np.asarray(jax.vmap(task.on_blade)(qs)).reshape(q.shape[:2])
-    off_table = q[:, :, CUBE][..., 2] > task.cube_half + 1.5 * task.blade_half[2]
-    assert (on & off_table).any(axis=1).sum() >= 2, (on & off_table).any(axis=1)
-    # Never thrown: with the scene's 4 solver iterations 243 of 1,000 cubes were thrown
-    # more than 20 cm up as they mounted the bevel (none with ``solver_iterations``).
+    on_handle = np.abs(sim.width - 2 * task.handle_half[0]) < 0.004
+    episodes = np.flatnonzero(succeeded)
+    first_on, first_held = on[episodes].argmax(axis=1), on_handle[episodes].argmax(axis=1)
+    # The cube got onto the blade first, while the spatula lay on the table ...
+    assert (first_on < first_held).all(), (first_on, first_held)
+    spatula_z = q[:, :, SPATULA][..., 2]
+    assert (spatula_z[episodes, first_on] < task.handle_half[2] + 0.002).all()
+    # ... and the fingers stayed shut while they pushed (not yet on the handle).
+    assert (sim.width[episodes, first_on] < 0.005).all()
+    # Never thrown: with the scene's 4 solver iterations an earlier expert threw 243 of
+    # 1,000 cubes more than 20 cm up (none with ``solver_iterations``).
     assert q[:, :, CUBE][..., 2].max() < 0.2, q[:, :, CUBE][..., 2].max(axis=1)
 
 
@@ -253,40 +257,104 @@ def test_grasp_turns_the_hand_the_roomy_way(spatula_yaw_deg):
     assert lo < float(yaw) - np.pi / 4 and float(yaw) + np.pi / 4 < hi
 
 
-def test_a_cube_sunk_into_the_blade_is_lifted():
-    """A cube over the blade's rectangle at its resting height counts as carried however
-    low the blade: centred on a blade lying on the table, sunk 2 mm into the soft
-    contact (centre 0.020 m, under the 0.021 m off-the-table bar), the law lifts by
-    ``lift_speed`` instead of pushing on. (Before, it pushed the loaded spatula along
-    the table until the time ran out.)"""
+def test_push_target_pursues_the_spatula_axis():
+    """``push_target`` is ``g + max(a - lookahead, 0) d``: with the spatula at yaw 0
+    (handle centre at x = -0.14) the goal is the blade's centre 0.117 m ahead, less the
+    0.018 m inset: x = -0.041. A cube at x = 0.13, 0.06 m aside, is 0.171 m ahead of it,
+    so the target lies on the axis 0.1 m nearer the goal than the cube: (0.03, 0).
+    Within ``lookahead`` of the goal the target is the goal itself."""
     task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
-    # The spatula flat on the table at yaw 0, its blade's centre 0.117 m ahead of the
-    # handle's; the TCP grasp_offset above the handle's centre.
-    q = _q((-0.14 + 0.117, 0.0, 0.020), (-0.14, 0.0, 0.01))
-    tcp = jnp.asarray([-0.14, 0.0, 0.01 + cfg.grasp_offset])
-    way, turn = scoop._held_waypoint(task, tcp, q, cfg)
+    q = _q((0.13, 0.06, 0.018), (-0.14, 0.0, 0.01))
+    np.testing.assert_allclose(np.asarray(scoop.push_target(task, q, cfg)), [0.03, 0.0], atol=1e-6)
+    q = _q((0.0, 0.02, 0.018), (-0.14, 0.0, 0.01))
     np.testing.assert_allclose(
-        np.asarray(way), np.asarray(tcp) + [0.0, 0.0, cfg.lift_speed], atol=1e-6
+        np.asarray(scoop.push_target(task, q, cfg)), [-0.041, 0.0], atol=1e-6
     )
-    assert float(turn) == 0.0
+    # At yaw 90 deg the axis is world y: the goal (-0.14, 0.099).
+    phi = np.pi / 2
+    q = q.at[10:14].set(jnp.asarray([np.cos(phi / 2), 0.0, 0.0, np.sin(phi / 2)]))
+    q = q.at[:2].set(jnp.asarray([-0.10, 0.30]))
+    np.testing.assert_allclose(
+        np.asarray(scoop.push_target(task, q, cfg)), [-0.14, 0.099 + 0.201 - 0.1], atol=1e-6
+    )
+
+
+def test_cube_on_blade_and_inside():
+    """On the blade: over its rectangle (half 0.045 x 0.04) at the resting height; inside:
+    the whole 0.036 m footprint on it (centre within 0.027 of the front, 0.022 aside)."""
+    task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
+    centre = -0.14 + 0.117
+    for dx, dy, z, expected in (
+        (0.0, 0.0, 0.022, (True, True)),
+        (0.04, 0.0, 0.022, (True, False)),  # at the front edge
+        (0.0, 0.03, 0.022, (True, False)),  # at a side edge
+        (0.0, 0.0, 0.045, (False, False)),  # above it
+        (0.06, 0.0, 0.018, (False, False)),  # on the table ahead of it
+    ):
+        q = _q((centre + dx, dy, z), (-0.14, 0.0, 0.01))
+        on, inside = scoop.cube_on_blade(task, q, cfg)
+        assert (bool(on), bool(inside)) == expected, (dx, dy, z)
+
+
+def test_the_law_by_phase():
+    """Pushing: fingers shut, the push law towards ``push_target``, the hand at the grasp
+    yaw. Cube inside, TCP low beside it: rise, shut. Held and loaded: lift by
+    ``lift_speed``, yaw kept. Held with the cube gone, spatula on the table: let go."""
+    task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
+    centre = -0.14 + 0.117
+    spatula = (-0.14, 0.0, 0.01)
+    # Pushing, the TCP low behind the cube (0.13, 0) on the line to the target (0.03, 0).
+    q = _q((0.13, 0.0, 0.018), spatula)
+    tcp = jnp.asarray([0.17, 0.0, 0.02])
+    way, grip, yaw, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.0), 1.5, q, cfg)
+    assert not bool(held) and float(grip) == -1.0
+    assert float(yaw) == pytest.approx(np.pi / 2, abs=1e-6)
+    # The push law: along d = -x by push_speed from the pusher's offset (-0.04 behind).
+    np.testing.assert_allclose(np.asarray(way), [0.13 + 0.04 - 0.008, 0.0, 0.02], atol=1e-6)
+    # The cube inside the blade, the TCP low beside it: rise straight up, still shut.
+    q = _q((centre, 0.0, 0.022), spatula)
+    tcp = jnp.asarray([centre + 0.04, 0.0, 0.02])
+    way, grip, _, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.0), 1.5, q, cfg)
+    assert not bool(held) and float(grip) == -1.0
+    np.testing.assert_allclose(np.asarray(way), [centre + 0.04, 0.0, cfg.rise_height], atol=1e-6)
+    # High above the handle, turned: the grasp phases (open, above the handle).
+    tcp = jnp.asarray([-0.14, 0.0, 0.2])
+    way, grip, _, held = scoop.scoop_waypoint(task, tcp, jnp.asarray(0.0), np.pi / 2, q, cfg)
+    assert float(grip) == 1.0
+    np.testing.assert_allclose(np.asarray(way)[:2], [-0.14, 0.0], atol=1e-6)
+    # Held (TCP grasp_offset above the handle's centre, pads on its 2.4 cm), the cube on
+    # the blade: up by lift_speed, the hand's yaw kept.
+    tcp = jnp.asarray([-0.14, 0.0, 0.01 + cfg.grasp_offset])
+    width = jnp.asarray(2 * task.handle_half[0])
+    way, grip, yaw, held = scoop.scoop_waypoint(task, tcp, width, 1.6, q, cfg)
+    assert bool(held) and float(grip) == -1.0 and float(yaw) == pytest.approx(1.6)
+    np.testing.assert_allclose(np.asarray(way), np.asarray(tcp) + [0, 0, cfg.lift_speed], atol=1e-6)
+    # Held, the cube slid off onto the table, the spatula down: let go.
+    q = _q((centre + 0.1, 0.0, 0.018), spatula)
+    _, grip, _, held = scoop.scoop_waypoint(task, tcp, width, 1.6, q, cfg)
+    assert bool(held) and float(grip) == 1.0
+    # ... still up in the air: lower it first, shut.
+    q = _q((centre + 0.1, 0.0, 0.018), (-0.14, 0.0, 0.05))
+    tcp = jnp.asarray([-0.14, 0.0, 0.05 + cfg.grasp_offset])
+    way, grip, _, _ = scoop.scoop_waypoint(task, tcp, width, 1.6, q, cfg)
+    assert float(grip) == -1.0
+    np.testing.assert_allclose(np.asarray(way), np.asarray(tcp) - [0, 0, cfg.lift_speed], atol=1e-6)
 
 
 def test_the_loaded_spatula_rises_straight_up_level():
     """Clear of the table the loaded spatula still rises straight up, by ``lift_speed``
-    a step, with no turn, to the cube ``lift_clearance`` above ``lift_height``. (The law
-    no longer tilts the blade back there: that flung the cube off in most successes,
-    ``docs/results.md``.)"""
+    a step, to the cube ``lift_clearance`` above ``lift_height``. (An earlier law tilted
+    the blade back there: that flung the cube off in most successes.)"""
     task, cfg = scoop.ScoopWithSpatula(), scoop.ExpertConfig()
     for rise in (0.04, 0.08):
         # Handle centre ``rise`` above its resting height, the cube resting on the blade.
         q = _q((-0.14 + 0.117, 0.0, 0.022 + rise), (-0.14, 0.0, 0.01 + rise))
         tcp = jnp.asarray([-0.14, 0.0, 0.01 + rise + cfg.grasp_offset])
-        way, turn = scoop._held_waypoint(task, tcp, q, cfg)
+        way = scoop._lift_waypoint(task, tcp, q, cfg)
         # 0.04 up (cube centre 0.062) it rises by lift_speed; 0.08 up the cube (0.102) is
         # past 0.018 + 0.05 + 0.02 = 0.088, and the law lowers it back to that height.
         target = min(cfg.lift_speed, 0.088 - (0.022 + rise))
         np.testing.assert_allclose(np.asarray(way), np.asarray(tcp) + [0.0, 0.0, target], atol=1e-6)
-        assert float(turn) == 0.0
 
 
 def test_bad_task_settings_error():

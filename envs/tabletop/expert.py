@@ -61,7 +61,7 @@ class ExpertConfig:
     gain: float = 1.0
 
 
-def _push_waypoint(
+def push_waypoint(
     tcp: jax.Array, block_xy: jax.Array, target_xy: jax.Array, cfg: ExpertConfig
 ) -> jax.Array:
     """Desired TCP position [3] of the phase the state is in (module doc)."""
@@ -115,7 +115,7 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
         tcp = data.site_xpos[env.ids.tcp_site]
         block_xy = state.info["object_pose"][:2]
         target_xy = state.info["target_pose"][:2]
-        way = _push_waypoint(tcp, block_xy, target_xy, cfg)
+        way = push_waypoint(tcp, block_xy, target_xy, cfg)
         return waypoint_action(env, data, way, cfg.gain)
 
     return expert

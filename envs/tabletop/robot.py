@@ -93,6 +93,9 @@ TCP_SITE = "tcp"
 FLANGE_SITE = "flange"
 WRIST_CAMERA = "wrist"
 COLLISION_GEOMS = ("panda_hand_collision", "panda_leftfinger_pad", "panda_rightfinger_pad")
+GRIPPER_BIT = (
+    2  # contype of COLLISION_GEOMS: an object whose conaffinity has it touches the gripper
+)
 
 
 # -- kinematics reference ---------------------------------------------------------------
@@ -279,7 +282,7 @@ def robot_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RobotM
     )
     default = (
         '<default class="panda_collision">\n'
-        '  <geom contype="2" conaffinity="1" group="0" friction="1 0.005 0.0001"/>\n'
+        f'  <geom contype="{GRIPPER_BIT}" conaffinity="1" group="0" friction="1 0.005 0.0001"/>\n'
         "</default>"
     )
     return RobotMJCF(asset=asset, default=default, body=body, actuator=actuator)

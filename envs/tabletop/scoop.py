@@ -24,131 +24,76 @@ scene is in ``qpos``.
 Collision: the handle touches the table and the gripper (hand box and pads) only
 (``contype`` ``HANDLE_BIT``, ``conaffinity`` 3); the blade the table and the
 cube's rounded edges; the bevel the edges only (``BLADE_BIT``); the lip the cube's
-box only (``LIP_BIT``); the cube's box the table and the lip, its edges the blade
-and the bevel (never the gripper or the handle); the shaft is visual. The task
-adds 4 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's and the cube's
-table pair to the gripper-table pairs of every scene: 18 pairs in all.
+box only (``LIP_BIT``); the cube's box the table, the gripper and the lip, its edges
+the blade and the bevel (never the handle); the shaft is visual. The task adds 4
+handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's pair, the cube's table pair
+and its 3 gripper pairs to the gripper-table pairs of every scene: 21 pairs in all.
+The gripper passes through the blade, the bevel and the lip.
 
-Scooping in MJX: the spatula slides flat on the table, the bevel's front edge
-below the table top (the bevel does not touch the table), so the bevel's top
-face is a wedge under the cube's near bottom edge; its contact normal (mostly
-upward) lifts the cube onto the spatula as it advances. (A blade pitched nose down
-in the hand instead, touching nothing but the cube, was pressed down by the cube's
-weight through the grasp, which turned in the hand, and then rose into the cube.)
-A blade that meets the cube with its front face (a step of its thickness) pushes
-the cube along the table, whatever the edge's shape. For the cube to climb rather than slide away,
-its friction on the table must exceed the wedge's push, about ``(sin(slope) + mu
-cos(slope)) / 2`` of its weight with ``mu`` the cube-spatula friction: the
-spatula's geoms carry ``priority`` 1, so their ``blade_friction`` (0.3) is the
-cube's on the spatula while the cube's own ``cube_friction`` (1.0) is its
-friction on the table; and 0.3 exceeds the slope's tangent (0.24), so a cube
-riding on the bevel stays there as the level spatula lifts. The cube's rounded
-edges meet the spatula instead of its box: box-on-thin-box contacts at the bevel
-threw the cube off the table (its edge sank into the slope, then the contact
-found the blade's front face), spheres at its corners did too. The lip stops a
-cube riding off the blade's back.
+Contacts: the cube's rounded edges meet the spatula instead of its box (box-on-thin-box
+contacts at the bevel threw the cube off the table); the spatula's geoms carry
+``priority`` 1, so their ``blade_friction`` (0.3) is the cube's on the spatula while
+the cube's own ``cube_friction`` (1.0) is its friction on the table. The cube's box
+meets the table with a harder contact than MuJoCo's default (``cube_solref``), so a
+cube tipped on the bevel does not sink its front edge into the table. The handle's
+contact is harder too (``handle_solref`` 0.005 s against MuJoCo's 0.02 s): with the
+default softness the handle crept between the pads under the loaded blade's moment,
+the spatula pitched nose down and dropped the lifted cube (in 32 trial episodes, 13 of
+32 successes were lost by the end of 150 steps, 1 with 0.01 s and none with 0.005 s).
+``condim`` 4 adds torsional friction (``handle_torsion``) against the spatula's yaw in
+the hand. The scene's constraint
+solver runs ``solver_iterations`` 10 instead of 4: with 4, an unconverged solve threw
+the cube off the bevel (more than 20 cm up in 243 of 1,000 episodes of an earlier
+expert, none since).
 
-Grasping: the pads close along the spatula, on the handle's front and back faces,
-so the spatula's pitch in the hand is a turn about an axis in the pads' plane,
-which their normal forces resist; a handle along the spatula, clamped on its
-sides, pitches about the pads' common normal against friction alone and crept
-by up to a degree a step under the blade's weight and the cube's load.
-``condim`` 4 adds torsional friction (``handle_torsion``) against the spatula's
-yaw in the hand. The handle keeps MuJoCo's default contact softness: with the
-near-rigid contacts of ``ReachAndDrag``'s stick, the cube was thrown off the
-spatula as it mounted the bevel (the 4-iteration solver spreading the grasp's
-forces, as ``ReachAndDrag.stick_solref`` describes). The cube's contacts with the
-spatula take the spatula's softness (its ``priority``): the default on the blade and
-lip, harder on the bevel (``bevel_solref``).
+The expert (``make_expert``, ``scoop_waypoint``) is a memoryless waypoint law that
+pushes the cube onto the spatula lying on the table and then lifts it:
 
-``object_pose`` is the cube (centre and yaw); ``target_pose`` is the cube centre
-resting on the blade's centre (the spatula's yaw).
+1. The closed fingers push the cube with the push law of ``envs.tabletop.expert``
+   (slide block to target's) over the bevel onto the blade, towards the blade's
+   centre moved ``inset`` towards the handle. The push aims at a pure-pursuit point on
+   the spatula's axis (``push_target``), so the cube closes on the axis as it comes
+   and meets the bevel head on. It goes on until the cube's whole footprint is on the
+   blade (``cube_on_blade``); pushed on at the blade's edge, the cube slid off as the
+   spatula rose.
+2. The hand rises straight up, the fingers still closed (opening them beside the
+   cube kicked it off the blade), and grasps the handle (``grasp_waypoint``'s phases),
+   turned a quarter turn from the spatula so the pads close across the handle's
+   thickness. It holds that yaw from the first step, so the turn is done by then.
+3. Held, the loaded spatula rises straight up, level, at ``lift_speed`` a step. The
+   hand's pitch follows the spatula's (``pitched_action``, ``pitch_gain``), so a
+   spatula turned in the hand is still brought level. Should the cube slide off, the
+   spatula is lowered back onto the table and let go, and the push starts again.
 
-The expert (``make_expert``) is a memoryless waypoint law: the grasp phases of
-``envs.tabletop.expert.grasp_waypoint`` on the handle's centre, the hand turned
-a quarter turn from the spatula so the pads close along it; once held, the push
-law of ``envs.tabletop.expert`` with the bevel's front edge as the pusher (lift,
-carry above the approach point behind the cube, the spatula turned square to the
-cube's nearest face, lower flat onto the table, advance along the line to the
-cube), until the cube rides on the spatula's head; then it lifts the cube with
-the blade level. The hand's pitch follows the spatula's (``pitched_action``,
-``pitch_gain``), so a spatula turned in the hand is still brought level. (Tilting
-the blade back once clear of the table, as a first version did by 8 deg, lost most
-successes: the quick turn flung the cube forwards, and the spatula, lagging the
-hand's turn in the grasp, swung back nose down.)
+Grasping: the pads close along the spatula, on the handle's front and back faces, so
+the spatula's pitch in the hand is a turn about an axis in the pads' plane, which
+their normal forces resist (a handle along the spatula, clamped on its sides, pitched
+about the pads' common normal against friction alone).
 
-Measured over 200 batched episodes on the CPU (``docs/results.md``), this expert
-still falls short of the other tasks': success at the end of the episode 0.565, at
-any step 0.580 (first at steps 129-149; the first version scored 0.000 and 0.023
-over 1,000). Four changes made that difference:
+Measured in 32-episode CPU trials of 150 steps (seed 0): the push without the axis
+pursuit got 27 cubes onto the blade and lifted all 27 (0.84 at any step); aimed straight
+at the goal, cubes that met the bevel at a corner passed beside the blade. Stopping the
+push as soon as the cube counted as on the blade, at its front or side edge, lifted 15
+(0.47). With the pursuit's ``lookahead`` 4, 7 and 10 cm: 31, 32 and 32 (first successes
+by steps 148, 135 and 125). A handle friction of 2 instead of 1 lifted none.
+``docs/results.md`` has the 1,000-episode figures.
 
-* ``solver_iterations`` 10 instead of the scene's 4. With 4, the cube was thrown off
-  the bevel as it mounted it (more than 20 cm up in 243 of 1,000 episodes): an
-  impulse of the unconverged solver with arm, grasp, spatula and cube in one
-  constraint island. With 10, none of these 200 was (nor any of 32 trial episodes
-  each with 20 and 50).
-* The grasp's hand yaw in [0, pi) (``geometry.grasp_yaw_in_reach``): the other of the two yaws
-  left the scoop's further turn past the wrist's joint limit, and the hand hovered
-  short of its target until the time ran out.
-* The blade kept level while lifted (above): 92 of the 96 successes lasted to the
-  end, against 18 of 98 with the tilt.
-* A harder contact between the cube's box and the table (``cube_solref``): at the
-  stall below, the cube lies tipped on the bevel's slope with its front edge on the
-  table, and with MuJoCo's default softness that edge sank about 0.9 mm into the
-  table, far enough for its rounded edge to rest on the bevel's front, which lies
-  below the table top (0.15 mm with the harder contact). Success at the end went
-  from 0.460 to 0.565 over 200 episodes; the stall itself remains.
-
-The failure modes left, none solved here (traced over single episodes):
-
-1. The cube stalls on the spatula's front edge. Pushed, it climbs the bevel while
-   its front edge drags on the table; once the blade's front edge is within about
-   1 cm of the cube's centre, the table's friction no longer holds the cube back
-   and the spatula carries it, straddling that edge, its centre 0.5-1.5 cm ahead.
-   Lifting it there slides it forwards off the bevel. In 32-episode trials a higher
-   cube friction (2.0), a lower spatula friction (0.2), a longer bevel (4 cm) and a
-   deeper ``depth`` did not change this; a bevel friction of 0.6 (the blade's 0.3)
-   lowered success at any step from 0.69 to 0.41, and 0.6 on the whole spatula to
-   0.16.
-2. What ends the stall is the grasp giving way: while the stalled spatula is
-   pushed, the handle creeps about 1 cm up between the pads and the spatula pitches
-   nose down, until the handle squeezes out of them; released, the spatula shoots
-   about 2 cm forwards under the cube, which then rests on the blade, and the law
-   grasps it again and lifts. Most successes come this way, late (the regrasp takes
-   about 15 steps), and episodes whose grasp holds push the cube on across the table
-   until the time runs out. Done on purpose it did not work (32-episode trials, no
-   success at all): opening the gripper at the stall (the spatula, not yet pressed,
-   settled flat with the cube still straddling its edge), also with the hand first
-   pitched nose down by 0.1-0.15 rad, and pressing the blade's front edge 5 mm into
-   the table. Holding the spatula by a weld from the moment of grasp (RLBench's
-   grasp attaches the object to the gripper) ended the slips in a 32-episode trial
-   but scooped no cube at all: the stall stayed. So did fingers four times stiffer
-   (position gain 4,000 N/m instead of 1,000, so about 48 N instead of 12 N on the
-   handle): no success in 32 episodes. With MuJoCo's default cube contact (before
-   ``cube_solref``), lifting the straddling cube at once (``depth`` -2 cm) while tipping the spatula
-   back by the bevel's slope (0.25 rad, at 0.01-0.05 rad a step) did not hold it
-   either: the spatula lagged the hand's turn by about 0.07 rad in the grasp, and the
-   cube, its centre about 1 cm past the blade's front edge, slid forwards down the
-   bevel as soon as its front edge left the table (success 0.09 over 32 episodes at
-   0.01 rad a step, none over 8 at 0.05; the expert then: 0.25 at the end and 0.31 at
-   any step over the same 32). Tipping back by the same 0.25 rad only once the cube
-   counts as carried (``depth`` -1 cm, as now): 0.34 at the end and at any step, within
-   the noise of 32 episodes. With the harder contact (0.53 at the end over the same 32
-   episodes), pressing the blade 1 mm into the table (``hover`` -1 mm) scored nothing;
-   ``depth`` 0, +1 cm and -1.5 cm scored 0.34, 0.03 and 0.22, ``lift_speed`` 2 and
-   6 mm a step 0.25 and 0.28: the short lifts that the present settings start at the
-   stall, which the cube slides back off, are part of how it gets on. Harder friction
-   (MuJoCo's ``impratio``, which ends the soft friction's creep that lets the grasp
-   give way) lost every success: over the same 32 episodes, ``impratio`` 2 and 3 scored
-   nothing; 10 scored 0.06 at any step and nothing at the end, with 6 cubes thrown;
-   10 with elliptic cones or with 30 solver iterations scored nothing. Nor did the
-   scoop's pace help: ``scoop_speed`` 3, 12 and 20 mm a step scored 0.44, 0.19 and
-   0.09 at the end, against 0.53 at the default 6 mm.
-3. The same creep of the handle in the pads later drops a lifted cube: held still at
-   its lift height, the loaded spatula pitches nose down by about 0.06 rad over a
-   second, the grasp gives way and the cube falls (in a 220-step trial of 32
-   episodes, none of the 22 successes lasted to step 220; with the harder contact, 1
-   of 18).
+An earlier expert scooped as RLBench's demonstrations do: it grasped the handle first,
+lowered the spatula flat onto the table behind the cube and slid it forwards, so the
+bevel wedged under the cube. Over 200 episodes it succeeded in 0.565 at the end and
+0.580 at any step. The cube stalled on the spatula's front edge: it climbed the bevel
+while its front edge dragged on the table, and once the blade's front edge was within
+about 1 cm of its centre the table's friction no longer held it back, so the spatula
+carried it straddling that edge. By a static force balance, the bevel's push on the
+tipped cube is about (sin 0.24 + 0.3 cos 0.24) of its normal force, and the table can
+hold the cube back only while the bevel carries at most about 70% of its weight. What
+ended the stall was the grasp giving way: the handle crept up between the pads and
+squeezed out, and the released spatula shot forwards under the cube. None of friction
+(cube 2.0, spatula 0.2 or 0.6, MuJoCo's ``impratio`` 2-10), bevel length or depth,
+stiffer fingers, a weld grasp, scoop speed or tilting the blade lifted it past 0.6 in
+32-episode trials. Pushing the cube onto the spatula with the fingers avoids the stall:
+the spatula lies still while the cube climbs, and the grasp carries the load only once
+the cube rests on the blade.
 """
 
 from __future__ import annotations
@@ -278,7 +223,7 @@ class ScoopWithSpatula:
     handle_mass: float = 0.06
     handle_friction: float = 1.0
     handle_torsion: float = 0.02
-    handle_solref: tuple[float, float] = (0.02, 1.0)
+    handle_solref: tuple[float, float] = (0.005, 1.0)
     handle_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
     neck_length: float = 0.06
     blade_half: tuple[float, float, float] = (0.045, 0.04, 0.002)
@@ -510,7 +455,7 @@ class ScoopWithSpatula:
 <body name="{CUBE}" pos="0 0 {h:.6g}">
   <freejoint name="{CUBE}"/>
   <geom name="{CUBE}" type="box" size="{robot.fmt(h, h, h)}" mass="{self.cube_mass:.6g}"
-        contype="0" conaffinity="{1 | LIP_BIT}" group="0" condim="3"
+        contype="0" conaffinity="{1 | robot.GRIPPER_BIT | LIP_BIT}" group="0" condim="3"
         friction="{self.cube_friction:.6g} 0.005 0.0001"
         solref="{robot.fmt(*self.cube_solref)}" solimp="{robot.fmt(*self.cube_solimp)}"
         solmix="10" material="{CUBE}"/>
@@ -592,7 +537,8 @@ class ScoopWithSpatula:
 
 @dataclasses.dataclass(frozen=True)
 class ExpertConfig(tabletop_expert.GraspConfig):
-    """The grasp phases' settings (``tabletop_expert.GraspConfig``) plus the scoop.
+    """The grasp phases' settings (``tabletop_expert.GraspConfig``), the push of the cube
+    onto the blade (``push``, the push law of ``envs.tabletop.expert``) and the lift.
 
     Attributes:
       grasp_offset: as ``GraspConfig``'s, the TCP 4 mm above the handle's centre (the
@@ -601,19 +547,17 @@ class ExpertConfig(tabletop_expert.GraspConfig):
         nothing, the opening is 0).
       yaw_tol: the hand descends onto the handle once turned within this of a quarter
         turn from the spatula, radians.
-      pitch_gain: the hand turns by this fraction of the spatula's pitch error a step.
-      hover: the blade's bottom this far above the table while scooping (the cube's
-        weight, pressing the blade onto the table, closes the gap), metres.
-      travel_height: the blade's front edge this high when moving above the table.
-      approach: the bevel's front edge this far behind the cube's near face when
-        lowered, metres.
-      lateral_tol: the cube counts as on the spatula's line within this, metres.
-      low_tol: the blade counts as low below its scoop height + ``low_tol``.
-      scoop_speed: blade advance per step while scooping, metres.
-      aim_tol: the spatula counts as square to the cube's face within this, radians.
-      depth: the cube counts as carried once its centre is this far behind the blade's
-        front edge (negative: ahead of it, over the bevel), metres.
-      carry_tol: the cube counts as carried while its centre is within this of its
+      pitch_gain: while the spatula is held the hand turns by this fraction of the
+        spatula's pitch error a step.
+      push: the push law's settings (``envs.tabletop.expert.ExpertConfig``): the
+        closed fingers push the cube at ``push_speed`` a step.
+      inset: the cube is pushed to the blade's centre moved this far towards the
+        handle (less load on the grasp's pitch), metres.
+      lookahead: the push aims at the point of the spatula's axis this much nearer
+        the handle than the cube (no nearer than the goal), metres.
+      rise_height: after the push the TCP rises straight up to this before it turns
+        to the handle, the fingers still closed, metres.
+      carry_tol: the cube counts as on the blade while its centre is within this of its
         height resting on the blade (in the blade's frame), metres.
       lift_speed: the loaded blade rises at most this a step, metres.
       lift_clearance: the cube is lifted this far above ``lift_height``, metres.
@@ -623,16 +567,12 @@ class ExpertConfig(tabletop_expert.GraspConfig):
     squeeze: float = 0.014
     yaw_tol: float = 0.06
     pitch_gain: float = 0.5
-    hover: float = 0.0005
-    travel_height: float = 0.06
-    approach: float = 0.03
-    lateral_tol: float = 0.01
-    low_tol: float = 0.008
-    scoop_speed: float = 0.006
-    aim_tol: float = 0.1
-    depth: float = -0.01
+    push: tabletop_expert.ExpertConfig = tabletop_expert.ExpertConfig(push_speed=0.008)
+    inset: float = 0.018
+    lookahead: float = 0.1
+    rise_height: float = 0.06
     carry_tol: float = 0.012
-    lift_speed: float = 0.004
+    lift_speed: float = 0.008
     lift_clearance: float = 0.02
 
 
@@ -651,82 +591,48 @@ def spatula_frame(
     return tip, front, d, pitch
 
 
-def wrap_quarter_turn(angle: jax.Array) -> jax.Array:
-    """``angle`` modulo pi/2, in [-pi/4, pi/4): a cube's faces repeat every quarter turn."""
-    return jnp.mod(angle + np.pi / 4, np.pi / 2) - np.pi / 4
+def cube_on_blade(task: ScoopWithSpatula, q: jax.Array, cfg: ExpertConfig) -> tuple:
+    """Whether the cube rests on the blade (its centre over the blade's rectangle,
+    within ``carry_tol`` of its resting height, in the blade's frame) and whether it
+    lies well inside it (its whole footprint on the blade: the centre at least a half
+    side from the blade's front and side edges), both []."""
+    local, h = task.cube_in_blade(q), task.cube_half
+    bl, bw, _ = task.blade_half
+    on = (local[0] > -bl) & (local[0] < bl) & (jnp.abs(local[1]) < bw)
+    on = on & (jnp.abs(local[2] - h) < cfg.carry_tol)
+    inside = (local[0] < bl - h) & (jnp.abs(local[1]) < bw - h)
+    return on, on & inside
 
 
-def _held_waypoint(
+def push_target(task: ScoopWithSpatula, q: jax.Array, cfg: ExpertConfig) -> jax.Array:
+    """Where the push law drives the cube [2]: a pure-pursuit point on the spatula's axis.
+
+    With ``g`` the goal (the blade's centre, ``inset`` nearer the handle), ``d`` the
+    spatula's horizontal direction and ``a`` the cube's distance ahead of ``g`` along
+    it, the target is ``g + max(a - lookahead, 0) d``: the cube closes on the axis as it
+    comes, so it meets the bevel head on, square to the blade's front edge, rather than
+    at a corner (aimed straight at ``g`` from up to 12 cm aside, 5 of 32 cubes missed
+    the blade's side; module doc)."""
+    rot = quat_to_3x3(q[10:14])
+    goal_local = jnp.asarray(task.blade_centre(), q.dtype) - jnp.asarray([cfg.inset, 0.0, 0.0])
+    goal = (q[7:10] + rot @ goal_local)[:2]
+    _, _, d, _ = spatula_frame(task, q)
+    ahead = (q[:2] - goal) @ d
+    return goal + jnp.maximum(ahead - cfg.lookahead, 0.0) * d
+
+
+def _lift_waypoint(
     task: ScoopWithSpatula, tcp: jax.Array, q: jax.Array, cfg: ExpertConfig
-) -> tuple[jax.Array, jax.Array]:
-    """Desired TCP position [3] and turn [] (of the spatula's yaw, so it meets the cube
-    square to a face) while the spatula is held, the blade level throughout.
-
-    With ``d`` the spatula's direction (handle to blade, horizontal) turned square to
-    the cube's nearest face, ``front`` the bevel's front edge and the cube centre ``s``
-    along ``d`` and ``l`` across it from ``front``:
-
-    1. Cube carried (its centre over the blade or the bevel's first ``-depth``, within
-       ``carry_tol`` of resting on the blade, its bottom off the table): lift it, at
-       most ``lift_speed`` a step, to ``lift_height`` + ``lift_clearance``.
-    2. Low, ``front`` from ``approach + 2 cm`` behind the cube's near face to the
-       head's length past it, and the cube on the line (``|l| < lateral_tol``; once
-       ``front`` is under the cube, within the blade's width): advance along ``d`` by
-       ``scoop_speed`` a step, closing ``l``, the blade flat on the table.
-    3. On the line and turned square (``aim_tol``), ``front`` behind the cube's near
-       face but high: descend flat onto the table at the approach point.
-    4. Otherwise low: lift straight up to ``travel_height``; high: move at it to
-       above the approach point, turning square.
-
-    Waypoints are for the blade's top front edge, the TCP keeping its offset from it.
-    """
-    cube = q[:3]
-    tip, front, axis, _ = spatula_frame(task, q)
-    heading = jnp.arctan2(axis[1], axis[0])
-    turn = wrap_quarter_turn(yaw_of_quat(q[3:7]) - heading)
-    d = jnp.stack([jnp.cos(heading + turn), jnp.sin(heading + turn)])
-    n = jnp.stack([-d[1], d[0]])
-    rel = cube[:2] - front[:2]
-    s, lat = rel @ d, rel @ n
+) -> jax.Array:
+    """Desired TCP position [3] with the loaded spatula held: straight up, at most
+    ``lift_speed`` a step, until the cube is ``lift_clearance`` above ``lift_height``
+    (lowered back to it from higher). Waypoints are for the blade's top front edge, the
+    TCP keeping its offset from it (slip and the pitch's turn included)."""
+    tip, _, _, _ = spatula_frame(task, q)
     h = task.cube_half
-    on_line = (jnp.abs(lat) < cfg.lateral_tol) & (jnp.abs(turn) < cfg.aim_tol)
-    # Under the cube the blade carries it anywhere across its width.
-    under = (s < h) & (jnp.abs(lat) < task.blade_half[1] - 0.5 * h)
-    reach = 2.0 * task.blade_half[0] + task.bevel_length
-    scooping = (on_line | under) & (s < h + cfg.approach + 0.02) & (s > h - reach)
-    behind = on_line & (s > h + 0.5 * cfg.approach) & (s < h + cfg.approach + 0.02)
-    # The blade flat on the table: its top front edge 2 blade_half[2] up, plus hover.
-    scoop_z = 2.0 * task.blade_half[2] + cfg.hover
-    low = tip[2] < scoop_z + cfg.low_tol
-    # Waypoints of the blade's top front edge, ``front - tip`` behind the bevel's front.
-    back = tip[:2] - front[:2]
-    approach_xy = cube[:2] - (h + cfg.approach) * d + jnp.linalg.norm(back) * (-d)
-    # Along the line to the cube, closing any offset across it.
-    advance_xy = tip[:2] + cfg.scoop_speed * d + lat * n
-    advance = jnp.concatenate([advance_xy, jnp.asarray([scoop_z])])
-    descend = jnp.concatenate([approach_xy, jnp.asarray([scoop_z])])
-    lift = jnp.concatenate([tip[:2], jnp.asarray([cfg.travel_height])])
-    travel = jnp.concatenate([approach_xy, jnp.asarray([cfg.travel_height])])
-    way = jnp.where(low, jnp.where(scooping, advance, lift), jnp.where(behind, descend, travel))
-    # Scooped: the cube resting on the blade, its centre ``depth`` behind the blade's
-    # front edge. Lift it, straight up.
-    # (Loosely: a cube riding on the bevel or tipped against the lip is lifted too.)
-    local = task.cube_in_blade(q)
-    over = (local[0] > -task.blade_half[0]) & (local[0] < task.blade_half[0] - cfg.depth)
-    over = over & (jnp.abs(local[1]) < task.blade_half[1])
-    on = jnp.abs(local[2] - h) < cfg.carry_tol
-    # Over the blade's rectangle at its resting height the cube is on the blade, however
-    # low the blade (a cube sunk into the soft contact sits under ``off_table``'s bar);
-    # over the bevel only once off the table (a cube wedged between slope and table is
-    # pushed on).
-    off_table = cube[2] > h + 1.5 * task.blade_half[2]
-    loaded = over & on & ((local[0] < task.blade_half[0]) | off_table)
-    lift_z = tip[2] + (h + task.lift_height + cfg.lift_clearance - cube[2])
+    lift_z = tip[2] + (h + task.lift_height + cfg.lift_clearance - q[2])
     lift_z = jnp.minimum(lift_z, tip[2] + cfg.lift_speed)
-    way = jnp.where(loaded, jnp.concatenate([tip[:2], lift_z[None]]), way)
-    turn = jnp.where(loaded | (low & scooping), 0.0, turn)
-    # The TCP keeps its offset from the tip (slip and the pitch's turn included).
-    return way + (tcp - tip), turn
+    return jnp.concatenate([tip[:2], lift_z[None]]) + (tcp - tip)
 
 
 def scoop_waypoint(
@@ -738,27 +644,53 @@ def scoop_waypoint(
     cfg: ExpertConfig,
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Desired TCP position [3], gripper command [] (-1 closed, +1 open), hand yaw []
-    and whether the spatula is held.
+    and whether the spatula is held. Phases, read off the state:
 
-    1. Spatula held (``holding`` its ``grasp_point``): ``_held_waypoint``, the scoop.
-    2. Otherwise ``grasp_waypoint``'s phases on the grasp point, the hand level and
-       turned a quarter turn from the spatula so the pads close across the handle's
-       thickness; it waits above the handle until turned within ``yaw_tol``.
+    1. Spatula held, the cube on the blade: lift (``_lift_waypoint``).
+    2. Held, the cube off the blade (it slid off): lower the spatula straight down and
+       let go once its handle is back on the table, so the push starts again.
+    3. Not held, the cube not yet well inside the blade (``cube_on_blade``): push it
+       there with the closed fingers (``envs.tabletop.expert``'s push law towards
+       ``push_target``), the spatula lying on the table. The gripper passes through the
+       blade (they do not collide) and touches the cube's box, the handle and the table.
+    4. Not held, the cube inside: rise straight up to ``rise_height`` if low beside the
+       cube (opening the pads there kicked the cube off), fingers closed; then the grasp
+       phases of ``grasp_waypoint`` on the handle's centre, the hand a quarter turn from
+       the spatula so the pads close across the handle's thickness; it waits above the
+       handle until turned within ``yaw_tol``.
+
+    The hand keeps the grasp's yaw from the start (it turns while it travels and
+    pushes), so nothing waits for the quarter turn after the push.
     """
     grasp = q[7:10] + quat_to_3x3(q[10:14]) @ jnp.asarray(task.grasp_point(), q.dtype)
     phi = yaw_of_quat(q[10:14])
     # At rest the pads close along world y: they close along the spatula (across the
-    # handle's thickness) a quarter turn from its yaw. In reach, the scoop's further
-    # turn (up to 45 deg either way) stays inside the wrist's range.
+    # handle's thickness) a quarter turn from its yaw, the one in reach of the wrist.
     grasp_yaw = grasp_yaw_in_reach(phi + np.pi / 2)
     r = task.handle_half[0]
     held = tabletop_expert.holding(tcp, grasp, width, r, cfg)
-    carry, turn = _held_waypoint(task, tcp, q, cfg)
-    way, grip = tabletop_expert.grasp_waypoint(tcp, grasp, width, carry, r, cfg)
+    on, inside = cube_on_blade(task, q, cfg)
+    # 1-2: held.
+    lift = _lift_waypoint(task, tcp, q, cfg)
+    handle_down = q[9] < task.handle_half[2] + 0.005
+    lower = tcp.at[2].add(-cfg.lift_speed)
+    held_way = jnp.where(on, lift, lower)
+    held_grip = jnp.where(on | ~handle_down, -1.0, 1.0)
+    # 3: push.
+    push_way = tabletop_expert.push_waypoint(tcp, q[:2], push_target(task, q, cfg), cfg.push)
+    # 4: rise, then grasp.
+    beside = jnp.linalg.norm(tcp[:2] - q[:2]) < 0.05
+    rising = beside & (tcp[2] < cfg.rise_height - 0.01)
+    rise = jnp.concatenate([tcp[:2], jnp.asarray([cfg.rise_height])])
+    grasp_way, grasp_grip = tabletop_expert.grasp_waypoint(tcp, grasp, width, tcp, r, cfg)
     above = grasp + jnp.asarray([0.0, 0.0, cfg.grasp_offset + cfg.approach_height])
-    turning = (grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
-    way = jnp.where(turning, above, way)
-    return way, grip, jnp.where(held, yaw + turn, grasp_yaw), held
+    turning = (grasp_grip > 0.0) & (jnp.abs(wrap_half_turn(yaw - grasp_yaw)) > cfg.yaw_tol)
+    grasp_way = jnp.where(turning, above, grasp_way)
+    free_way = jnp.where(inside, jnp.where(rising, rise, grasp_way), push_way)
+    free_grip = jnp.where(inside & ~rising, grasp_grip, -1.0)
+    way = jnp.where(held, held_way, free_way)
+    grip = jnp.where(held, held_grip, free_grip)
+    return way, grip, jnp.where(held, yaw, grasp_yaw), held
 
 
 def hand_pitch(mat: jax.Array, direction: jax.Array) -> jax.Array:
@@ -801,7 +733,8 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     (key unused): ``scoop_waypoint`` from the TCP, the hand's yaw, the finger opening
     and the task's ``qpos``, through ``pitched_action``. While the spatula is held the
     hand's pitch target is its current pitch less ``pitch_gain`` times the spatula's
-    pitch, so a spatula turned in the hand is still brought level."""
+    pitch, so a spatula turned in the hand is still brought level; otherwise the hand
+    points straight down."""
     cfg = config or ExpertConfig()
 
     def expert(state: State, key: jax.Array) -> jax.Array:
