@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import registry
 from mjxrobust.agents import imitation as im
 from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
 from mjxrobust.data import normalize as norm_lib
@@ -25,7 +24,7 @@ from mjxrobust.data.batches import (
     per_task_batch_size,
 )
 from train import imitation
-from train.configs.imitation import PRESETS, colosseum_tasks
+from train.configs.imitation import DISDP_TASKS, PRESETS, colosseum_tasks
 
 TASKS = ("slide_block_to_target", "close_laptop_lid")
 
@@ -160,9 +159,8 @@ def test_joint_normalizers_equal_a_numpy_fit_over_all_tasks():
 def test_colosseum_presets_cover_the_registered_disdp_tasks():
     tasks = colosseum_tasks()
     assert set(TASKS) <= set(tasks) and "pusht" not in tasks
-    # Registered, but its expert does not work yet: no demos of it in the presets.
-    assert "scoop_with_spatula" in registry.names() and "scoop_with_spatula" not in tasks
-    assert len(tasks) == 9
+    # All ten of DisDP's tasks, in its order, now that every expert works.
+    assert tasks == DISDP_TASKS and len(tasks) == 10
     for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
         cfg = PRESETS[f"colosseum-{method}"]().validate()
         assert cfg.data.tasks == tasks and cfg.policy.num_tasks == len(tasks)

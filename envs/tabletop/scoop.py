@@ -75,7 +75,11 @@ pursuit got 27 cubes onto the blade and lifted all 27 (0.84 at any step); aimed 
 at the goal, cubes that met the bevel at a corner passed beside the blade. Stopping the
 push as soon as the cube counted as on the blade, at its front or side edge, lifted 15
 (0.47). With the pursuit's ``lookahead`` 4, 7 and 10 cm: 31, 32 and 32 (first successes
-by steps 148, 135 and 125). A handle friction of 2 instead of 1 lifted none.
+by steps 148, 135 and 125); a lookahead that shrank to 2 cm near the bevel, and a target
+held in front of the bevel until the cube was on the axis, lifted 19 and 8 (not traced;
+likely the pusher re-aiming). A handle friction of 2 instead of 1 lifted none. Over 1,000
+episodes (``docs/results.md``) the expert succeeds in 0.977 at the end and 0.993 at any
+step.
 ``docs/results.md`` has the 1,000-episode figures.
 
 An earlier expert scooped as RLBench's demonstrations do: it grasped the handle first,

@@ -300,9 +300,9 @@ LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
 
 
 # Registered tasks left out of the presets while their expert fails too often for its
-# demos to teach the task (success at the end of the episode in docs/results.md: scoop
-# with spatula 0.565 over 200 episodes, the others about 0.99 or more over 1,000).
-EXPERT_PENDING = ("scoop_with_spatula",)
+# demos to teach the task (none now: every expert of docs/results.md succeeds in at least
+# 0.98 of 1,000 episodes; scoop with spatula's was left out at 0.565 over 200).
+EXPERT_PENDING: tuple[str, ...] = ()
 
 
 def colosseum_tasks() -> tuple[str, ...]:
