@@ -93,9 +93,8 @@ TCP_SITE = "tcp"
 FLANGE_SITE = "flange"
 WRIST_CAMERA = "wrist"
 COLLISION_GEOMS = ("panda_hand_collision", "panda_leftfinger_pad", "panda_rightfinger_pad")
-GRIPPER_BIT = (
-    2  # contype of COLLISION_GEOMS: an object whose conaffinity has it touches the gripper
-)
+# The contype of COLLISION_GEOMS: an object whose conaffinity has it touches the gripper.
+GRIPPER_BIT = 2
 
 
 # -- kinematics reference ---------------------------------------------------------------
