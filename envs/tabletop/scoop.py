@@ -22,10 +22,10 @@ handle's centre, its x axis points from the handle to the blade), so the whole
 scene is in ``qpos``.
 
 Collision: the handle touches the table and the gripper (hand box and pads) only
-(``contype`` ``HANDLE_BIT``, ``conaffinity`` 3); the blade the table and the
-cube's rounded edges; the bevel the edges only (``BLADE_BIT``); the lip the cube's
-box only (``LIP_BIT``); the cube's box the table, the gripper and the lip, its edges
-the blade and the bevel (never the handle); the shaft is visual. The task adds 4
+(``contype`` ``HANDLE_BIT``, ``conaffinity`` 1 | ``robot.GRIPPER_BIT``); the blade the
+table and the cube's rounded edges; the bevel the edges only (``BLADE_BIT``); the lip
+the cube's box only (``LIP_BIT``); the cube's box the table, the gripper and the lip,
+its edges the blade and the bevel (never the handle); the shaft is visual. The task adds 4
 handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's pair, the cube's table pair
 and its 3 gripper pairs to the gripper-table pairs of every scene: 21 pairs in all.
 The gripper passes through the blade, the bevel and the lip.
@@ -424,8 +424,8 @@ class ScoopWithSpatula:
         return "\n  ".join(
             [
                 f'<geom name="{HANDLE}" type="box" size="{robot.fmt(*self.handle_half)}" '
-                f'mass="{self.handle_mass:.6g}" contype="{HANDLE_BIT}" conaffinity="3" '
-                f'group="0" condim="4" '
+                f'mass="{self.handle_mass:.6g}" contype="{HANDLE_BIT}" '
+                f'conaffinity="{1 | robot.GRIPPER_BIT}" group="0" condim="4" '
                 f'friction="{self.handle_friction:.6g} {self.handle_torsion:.6g} 0.0001" '
                 f'solref="{robot.fmt(*self.handle_solref)}" '
                 f'solimp="{robot.fmt(*self.handle_solimp)}" solmix="10" material="{HANDLE}"/>',
