@@ -27,8 +27,8 @@ Tabletop suites, built for whichever tabletop task the env runs (``env.task.name
 e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's four cameras
 0 left shoulder, 1 right shoulder, 2 wrist, 3 front (DisDP Sec. 4.2):
 
-* ``colosseum-noise``: nominal + each camera noisy at M in {0.75, 0.5, 0.25}
-  (DisDP Table 2's single-camera rows).
+* ``colosseum-noise``: nominal + each camera, then the pairs 01 and 12, noisy
+  at M in {0.75, 0.5, 0.25} (the rows of DisDP Table 2).
 * ``colosseum-mask``: nominal + cameras 0, 1, 2, 3 dropped singly (M = 0) and
   the pairs 01 (left and right shoulder dropped, wrist and front kept) and 12
   (right shoulder and wrist dropped, left shoulder and front kept): the rows of
@@ -155,8 +155,9 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 MODERATE_OBJECT_RGB = (0.60, 0.52, 0.45)
 DRASTIC_OBJECT_RGB = (0.05, 0.05, 0.05)
 NOISE_LEVELS = (0.75, 0.5, 0.25)  # reliabilities M of pusht-camera-noise, colosseum-noise
-# DisDP Table 3's dual dropouts, by camera index (0 left, 1 right, 2 wrist, 3 front): the
-# other pairs leave every method near zero success (DisDP Sec. 4.2).
+# DisDP Tables 2 and 3's camera pairs (noisy or dropped together), by index (0 left,
+# 1 right, 2 wrist, 3 front): the other pairs leave every method near zero success
+# (DisDP Sec. 4.2).
 COLOSSEUM_MASK_PAIRS = ((0, 1), (1, 2))
 # DisDP's cameras 0-3 (Sec. 4.2); a tabletop env's optional overhead camera stays
 # reliable in every condition.
@@ -407,18 +408,27 @@ def pusht_camera_mask(env: Any) -> Suite:
     return Suite("pusht-camera-mask", "pusht", "camera dropout (M = 0)", conditions)
 
 
-def _noise_conditions(env: Any, cameras: Sequence[str]) -> tuple[Condition, ...]:
-    """Each of ``cameras`` alone at every reliability of ``NOISE_LEVELS`` (the noise plot's
-    curves: one per camera, abscissa 1 - M)."""
+def _noise_conditions(
+    env: Any, groups: Sequence[str | Sequence[str]], columns: bool = False
+) -> tuple[Condition, ...]:
+    """Each group of cameras (a name, or several noisy together) at every reliability of
+    ``NOISE_LEVELS``: the noise plot's curves, one per group, abscissa 1 - M. With
+    ``columns`` a label also names the cameras by index, as DisDP's tables do."""
+    order = list(env.camera_names)
     out = []
-    for cam in cameras:
+    for group in groups:
+        cams = (group,) if isinstance(group, str) else tuple(group)
+        key = "+".join(cams)
+        label = f"{' + '.join(cams)} noisy"
+        if columns:
+            label += f" ({''.join(str(order.index(c)) for c in cams)})"
         for m in NOISE_LEVELS:
             out.append(
                 Condition(
-                    f"noise:{cam}@{m:.2f}",
-                    f"{cam} noisy, M = {m:.2f}",
-                    mask=_mask(env, {cam: m}),
-                    axis=cam,
+                    f"noise:{key}@{m:.2f}",
+                    f"{label}, M = {m:.2f}",
+                    mask=_mask(env, dict.fromkeys(cams, m)),
+                    axis=key,
                     level=round(1.0 - m, 6),
                 )
             )
@@ -528,10 +538,13 @@ def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
 
 
 def colosseum_noise(env: Any) -> Suite:
-    """Nominal + each of DisDP's four cameras noisy at M in ``NOISE_LEVELS`` (Table 2)."""
+    """Nominal + each of DisDP's four cameras, then the pairs 01 and 12, noisy at M in
+    ``NOISE_LEVELS`` (the rows of Table 2)."""
     task = _tabletop_task(env, "colosseum-noise")
     _require_disdp_cameras(env, "colosseum-noise")
-    conditions = (nominal(),) + _noise_conditions(env, DISDP_CAMERAS)
+    pairs = [tuple(DISDP_CAMERAS[i] for i in p) for p in COLOSSEUM_MASK_PAIRS]
+    groups = [*DISDP_CAMERAS, *pairs]
+    conditions = (nominal(),) + _noise_conditions(env, groups, columns=True)
     return Suite("colosseum-noise", task, "camera noise (0 < M < 1), DisDP Table 2", conditions)
 
 

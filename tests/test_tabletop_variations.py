@@ -307,12 +307,17 @@ def test_tabletop_suites_expand_to_the_expected_conditions(envs, task_name):
     env = envs[task_name]
     noise = suites.make_suite("colosseum-noise", env)
     assert noise.task == task_name and noise.has_masks
+    # DisDP Table 2's rows: each camera noisy, then the pairs 01 and 12 noisy together.
+    groups = [*CAMS, "left_shoulder+right_shoulder", "right_shoulder+wrist"]
     assert noise.condition_names == ["nominal"] + [
-        f"noise:{c}@{m:.2f}" for c in CAMS for m in (0.75, 0.5, 0.25)
+        f"noise:{g}@{m:.2f}" for g in groups for m in (0.75, 0.5, 0.25)
     ]
     front = [c for c in noise.conditions if c.axis == "front"]
     assert [c.mask for c in front] == [(1, 1, 1, 0.75), (1, 1, 1, 0.5), (1, 1, 1, 0.25)]
     assert [c.level for c in front] == [0.25, 0.5, 0.75]
+    pair = [c for c in noise.conditions if c.axis == "right_shoulder+wrist"]
+    assert [c.mask for c in pair] == [(1, m, m, 1) for m in (0.75, 0.5, 0.25)]
+    assert pair[0].label == "right_shoulder + wrist noisy (12), M = 0.75"
     mask = suites.make_suite("colosseum-mask", env)
     assert [(c.name, c.mask) for c in mask.conditions] == [("nominal", None), *MASKS.items()]
     grid = suites.make_suite("colosseum-variations", env)
@@ -336,7 +341,9 @@ def test_tabletop_suites_keep_the_overhead_camera_reliable():
     env = Tabletop(TabletopConfig(render=False, overhead=True))
     mask = suites.make_suite("colosseum-mask", env)
     assert mask.conditions[-1].mask == (1.0, 0.0, 0.0, 1.0, 1.0)
-    assert len(suites.make_suite("colosseum-noise", env).conditions) == 1 + 4 * 3
+    noise = suites.make_suite("colosseum-noise", env)
+    assert len(noise.conditions) == 1 + 6 * 3
+    assert noise.conditions[-1].mask == (1.0, 0.25, 0.25, 1.0, 1.0)
 
 
 def test_suites_refuse_the_wrong_task(envs):
