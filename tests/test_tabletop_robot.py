@@ -300,3 +300,9 @@ def test_controller_trusts_poses_at_qpos_only_when_told(sim):
     recomputed_stale, trusted_stale = both(stale)
     np.testing.assert_allclose(np.asarray(recomputed_stale), np.asarray(recomputed), atol=1e-6)
     assert np.abs(np.asarray(trusted_stale) - np.asarray(recomputed)).max() > 1e-3
+
+
+def test_check_solref_refuses_a_time_constant_below_two_steps():
+    robot.check_solref("ball_solref", (2 * robot.TIMESTEP, 1.0))
+    with pytest.raises(ValueError, match="ball_solref's time constant must be at least two"):
+        robot.check_solref("ball_solref", (1.9 * robot.TIMESTEP, 1.0))

@@ -164,11 +164,7 @@ class BasketballInHoop:
                 "ball_mass, ball_friction, ball_damping, hoop_damping, tube_radius and "
                 "net_radius must be positive"
             )
-        if self.ball_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"ball_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
-                f"got {self.ball_solref[0]}"
-            )
+        robot.check_solref("ball_solref", self.ball_solref)
         if not self.ball_radius + 0.01 <= self.ring_radius <= 0.1:
             raise ValueError(
                 f"ring_radius must leave the ball 1 cm of play and be at most 0.1 m, got "

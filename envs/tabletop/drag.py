@@ -184,11 +184,7 @@ class ReachAndDrag:
                 "cube_mass, cube_friction, stick_mass, stick_friction, stick_damping and "
                 "target_half must be positive"
             )
-        if self.stick_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"stick_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
-                f"got {self.stick_solref[0]}"
-            )
+        robot.check_solref("stick_solref", self.stick_solref)
         # No episode starts solved: the cube centre starts outside the target square.
         if self.offset_x[0] <= self.target_half:
             raise ValueError(

@@ -182,11 +182,7 @@ class MoveHanger:
                 f"hook_radius must be in [0.003, 0.015] m (the gripper opens 8 cm), got "
                 f"{self.hook_radius}"
             )
-        if self.hanger_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"hanger_solref's time constant must be at least two {robot.TIMESTEP} s "
-                f"steps, got {self.hanger_solref[0]}"
-            )
+        robot.check_solref("hanger_solref", self.hanger_solref)
         if not np.arctan(self.arm_friction) < self.arm_slope < np.deg2rad(75.0):
             raise ValueError(
                 f"arm_slope must be steeper than atan(arm_friction) (a rail on an arm slides "

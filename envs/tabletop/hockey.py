@@ -216,11 +216,7 @@ class Hockey:
                 "stick_friction, stick_damping, the wall sizes and goal_half_depth must be "
                 "positive"
             )
-        if self.stick_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"stick_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
-                f"got {self.stick_solref[0]}"
-            )
+        robot.check_solref("stick_solref", self.stick_solref)
         if self.goal_half_width < 2.0 * self.ball_radius:
             raise ValueError(
                 f"goal_half_width must be at least the ball's diameter, got {self.goal_half_width}"

@@ -290,10 +290,7 @@ class PickPlace:
             raise ValueError(f"task {self.name!r}: {len(self.items)} items need as many slots")
         if self.jitter < 0.0 or not 0.0 <= self.max_yaw <= np.pi / 2:
             raise ValueError("jitter must be >= 0 and max_yaw in [0, pi/2]")
-        if self.item_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"item_solref's time constant must be at least two {robot.TIMESTEP} s steps"
-            )
+        robot.check_solref("item_solref", self.item_solref)
         self._check_clearances()
 
     def _check_clearances(self) -> None:

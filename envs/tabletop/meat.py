@@ -173,11 +173,7 @@ class MeatOnGrill:
                 "meat_mass, meat_friction, grill_damping, bar_radius, rest_tol, rim and "
                 "lid_height must be positive"
             )
-        if self.meat_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"meat_solref's time constant must be at least two {robot.TIMESTEP} s steps, "
-                f"got {self.meat_solref[0]}"
-            )
+        robot.check_solref("meat_solref", self.meat_solref)
         if self.meat_radius() >= min(self.grate_half):
             raise ValueError(
                 f"grate_half {self.grate_half} must hold the meat at any yaw (its half "

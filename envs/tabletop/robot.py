@@ -140,6 +140,16 @@ def fmt(*v: float) -> str:
     return " ".join(f"{float(x):.9g}" for x in v)
 
 
+def check_solref(name: str, solref: tuple[float, float]) -> None:
+    """Refuses a contact time constant below two physics steps: MuJoCo's guidance for a
+    stable soft contact (solref's timeconst >= 2 x timestep), which it would otherwise
+    clamp silently."""
+    if solref[0] < 2 * TIMESTEP:
+        raise ValueError(
+            f"{name}'s time constant must be at least two {TIMESTEP} s steps, got {solref[0]}"
+        )
+
+
 def _child_pos(row: tuple[float, float, float]) -> np.ndarray:
     """Origin of the next DH frame in this one (q = 0): ``TransX(a) + RotX(alpha) d z``."""
     a, d, alpha = row

@@ -311,16 +311,8 @@ class ScoopWithSpatula:
             )
         if not 1 <= self.solver_iterations <= 100:
             raise ValueError(f"solver_iterations must be in [1, 100], got {self.solver_iterations}")
-        if self.cube_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"cube_solref's time constant must be at least two {robot.TIMESTEP} s "
-                f"steps, got {self.cube_solref[0]}"
-            )
-        if self.handle_solref[0] < 2 * robot.TIMESTEP:
-            raise ValueError(
-                f"handle_solref's time constant must be at least two {robot.TIMESTEP} s "
-                f"steps, got {self.handle_solref[0]}"
-            )
+        robot.check_solref("cube_solref", self.cube_solref)
+        robot.check_solref("handle_solref", self.handle_solref)
         if not 0.0 <= self.max_cube_yaw <= np.pi / 4 or not 0.0 <= self.max_spatula_yaw <= 0.5:
             raise ValueError(
                 f"max_cube_yaw must be in [0, pi/4] and max_spatula_yaw in [0, 0.5], got "
