@@ -30,12 +30,19 @@ every one of its tasks: each task's env, the suite built for it and the task's
 index fed to the policy; each task gets the reports above in ``<out>/<task>/``,
 and ``<out>/results.json`` and ``<out>/table.md`` hold, per run, a table of
 conditions (rows) by tasks and their mean (columns), DisDP Tables 1-3's layout.
-Several multi-task runs are compared only over the same task list.
+Several multi-task runs are compared only over the same task list. A task already
+evaluated with the same settings in ``<out>/<task>/`` is reused, so the tasks can
+be split over processes (``--tasks``, one share each) and joined by a last call::
+
+    python -m eval.robustness runs/disdp --suite colosseum-mask --out rep --tasks close_box &
+    python -m eval.robustness runs/disdp --suite colosseum-mask --out rep --tasks hockey &
+    wait; python -m eval.robustness runs/disdp --suite colosseum-mask --out rep
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import pathlib
 import time
 from collections.abc import Callable
@@ -91,6 +98,12 @@ class RobustnessConfig:
       video_conditions: conditions that get a video (default all).
       batch_size: episodes per jitted call; 0 runs all of a condition's episodes at once.
       plots: write the PNG plots (needs matplotlib; the tables and JSON do not).
+      tasks: of a multi-task run, evaluate only these tasks (default all). A task whose
+        ``<out>/<task>/results.json`` already holds these very settings (suite,
+        conditions, episodes, seeds, steps, runs and their checkpoints) is not evaluated
+        again: an interrupted evaluation resumes, and one split over processes (a
+        ``--tasks`` each, same ``--out``) is joined by a last call without ``--tasks``,
+        which writes the tables over all tasks.
     """
 
     run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional]
@@ -105,6 +118,7 @@ class RobustnessConfig:
     video_conditions: tuple[str, ...] = ()
     batch_size: int = 0
     plots: bool = True
+    tasks: tuple[str, ...] = ()
 
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
@@ -404,16 +418,59 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
         )
     (tasks,) = task_lists
     if not tasks:
+        if cfg.tasks:
+            raise ValueError("--tasks selects tasks of a multi-task run; these runs have one")
         return _evaluate_suite(cfg, loaded, cfg.out, progress)
+    unknown = [t for t in cfg.tasks if t not in tasks]
+    if unknown:
+        raise ValueError(f"--tasks {unknown} not among the runs' tasks {list(tasks)}")
     out_dir = cfg.out or loaded[0].run_dir / "robustness" / cfg.suite
     per_task = {}
     for task in tasks:
         narrowed = [runs.for_task(r, task) for r in loaded]
-        per_task[task] = _evaluate_suite(cfg, narrowed, out_dir / task, progress)
+        done = finished_result(cfg, narrowed, out_dir / task)
+        if done is not None:
+            print(f"{task}: reusing {out_dir / task / 'results.json'} (same settings)")
+            per_task[task] = done
+        elif not cfg.tasks or task in cfg.tasks:
+            per_task[task] = _evaluate_suite(cfg, narrowed, out_dir / task, progress)
+    missing = [t for t in tasks if t not in per_task]
+    if missing:
+        print(f"{len(per_task)} of {len(tasks)} tasks evaluated in {out_dir}; the tables over "
+              f"all tasks wait for {missing}")  # fmt: skip
+        return {"tasks": per_task, "missing": missing}
     result = report.multitask_results(per_task)
     report.write_multitask(out_dir, result)
     print(f"per-task and mean tables of {len(tasks)} tasks in {out_dir}")
     return result
+
+
+def finished_result(cfg: RobustnessConfig, loaded: list, out_dir: pathlib.Path) -> dict | None:
+    """``out_dir/results.json`` if it holds exactly what ``_evaluate_suite(cfg, loaded)``
+    would write there (the episode keys depend on these settings alone), else None."""
+    path = pathlib.Path(out_dir) / "results.json"
+    if not path.exists():
+        return None
+    try:
+        old = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    env = runs.make_run_env(loaded[0])
+    suite = suites.make_suite(cfg.suite, env).select(cfg.conditions)
+    want = {
+        "version": report.VERSION,
+        "suite": suite.name,
+        "task": suite.task,
+        "episodes_per_seed": cfg.episodes,
+        "seeds": [cfg.seed + s for s in range(cfg.seeds)],
+        "steps": cfg.steps or env.config.episode_steps,
+        "conditions": json.loads(json.dumps([c.describe() for c in suite.conditions])),
+        "runs": [[r.name, str(r.run_dir), r.step] for r in loaded],
+    }
+    have = {k: old.get(k) for k in want if k != "runs"}
+    have["runs"] = [[r.get("name"), r.get("run_dir"), r.get("checkpoint_step")]
+                    for r in old.get("runs", [])]  # fmt: skip
+    return old if have == want else None
 
 
 def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool) -> dict:

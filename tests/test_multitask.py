@@ -280,11 +280,20 @@ def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask
     tmp, _ = multitask_run
     run = tmp / "run"
     conditions = ["nominal", "mask:left_shoulder"]
-    proc = _run(["eval.robustness", str(run), "--suite", "colosseum-mask", "--episodes", "2",
-                 "--seeds", "1", "--steps", "24", "--no-plots", "--conditions", *conditions],
-                tmp)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    args = ["eval.robustness", str(run), "--suite", "colosseum-mask", "--episodes", "2",
+            "--seeds", "1", "--steps", "24", "--no-plots", "--conditions", *conditions]  # fmt: skip
     out = run / "robustness" / "colosseum-mask"
+    # One share of the tasks first, as a process of a split evaluation would run it.
+    first = _run([*args, "--tasks", TASKS[0]], tmp)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert (out / TASKS[0] / "results.json").exists() and not (out / TASKS[1]).exists()
+    assert not (out / "results.json").exists() and f"wait for ['{TASKS[1]}']" in first.stdout
+    done = (out / TASKS[0] / "results.json").stat().st_mtime_ns
+    # The last call evaluates the other task only and writes the tables over both.
+    proc = _run(args, tmp)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"{TASKS[0]}: reusing" in proc.stdout and f"{TASKS[1]}: reusing" not in proc.stdout
+    assert (out / TASKS[0] / "results.json").stat().st_mtime_ns == done
     result = json.loads((out / "results.json").read_text())
     assert result["tasks"] == list(TASKS)
     assert [c["name"] for c in result["conditions"]] == conditions
@@ -299,3 +308,38 @@ def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask
     start = table.index("### run: Success rate")
     assert table[start + 2] == f"| Condition | {TASKS[0]} | {TASKS[1]} | Average |"
     assert table[start + 4].startswith("| Nominal |")
+
+
+def test_robustness_reuses_a_task_only_under_the_same_settings(multitask_run, tmp_path):
+    """``finished_result`` against a hand-edited results.json: every setting it compares
+    invalidates it when changed; --tasks names are checked before anything runs."""
+    from eval import robustness, runs
+
+    tmp, _ = multitask_run
+    cfg = robustness.RobustnessConfig(
+        run_dirs=(tmp / "run",), suite="colosseum-mask", episodes=2, seeds=1, steps=24,
+        conditions=("nominal",), out=tmp_path,
+    )  # fmt: skip
+    narrowed = [runs.for_task(runs.load_run(tmp / "run"), TASKS[1])]
+    env_cond = robustness.suites.make_suite("colosseum-mask", runs.make_run_env(narrowed[0]))
+    conds = [c.describe() for c in env_cond.select(["nominal"]).conditions]
+    r = narrowed[0]
+    stored = {
+        "version": robustness.report.VERSION, "suite": "colosseum-mask", "task": TASKS[1],
+        "episodes_per_seed": 2, "seeds": [0], "steps": 24,
+        "conditions": json.loads(json.dumps(conds)),
+        "runs": [{"name": r.name, "run_dir": str(r.run_dir), "checkpoint_step": r.step}],
+    }  # fmt: skip
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(stored))
+    assert robustness.finished_result(cfg, narrowed, tmp_path) == stored
+    changed = {"episodes": 3, "seeds": 2, "seed": 1, "steps": 30, "conditions": ()}
+    for field, value in changed.items():
+        other = dataclasses.replace(cfg, **{field: value})
+        assert robustness.finished_result(other, narrowed, tmp_path) is None, field
+    path.write_text(json.dumps({**stored, "runs": [{**stored["runs"][0], "checkpoint_step": 2}]}))
+    assert robustness.finished_result(cfg, narrowed, tmp_path) is None
+    path.write_text("{not json")
+    assert robustness.finished_result(cfg, narrowed, tmp_path) is None
+    with pytest.raises(ValueError, match="not among the runs' tasks"):
+        robustness.robustness(dataclasses.replace(cfg, tasks=("hockey",)), progress=False)
