@@ -333,9 +333,21 @@ def multitask_table(result: dict, run: dict, metric: str) -> list[str]:
     return lines + [""]
 
 
-def write_multitask(out_dir: pathlib.Path, result: dict) -> dict[str, pathlib.Path]:
-    """``results.json`` and ``table.md`` (per run and metric, conditions x tasks + average)
-    of a multi-task evaluation; each task's own reports are in ``out_dir / task``."""
+def average_view(result: dict) -> dict:
+    """A multi-task result seen as a single-task one whose runs' results are their
+    averages over tasks, for the tables and plots that compare runs."""
+    runs = [{"name": r["name"], "results": r["average"]} for r in result["runs"]]
+    return {**result, "runs": runs}
+
+
+def write_multitask(
+    out_dir: pathlib.Path, result: dict, plots: bool = False
+) -> dict[str, pathlib.Path]:
+    """``results.json`` and ``table.md`` of a multi-task evaluation: first the runs side
+    by side on the average over tasks (conditions x runs, best in bold: the layout of
+    DisDP Tables 2 and 3), then per run and metric conditions x tasks + average; with
+    ``plots``, ``success.png`` of the averages. Each task's own reports are in
+    ``out_dir / task``."""
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"results": out_dir / "results.json", "table": out_dir / "table.md"}
@@ -348,10 +360,21 @@ def write_multitask(out_dir: pathlib.Path, result: dict) -> dict[str, pathlib.Pa
         "per task and condition; mean ± std over seeds, the average taken over tasks per "
         "seed. Each task's own tables are in its directory.",
         "",
+        f"## The runs side by side, averaged over the {len(result['tasks'])} tasks",
+        "",
     ]
+    view = average_view(result)
+    present = [m for m in METRIC_INFO if any(m in c["mean"] for r in view["runs"]
+                                             for c in r["results"].values())]  # fmt: skip
+    for metric in present:
+        lines += markdown_table(view, metric)
+    lines += ["## Per run and task", ""]
     for run in result["runs"]:
         present = {m for cells in run["average"].values() for m in cells["mean"]}
         for metric in (m for m in METRIC_INFO if m in present):
             lines += multitask_table(result, run, metric)
     paths["table"].write_text("\n".join(lines))
+    if plots:
+        paths["success"] = out_dir / "success.png"
+        plot_bars(paths["success"], view, "success")
     return paths

@@ -28,8 +28,9 @@ camera as the policy saw it.
 A multi-task run (``python -m train.imitation colosseum-disdp``) is evaluated on
 every one of its tasks: each task's env, the suite built for it and the task's
 index fed to the policy; each task gets the reports above in ``<out>/<task>/``,
-and ``<out>/results.json`` and ``<out>/table.md`` hold, per run, a table of
-conditions (rows) by tasks and their mean (columns), DisDP Tables 1-3's layout.
+and ``<out>/results.json``, ``<out>/table.md`` and ``<out>/success.png`` hold the
+runs side by side on their means over tasks (conditions by runs: DisDP Tables 2-3's
+layout) and, per run, a table of conditions (rows) by tasks and their mean (columns).
 Several multi-task runs are compared only over the same task list. A task already
 evaluated with the same settings in ``<out>/<task>/`` is reused, so the tasks can
 be split over processes (``--tasks``, one share each) and joined by a last call::
@@ -440,7 +441,7 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
               f"all tasks wait for {missing}")  # fmt: skip
         return {"tasks": per_task, "missing": missing}
     result = report.multitask_results(per_task)
-    report.write_multitask(out_dir, result)
+    report.write_multitask(out_dir, result, plots=cfg.plots)
     print(f"per-task and mean tables of {len(tasks)} tasks in {out_dir}")
     return result
 

@@ -276,6 +276,39 @@ def test_per_task_summary_is_the_unweighted_mean_and_the_report_has_a_column_per
     assert json.loads((tmp_path / "eval.json").read_text())["mean"]["success_rate"] == 0.4
 
 
+def _cell(success):
+    return {"per_seed": [{"seed": 0, "success": success, "episodes": 2}],
+            "mean": {"success": success}, "std": {"success": 0.0}}  # fmt: skip
+
+
+def test_multitask_report_puts_the_runs_side_by_side_on_their_task_averages(tmp_path):
+    """Hand-computed: run a scores 0.2 and 0.6 on the two tasks (average 0.4), run b 0.5
+    on both (0.5, the best, in bold), as DisDP Tables 2-3 lay methods out."""
+    from eval import report
+
+    scores = {"a": (0.2, 0.6), "b": (0.5, 0.5)}
+    per_task = {}
+    for i, task in enumerate(TASKS):
+        runs = [{"name": n, "run_dir": f"runs/{n}", "experiment": "x", "policy": "beso",
+                 "obs_mode": "image", "checkpoint_step": 4,
+                 "results": {"nominal": _cell(v[i])}} for n, v in scores.items()]  # fmt: skip
+        per_task[task] = {
+            "suite": "colosseum-mask", "description": "camera dropout", "episodes_per_seed": 2,
+            "seeds": [0], "split": "eval", "steps": 24, "runs": runs,
+            "conditions": [{"name": "nominal", "label": "Nominal", "axis": None}],
+        }  # fmt: skip
+    result = report.multitask_results(per_task)
+    paths = report.write_multitask(tmp_path, result, plots=True)
+    table = paths["table"].read_text().splitlines()
+    start = table.index("## The runs side by side, averaged over the 2 tasks")
+    assert table[start + 2 : start + 7] == [
+        "### Success rate", "", "| Condition | a | b |", "| --- | --- | --- |",
+        "| Nominal | 0.400 ± 0.000 | **0.500 ± 0.000** |",
+    ]  # fmt: skip
+    assert "| Nominal | 0.200 ± 0.000 | 0.600 ± 0.000 | 0.400 ± 0.000 |" in table
+    assert paths["success"].stat().st_size > 0
+
+
 def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask_run):
     tmp, _ = multitask_run
     run = tmp / "run"
