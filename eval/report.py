@@ -364,9 +364,7 @@ def write_multitask(
         "",
     ]
     view = average_view(result)
-    present = [m for m in METRIC_INFO if any(m in c["mean"] for r in view["runs"]
-                                             for c in r["results"].values())]  # fmt: skip
-    for metric in present:
+    for metric in _metrics_present(view):
         lines += markdown_table(view, metric)
     lines += ["## Per run and task", ""]
     for run in result["runs"]:

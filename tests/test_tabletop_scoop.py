@@ -19,8 +19,8 @@ from tabletop_sim import colliding_pairs, expert_rollout
 from envs.tabletop import robot, scoop, tasks
 from envs.tabletop.env import build_mj_model
 
-# The expert's first successes come at steps 105-125 (the module doc of
-# ``envs.tabletop.scoop``); 130 steps leave it room.
+# Over 1,000 episodes the expert's first successes came at steps 102-143, mean 116
+# (docs/results.md); 130 steps leave room for most.
 NUM_EPISODES = 8
 STEPS = 130
 CUBE = slice(robot.NQ, robot.NQ + 3)  # the cube centre in qpos

@@ -80,7 +80,6 @@ held in front of the bevel until the cube was on the axis, lifted 19 and 8 (not 
 likely the pusher re-aiming). A handle friction of 2 instead of 1 lifted none. Over 1,000
 episodes (``docs/results.md``) the expert succeeds in 0.977 at the end and 0.993 at any
 step.
-``docs/results.md`` has the 1,000-episode figures.
 
 An earlier expert scooped as RLBench's demonstrations do: it grasped the handle first,
 lowered the spatula flat onto the table behind the cube and slid it forwards, so the

@@ -300,8 +300,8 @@ LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
 
 
 # Registered tasks left out of the presets while their expert fails too often for its
-# demos to teach the task (none now: every expert of docs/results.md succeeds in at least
-# 0.98 of 1,000 episodes; scoop with spatula's was left out at 0.565 over 200).
+# demos to teach the task (none now: every expert of docs/results.md succeeds at the end
+# of at least 0.97 of 1,000 episodes; scoop with spatula's was left out at 0.565 over 200).
 EXPERT_PENDING: tuple[str, ...] = ()
 
 
