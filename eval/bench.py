@@ -6,6 +6,9 @@
 ``sac`` times our SAC training loop against brax's own SAC on the insertion env
 (``eval/bench_sac.py``).
 
+``eval`` times robustness evaluation of a preset's policy over a suite, with the
+conditions one call each and side by side (``eval/bench_eval.py``).
+
 ``params`` counts the total and learnable parameters of imitation presets
 (shapes only), for comparison with DINOv2-DP's Table I.
 
@@ -290,13 +293,22 @@ def run_params_bench(cfg: ParamsBench) -> dict[str, Any]:
 
 
 def main() -> None:
+    from eval.bench_eval import EvalBench, run_eval_bench
     from eval.bench_sac import SacBench, run_sac_bench
     from eval.bench_train import TrainBench, run_train_bench
 
     cfg = tyro.extras.subcommand_cli_from_dict(
-        {"env": EnvBench, "params": ParamsBench, "sac": SacBench, "train": TrainBench}
+        {
+            "env": EnvBench,
+            "eval": EvalBench,
+            "params": ParamsBench,
+            "sac": SacBench,
+            "train": TrainBench,
+        }  # fmt: skip
     )
-    if isinstance(cfg, TrainBench):
+    if isinstance(cfg, EvalBench):
+        run_eval_bench(cfg)
+    elif isinstance(cfg, TrainBench):
         run_train_bench(cfg)
     elif isinstance(cfg, ParamsBench):
         run_params_bench(cfg)

@@ -6,16 +6,20 @@ Example::
     python -m eval.robustness runs/a runs/b --suite pusht-camera-mask --out reports/mask
     python -m eval.robustness runs/beso1 --suite pusht-camera-noise --video 4
 
-For every run and condition, all episodes (``--episodes`` per seed times
-``--seeds`` eval seeds) run as one jitted, batched rollout sharded over the
+For every run, all episodes of a condition (``--episodes`` per seed times
+``--seeds`` eval seeds), and of as many conditions as fit in one call
+(``--condition-batch``), run as one jitted, batched rollout sharded over the
 visible devices: the condition's variation and camera masks are drawn per
 episode inside the jit (``PerturbationWrapper`` puts them into
 ``state.info``), the policy samples its action chunks inside the jit and runs
 receding-horizon (``make_chunk_rollout``), and success, coverage and the STL
 metrics are computed on device. One compiled program serves every condition
-of a suite: the condition index is an argument and selects its sampler with
-``lax.switch``. Every condition sees the same episodes (initial states and
-policy noise), so conditions are compared on paired episodes.
+of a suite: the condition indices are an argument, each selects its sampler with
+``lax.switch``, and the rollout is ``vmap``-ed over them. Side by side in one call,
+the conditions of a small-batch evaluation (the contact-rich tabletop scenes at
+tens of episodes) share the env steps' fixed per-step cost on an accelerator
+instead of paying it once each. Every condition sees the same episodes (initial
+states and policy noise), so conditions are compared on paired episodes.
 
 Outputs (``RUN_DIR/robustness/<suite>/``, or ``--out``): ``results.json``
 (per condition and seed; identical for identical arguments), ``table.md``
@@ -80,6 +84,10 @@ METRICS = (
 )
 
 SampleFn = Callable[[jax.Array, Any], tuple[Any, jax.Array, jax.Array]]
+# Default cap on the episodes of one jitted call when conditions are batched
+# (``condition_batch`` 0): it bounds the rendered frames and policy activations a
+# call holds at once.
+MAX_EPISODES_PER_CALL = 2048
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,7 +105,11 @@ class RobustnessConfig:
       out: output directory; default ``RUN_DIR/robustness/<suite>`` (one run only).
       video: episodes per condition shown in a GIF grid (0 for none).
       video_conditions: conditions that get a video (default all).
-      batch_size: episodes per jitted call; 0 runs all of a condition's episodes at once.
+      batch_size: episodes of one condition per jitted call; 0 runs all of a condition's
+        episodes at once.
+      condition_batch: conditions evaluated side by side in one jitted call; 0 picks as
+        many as keep a call within 2,048 episodes (all, for small evaluations), 1 runs
+        them one by one. The results do not depend on it.
       plots: write the PNG plots (needs matplotlib; the tables and JSON do not).
       tasks: of a multi-task run, evaluate only these tasks (default all). A task whose
         ``<out>/<task>/results.json`` already holds these very settings (suite,
@@ -118,6 +130,7 @@ class RobustnessConfig:
     video: int = 0
     video_conditions: tuple[str, ...] = ()
     batch_size: int = 0
+    condition_batch: int = 0
     plots: bool = True
     tasks: tuple[str, ...] = ()
 
@@ -130,7 +143,7 @@ class RobustnessConfig:
         for name in ("episodes", "seeds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("steps", "video", "batch_size"):
+        for name in ("steps", "video", "batch_size", "condition_batch"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
         if len(self.run_dirs) > 1 and self.out is None:
@@ -233,12 +246,15 @@ def episode_metrics(task: str, records: dict, final: State) -> dict[str, jax.Arr
 def make_eval_fn(
     run: runs.LoadedRun, env: Env, suite: suites.Suite, steps: int, num_video: int = 0
 ) -> Callable:
-    """``fn(params, keys [E], cond []) -> (results, replay)``, one jit for every condition.
+    """``fn(params, keys [E], conds [G]) -> (results, replay)``, one jit for every condition.
 
-    ``results`` are ``episode_metrics`` (dict of [E]). ``replay`` holds what the
-    first ``num_video`` episodes need to be shown as the policy saw them (None
-    when 0): their generalised positions ``qpos`` [K, T, nq] before every
-    action, and their ``variation`` and ``faults`` (see ``make_frames_fn``).
+    The episodes ``keys`` run under each of the ``G`` suite conditions ``conds``
+    (indices), all in one rollout batch of ``G * E`` envs. ``results`` are
+    ``episode_metrics`` (dict of [G, E]). ``replay`` holds what the first
+    ``num_video`` episodes of each condition need to be shown as the policy saw
+    them (None when 0): their generalised positions ``qpos`` [G, K, T, nq] before
+    every action, and their ``variation`` and ``faults`` (see ``make_frames_fn``),
+    leaves [G, K, ...].
     """
     p = run.policy
     spec = ChunkSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
@@ -247,7 +263,7 @@ def make_eval_fn(
         raise ValueError(f"run {run.name} sees no cameras: no camera faults or videos")
     obs_fn = perturbed_obs if suite.has_masks else None
 
-    def eval_fn(params, keys, cond):
+    def eval_condition(params, keys, cond):
         wrapped = PerturbationWrapper(env, make_suite_sample_fn(suite, num_cams, cond))
         act_fn = runs.make_run_act_fn(run, params)
         rollout = make_chunk_rollout(wrapped, act_fn, spec, steps, metrics_record, obs_fn)
@@ -262,6 +278,12 @@ def make_eval_fn(
             "faults": first[FAULTS],
         }
         return results, replay
+
+    def eval_fn(params, keys, conds):
+        # Under the vmap the condition index is batched: lax.switch becomes a select
+        # over the samplers, which run once per episode at reset; the rollout's
+        # policy-call lax.cond depends on the step only and stays a branch.
+        return jax.vmap(eval_condition, in_axes=(None, None, 0))(params, keys, conds)
 
     return jax.jit(eval_fn)
 
@@ -304,24 +326,49 @@ def _pad(keys: jax.Array, size: int) -> jax.Array:
     return jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
 
 
-def compile_eval_fn(eval_fn, params, keys: jax.Array, batch: int, mesh) -> tuple[Any, float]:
-    """Compiles ``eval_fn`` for batches of ``batch`` sharded keys; returns it and the seconds."""
+def compile_eval_fn(
+    eval_fn, params, keys: jax.Array, batch: int, per_call: int, mesh
+) -> tuple[Any, float]:
+    """Compiles ``eval_fn`` for batches of ``batch`` sharded keys under ``per_call``
+    conditions; returns it and the seconds."""
     t0 = time.perf_counter()
     example = sharding.shard_batch(_pad(keys[:batch], batch), mesh)
-    compiled = eval_fn.lower(params, example, jnp.int32(0)).compile()
+    compiled = eval_fn.lower(params, example, jnp.zeros((per_call,), jnp.int32)).compile()
     return compiled, time.perf_counter() - t0
 
 
-def _run_batches(eval_fn, params, keys, cond, batch: int, mesh) -> tuple[dict, Any]:
-    """All episodes of one condition in calls of ``batch`` (padded) episodes: per-episode
-    results [total] and the replay of the first call."""
+def condition_groups(num_conditions: int, per_call: int) -> list[list[int]]:
+    """The condition indices of each call: ``ceil(C / per_call)`` calls of near-equal size
+    (the last call is padded to ``per_call`` by ``_run_batches``)."""
+    if num_conditions < 1 or per_call < 1:
+        raise ValueError(f"need conditions and per_call >= 1, got {num_conditions}, {per_call}")
+    calls = -(-num_conditions // per_call)
+    size = -(-num_conditions // calls)
+    return [list(range(i, min(i + size, num_conditions))) for i in range(0, num_conditions, size)]
+
+
+def conditions_per_call(cfg: RobustnessConfig, num_conditions: int, batch: int) -> int:
+    """Conditions side by side in one call: ``--condition-batch``, or (0) as many as keep
+    ``per_call * batch`` within ``MAX_EPISODES_PER_CALL``, and at least one."""
+    want = cfg.condition_batch or max(1, MAX_EPISODES_PER_CALL // batch)
+    per_call = min(want, num_conditions)
+    # Balanced calls: 7 conditions at 4 per call become calls of 4 and 3, compiled for 4.
+    return len(condition_groups(num_conditions, per_call)[0])
+
+
+def _run_batches(eval_fn, params, keys, conds: list[int], per_call: int, batch: int, mesh):
+    """All episodes of the conditions ``conds`` (padded to ``per_call`` with the last) in
+    calls of ``batch`` (padded) episodes: per-episode results, leaves [len(conds), total],
+    and the replay of the first call (leaves [per_call, ...])."""
+    padded = jnp.asarray(conds + conds[-1:] * (per_call - len(conds)), jnp.int32)
     parts, replay = [], None
     for first in range(0, keys.shape[0], batch):
         chunk = keys[first : first + batch]
-        out, rep = eval_fn(params, sharding.shard_batch(_pad(chunk, batch), mesh), jnp.int32(cond))
-        parts.append(jax.tree.map(lambda x, n=chunk.shape[0]: np.asarray(x)[:n], out))
+        out, rep = eval_fn(params, sharding.shard_batch(_pad(chunk, batch), mesh), padded)
+        n = chunk.shape[0]
+        parts.append(jax.tree.map(lambda x, n=n: np.asarray(x)[: len(conds), :n], out))
         replay = rep if replay is None else replay
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, replay
+    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}, replay
 
 
 def summarize_seed(ep: dict[str, np.ndarray]) -> dict[str, float | int | None]:
@@ -370,28 +417,41 @@ def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -
     params = sharding.replicate(run.params, mesh)
     keys = condition_keys(cfg)
     batch = _batch_size(cfg, keys.shape[0], mesh)
+    # Conditions share a call only when a call holds all of a condition's episodes.
+    per_call = (
+        conditions_per_call(cfg, len(suite.conditions), batch) if batch == keys.shape[0] else 1
+    )
     bar.set_postfix_str(f"{run.name}: compiling")
-    eval_fn, compile_seconds = compile_eval_fn(eval_fn, params, keys, batch, mesh)
-    results, timing = {}, {"compile_seconds": compile_seconds, "conditions": {}}
-    for i, cond in enumerate(suite.conditions):
-        bar.set_postfix_str(f"{run.name}: {cond.name}")
+    eval_fn, compile_seconds = compile_eval_fn(eval_fn, params, keys, batch, per_call, mesh)
+    results = {}
+    timing = {"compile_seconds": compile_seconds, "conditions_per_call": per_call,
+              "conditions": {}, "calls": []}  # fmt: skip
+    for group in condition_groups(len(suite.conditions), per_call):
+        names = [suite.conditions[i].name for i in group]
+        more = f" + {len(names) - 1} more" if len(names) > 1 else ""
+        bar.set_postfix_str(f"{run.name}: {names[0]}{more}")
         t0 = time.perf_counter()
-        ep, replay = _run_batches(eval_fn, params, keys, i, batch, mesh)
+        ep, replay = _run_batches(eval_fn, params, keys, group, per_call, batch, mesh)
         seconds = time.perf_counter() - t0
-        per_seed = []
-        for s in range(cfg.seeds):
-            part = {k: v[s * cfg.episodes : (s + 1) * cfg.episodes] for k, v in ep.items()}
-            per_seed.append({"seed": cfg.seed + s, **summarize_seed(part)})
-        mean, std = aggregate(per_seed)
-        results[cond.name] = {"per_seed": per_seed, "mean": mean, "std": std}
-        timing["conditions"][cond.name] = {
-            "seconds": seconds,
-            "episodes_per_s": keys.shape[0] / seconds,
-        }
-        if cond.name in filmed:
-            path = video_dir / run.name / f"{report.slug(cond.name)}.gif"
-            report.save_video_grid(path, np.asarray(frames_fn(replay)))
-        bar.update(1)
+        timing["calls"].append({"conditions": names, "seconds": seconds,
+                                "episodes": keys.shape[0] * len(group)})  # fmt: skip
+        for g, name in enumerate(names):
+            per_seed = []
+            for s in range(cfg.seeds):
+                part = {k: v[g, s * cfg.episodes : (s + 1) * cfg.episodes] for k, v in ep.items()}
+                per_seed.append({"seed": cfg.seed + s, **summarize_seed(part)})
+            mean, std = aggregate(per_seed)
+            results[name] = {"per_seed": per_seed, "mean": mean, "std": std}
+            # A call's time, shared evenly by its conditions.
+            timing["conditions"][name] = {
+                "seconds": seconds / len(names),
+                "episodes_per_s": keys.shape[0] * len(names) / seconds,
+            }
+            if name in filmed:
+                mine = jax.tree.map(lambda x, g=g: x[g], replay)
+                path = video_dir / run.name / f"{report.slug(name)}.gif"
+                report.save_video_grid(path, np.asarray(frames_fn(mine)))
+            bar.update(1)
     return results, timing
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -111,6 +112,27 @@ def test_unknown_suite_and_condition_names_list_the_valid_ones(env):
 
 
 # -- metrics and reports ----------------------------------------------------------------
+
+
+def test_conditions_are_grouped_into_balanced_calls():
+    groups = robustness.condition_groups
+    assert groups(7, 7) == [list(range(7))]
+    assert groups(7, 4) == [[0, 1, 2, 3], [4, 5, 6]]
+    assert groups(7, 5) == [[0, 1, 2, 3], [4, 5, 6]]  # two calls either way: of 4 and 3
+    assert groups(5, 1) == [[0], [1], [2], [3], [4]]
+    assert groups(1, 8) == [[0]]
+    with pytest.raises(ValueError):
+        groups(0, 2)
+    cfg = robustness.RobustnessConfig(run_dirs=("r",))
+    per_call = robustness.conditions_per_call
+    # 2,048 episodes a call by default: 600 a condition -> 3 a call, balanced over 7.
+    assert robustness.MAX_EPISODES_PER_CALL == 2048
+    assert per_call(cfg, 7, 600) == 3 and groups(7, 3) == [[0, 1, 2], [3, 4, 5], [6]]
+    assert per_call(cfg, 19, 40) == 19
+    assert per_call(cfg, 4, 4096) == 1
+    assert per_call(dataclasses.replace(cfg, condition_batch=5), 7, 40) == 4
+    with pytest.raises(ValueError, match="--condition-batch"):
+        dataclasses.replace(cfg, condition_batch=-1).validate()
 
 
 def test_episode_metrics_match_collect_episode_summary():
@@ -247,11 +269,19 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
     # Same arguments, fresh process: byte-identical results.
     _run(_robustness_args(run_dir), tmp)
     assert (out / "results.json").read_bytes() == first
-    # Sharded over 4 (forced host) devices, 2 episodes padded to 4: the same numbers.
+    # The default ran both conditions side by side in one call.
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["runs"]["smoke"]["conditions_per_call"] == 2
+    assert [c["conditions"] for c in timing["runs"]["smoke"]["calls"]] == [CONDITIONS]
+    # Sharded over 4 (forced host) devices, 2 episodes padded to 4, and one condition per
+    # call: the same numbers.
     four = tmp / "four"
     flags = "--xla_force_host_platform_device_count=4"
-    _run(_robustness_args(run_dir, "--out", str(four)), tmp, XLA_FLAGS=flags)
-    assert json.loads((four / "timing.json").read_text())["num_devices"] == 4
+    _run(_robustness_args(run_dir, "--out", str(four), "--condition-batch", "1"), tmp,
+         XLA_FLAGS=flags)  # fmt: skip
+    timing = json.loads((four / "timing.json").read_text())
+    assert timing["num_devices"] == 4
+    assert [c["conditions"] for c in timing["runs"]["smoke"]["calls"]] == [[c] for c in CONDITIONS]
     sharded = json.loads((four / "results.json").read_text())["runs"][0]["results"]
     for cond in CONDITIONS:
         want, got = r["results"][cond]["mean"], sharded[cond]["mean"]
