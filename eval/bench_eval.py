@@ -25,7 +25,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from tqdm import tqdm
 
 from eval import robustness, runs, suites
@@ -97,6 +96,18 @@ def random_run(preset: str, task: str = "", image_size: int = 0) -> runs.LoadedR
     return run
 
 
+def max_mean_difference(a: dict[str, dict], b: dict[str, dict]) -> dict[str, float]:
+    """Per metric, the largest |difference| of two results' condition means (metrics that
+    are None in either, e.g. time to success without a success, are skipped)."""
+    gap: dict[str, float] = {}
+    for cond, means in a.items():
+        for k, v in means.items():
+            w = b[cond].get(k)
+            if v is not None and w is not None:
+                gap[k] = max(gap.get(k, 0.0), abs(float(v) - float(w)))
+    return gap
+
+
 def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
     """Times every ``condition_batch`` setting of ``cfg``; returns the JSON-ready results."""
     from eval.bench import _record
@@ -136,14 +147,7 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
         episodes = len(suite.conditions) * cfg.episodes * cfg.seeds
         means = {c: r["mean"] for c, r in per_cond.items()}
         reference = means if reference is None else reference
-        same = all(
-            np.allclose(
-                [v for v in means[c].values() if v is not None],
-                [v for v in reference[c].values() if v is not None],
-                atol=1e-4,
-            )
-            for c in means
-        )
+        gap = max_mean_difference(means, reference)
         _record(
             cfg.out,
             results,
@@ -156,7 +160,11 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
                 "seconds": total,
                 "episodes": episodes,
                 "episodes_per_s_after_compile": episodes / rollout_s,
-                "same_results_as_first": bool(same),
+                # Per-condition means against the first setting's. Within float rounding
+                # on a CPU; an accelerator's kernels differ with the batch shape, and
+                # contact-rich rollouts can carry such differences on to other outcomes.
+                "max_mean_difference_to_first": gap,
+                "condition_means": means,
             },
         )
     return results

@@ -109,7 +109,7 @@ class RobustnessConfig:
         episodes at once.
       condition_batch: conditions evaluated side by side in one jitted call; 0 picks as
         many as keep a call within 2,048 episodes (all, for small evaluations), 1 runs
-        them one by one. The results do not depend on it.
+        them one by one. The results depend on it only through float rounding.
       plots: write the PNG plots (needs matplotlib; the tables and JSON do not).
       tasks: of a multi-task run, evaluate only these tasks (default all). A task whose
         ``<out>/<task>/results.json`` already holds these very settings (suite,
