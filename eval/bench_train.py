@@ -30,6 +30,8 @@ class TrainBench:
       demos: demonstration store (collected with the expert if absent).
       num_demos: episodes of the store to sample from.
       compute_dtype: ResNet trunk dtypes to measure (``PolicyConfig.compute_dtype``).
+      frame_cache: ``--data.frame-cache`` settings to measure with each dtype (frames
+        rendered in the step, or once before training).
       batch_size: training batch.
       chunk: updates per timed call.
       repeats: timed calls (the best is kept).
@@ -40,14 +42,15 @@ class TrainBench:
     demos: pathlib.Path = pathlib.Path("data/pusht")
     num_demos: int = 200
     compute_dtype: tuple[str, ...] = ("float32", "bfloat16")
+    frame_cache: tuple[bool, ...] = (False,)
     batch_size: int = 256
     chunk: int = 50
     repeats: int = 3
     out: pathlib.Path = pathlib.Path("bench_results/train.json")
 
 
-def experiment(cfg: TrainBench, compute_dtype: str):
-    """The preset with the benchmark's data, batch and compute dtype."""
+def experiment(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False):
+    """The preset with the benchmark's data, batch, compute dtype and frame cache."""
     from train.configs.imitation import PRESETS
 
     if cfg.preset not in PRESETS:
@@ -59,22 +62,31 @@ def experiment(cfg: TrainBench, compute_dtype: str):
     return dataclasses.replace(
         exp,
         policy=policy,
-        data=dataclasses.replace(exp.data, demos=cfg.demos, num_demos=cfg.num_demos),
+        data=dataclasses.replace(
+            exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
+        ),
         train=dataclasses.replace(exp.train, batch_size=cfg.batch_size, chunk=cfg.chunk),
     )
 
 
-def bench_one(cfg: TrainBench, compute_dtype: str) -> dict[str, Any]:
-    """Samples/s of one compiled training chunk of the preset at ``compute_dtype``."""
+def bench_one(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False) -> dict[str, Any]:
+    """Samples/s of one compiled training chunk of the preset at ``compute_dtype``; a
+    multi-task preset samples every task's store under ``--demos``, as in training."""
     from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
     from train import imitation
 
-    exp = experiment(cfg, compute_dtype)
+    exp = experiment(cfg, compute_dtype, frame_cache)
     mesh = sharding.make_mesh()
     sharding.check_divisible(exp.train.batch_size, mesh, "--batch-size")
-    env = imitation.make_env(exp)
-    sample, _ = imitation.build_data(exp, imitation.load_demos(exp), env, mesh)
+    envs = [imitation.make_env(exp, t) for t in exp.task_names]
+    stores = [imitation.load_demos(exp, t) for t in exp.task_names]
+    t0 = time.perf_counter()
+    if exp.data.tasks:
+        sample, _ = imitation.build_multitask_data(exp, stores, envs, mesh)
+    else:
+        sample, _ = imitation.build_data(exp, stores[0], envs[0], mesh)
+    data_s = time.perf_counter() - t0
     state = sharding.replicate(learner.init(exp.policy, jax.random.key(0)), mesh)
     t0 = time.perf_counter()
     chunk = jax.jit(learner.make_train_chunk(exp.policy, sample, cfg.chunk), donate_argnums=0)
@@ -90,6 +102,8 @@ def bench_one(cfg: TrainBench, compute_dtype: str) -> dict[str, Any]:
     samples = cfg.chunk * exp.train.batch_size
     return {
         "compute_dtype": compute_dtype,
+        "frame_cache": frame_cache,
+        "data_seconds": data_s,
         "samples_per_s": samples / best,
         "steps_per_s": cfg.chunk / best,
         "seconds_per_chunk": best,
@@ -99,7 +113,7 @@ def bench_one(cfg: TrainBench, compute_dtype: str) -> dict[str, Any]:
 
 
 def run_train_bench(cfg: TrainBench) -> dict[str, Any]:
-    """Every compute dtype of ``cfg``; prints and records each measurement."""
+    """Every compute dtype and frame-cache setting of ``cfg``; prints and records each."""
     results: dict[str, Any] = {
         "benchmark": "train",
         "preset": cfg.preset,
@@ -112,9 +126,10 @@ def run_train_bench(cfg: TrainBench) -> dict[str, Any]:
         "runs": [],
     }
     for dtype in cfg.compute_dtype:
-        row = bench_one(cfg, dtype)
-        print(json.dumps(row), flush=True)
-        results["runs"].append(row)
-        cfg.out.parent.mkdir(parents=True, exist_ok=True)
-        cfg.out.write_text(json.dumps(results, indent=2) + "\n")
+        for cache in cfg.frame_cache:
+            row = bench_one(cfg, dtype, cache)
+            print(json.dumps(row), flush=True)
+            results["runs"].append(row)
+            cfg.out.parent.mkdir(parents=True, exist_ok=True)
+            cfg.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

@@ -14,7 +14,7 @@ import pytest
 
 from mjxrobust.data import normalize as norm_lib
 from mjxrobust.data import sequence as seq_lib
-from mjxrobust.data.batches import make_sample_batch_fn
+from mjxrobust.data.batches import make_sample_batch_fn, render_stored_frames
 
 
 def _arrays(num_eps=3, t=10):
@@ -57,6 +57,29 @@ def test_batch_frames_match_their_states_and_are_normalised():
     # Actions follow the obs window: action[0] is at the window's first step.
     first_t = np.asarray(norm_lib.unnormalize(norms["action"], batch["action"]))[:, 0, 0]
     np.testing.assert_allclose(first_t, rgb[:, 0, 1, 0, 0, 0], atol=1e-3)
+
+
+def test_prerendered_frames_give_the_batches_of_rendering_in_the_step():
+    arrays = _arrays()
+    spec = seq_lib.SequenceSpec(obs_horizon=2, pred_horizon=4, action_horizon=2)
+    index = jnp.asarray(seq_lib.make_index(3, 10, spec))
+    norms = {"action": norm_lib.fit_normalizer(arrays["action"], batch_ndim=2)}
+    # chunk=20 states: lax.map over 2 of the 3 episodes at a time, then the remainder.
+    frames = render_stored_frames(_render, arrays["qpos"], chunk=20)
+    assert frames.shape == (3, 10, 2, 4, 4, 3) and frames.dtype == jnp.uint8
+    np.testing.assert_array_equal(frames[2, 7, 0], 2)  # cam 0 = episode
+    np.testing.assert_array_equal(frames[2, 7, 1], 7)  # cam 1 = time
+    np.testing.assert_array_equal(render_stored_frames(_render, arrays["qpos"]), frames)
+    live = make_sample_batch_fn(arrays, index, spec, norms, 16, {}, render_fn=_render)
+    cached = make_sample_batch_fn(dict(arrays, rgb=frames), index, spec, norms, 16, {},
+                                  frame_key="rgb")  # fmt: skip
+    a, b = jax.jit(live)(jax.random.key(3)), jax.jit(cached)(jax.random.key(3))
+    np.testing.assert_array_equal(a["obs"]["rgb"], b["obs"]["rgb"])
+    np.testing.assert_array_equal(a["action"], b["action"])
+    with pytest.raises(ValueError, match="not both"):
+        make_sample_batch_fn(arrays, index, spec, norms, 4, {}, render_fn=_render, frame_key="rgb")
+    with pytest.raises(ValueError, match=r"\[E, T"):
+        render_stored_frames(_render, arrays["qpos"][0, 0])
 
 
 def test_missing_normaliser_is_reported():

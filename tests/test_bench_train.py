@@ -22,6 +22,7 @@ def test_train_bench_times_the_smoke_preset_and_writes_json(
         demos=tmp / "demos",
         num_demos=4,
         compute_dtype=("float32",),
+        frame_cache=(False, True),
         batch_size=8,
         chunk=1,
         repeats=2,
@@ -30,10 +31,13 @@ def test_train_bench_times_the_smoke_preset_and_writes_json(
     with compilation_cache(tmp / "cache"):
         results = bench_train.run_train_bench(cfg)
     assert json.loads(out.read_text()) == results
-    (row,) = results["runs"]
+    row, cached = results["runs"]
     assert row["compute_dtype"] == "float32" and row["samples_per_s"] > 0
     assert row["samples_per_s"] == pytest.approx(8 * row["steps_per_s"])
     assert math.isfinite(row["loss"])
+    # Frames rendered once before training: the same batches, so the same loss.
+    assert (row["frame_cache"], cached["frame_cache"]) == (False, True)
+    assert cached["samples_per_s"] > 0 and cached["loss"] == pytest.approx(row["loss"], rel=1e-5)
 
 
 @pytest.mark.parametrize(

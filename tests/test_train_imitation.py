@@ -72,6 +72,26 @@ def test_resume_equals_straight_run_and_is_deterministic(demos, tmp_path):
     assert [r["step"] for r in rows] == [2, 4] and all(np.isfinite(r["train/loss"]) for r in rows)
 
 
+def test_frame_cache_gives_the_rendered_batches_and_resumes_either_way(demos, tmp_path):
+    cfg = _cfg(demos, tmp_path / "r", 2)
+    store = imitation.load_demos(cfg)
+    env = imitation.make_env(cfg)
+    mesh = imitation.sharding.make_mesh()
+    rendered, _ = imitation.build_data(cfg, store, env, mesh)
+    cached_cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, frame_cache=True))
+    cached, _ = imitation.build_data(cached_cfg, store, env, mesh)
+    for key in (jax.random.key(0), jax.random.key(5)):
+        a, b = jax.jit(rendered)(key), jax.jit(cached)(key)
+        assert a["obs"]["rgb"].shape == (4, 2, 2, 16, 16, 3)  # B, To, cameras, H, W, RGB
+        np.testing.assert_array_equal(a["obs"]["rgb"], b["obs"]["rgb"])
+        np.testing.assert_array_equal(a["action"], b["action"])
+    # Frames of different states differ: the comparison above can fail.
+    assert not np.array_equal(a["obs"]["rgb"][0], a["obs"]["rgb"][1])
+    # A run resumes with the cache switched on or off.
+    imitation.prepare_run_dir(cfg)
+    imitation.prepare_run_dir(cached_cfg)
+
+
 def test_run_dir_with_another_experiment_is_refused(demos, tmp_path):
     cfg = _cfg(demos, tmp_path / "r", 2)
     imitation.prepare_run_dir(cfg)

@@ -14,7 +14,9 @@ same command resumes from the latest checkpoint; a finished run whose
 settings is not evaluated again. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
-one jitted, receding-horizon rollout.
+one jitted, receding-horizon rollout. ``--data.frame-cache`` renders every stored
+state's frames once before training instead and samples them from device memory
+(the same batches, for memory).
 
 Multi-task runs (``--data.tasks``, the ``colosseum-*`` presets; DisDP Sec. 4) keep
 one store per task under ``--data.demos``, draw a balanced sub-batch from each
@@ -47,6 +49,7 @@ from mjxrobust.data.batches import (
     make_multitask_sample_batch_fn,
     make_sample_batch_fn,
     per_task_batch_size,
+    render_stored_frames,
 )
 from mjxrobust.logging import (
     JsonlLogger,
@@ -62,8 +65,8 @@ from train import rundir
 from train.configs.imitation import PRESETS, ExperimentConfig
 
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
-# moved elsewhere resumes there).
-RESUMABLE_CHANGES = ("run_dir", "train.steps", "train.max_minutes", "eval")
+# moved elsewhere resumes there; ``data.frame_cache``: the same batches either way).
+RESUMABLE_CHANGES = ("run_dir", "train.steps", "train.max_minutes", "eval", "data.frame_cache")
 
 
 def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
@@ -165,14 +168,19 @@ def _task_sampler(cfg: ExperimentConfig, store, env, arrays, norms, batch_size: 
     spec = seq_lib.SequenceSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
     lowdim = {"proprio": "obs/proprio"} if "obs" in arrays else {}
     index = jnp.asarray(seq_lib.make_index(store.num_episodes, store.num_steps, spec))
-    render_fn = None
+    render_fn = frame_key = None
     if p.num_cams:
         variation = env.default_variation(jax.random.key(0))
 
         def render_fn(qpos):
             return env.render_qpos(qpos, variation).rgb
 
-    return make_sample_batch_fn(arrays, index, spec, norms, batch_size, lowdim, render_fn=render_fn)
+        if cfg.data.frame_cache:
+            arrays = dict(arrays, rgb=render_stored_frames(render_fn, arrays["qpos"]))
+            render_fn, frame_key = None, "rgb"
+    return make_sample_batch_fn(
+        arrays, index, spec, norms, batch_size, lowdim, render_fn=render_fn, frame_key=frame_key
+    )
 
 
 def build_data(cfg: ExperimentConfig, store, env, mesh):

@@ -36,6 +36,7 @@ def make_sample_batch_fn(
     action_key: str = "action",
     render_fn: RenderFn | None = None,
     state_key: str = "qpos",
+    frame_key: str | None = None,
 ) -> Callable[[jax.Array], dict[str, Any]]:
     """Builds ``sample_batch_fn(key) -> batch`` for a learner's ``make_train_chunk``.
 
@@ -50,10 +51,15 @@ def make_sample_batch_fn(
       action_key: path of the actions.
       render_fn: when given, ``obs["rgb"]`` is rendered from the stored states.
       state_key: path of the stored states ``render_fn`` reads.
+      frame_key: instead of ``render_fn``, the path of frames ``[E, T, C, H, W, 3]``
+        rendered beforehand (``render_stored_frames``); ``obs["rgb"]`` is gathered from
+        them, the same windows as the states.
 
     Returns:
       A pure function of a key giving ``{"obs": {...}, "action": [B, H, Da]}``.
     """
+    if render_fn is not None and frame_key is not None:
+        raise ValueError("give render_fn or frame_key, not both: the frames come from one")
     missing = [k for k in (*lowdim_keys, "action") if k not in normalizers]
     if missing:
         raise ValueError(f"no normaliser for {missing}; fit them on the training episodes")
@@ -68,10 +74,28 @@ def make_sample_batch_fn(
             flat = states.reshape((-1,) + states.shape[2:])
             rgb = jax.vmap(render_fn)(flat)
             obs["rgb"] = rgb.reshape(states.shape[:2] + rgb.shape[1:])
+        elif frame_key is not None:
+            obs["rgb"] = seq_lib.gather_states(arrays, rows, spec, {"rgb": frame_key})["rgb"]
         action = norm_lib.normalize(normalizers["action"], batch["action"])
         return {"obs": obs, "action": action.astype(jnp.float32)}
 
     return sample_batch_fn
+
+
+def render_stored_frames(render_fn: RenderFn, states: jax.Array, chunk: int = 1024) -> jax.Array:
+    """Every stored state's frames, rendered once: ``[E, T, ...]`` states to ``[E, T, C, H,
+    W, 3]`` frames, for ``make_sample_batch_fn(frame_key=...)``.
+
+    Trades device memory (``E * T * C * H * W * 3`` bytes) for the render in every
+    training step. The renderer is a pure function of the state, so the batches are the
+    ones ``render_fn`` gives in the step. Episodes go through ``lax.map`` about
+    ``chunk`` states at a time, which bounds the renderer's scratch memory.
+    """
+    if states.ndim < 2:
+        raise ValueError(f"states must be [E, T, ...]; got shape {states.shape}")
+    per_episode = jax.vmap(render_fn)
+    episodes = max(1, chunk // states.shape[1])
+    return jax.jit(lambda s: jax.lax.map(per_episode, s, batch_size=episodes))(states)
 
 
 def per_task_batch_size(batch_size: int, num_tasks: int) -> int:

@@ -42,6 +42,10 @@ class DataConfig:
         policy's ``obs["task"] == i``) has its store at ``demos / tasks[i]`` with
         ``num_demos`` episodes, and ``policy.num_tasks`` must equal ``len(tasks)``.
       collect_steps: steps per collected episode (0: the env's episode length).
+      frame_cache: render the camera frames of every stored state once, before training,
+        and sample them from device memory instead of rendering each batch (the same
+        batches). Costs episodes x steps x cameras x H x W x 3 bytes per task, e.g.
+        0.74 GB for 100 tabletop demos of 150 steps, four cameras at 64x64.
     """
 
     env: str = "pusht"
@@ -51,6 +55,7 @@ class DataConfig:
     action_noise: float = 0.0
     tasks: tuple[str, ...] = ()
     collect_steps: int = 0
+    frame_cache: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
