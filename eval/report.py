@@ -258,6 +258,84 @@ def write_all(
     return paths
 
 
+def read_outputs(dirs: list[pathlib.Path]) -> tuple[list[dict], dict[str, Any]]:
+    """The ``results.json`` of each output directory, and its ``timing.json`` (None where
+    absent) by directory; ValueError naming a directory without results."""
+    parts, timings = [], {}
+    for d in dirs:
+        path = pathlib.Path(d) / "results.json"
+        if not path.is_file():
+            raise ValueError(f"{path} does not exist: --merge takes output directories of "
+                             "this command")  # fmt: skip
+        parts.append(json.loads(path.read_text()))
+        tpath = pathlib.Path(d) / "timing.json"
+        timings[str(d)] = json.loads(tpath.read_text()) if tpath.is_file() else None
+    return parts, timings
+
+
+def merge_results(
+    parts: list[dict], same: tuple[str, ...], order: list[str] | None = None
+) -> dict[str, Any]:
+    """One suite's ``results.json`` dicts, evaluated apart (other processes, machines or
+    days), as one: runs side by side, a run split over several parts (by
+    ``--conditions``) joined.
+
+    Conditions follow ``order`` (condition names, the suite's order) where given, else
+    their first appearance over the parts. A run is one (name, run directory,
+    checkpoint step); two runs of one name (the same preset trained twice) get their
+    checkpoint step appended. ValueError when the parts differ in any ``same`` key,
+    define one condition differently, hold one run's condition twice, or when a run
+    lacks a condition another part has.
+    """
+    if not parts:
+        raise ValueError("nothing to merge")
+    for p in parts:
+        if "tasks" in p or "runs" not in p or "conditions" not in p:
+            raise ValueError(
+                "only single-task outputs merge; a multi-task evaluation is joined by its "
+                "last call (--tasks splits it, see `python -m eval.robustness --help`)"
+            )
+    for key in same:
+        values = {json.dumps(p.get(key)) for p in parts}
+        if len(values) > 1:
+            raise ValueError(f"the outputs differ in {key}: {', '.join(sorted(values))}")
+    by_name: dict[str, dict] = {}
+    for p in parts:
+        for c in p["conditions"]:
+            old = by_name.setdefault(c["name"], c)
+            shared = set(old) & set(c)
+            if any(json.dumps(old[k]) != json.dumps(c[k]) for k in shared):
+                raise ValueError(f"condition {c['name']!r} is defined differently in the outputs")
+    names = [n for n in order if n in by_name] if order is not None else list(by_name)
+    runs: dict[tuple, dict] = {}
+    for p in parts:
+        for r in p["runs"]:
+            key = (r.get("name"), r["run_dir"], r.get("checkpoint_step"))
+            if key in runs:
+                twice = sorted(set(runs[key]["results"]) & set(r["results"]))
+                if twice:
+                    raise ValueError(f"run {r['run_dir']} has condition(s) {twice} in two "
+                                     "outputs; merge one of them")  # fmt: skip
+                runs[key]["results"].update(r["results"])
+            else:
+                runs[key] = {**r, "results": dict(r["results"])}
+    for r in runs.values():
+        missing = [n for n in names if n not in r["results"]]
+        if missing:
+            raise ValueError(f"run {r['run_dir']} lacks condition(s) {missing}")
+        r["results"] = {n: r["results"][n] for n in names}
+    out_runs = list(runs.values())
+    seen = [r.get("name") for r in out_runs]
+    for r in out_runs:
+        if r.get("name") is not None and seen.count(r["name"]) > 1:
+            r["name"] = f"{r['name']}@{r.get('checkpoint_step')}"
+    final = [r["name"] for r in out_runs if r.get("name") is not None]
+    if len(set(final)) < len(final):
+        raise ValueError("two merged runs share a name and a checkpoint step; rename one in "
+                         "its results.json to tell them apart")  # fmt: skip
+    return {**parts[0], "conditions": [by_name[n] for n in names], "runs": out_runs}
+
+
 def save_video_grid(
     path: pathlib.Path, frames: np.ndarray, fps: float = 10.0, min_side: int = 96
 ) -> pathlib.Path:

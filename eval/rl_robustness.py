@@ -32,7 +32,6 @@ Tables I-III), and through ``eval.report``: ``results.json``, ``table.md``,
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 import time
 from typing import Annotated, Any
@@ -318,50 +317,19 @@ _SAME_IN_MERGE = ("suite", "episodes_per_seed", "seeds", "split", "steps")
 
 
 def merge_results(parts: list[dict]) -> dict[str, Any]:
-    """One suite's ``results.json`` dicts, evaluated apart, as one: runs side by side,
-    conditions in the suite's order, a run split over several parts (by ``--conditions``)
-    joined. ValueError when the parts differ in suite, trials or steps, or when a run
-    lacks a condition that another part has."""
-    if not parts:
-        raise ValueError("nothing to merge")
-    if parts[0]["suite"] not in SUITES:
+    """``report.merge_results`` over insertion outputs, conditions in the suite's order."""
+    if parts and parts[0]["suite"] not in SUITES:
         raise ValueError(f"{parts[0]['suite']!r} is not an insertion suite; suites: "
                          f"{', '.join(sorted(SUITES))}")  # fmt: skip
-    for key in _SAME_IN_MERGE:
-        values = {json.dumps(p[key]) for p in parts}
-        if len(values) > 1:
-            raise ValueError(f"the outputs differ in {key}: {', '.join(sorted(values))}")
-    by_name = {c["name"]: c for p in parts for c in p["conditions"]}
-    order = [n for n, _, _ in SUITES[parts[0]["suite"]][1] if n in by_name]
-    runs: dict[str, dict] = {}
-    for p in parts:
-        for r in p["runs"]:
-            if r["run_dir"] in runs:
-                runs[r["run_dir"]]["results"].update(r["results"])
-            else:
-                runs[r["run_dir"]] = {**r, "results": dict(r["results"])}
-    for r in runs.values():
-        missing = [n for n in order if n not in r["results"]]
-        if missing:
-            raise ValueError(f"run {r['run_dir']} lacks condition(s) {missing}")
-        r["results"] = {n: r["results"][n] for n in order}
-    return {**parts[0], "conditions": [by_name[n] for n in order], "runs": list(runs.values())}
+    order = [n for n, _, _ in SUITES[parts[0]["suite"]][1]] if parts else None
+    return report.merge_results(parts, _SAME_IN_MERGE, order)
 
 
 def merge(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """``--merge``: reads each directory's results.json (and timing.json) and writes the
     joined report to ``--out``."""
     cfg.validate()
-    parts, timings = [], {}
-    for d in cfg.merge:
-        path = pathlib.Path(d) / "results.json"
-        if not path.is_file():
-            raise ValueError(
-                f"{path} does not exist: --merge takes output directories of this command"
-            )
-        parts.append(json.loads(path.read_text()))
-        tpath = pathlib.Path(d) / "timing.json"
-        timings[str(d)] = json.loads(tpath.read_text()) if tpath.is_file() else None
+    parts, timings = report.read_outputs(list(cfg.merge))
     result = merge_results(parts)
     write_reports(cfg.out, result, {"merged": timings}, cfg.plots)
     if progress:

@@ -42,6 +42,13 @@ be split over processes (``--tasks``, one share each) and joined by a last call:
     python -m eval.robustness runs/disdp --suite colosseum-mask --out rep --tasks close_box &
     python -m eval.robustness runs/disdp --suite colosseum-mask --out rep --tasks hockey &
     wait; python -m eval.robustness runs/disdp --suite colosseum-mask --out rep
+
+Single-task runs evaluated apart (on other machines, or months ago) are put side by
+side by ``--merge``, which reads their ``results.json`` and checks they saw the same
+episodes::
+
+    python -m eval.robustness --merge runs/bc/robustness/pusht-camera-mask \
+        runs/beso1/robustness/pusht-camera-mask --out reports/mask
 """
 
 from __future__ import annotations
@@ -117,9 +124,13 @@ class RobustnessConfig:
         again: an interrupted evaluation resumes, and one split over processes (a
         ``--tasks`` each, same ``--out``) is joined by a last call without ``--tasks``,
         which writes the tables over all tasks.
+      merge: instead of evaluating, join these earlier outputs of one suite (single-task
+        runs evaluated apart: other processes, machines or days, same episodes, seeds
+        and steps) into one report in ``--out``; no run directories then. Conditions
+        keep the order of their first appearance over the outputs.
     """
 
-    run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional]
+    run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional] = ()
     suite: str = "pusht-ood"
     episodes: int = 100
     seeds: int = 3
@@ -133,9 +144,16 @@ class RobustnessConfig:
     condition_batch: int = 0
     plots: bool = True
     tasks: tuple[str, ...] = ()
+    merge: tuple[pathlib.Path, ...] = ()
 
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
+        if self.merge:
+            if self.run_dirs or self.out is None:
+                raise ValueError(
+                    "--merge joins earlier outputs: pass --out DIR and no run directories"
+                )
+            return
         if not self.run_dirs:
             raise ValueError("give at least one run directory")
         if self.suite not in suites.SUITES:
@@ -576,10 +594,27 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
     return result
 
 
+# What outputs must share to be merged: the episodes (keys) they were evaluated on.
+SAME_IN_MERGE = ("version", "suite", "task", "episodes_per_seed", "seeds", "split", "steps")
+
+
+def merge(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
+    """``--merge``: joins the outputs' ``results.json`` (``report.merge_results``) and
+    writes every report of the joined result to ``--out``."""
+    cfg.validate()
+    parts, timings = report.read_outputs(list(cfg.merge))
+    result = report.merge_results(parts, SAME_IN_MERGE)
+    report.write_all(cfg.out, result, {"merged": timings}, plots=cfg.plots)
+    if progress:
+        print(f"{result['suite']}: {len(result['conditions'])} conditions x "
+              f"{len(result['runs'])} run(s) merged from {len(parts)} outputs into {cfg.out}")  # fmt: skip
+    return result
+
+
 def main() -> None:
     cfg = tyro.cli(RobustnessConfig)
     try:
-        robustness(cfg)
+        merge(cfg) if cfg.merge else robustness(cfg)
     except ValueError as err:  # bad flags, names or run directories: say what to change
         raise SystemExit(f"error: {err}") from None
 

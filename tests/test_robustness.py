@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -214,6 +215,44 @@ def test_markdown_table_bolds_the_best_run_per_condition():
     assert "**" not in "\n".join(single)
 
 
+def _part(run: str, step: int, means: dict[str, float], episodes: int = 2) -> dict:
+    """One output's results dict: one run of ``_fake_result`` renamed, with its run
+    directory, checkpoint step and evaluation settings."""
+    result = _fake_result({c: [v] for c, v in means.items()})
+    result["runs"][0].update(name=run, run_dir=f"/runs/{run}", checkpoint_step=step)
+    return {**result, "task": "pusht", "episodes_per_seed": episodes, "seeds": [0],
+            "split": "eval", "steps": 12, "version": 1}  # fmt: skip
+
+
+def test_merge_joins_runs_and_condition_splits_and_refuses_what_does_not_fit():
+    merge = lambda parts: report.merge_results(parts, robustness.SAME_IN_MERGE)  # noqa: E731
+    joined = merge([_part("bc", 10, {"nominal": 0.5}), _part("bc", 10, {"drop": 0.25}),
+                    _part("beso", 20, {"nominal": 0.75, "drop": 0.5})])  # fmt: skip
+    assert [c["name"] for c in joined["conditions"]] == ["nominal", "drop"]
+    assert [r["name"] for r in joined["runs"]] == ["bc", "beso"]
+    assert [[r["results"][c]["mean"]["success"] for c in ("nominal", "drop")]
+            for r in joined["runs"]] == [[0.5, 0.25], [0.75, 0.5]]  # fmt: skip
+    table = report.markdown_table(joined, "success")
+    assert table[2] == "| Condition | bc | beso |" and "**0.750 ± 0.000**" in table[4]
+    # The same preset trained twice (another checkpoint): told apart by its step.
+    again = merge([_part("beso", 20, {"nominal": 0.75}), _part("beso", 5, {"nominal": 0.1})])
+    assert [r["name"] for r in again["runs"]] == ["beso@20", "beso@5"]
+    with pytest.raises(ValueError, match="episodes_per_seed"):
+        merge([_part("bc", 10, {"nominal": 0.5}), _part("beso", 20, {"nominal": 0.5}, 200)])
+    with pytest.raises(ValueError, match=r"run /runs/bc lacks condition\(s\) \['drop'\]"):
+        merge([_part("bc", 10, {"nominal": 0.5}), _part("beso", 20, {"drop": 0.5})])
+    with pytest.raises(ValueError, match=r"\['nominal'\] in two outputs"):
+        merge([_part("bc", 10, {"nominal": 0.5}), _part("bc", 10, {"nominal": 0.5})])
+    other = _part("beso", 20, {"nominal": 0.5})
+    other["conditions"][0]["level"] = 0.5
+    with pytest.raises(ValueError, match="'nominal' is defined differently"):
+        merge([_part("bc", 10, {"nominal": 0.5}), other])
+    with pytest.raises(ValueError, match="only single-task outputs merge"):
+        merge([{**_part("bc", 10, {"nominal": 0.5}), "tasks": ["a", "b"]}])
+    with pytest.raises(ValueError, match="--out"):
+        robustness.RobustnessConfig(merge=(pathlib.Path("x"),)).validate()
+
+
 # -- end to end -------------------------------------------------------------------------
 
 
@@ -288,6 +327,18 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
         assert set(want) == set(got)
         for k, v in want.items():
             assert got[k] == pytest.approx(v, abs=1e-5), (cond, k)
+    # --merge: the 4-device output posing as another run, beside the first one.
+    other = json.loads((four / "results.json").read_text())
+    other["runs"][0].update(name="elsewhere", run_dir="/elsewhere/smoke")
+    (four / "results.json").write_text(json.dumps(other))
+    merged = tmp / "merged"
+    _run(["eval.robustness", "--merge", str(out), str(four), "--out", str(merged)], tmp)
+    joined = json.loads((merged / "results.json").read_text())
+    assert [r["name"] for r in joined["runs"]] == ["smoke", "elsewhere"]
+    assert joined["runs"][0]["results"] == r["results"]
+    assert joined["runs"][1]["results"] == sharded
+    assert "| Condition | smoke | elsewhere |" in (merged / "table.md").read_text()
+    assert set(json.loads((merged / "timing.json").read_text())["merged"]) == {str(out), str(four)}
 
 
 def _check_videos(folder):
