@@ -80,6 +80,21 @@ def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
     return cfg.data.demos / task if cfg.multitask else cfg.data.demos
 
 
+def collect_config(cfg: ExperimentConfig, task: str) -> collect_lib.CollectConfig:
+    """How a missing store of the task is collected: ``data.num_demos`` expert episodes
+    with the run's action noise and episode length, at ``demos_path``."""
+    d = cfg.data
+    return collect_lib.CollectConfig(
+        env=task,
+        episodes=d.num_demos,
+        out=demos_path(cfg, task),
+        # A multi-task run renders no views: each would compile one more renderer.
+        views=0 if cfg.multitask else 1,
+        action_noise=d.action_noise,
+        steps=d.collect_steps,
+    )
+
+
 def load_demos(cfg: ExperimentConfig, task: str | None = None):
     """The first ``num_demos`` episodes of the task's store (default: the single task),
     collecting them first if asked to."""
@@ -88,17 +103,7 @@ def load_demos(cfg: ExperimentConfig, task: str | None = None):
     if not (path / "manifest.json").exists():
         if not d.collect_if_missing:
             raise ValueError(f"no demonstration store at {path}; run `python -m train.collect`")
-        collect_lib.collect(
-            collect_lib.CollectConfig(
-                env=task,
-                episodes=d.num_demos,
-                out=path,
-                # A multi-task run renders no views: each would compile one more renderer.
-                views=0 if cfg.multitask else 1,
-                action_noise=d.action_noise,
-                steps=d.collect_steps,
-            )
-        )
+        collect_lib.collect(collect_config(cfg, task))
     store = load_store(path, task)
     if store.num_episodes < d.num_demos:
         raise ValueError(

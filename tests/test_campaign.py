@@ -1,0 +1,137 @@
+"""``python -m train.campaign``: its commands, its ledger, and an evaluation end to end."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+import pytest
+import tyro
+
+from train import campaign, collect, imitation
+
+
+def _cfg(tmp: pathlib.Path, *presets: str, **kw) -> campaign.CampaignConfig:
+    return campaign.CampaignConfig(presets=presets, out=tmp / "c", **kw)
+
+
+def test_cli_args_give_back_the_collect_config():
+    exp = campaign.resolve("smoke-multitask", "--data.num-demos 7 --data.action-noise 0.01")
+    c = imitation.collect_config(exp, exp.task_names[1])
+    assert (c.env, c.episodes, c.views, c.action_noise) == (exp.task_names[1], 7, 0, 0.01)
+    assert tyro.cli(collect.CollectConfig, args=campaign.cli_args(c)) == c
+    flipped = collect.CollectConfig(frames=True, overwrite=True, env="pusht")
+    assert campaign.cli_args(flipped) == ["--frames", "--overwrite"]
+    assert tyro.cli(collect.CollectConfig, args=campaign.cli_args(flipped)) == flipped
+    with pytest.raises(ValueError, match="do not parse for smoke"):
+        campaign.resolve("smoke", "--data.no-such-field 3")
+
+
+def test_collect_commands_cover_the_missing_stores_once(tmp_path):
+    demos = tmp_path / "demos"
+    args = f"--data.demos {demos} --data.num-demos 3"
+    configs = {p: campaign.resolve(p, args) for p in ("smoke-multitask",)}
+    tasks = configs["smoke-multitask"].task_names
+    cmds = campaign.collect_commands(configs)
+    assert [c.name for c in cmds] == list(tasks)
+    first = cmds[0].argv
+    assert first[:3] == (sys.executable, "-m", "train.collect")
+    assert tyro.cli(collect.CollectConfig, args=list(first[3:])) == collect.CollectConfig(
+        env=tasks[0], episodes=3, out=demos / tasks[0], views=0, steps=24
+    )
+    # A store already there is not collected again.
+    (demos / tasks[0]).mkdir(parents=True)
+    (demos / tasks[0] / "manifest.json").write_text("{}")
+    assert [c.name for c in campaign.collect_commands(configs)] == list(tasks[1:])
+    # Two presets wanting one store collected differently cannot share it.
+    other = campaign.resolve("smoke-multitask", f"--data.demos {demos} --data.num-demos 5")
+    with pytest.raises(ValueError, match="otherwise than another preset"):
+        campaign.collect_commands({"a": configs["smoke-multitask"], "b": other})
+
+
+def test_eval_commands_split_multitask_by_task_and_merge_single_task_runs(tmp_path):
+    multi = _cfg(tmp_path, "smoke-multitask", suites=("colosseum-mask",), episodes=4, seeds=2,
+                 eval_args="--steps 10")  # fmt: skip
+    configs = {"smoke-multitask": campaign.resolve("smoke-multitask", "")}
+    parts, tables = campaign.eval_commands(multi, configs, "colosseum-mask")
+    out = tmp_path / "c" / "robustness" / "colosseum-mask"
+    run = str(tmp_path / "c" / "runs" / "smoke-multitask")
+    tasks = configs["smoke-multitask"].task_names
+    common = ["--suite", "colosseum-mask", "--episodes", "4", "--seeds", "2", "--steps", "10"]
+    assert [list(p.argv[3:]) for p in parts] == [
+        [run, *common, "--out", str(out), "--tasks", t] for t in tasks
+    ]
+    assert list(tables.argv[3:]) == [run, *common, "--out", str(out)]
+
+    single = _cfg(tmp_path, "smoke", "pusht-quick", suites=("pusht-camera-mask",))
+    configs = {p: campaign.resolve(p, "") for p in single.presets}
+    parts, tables = campaign.eval_commands(single, configs, "pusht-camera-mask")
+    out = tmp_path / "c" / "robustness" / "pusht-camera-mask"
+    assert [p.argv[3] for p in parts] == [str(tmp_path / "c" / "runs" / p) for p in single.presets]
+    assert [p.argv[-1] for p in parts] == [str(out / "smoke"), str(out / "pusht-quick")]
+    assert list(tables.argv[3:]) == ["--merge", str(out / "smoke"), str(out / "pusht-quick"),
+                                     "--out", str(out)]  # fmt: skip
+
+    mixed = {"smoke": configs["smoke"], "smoke-multitask": campaign.resolve("smoke-multitask", "")}
+    with pytest.raises(ValueError, match="different tasks"):
+        campaign.eval_commands(_cfg(tmp_path, *mixed), mixed, "pusht-camera-mask")
+
+
+def test_bad_flags_are_refused_before_anything_runs(tmp_path):
+    with pytest.raises(ValueError, match="unknown preset"):
+        _cfg(tmp_path, "smok").validate()
+    with pytest.raises(ValueError, match="needs --suites"):
+        _cfg(tmp_path, "smoke").validate()
+    with pytest.raises(ValueError, match="unknown suite"):
+        _cfg(tmp_path, "smoke", suites=("mask",)).validate()
+    with pytest.raises(ValueError, match="--run-dir"):
+        _cfg(tmp_path, "smoke", stages=("train",), train_args="--run-dir x").validate()
+    with pytest.raises(ValueError, match="unknown stage"):
+        _cfg(tmp_path, "smoke", stages=("fit",)).validate()
+    assert not (tmp_path / "c").exists()
+
+
+def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):
+    ledger = campaign.Ledger(tmp_path / "campaign.json", _cfg(tmp_path, "smoke"))
+    ok = campaign.Command("eval", "ok", (sys.executable, "-c", "print('fine')"))
+    bad = campaign.Command("eval", "bad", (sys.executable, "-c", "raise SystemExit(3)"))
+    said: list[str] = []
+    failed = campaign.run_commands([ok, bad], 2, ledger, tmp_path / "logs", said.append)
+    assert failed == [bad]
+    assert "fine" in (tmp_path / "logs" / "eval-ok.log").read_text()
+    record = json.loads((tmp_path / "campaign.json").read_text())["commands"]
+    assert sorted((c["name"], c["rc"]) for c in record) == [("bad", 3), ("ok", 0)]
+    # A second campaign over the same ledger runs only what failed.
+    again = campaign.Ledger(tmp_path / "campaign.json", _cfg(tmp_path, "smoke"))
+    said.clear()
+    assert campaign.run_commands([ok, bad], 1, again, tmp_path / "logs", said.append) == [bad]
+    assert "eval ok: done in an earlier call, skipped" in said
+    assert sum(c["name"] == "ok" for c in again.data["commands"]) == 1
+
+
+def test_eval_stage_end_to_end_matches_a_direct_evaluation(trained_run, monkeypatch):
+    """The campaign's eval stage on the shared trained run (linked in as its run): one
+    ``eval.robustness`` child, then ``--merge`` writes the table with its numbers."""
+    tmp, run = trained_run
+    out = tmp / "campaign"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / "smoke").symlink_to(run)
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp / "cache"))
+    cfg = campaign.CampaignConfig(
+        presets=("smoke",), out=out, stages=("eval",), suites=("pusht-camera-noise",),
+        episodes=2, seeds=1, eval_args="--steps 12 --conditions nominal noise:scene@0.25",
+    )  # fmt: skip
+    said: list[str] = []
+    result = campaign.campaign(cfg, said.append)
+    tables = pathlib.Path(result["tables"]["pusht-camera-noise"])
+    merged = json.loads((tables / "results.json").read_text())
+    part = json.loads((tables / "smoke" / "results.json").read_text())
+    assert merged["runs"] == part["runs"] and [r["name"] for r in merged["runs"]] == ["smoke"]
+    assert "| Condition | smoke |" in (tables / "table.md").read_text()
+    assert [c["name"] for c in merged["conditions"]] == ["nominal", "noise:scene@0.25"]
+    # Run again: both commands are skipped, nothing is evaluated twice.
+    said.clear()
+    campaign.campaign(cfg, said.append)
+    assert sum("done in an earlier call, skipped" in s for s in said) == 2

@@ -1,0 +1,371 @@
+"""A whole comparison in one command: ``python -m train.campaign PRESET ... --suites S ...``.
+
+Example (DisDP Tables 1-2 on the Colosseum-style suite, one GPU)::
+
+    python -m train.campaign colosseum-beso colosseum-disdp --out runs/tables \\
+        --train-args "--train.max-minutes 15 --data.frame-cache --eval.episodes 0" \\
+        --suites colosseum-mask colosseum-noise --episodes 20 --seeds 2
+
+Three stages, each a set of child processes of the other launchers, so a stage
+spreads over the cores and one accelerator (each child holds only the device
+memory it uses: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless set):
+
+1. ``collect``: every demonstration store the presets need and lack, one
+   ``python -m train.collect`` per store, ``--jobs`` at once. The stores are
+   collected before training so that runs sharing one are not racing to write it.
+2. ``train``: every preset at once (``--train-jobs`` bounds it), ``python -m
+   train.imitation PRESET --run-dir OUT/runs/PRESET`` plus ``--train-args``.
+3. ``eval``: every suite on every run. Multi-task runs: one ``python -m
+   eval.robustness`` per task (``--tasks``, all runs side by side), then the call
+   that joins them into the tables over tasks. Single-task runs: one call per run,
+   then ``--merge`` puts the runs side by side.
+
+Everything lands in ``--out``: ``runs/``, ``robustness/<suite>/`` (the tables),
+``logs/`` (one log per child), ``gpu_utilization.csv`` (where ``nvidia-smi``
+exists) and ``campaign.json`` (every command, its exit status and seconds).
+Re-running the same command skips the commands that already succeeded and
+resumes the rest (training resumes from its latest checkpoint). A failing child
+stops the campaign after its stage, with the end of its log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from typing import Annotated, Any
+
+import tyro
+
+from train.configs.imitation import PRESETS, ExperimentConfig
+
+STAGES = ("collect", "train", "eval")
+
+
+@dataclasses.dataclass(frozen=True)
+class CampaignConfig:
+    """Collect, train side by side and evaluate a set of imitation presets.
+
+    Attributes:
+      presets: ``train.imitation`` presets to compare.
+      out: campaign directory.
+      train_args: ``train.imitation`` flags for every preset, one string
+        (``"--train.max-minutes 15 --data.frame-cache"``).
+      suites: robustness suites to evaluate every run on.
+      episodes: episodes per seed and condition.
+      seeds: evaluation seeds.
+      eval_args: further ``eval.robustness`` flags, one string (``"--steps 100"``).
+      jobs: collection and evaluation processes at once.
+      train_jobs: training processes at once; 0 trains every preset at once.
+      stages: stages to run, of ``collect``, ``train``, ``eval``.
+    """
+
+    presets: Annotated[tuple[str, ...], tyro.conf.Positional]
+    out: pathlib.Path = pathlib.Path("runs/campaign")
+    train_args: str = ""
+    suites: tuple[str, ...] = ()
+    episodes: int = 100
+    seeds: int = 3
+    eval_args: str = ""
+    jobs: int = 8
+    train_jobs: int = 0
+    stages: tuple[str, ...] = STAGES
+
+    def validate(self) -> None:
+        """ValueError on flags that cannot work (before any process starts)."""
+        if not self.presets:
+            raise ValueError("give at least one preset")
+        unknown = [p for p in self.presets if p not in PRESETS]
+        if unknown:
+            raise ValueError(f"unknown preset(s) {unknown}; presets: {', '.join(sorted(PRESETS))}")
+        if len(set(self.presets)) != len(self.presets):
+            raise ValueError(f"a preset is given twice: {list(self.presets)}")
+        bad = [s for s in self.stages if s not in STAGES]
+        if bad:
+            raise ValueError(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
+        if self.jobs < 1 or self.train_jobs < 0 or self.episodes < 1 or self.seeds < 1:
+            raise ValueError("--jobs, --episodes and --seeds must be >= 1, --train-jobs >= 0")
+        if "eval" in self.stages and not self.suites:
+            raise ValueError("the eval stage needs --suites (or leave it out of --stages)")
+        if "--run-dir" in shlex.split(self.train_args):
+            raise ValueError("--train-args must not set --run-dir: runs go to OUT/runs/PRESET")
+        from eval import suites as suites_lib
+
+        unknown = [s for s in self.suites if s not in suites_lib.SUITES]
+        if unknown:
+            raise ValueError(f"unknown suite(s) {unknown}; suites: {', '.join(suites_lib.names())}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """One child process of a stage."""
+
+    stage: str
+    name: str
+    argv: tuple[str, ...]
+
+    @property
+    def log_name(self) -> str:
+        return f"{self.stage}-{self.name}.log".replace("/", "_")
+
+
+def cli_args(cfg: Any) -> list[str]:
+    """Flags that make ``tyro.cli(type(cfg))`` return ``cfg``: each field that differs
+    from its default, booleans as ``--name`` / ``--no-name``."""
+    args: list[str] = []
+    default = type(cfg)()
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if value == getattr(default, f.name):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(value, bool):
+            args.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, tuple):
+            args += [flag, *map(str, value)]
+        else:
+            args += [flag, str(value)]
+    return args
+
+
+def resolve(preset: str, train_args: str) -> ExperimentConfig:
+    """The preset's config with ``train_args`` applied, as ``train.imitation`` sees it."""
+    try:
+        return tyro.cli(ExperimentConfig, default=PRESETS[preset](), args=shlex.split(train_args))
+    except SystemExit as err:  # tyro printed what is wrong with the flags
+        raise ValueError(f"--train-args {train_args!r} do not parse for {preset}") from err
+
+
+def run_dir(cfg: CampaignConfig, preset: str) -> pathlib.Path:
+    return cfg.out / "runs" / preset
+
+
+def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
+    """One ``train.collect`` per store that some preset needs and that does not exist.
+    Two presets that want one store collected differently are refused."""
+    from train import imitation
+
+    wanted: dict[pathlib.Path, Any] = {}
+    for preset, exp in configs.items():
+        for task in exp.task_names:
+            want = imitation.collect_config(exp, task)
+            have = wanted.setdefault(want.out, want)
+            if dataclasses.replace(have, views=0) != dataclasses.replace(want, views=0):
+                raise ValueError(
+                    f"{preset} wants the store {want.out} collected otherwise than another "
+                    f"preset ({want} vs {have}); give them one --data.* setting"
+                )
+    return [
+        Command("collect", c.env, (sys.executable, "-m", "train.collect", *cli_args(c)))
+        for path, c in wanted.items()
+        if not (path / "manifest.json").exists()
+    ]
+
+
+def train_commands(cfg: CampaignConfig) -> list[Command]:
+    """``train.imitation PRESET --run-dir OUT/runs/PRESET`` plus the train flags, each."""
+    extra = shlex.split(cfg.train_args)
+    return [
+        Command(
+            "train",
+            p,
+            (sys.executable, "-m", "train.imitation", p, "--run-dir", str(run_dir(cfg, p)), *extra),
+        )  # fmt: skip
+        for p in cfg.presets
+    ]
+
+
+def eval_commands(
+    cfg: CampaignConfig, configs: dict[str, ExperimentConfig], suite: str
+) -> tuple[list[Command], Command]:
+    """The suite's parallel calls (per task of multi-task runs, per single-task run) and
+    the last call that writes the runs' tables side by side."""
+    tasks = {exp.task_names for exp in configs.values()}
+    kinds = {exp.multitask for exp in configs.values()}
+    if len(tasks) != 1 or len(kinds) != 1:
+        raise ValueError(
+            f"the presets train on different tasks ({sorted(map(list, tasks))}); a "
+            "campaign compares runs over the same tasks"
+        )
+    out = cfg.out / "robustness" / suite
+    common = ("--suite", suite, "--episodes", str(cfg.episodes), "--seeds", str(cfg.seeds),
+              *shlex.split(cfg.eval_args))  # fmt: skip
+    base = (sys.executable, "-m", "eval.robustness")
+    dirs = tuple(str(run_dir(cfg, p)) for p in cfg.presets)
+    if kinds == {True}:
+        (task_names,) = tasks
+        parts = [
+            Command(
+                "eval", f"{suite}-{t}", (*base, *dirs, *common, "--out", str(out), "--tasks", t)
+            )  # fmt: skip
+            for t in task_names
+        ]
+        return parts, Command("eval", f"{suite}-tables", (*base, *dirs, *common, "--out", str(out)))
+    parts = [
+        Command("eval", f"{suite}-{p}", (*base, d, *common, "--out", str(out / p)))
+        for p, d in zip(cfg.presets, dirs, strict=True)
+    ]
+    merged = (*base, "--merge", *(str(out / p) for p in cfg.presets), "--out", str(out))
+    return parts, Command("eval", f"{suite}-tables", merged)
+
+
+class Ledger:
+    """``campaign.json``: every command run, its exit status and seconds; a command that
+    succeeded once is skipped when the campaign runs again."""
+
+    def __init__(self, path: pathlib.Path, cfg: CampaignConfig):
+        self.path = path
+        old = json.loads(path.read_text()) if path.is_file() else {}
+        self.data = {
+            "config": _jsonable(dataclasses.asdict(cfg)),
+            "commands": old.get("commands", []),
+        }
+
+    def done(self, cmd: Command) -> bool:
+        return any(c["argv"] == list(cmd.argv) and c["rc"] == 0 for c in self.data["commands"])
+
+    def record(self, cmd: Command, rc: int, seconds: float, log: pathlib.Path) -> None:
+        self.data["commands"].append({"stage": cmd.stage, "name": cmd.name, "argv": list(cmd.argv),
+                                      "rc": rc, "seconds": round(seconds, 1), "log": str(log),
+                                      "finished": time.strftime("%Y-%m-%d %H:%M:%S")})  # fmt: skip
+        self.path.write_text(json.dumps(self.data, indent=2) + "\n")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return str(x) if isinstance(x, pathlib.Path) else x
+
+
+def child_env() -> dict[str, str]:
+    """The children's environment: several processes share one accelerator, so none
+    takes most of its memory up front."""
+    env = dict(os.environ)
+    env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def run_commands(commands: list[Command], jobs: int, ledger: Ledger, logs: pathlib.Path,
+                 say=print) -> list[Command]:  # fmt: skip
+    """Runs the commands, ``jobs`` at a time, each logging to ``logs/``; returns those
+    that failed. Commands the ledger has seen succeed are skipped."""
+    logs.mkdir(parents=True, exist_ok=True)
+    todo = [c for c in commands if not ledger.done(c)]
+    for c in commands:
+        if c not in todo:
+            say(f"{c.stage} {c.name}: done in an earlier call, skipped")
+    running: list[tuple[Command, subprocess.Popen, float, Any]] = []
+    failed: list[Command] = []
+    try:
+        _drain(todo, running, failed, jobs, ledger, logs, say)
+    finally:  # interrupted (Ctrl-C): stop the children too; their runs resume next time
+        for _, proc, _, log in running:
+            proc.terminate()
+            log.close()
+    return failed
+
+
+def _drain(todo, running, failed, jobs, ledger, logs, say) -> None:
+    """``run_commands``' loop: start while below ``jobs``, record what finishes."""
+    while todo or running:
+        while todo and len(running) < jobs:
+            cmd = todo.pop(0)
+            log = (logs / cmd.log_name).open("a")
+            log.write(f"$ {shlex.join(cmd.argv)}\n")
+            log.flush()
+            proc = subprocess.Popen(cmd.argv, stdout=log, stderr=subprocess.STDOUT,
+                                    env=child_env())  # fmt: skip
+            running.append((cmd, proc, time.perf_counter(), log))
+            say(f"{cmd.stage} {cmd.name}: started (log {logs / cmd.log_name})")
+        time.sleep(0.5)
+        for item in list(running):
+            cmd, proc, t0, log = item
+            rc = proc.poll()
+            if rc is None:
+                continue
+            running.remove(item)
+            log.close()
+            seconds = time.perf_counter() - t0
+            ledger.record(cmd, rc, seconds, logs / cmd.log_name)
+            say(f"{cmd.stage} {cmd.name}: {'done' if rc == 0 else f'FAILED (exit {rc})'} "
+                f"after {seconds:.0f} s")  # fmt: skip
+            if rc != 0:
+                failed.append(cmd)
+
+
+def _log_tail(path: pathlib.Path, lines: int = 15) -> str:
+    text = path.read_text(errors="replace").splitlines() if path.is_file() else []
+    return "\n".join(text[-lines:])
+
+
+def start_gpu_log(out: pathlib.Path) -> subprocess.Popen | None:
+    """``nvidia-smi`` sampling utilisation and memory every 5 s into
+    ``gpu_utilization.csv``, where it exists."""
+    exe = shutil.which("nvidia-smi")
+    if exe is None:
+        return None
+    f = (out / "gpu_utilization.csv").open("a")
+    return subprocess.Popen(
+        [exe, "--query-gpu=timestamp,index,utilization.gpu,memory.used", "--format=csv",
+         "-l", "5"], stdout=f, stderr=subprocess.DEVNULL)  # fmt: skip
+
+
+def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
+    """Runs the stages; returns ``{"tables": {suite: dir}, "seconds": s}``. Raises
+    ValueError (before starting anything) on bad flags or presets that do not fit
+    together, and RuntimeError naming the failed commands after a stage."""
+    cfg.validate()
+    configs = {p: resolve(p, cfg.train_args) for p in cfg.presets}
+    for exp in configs.values():
+        exp.validate()
+    evals = {s: eval_commands(cfg, configs, s) for s in cfg.suites} if "eval" in cfg.stages else {}
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    ledger, logs = Ledger(cfg.out / "campaign.json", cfg), cfg.out / "logs"
+    gpu_log = start_gpu_log(cfg.out)
+    t0 = time.perf_counter()
+
+    def stage(name: str, commands: list[Command], jobs: int) -> None:
+        say(f"== {name}: {len(commands)} process(es), {jobs} at once "
+            f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
+        failed = run_commands(commands, jobs, ledger, logs, say)
+        if failed:
+            tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
+                                f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
+            raise RuntimeError(f"{len(failed)} command(s) of the {name} stage failed:\n{tails}")
+
+    try:
+        if "collect" in cfg.stages:
+            stage("collect", collect_commands(configs), cfg.jobs)
+        if "train" in cfg.stages:
+            stage("train", train_commands(cfg), cfg.train_jobs or len(cfg.presets))
+        for suite, (parts, tables) in evals.items():
+            stage(f"eval {suite}", parts, cfg.jobs)
+            stage(f"tables {suite}", [tables], 1)
+    finally:
+        if gpu_log is not None:
+            gpu_log.terminate()
+    tables = {s: str(cfg.out / "robustness" / s) for s in evals}
+    say(f"campaign done in {time.perf_counter() - t0:.0f} s; tables: "
+        + ", ".join(f"{d}/table.md" for d in tables.values()))  # fmt: skip
+    return {"tables": tables, "seconds": time.perf_counter() - t0}
+
+
+def main() -> None:
+    cfg = tyro.cli(CampaignConfig)
+    try:
+        campaign(cfg)
+    except (ValueError, RuntimeError) as err:
+        raise SystemExit(f"error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()
