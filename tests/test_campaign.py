@@ -44,10 +44,14 @@ def test_collect_commands_cover_the_missing_stores_once(tmp_path):
     (demos / tasks[0]).mkdir(parents=True)
     (demos / tasks[0] / "manifest.json").write_text("{}")
     assert [c.name for c in campaign.collect_commands(configs)] == list(tasks[1:])
-    # Two presets wanting one store collected differently cannot share it.
-    other = campaign.resolve("smoke-multitask", f"--data.demos {demos} --data.num-demos 5")
+    # Presets reading more or fewer episodes of one store share it, collected for the
+    # one that reads most; a store wanted with other noise cannot be shared.
+    more = campaign.resolve("smoke-multitask", f"--data.demos {demos} --data.num-demos 5")
+    both = campaign.collect_commands({"a": configs["smoke-multitask"], "b": more})
+    assert [c.argv[c.argv.index("--episodes") + 1] for c in both] == ["5"]
+    noisy = campaign.resolve("smoke-multitask", f"{args} --data.action-noise 0.01")
     with pytest.raises(ValueError, match="otherwise than another preset"):
-        campaign.collect_commands({"a": configs["smoke-multitask"], "b": other})
+        campaign.collect_commands({"a": configs["smoke-multitask"], "b": noisy})
 
 
 def test_eval_commands_split_multitask_by_task_and_merge_single_task_runs(tmp_path):
@@ -90,6 +94,20 @@ def test_bad_flags_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="unknown stage"):
         _cfg(tmp_path, "smoke", stages=("fit",)).validate()
     assert not (tmp_path / "c").exists()
+
+
+def test_dry_run_prints_every_stage_and_runs_nothing(tmp_path):
+    cfg = _cfg(tmp_path, "smoke", "pusht-quick", suites=("pusht-camera-mask",), dry_run=True,
+               train_args=f"--data.demos {tmp_path / 'demos'}")  # fmt: skip
+    said: list[str] = []
+    assert campaign.campaign(cfg, said.append) == {"tables": {}, "seconds": 0.0}
+    heads = [s for s in said if s.startswith("==")]
+    assert heads == ["== collect: 1 process(es)", "== train: 2 process(es)",
+                     "== eval pusht-camera-mask: 3 process(es)"]  # fmt: skip
+    train = said[said.index("== train: 2 process(es)") + 1].split()
+    assert train[1:5] == ["-m", "train.imitation", "smoke", "--run-dir"]
+    assert said[-1].split()[3] == "--merge"
+    assert not (tmp_path / "c").exists() and not (tmp_path / "demos").exists()
 
 
 def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):

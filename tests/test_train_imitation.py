@@ -90,6 +90,15 @@ def test_frame_cache_gives_the_rendered_batches_and_resumes_either_way(demos, tm
     # A run resumes with the cache switched on or off.
     imitation.prepare_run_dir(cfg)
     imitation.prepare_run_dir(cached_cfg)
+    # The size check before rendering counts the very bytes the frames take.
+    parts = [imitation.task_arrays(cached_cfg, store, env)]
+    (cached_parts,) = imitation.with_frame_cache(cached_cfg, [env], parts)
+    need = imitation.frame_cache_bytes(cached_cfg, parts)
+    assert cached_parts["rgb"].nbytes == need
+    imitation.check_frame_cache_fits(cached_cfg, parts, None)
+    imitation.check_frame_cache_fits(cached_cfg, parts, 2 * need)
+    with pytest.raises(ValueError, match="needs .* GB of device memory for the frames"):
+        imitation.check_frame_cache_fits(cached_cfg, parts, need)
 
 
 def test_run_dir_with_another_experiment_is_refused(demos, tmp_path):

@@ -3,8 +3,11 @@
 Example (DisDP Tables 1-2 on the Colosseum-style suite, one GPU)::
 
     python -m train.campaign colosseum-beso colosseum-disdp --out runs/tables \\
-        --train-args "--train.max-minutes 15 --data.frame-cache --eval.episodes 0" \\
+        --train-args="--train.max-minutes 15 --data.frame-cache --eval.episodes 0" \\
         --suites colosseum-mask colosseum-noise --episodes 20 --seeds 2
+
+(``--train-args=`` and ``--eval-args=`` take their flags as one string, joined by
+``=``: a separate word starting with ``--`` would read as a flag of this command.)
 
 Three stages, each a set of child processes of the other launchers, so a stage
 spreads over the cores and one accelerator (each child holds only the device
@@ -64,6 +67,7 @@ class CampaignConfig:
       jobs: collection and evaluation processes at once.
       train_jobs: training processes at once; 0 trains every preset at once.
       stages: stages to run, of ``collect``, ``train``, ``eval``.
+      dry_run: print every stage's commands and run none.
     """
 
     presets: Annotated[tuple[str, ...], tyro.conf.Positional]
@@ -76,6 +80,7 @@ class CampaignConfig:
     jobs: int = 8
     train_jobs: int = 0
     stages: tuple[str, ...] = STAGES
+    dry_run: bool = False
 
     def validate(self) -> None:
         """ValueError on flags that cannot work (before any process starts)."""
@@ -147,8 +152,10 @@ def run_dir(cfg: CampaignConfig, preset: str) -> pathlib.Path:
 
 
 def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
-    """One ``train.collect`` per store that some preset needs and that does not exist.
-    Two presets that want one store collected differently are refused."""
+    """One ``train.collect`` per store that some preset needs and that does not exist,
+    with the most episodes any of them reads (each reads the first ``num_demos``).
+    Two presets that want one store collected otherwise (seed, noise, length) are
+    refused."""
     from train import imitation
 
     wanted: dict[pathlib.Path, Any] = {}
@@ -156,11 +163,14 @@ def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
         for task in exp.task_names:
             want = imitation.collect_config(exp, task)
             have = wanted.setdefault(want.out, want)
-            if dataclasses.replace(have, views=0) != dataclasses.replace(want, views=0):
+            if dataclasses.replace(have, views=0, episodes=0) != dataclasses.replace(
+                want, views=0, episodes=0
+            ):
                 raise ValueError(
                     f"{preset} wants the store {want.out} collected otherwise than another "
                     f"preset ({want} vs {have}); give them one --data.* setting"
                 )
+            wanted[want.out] = dataclasses.replace(have, episodes=max(have.episodes, want.episodes))
     return [
         Command("collect", c.env, (sys.executable, "-m", "train.collect", *cli_args(c)))
         for path, c in wanted.items()
@@ -328,6 +338,15 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     for exp in configs.values():
         exp.validate()
     evals = {s: eval_commands(cfg, configs, s) for s in cfg.suites} if "eval" in cfg.stages else {}
+    if cfg.dry_run:
+        plan = [("collect", collect_commands(configs)), ("train", train_commands(cfg))]
+        plan += [(f"eval {s}", [*parts, tables]) for s, (parts, tables) in evals.items()]
+        for name, commands in plan:
+            if name.split()[0] in cfg.stages:
+                say(f"== {name}: {len(commands)} process(es)")
+                for c in commands:
+                    say(shlex.join(c.argv))
+        return {"tables": {}, "seconds": 0.0}
     cfg.out.mkdir(parents=True, exist_ok=True)
     ledger, logs = Ledger(cfg.out / "campaign.json", cfg), cfg.out / "logs"
     gpu_log = start_gpu_log(cfg.out)

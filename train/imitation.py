@@ -167,22 +167,66 @@ def fit_normalizers(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return norms
 
 
+def _render_fn(env):
+    """``qpos -> rgb`` of the task's cameras in its training scene."""
+    variation = env.default_variation(jax.random.key(0))
+
+    def render_fn(qpos):
+        return env.render_qpos(qpos, variation).rgb
+
+    return render_fn
+
+
+def frame_cache_bytes(cfg: ExperimentConfig, parts: list[dict]) -> int:
+    """Device bytes of every stored state's frames (uint8, the policy's cameras)."""
+    states = sum(a["qpos"].shape[0] * a["qpos"].shape[1] for a in parts)
+    return states * cfg.policy.num_cams * cfg.policy.image_size**2 * 3
+
+
+def check_frame_cache_fits(cfg: ExperimentConfig, parts: list[dict], limit: int | None) -> None:
+    """ValueError, before rendering anything, when the frames would take more than 80%
+    of the device's memory ``limit`` (bytes; None: unknown, not checked)."""
+    need = frame_cache_bytes(cfg, parts)
+    if limit and need > 0.8 * limit:
+        raise ValueError(
+            f"--data.frame-cache needs {need / 2**30:.1f} GB of device memory for the frames, "
+            f"over 80% of the device's {limit / 2**30:.1f} GB: train without it (frames "
+            "rendered in the step), or with fewer --data.num-demos or a smaller "
+            "--policy.image-size"
+        )
+
+
+def with_frame_cache(cfg: ExperimentConfig, envs, parts: list[dict]) -> list[dict]:
+    """With ``data.frame_cache``, every task's arrays gain ``"rgb"``: its stored states'
+    frames, rendered once; else unchanged. Says what that cost, since it is part of
+    the run's startup."""
+    if not (cfg.data.frame_cache and cfg.policy.num_cams):
+        return parts
+    stats = jax.devices()[0].memory_stats() or {}  # none on a CPU
+    check_frame_cache_fits(cfg, parts, stats.get("bytes_limit"))
+    t0 = time.perf_counter()
+    frames = [
+        render_stored_frames(_render_fn(e), a["qpos"]) for e, a in zip(envs, parts, strict=True)
+    ]
+    jax.block_until_ready(frames)
+    gb = sum(f.nbytes for f in frames) / 2**30
+    print(f"frame cache: {len(frames)} store(s) rendered once, {gb:.2f} GB, "
+          f"in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    return [dict(a, rgb=f) for a, f in zip(parts, frames, strict=True)]
+
+
 def _task_sampler(cfg: ExperimentConfig, store, env, arrays, norms, batch_size: int):
-    """``key -> batch`` of one task's store, its frames rendered by its own env."""
+    """``key -> batch`` of one task's store: its frames gathered from ``arrays["rgb"]``
+    (``with_frame_cache``) or rendered in the step by its own env."""
     p = cfg.policy
     spec = seq_lib.SequenceSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
     lowdim = {"proprio": "obs/proprio"} if "obs" in arrays else {}
     index = jnp.asarray(seq_lib.make_index(store.num_episodes, store.num_steps, spec))
     render_fn = frame_key = None
-    if p.num_cams:
-        variation = env.default_variation(jax.random.key(0))
-
-        def render_fn(qpos):
-            return env.render_qpos(qpos, variation).rgb
-
-        if cfg.data.frame_cache:
-            arrays = dict(arrays, rgb=render_stored_frames(render_fn, arrays["qpos"]))
-            render_fn, frame_key = None, "rgb"
+    if "rgb" in arrays:
+        frame_key = "rgb"
+    elif p.num_cams:
+        render_fn = _render_fn(env)
     return make_sample_batch_fn(
         arrays, index, spec, norms, batch_size, lowdim, render_fn=render_fn, frame_key=frame_key
     )
@@ -192,6 +236,7 @@ def build_data(cfg: ExperimentConfig, store, env, mesh):
     """Device arrays, normalisers and the jit-able ``sample_batch_fn`` of one task."""
     arrays = task_arrays(cfg, store, env)
     norms = fit_normalizers([arrays])
+    (arrays,) = with_frame_cache(cfg, [env], [arrays])
     sample = _task_sampler(cfg, store, env, arrays, norms, cfg.train.batch_size)
     return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
 
@@ -202,6 +247,7 @@ def build_multitask_data(cfg: ExperimentConfig, stores, envs, mesh):
     per_task = per_task_batch_size(cfg.train.batch_size, len(stores))
     parts = [task_arrays(cfg, s, e) for s, e in zip(stores, envs, strict=True)]
     norms = fit_normalizers(parts)
+    parts = with_frame_cache(cfg, envs, parts)
     fns = [
         _task_sampler(cfg, s, e, a, norms, per_task)
         for s, e, a in zip(stores, envs, parts, strict=True)
