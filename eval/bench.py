@@ -306,16 +306,12 @@ def main() -> None:
             "train": TrainBench,
         }  # fmt: skip
     )
-    if isinstance(cfg, EvalBench):
-        run_eval_bench(cfg)
-    elif isinstance(cfg, TrainBench):
-        run_train_bench(cfg)
-    elif isinstance(cfg, ParamsBench):
-        run_params_bench(cfg)
-    elif isinstance(cfg, SacBench):
-        run_sac_bench(cfg)
-    else:
-        run_env_bench(cfg)
+    run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
+           SacBench: run_sac_bench, EnvBench: run_env_bench}[type(cfg)]  # fmt: skip
+    try:
+        run(cfg)
+    except ValueError as err:  # bad flags or names: say what to change, no traceback
+        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

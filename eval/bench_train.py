@@ -6,6 +6,11 @@ For every compute dtype asked for, builds the preset's data pipeline (demos from
 updates and times ``--repeats`` calls of it after a warm-up call. The figure is
 what ``train.imitation`` logs as ``train/samples_per_s``, without a run directory,
 checkpoints or evaluation, so settings can be compared in a minute each.
+
+``--devices 1 0`` measures on one device and on all of them, ``--batch-size`` on each
+(data parallel over a ``jax.sharding`` mesh of the first ``n`` devices, as training
+shards its batch), and records each count's scaling efficiency
+``throughput(n) / (n * throughput(1))``.
 """
 
 from __future__ import annotations
@@ -32,7 +37,10 @@ class TrainBench:
       compute_dtype: ResNet trunk dtypes to measure (``PolicyConfig.compute_dtype``).
       frame_cache: ``--data.frame-cache`` settings to measure with each dtype (frames
         rendered in the step, or once before training).
-      batch_size: training batch.
+      batch_size: training batch per device.
+      devices: device counts to measure on (0: every visible device), the first ``n``
+        devices each, with ``batch_size`` per device: the weak scaling that the scaling
+        efficiency ``throughput(n) / (n * throughput(1))`` compares.
       chunk: updates per timed call.
       repeats: timed calls (the best is kept).
       out: JSON file to write (rewritten after every measurement).
@@ -44,13 +52,17 @@ class TrainBench:
     compute_dtype: tuple[str, ...] = ("float32", "bfloat16")
     frame_cache: tuple[bool, ...] = (False,)
     batch_size: int = 256
+    devices: tuple[int, ...] = (0,)
     chunk: int = 50
     repeats: int = 3
     out: pathlib.Path = pathlib.Path("bench_results/train.json")
 
 
-def experiment(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False):
-    """The preset with the benchmark's data, batch, compute dtype and frame cache."""
+def experiment(
+    cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
+):
+    """The preset with the benchmark's data, batch (``batch_size`` on each of
+    ``num_devices``), compute dtype and frame cache."""
     from train.configs.imitation import PRESETS
 
     if cfg.preset not in PRESETS:
@@ -65,19 +77,34 @@ def experiment(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False):
         data=dataclasses.replace(
             exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
         ),
-        train=dataclasses.replace(exp.train, batch_size=cfg.batch_size, chunk=cfg.chunk),
+        train=dataclasses.replace(
+            exp.train, batch_size=cfg.batch_size * num_devices, chunk=cfg.chunk
+        ),
     )
 
 
-def bench_one(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False) -> dict[str, Any]:
-    """Samples/s of one compiled training chunk of the preset at ``compute_dtype``; a
-    multi-task preset samples every task's store under ``--demos``, as in training."""
+def device_counts(cfg: TrainBench) -> list[int]:
+    """``cfg.devices`` with 0 read as every visible device; ValueError past them."""
+    have = jax.device_count()
+    counts = [n or have for n in cfg.devices]
+    bad = [n for n in counts if not 1 <= n <= have]
+    if bad:
+        raise ValueError(f"--devices {bad}: this host has {have} device(s)")
+    return counts
+
+
+def bench_one(
+    cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
+) -> dict[str, Any]:
+    """Samples/s of one compiled training chunk of the preset at ``compute_dtype`` on the
+    first ``num_devices`` devices; a multi-task preset samples every task's store under
+    ``--demos``, as in training."""
     from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
     from train import imitation
 
-    exp = experiment(cfg, compute_dtype, frame_cache)
-    mesh = sharding.make_mesh()
+    exp = experiment(cfg, compute_dtype, frame_cache, num_devices)
+    mesh = sharding.make_mesh(jax.devices()[:num_devices])
     sharding.check_divisible(exp.train.batch_size, mesh, "--batch-size")
     envs = [imitation.make_env(exp, t) for t in exp.task_names]
     stores = [imitation.load_demos(exp, t) for t in exp.task_names]
@@ -103,6 +130,8 @@ def bench_one(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False) ->
     return {
         "compute_dtype": compute_dtype,
         "frame_cache": frame_cache,
+        "num_devices": num_devices,
+        "batch_size": exp.train.batch_size,
         "data_seconds": data_s,
         "samples_per_s": samples / best,
         "steps_per_s": cfg.chunk / best,
@@ -113,11 +142,13 @@ def bench_one(cfg: TrainBench, compute_dtype: str, frame_cache: bool = False) ->
 
 
 def run_train_bench(cfg: TrainBench) -> dict[str, Any]:
-    """Every compute dtype and frame-cache setting of ``cfg``; prints and records each."""
+    """Every compute dtype, frame-cache setting and device count of ``cfg``; prints and
+    records each, with its scaling efficiency against the one-device row of its
+    setting when that was measured first."""
     results: dict[str, Any] = {
         "benchmark": "train",
         "preset": cfg.preset,
-        "batch_size": cfg.batch_size,
+        "batch_size_per_device": cfg.batch_size,
         "chunk": cfg.chunk,
         "device": jax.devices()[0].device_kind,
         "num_devices": jax.device_count(),
@@ -125,11 +156,17 @@ def run_train_bench(cfg: TrainBench) -> dict[str, Any]:
         "python": platform.python_version(),
         "runs": [],
     }
+    counts = device_counts(cfg)
     for dtype in cfg.compute_dtype:
         for cache in cfg.frame_cache:
-            row = bench_one(cfg, dtype, cache)
-            print(json.dumps(row), flush=True)
-            results["runs"].append(row)
-            cfg.out.parent.mkdir(parents=True, exist_ok=True)
-            cfg.out.write_text(json.dumps(results, indent=2) + "\n")
+            for n in counts:
+                row = bench_one(cfg, dtype, cache, n)
+                one = [r for r in results["runs"] if (r["compute_dtype"], r["frame_cache"],
+                       r["num_devices"]) == (dtype, cache, 1)]  # fmt: skip
+                if one:
+                    row["scaling_efficiency"] = row["samples_per_s"] / (n * one[0]["samples_per_s"])
+                print(json.dumps(row), flush=True)
+                results["runs"].append(row)
+                cfg.out.parent.mkdir(parents=True, exist_ok=True)
+                cfg.out.write_text(json.dumps(results, indent=2) + "\n")
     return results
