@@ -2,7 +2,8 @@
 
 Times ``eval.robustness``'s jitted evaluation of a preset's policy over a suite,
 once per ``--condition-batch`` setting (1: the conditions one call each; 0: side by
-side in as few calls as the per-call cap allows), on the current default device.
+side in as few calls as the per-call cap allows), on the first ``n`` devices for each ``--devices`` count (the episodes sharded over them,
+as ``eval.robustness`` does on every visible device).
 The policy is the preset's network at its random initialisation with unit action
 limits: its actions are meaningless, but its compute per call and the env's are
 those of a trained run of the preset, and no demos or training are needed. The
@@ -46,6 +47,8 @@ class EvalBench:
       steps: env steps per episode; 0 keeps the env's episode length.
       image_size: camera resolution (0 keeps the preset's).
       condition_batch: ``--condition-batch`` settings to time, in order.
+      devices: device counts to time each setting on (0: every visible device), the
+        episodes sharded over the first ``n`` devices; the same episodes each time.
       out: JSON file to write (rewritten after every setting).
     """
 
@@ -57,6 +60,7 @@ class EvalBench:
     steps: int = 0
     image_size: int = 0
     condition_batch: tuple[int, ...] = (1, 0)
+    devices: tuple[int, ...] = (0,)
     out: pathlib.Path = pathlib.Path("bench_results/eval.json")
 
 
@@ -109,13 +113,14 @@ def max_mean_difference(a: dict[str, dict], b: dict[str, dict]) -> dict[str, flo
 
 
 def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
-    """Times every ``condition_batch`` setting of ``cfg``; returns the JSON-ready results."""
+    """Times every ``condition_batch`` setting of ``cfg`` on every device count; returns
+    the JSON-ready results."""
     from eval.bench import _record
 
     run = random_run(cfg.preset, cfg.task, cfg.image_size)
     env = runs.make_run_env(run)
     suite = suites.make_suite(cfg.suite, env)
-    mesh = sharding.make_mesh()
+    counts = sharding.device_counts(cfg.devices)
     results: dict[str, Any] = {
         "benchmark": "eval",
         "preset": cfg.preset,
@@ -132,13 +137,15 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
         "runs": [],
     }
     reference = None
-    for cb in cfg.condition_batch:
+    for n, cb in [(n, cb) for n in counts for cb in cfg.condition_batch]:
+        mesh = sharding.make_mesh(jax.devices()[:n])
         rcfg = robustness.RobustnessConfig(
             run_dirs=(run.run_dir,), suite=cfg.suite, episodes=cfg.episodes,
             seeds=cfg.seeds, steps=cfg.steps, condition_batch=cb, plots=False,
         )  # fmt: skip
         rcfg.validate()
-        bar = tqdm(total=len(suite.conditions), unit="cond", desc=f"condition batch {cb}")
+        bar = tqdm(total=len(suite.conditions), unit="cond",
+                   desc=f"{n} device(s), condition batch {cb}")  # fmt: skip
         t0 = time.perf_counter()
         per_cond, timing = robustness.evaluate_run(rcfg, run, suite, mesh, bar)
         total = time.perf_counter() - t0
@@ -152,6 +159,7 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
             cfg.out,
             results,
             {
+                "num_devices": n,
                 "condition_batch": cb,
                 "conditions_per_call": timing["conditions_per_call"],
                 "calls": len(timing["calls"]),

@@ -83,16 +83,6 @@ def experiment(
     )
 
 
-def device_counts(cfg: TrainBench) -> list[int]:
-    """``cfg.devices`` with 0 read as every visible device; ValueError past them."""
-    have = jax.device_count()
-    counts = [n or have for n in cfg.devices]
-    bad = [n for n in counts if not 1 <= n <= have]
-    if bad:
-        raise ValueError(f"--devices {bad}: this host has {have} device(s)")
-    return counts
-
-
 def bench_one(
     cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
 ) -> dict[str, Any]:
@@ -156,7 +146,9 @@ def run_train_bench(cfg: TrainBench) -> dict[str, Any]:
         "python": platform.python_version(),
         "runs": [],
     }
-    counts = device_counts(cfg)
+    from mjxrobust import sharding
+
+    counts = sharding.device_counts(cfg.devices)
     for dtype in cfg.compute_dtype:
         for cache in cfg.frame_cache:
             for n in counts:

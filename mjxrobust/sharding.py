@@ -8,6 +8,7 @@ runs on one device, on many, and on several hosts after
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -21,6 +22,17 @@ def make_mesh(devices: list | None = None) -> Mesh:
     """A 1-D mesh named ``data`` over ``devices`` (default: all devices)."""
     devices = jax.devices() if devices is None else devices
     return Mesh(np.asarray(devices), (DATA_AXIS,))
+
+
+def device_counts(requested: Sequence[int]) -> list[int]:
+    """Device counts for a scaling measurement, 0 read as every visible device;
+    ValueError for a count this host does not have."""
+    have = jax.device_count()
+    counts = [n or have for n in requested]
+    bad = [n for n in counts if not 1 <= n <= have]
+    if bad:
+        raise ValueError(f"--devices {bad}: this host has {have} device(s)")
+    return counts
 
 
 def data_sharding(mesh: Mesh) -> NamedSharding:
