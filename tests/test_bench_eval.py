@@ -19,12 +19,13 @@ def test_eval_bench_times_both_settings_with_equal_results(tmp_path):
     out = tmp_path / "eval.json"
     cfg = bench_eval.EvalBench(
         preset="smoke", suite="pusht-camera-mask", episodes=2, seeds=1, steps=24,
-        condition_batch=(1, 0), out=out,
+        condition_batch=(1, 0), devices=(0,), out=out,
     )  # fmt: skip
     results = bench_eval.run_eval_bench(cfg)
     assert json.loads(out.read_text()) == results
     assert results["conditions"] == 4 and results["episodes_per_condition"] == 2
     one, batched = results["runs"]
+    assert one["num_devices"] == batched["num_devices"] == 1  # 0: every device, here one
     assert (one["calls"], one["conditions_per_call"]) == (4, 1)
     assert (batched["calls"], batched["conditions_per_call"]) == (1, 4)
     for r in (one, batched):

@@ -1,6 +1,7 @@
 """Data parallelism end to end on forced host devices: a run sharded over two devices
-trains like the one-device run of the same global batch, an evaluation sharded over
-them gives the one-device numbers, and the benchmarks measure both over device counts."""
+trains like the one-device run of the same global batch, and the training benchmark
+measures scaling over device counts. (An evaluation sharded over four host devices
+is checked against one device in ``test_robustness.py``.)"""
 
 from __future__ import annotations
 
@@ -64,19 +65,3 @@ def test_two_devices_train_like_one_and_the_benchmark_measures_scaling(tmp_path)
                           "--devices", "3", "--out", str(tmp_path / "x.json")],
                          capture_output=True, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))  # fmt: skip
     assert bad.returncode != 0 and "--devices [3]: this host has 1 device(s)" in bad.stderr
-
-
-def test_evaluation_sharded_over_two_devices_gives_the_one_device_numbers(tmp_path):
-    out = tmp_path / "eval.json"
-    _run(["eval.bench", "eval", "--preset", "smoke", "--suite", "pusht-camera-mask",
-          "--episodes", "2", "--seeds", "1", "--steps", "12", "--condition-batch", "0",
-          "--devices", "1", "0", "--out", str(out)], tmp_path, XLA_FLAGS=TWO)  # fmt: skip
-    one, two = json.loads(out.read_text())["runs"]
-    assert (one["num_devices"], two["num_devices"]) == (1, 2)
-    assert two["episodes"] == one["episodes"] == 8 and two["episodes_per_s_after_compile"] > 0
-    # The same 8 episodes, 4 per device: equal up to float rounding (test_bench_eval's
-    # bound), while the conditions differ from each other by far more.
-    gap = two["max_mean_difference_to_first"]
-    assert gap["success"] == 0.0 and all(v <= 1e-3 for v in gap.values()), str(gap)
-    means = two["condition_means"]
-    assert abs(means["nominal"]["mu2t"] - means["mask:scene"]["mu2t"]) > 0.1
