@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
+import jax
 import pytest
 
 from eval import bench_train
@@ -38,6 +40,26 @@ def test_train_bench_times_the_smoke_preset_and_writes_json(
     # Frames rendered once before training: the same batches, so the same loss.
     assert (row["frame_cache"], cached["frame_cache"]) == (False, True)
     assert cached["samples_per_s"] > 0 and cached["loss"] == pytest.approx(row["loss"], rel=1e-5)
+
+
+def test_device_counts_get_a_batch_per_device_and_their_scaling_efficiency(monkeypatch, tmp_path):
+    # bench_one stood in for by a device count's throughput: 100 samples/s per device,
+    # less 10% for each device beyond the first.
+    def fake(cfg, dtype, cache, n):
+        rate = 100.0 * n * (1 - 0.1 * (n - 1))
+        return {"compute_dtype": dtype, "frame_cache": cache, "num_devices": n,
+                "batch_size": cfg.batch_size * n, "samples_per_s": rate}  # fmt: skip
+
+    monkeypatch.setattr(bench_train, "bench_one", fake)
+    monkeypatch.setattr(jax, "device_count", lambda: 4)
+    cfg = bench_train.TrainBench(preset="smoke", compute_dtype=("float32",), batch_size=8,
+                                 devices=(1, 2, 0), out=tmp_path / "t.json")  # fmt: skip
+    rows = bench_train.run_train_bench(cfg)["runs"]
+    assert [(r["num_devices"], r["batch_size"]) for r in rows] == [(1, 8), (2, 16), (4, 32)]
+    assert "scaling_efficiency" not in rows[0]
+    assert [r["scaling_efficiency"] for r in rows[1:]] == pytest.approx([0.9, 0.7])
+    with pytest.raises(ValueError, match=r"--devices \[8\]: this host has 4 device"):
+        bench_train.run_train_bench(dataclasses.replace(cfg, devices=(8,)))
 
 
 @pytest.mark.parametrize(

@@ -90,7 +90,7 @@ def test_bad_flags_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="unknown suite"):
         _cfg(tmp_path, "smoke", suites=("mask",)).validate()
     with pytest.raises(ValueError, match="--run-dir"):
-        _cfg(tmp_path, "smoke", stages=("train",), train_args="--run-dir x").validate()
+        _cfg(tmp_path, "smoke", stages=("train",), train_args="--run-dir=x").validate()
     with pytest.raises(ValueError, match="unknown stage"):
         _cfg(tmp_path, "smoke", stages=("fit",)).validate()
     assert not (tmp_path / "c").exists()

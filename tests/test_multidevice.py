@@ -1,7 +1,7 @@
 """Data parallelism end to end on forced host devices: a run sharded over two devices
-trains like the one-device run of the same global batch, and the training benchmark
-measures scaling over device counts. (An evaluation sharded over four host devices
-is checked against one device in ``test_robustness.py``.)"""
+trains like the one-device run of the same global batch. (An evaluation sharded over
+four host devices is checked against one device in ``test_robustness.py``; the
+benchmarks' device counts in ``test_bench_train.py``.)"""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def _rows(run_dir):
     return [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_two_devices_train_like_one_and_the_benchmark_measures_scaling(tmp_path):
+def test_two_devices_train_like_one(tmp_path):
     demos = tmp_path / "demos"
     common = ["train.imitation", "smoke", "--data.demos", str(demos), "--data.num-demos", "2",
               "--data.collect-steps", "24", "--train.steps", "6", "--train.log-every", "2",
@@ -44,23 +44,6 @@ def test_two_devices_train_like_one_and_the_benchmark_measures_scaling(tmp_path)
     # Later steps differ from the first: the comparison can fail.
     assert one[0]["train/loss"] != pytest.approx(one[-1]["train/loss"], rel=1e-3)
 
-    out = tmp_path / "bench.json"
-    _run(["eval.bench", "train", "--preset", "smoke", "--demos", str(demos), "--num-demos", "2",
-          "--compute-dtype", "float32", "--devices", "1", "0", "--batch-size", "4", "--chunk", "1",
-          "--repeats", "2", "--out", str(out)], tmp_path, XLA_FLAGS=TWO)  # fmt: skip
-    result = json.loads(out.read_text())
-    assert result["num_devices"] == 2 and result["batch_size_per_device"] == 4
-    r1, r2 = result["runs"]
-    assert (r1["num_devices"], r1["batch_size"], r2["num_devices"], r2["batch_size"]) == (
-        1,
-        4,
-        2,
-        8,
-    )
-    assert "scaling_efficiency" not in r1 and r1["samples_per_s"] > 0
-    assert r2["scaling_efficiency"] == pytest.approx(
-        r2["samples_per_s"] / (2 * r1["samples_per_s"])
-    )
     bad = subprocess.run([sys.executable, "-m", "eval.bench", "train", "--preset", "smoke",
                           "--devices", "3", "--out", str(tmp_path / "x.json")],
                          capture_output=True, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))  # fmt: skip

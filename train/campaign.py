@@ -98,7 +98,7 @@ class CampaignConfig:
             raise ValueError("--jobs, --episodes and --seeds must be >= 1, --train-jobs >= 0")
         if "eval" in self.stages and not self.suites:
             raise ValueError("the eval stage needs --suites (or leave it out of --stages)")
-        if "--run-dir" in shlex.split(self.train_args):
+        if any(a.split("=")[0] == "--run-dir" for a in shlex.split(self.train_args)):
             raise ValueError("--train-args must not set --run-dir: runs go to OUT/runs/PRESET")
         from eval import suites as suites_lib
 
