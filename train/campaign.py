@@ -46,6 +46,7 @@ from typing import Annotated, Any
 
 import tyro
 
+from train import rundir
 from train.configs.imitation import PRESETS, ExperimentConfig
 
 STAGES = ("collect", "train", "eval")
@@ -233,7 +234,7 @@ class Ledger:
         self.path = path
         old = json.loads(path.read_text()) if path.is_file() else {}
         self.data = {
-            "config": _jsonable(dataclasses.asdict(cfg)),
+            "config": rundir.as_json(cfg),
             "commands": old.get("commands", []),
         }
 
@@ -245,14 +246,6 @@ class Ledger:
                                       "rc": rc, "seconds": round(seconds, 1), "log": str(log),
                                       "finished": time.strftime("%Y-%m-%d %H:%M:%S")})  # fmt: skip
         self.path.write_text(json.dumps(self.data, indent=2) + "\n")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return str(x) if isinstance(x, pathlib.Path) else x
 
 
 def child_env() -> dict[str, str]:
@@ -276,40 +269,35 @@ def run_commands(commands: list[Command], jobs: int, ledger: Ledger, logs: pathl
     running: list[tuple[Command, subprocess.Popen, float, Any]] = []
     failed: list[Command] = []
     try:
-        _drain(todo, running, failed, jobs, ledger, logs, say)
+        while todo or running:
+            while todo and len(running) < jobs:
+                cmd = todo.pop(0)
+                log = (logs / cmd.log_name).open("a")
+                log.write(f"$ {shlex.join(cmd.argv)}\n")
+                log.flush()
+                proc = subprocess.Popen(cmd.argv, stdout=log, stderr=subprocess.STDOUT,
+                                        env=child_env())  # fmt: skip
+                running.append((cmd, proc, time.perf_counter(), log))
+                say(f"{cmd.stage} {cmd.name}: started (log {logs / cmd.log_name})")
+            time.sleep(0.5)
+            for item in list(running):
+                cmd, proc, t0, log = item
+                rc = proc.poll()
+                if rc is None:
+                    continue
+                running.remove(item)
+                log.close()
+                seconds = time.perf_counter() - t0
+                ledger.record(cmd, rc, seconds, logs / cmd.log_name)
+                say(f"{cmd.stage} {cmd.name}: {'done' if rc == 0 else f'FAILED (exit {rc})'} "
+                    f"after {seconds:.0f} s")  # fmt: skip
+                if rc != 0:
+                    failed.append(cmd)
     finally:  # interrupted (Ctrl-C): stop the children too; their runs resume next time
         for _, proc, _, log in running:
             proc.terminate()
             log.close()
     return failed
-
-
-def _drain(todo, running, failed, jobs, ledger, logs, say) -> None:
-    """``run_commands``' loop: start while below ``jobs``, record what finishes."""
-    while todo or running:
-        while todo and len(running) < jobs:
-            cmd = todo.pop(0)
-            log = (logs / cmd.log_name).open("a")
-            log.write(f"$ {shlex.join(cmd.argv)}\n")
-            log.flush()
-            proc = subprocess.Popen(cmd.argv, stdout=log, stderr=subprocess.STDOUT,
-                                    env=child_env())  # fmt: skip
-            running.append((cmd, proc, time.perf_counter(), log))
-            say(f"{cmd.stage} {cmd.name}: started (log {logs / cmd.log_name})")
-        time.sleep(0.5)
-        for item in list(running):
-            cmd, proc, t0, log = item
-            rc = proc.poll()
-            if rc is None:
-                continue
-            running.remove(item)
-            log.close()
-            seconds = time.perf_counter() - t0
-            ledger.record(cmd, rc, seconds, logs / cmd.log_name)
-            say(f"{cmd.stage} {cmd.name}: {'done' if rc == 0 else f'FAILED (exit {rc})'} "
-                f"after {seconds:.0f} s")  # fmt: skip
-            if rc != 0:
-                failed.append(cmd)
 
 
 def _log_tail(path: pathlib.Path, lines: int = 15) -> str:
