@@ -106,14 +106,14 @@ def bench_one(
     data_s = time.perf_counter() - t0
     state = sharding.replicate(learner.init(exp.policy, jax.random.key(0)), mesh)
     t0 = time.perf_counter()
-    chunk = jax.jit(learner.make_train_chunk(exp.policy, sample, cfg.chunk), donate_argnums=0)
-    state, metrics = chunk(state)
+    chunk = jax.jit(learner.make_train_chunk(exp.policy, sample.fn, cfg.chunk), donate_argnums=0)
+    state, metrics = chunk(state, sample.data)
     jax.block_until_ready(metrics)
     compile_s = time.perf_counter() - t0
     best = math.inf
     for _ in range(cfg.repeats):
         t = time.perf_counter()
-        state, metrics = chunk(state)
+        state, metrics = chunk(state, sample.data)
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t)
     samples = cfg.chunk * exp.train.batch_size

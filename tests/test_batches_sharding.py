@@ -44,7 +44,7 @@ def test_batch_frames_match_their_states_and_are_normalised():
     fn = make_sample_batch_fn(
         arrays, index, spec, norms, 16, {"proprio": "obs/proprio"}, render_fn=_render
     )
-    batch = jax.jit(fn)(jax.random.key(0))
+    batch = jax.jit(fn.fn)(fn.data, jax.random.key(0))
     rgb = np.asarray(batch["obs"]["rgb"])
     assert rgb.shape == (16, 2, 2, 4, 4, 3) and rgb.dtype == np.uint8
     proprio = np.asarray(norm_lib.unnormalize(norms["proprio"], batch["obs"]["proprio"]))
@@ -73,7 +73,8 @@ def test_prerendered_frames_give_the_batches_of_rendering_in_the_step():
     live = make_sample_batch_fn(arrays, index, spec, norms, 16, {}, render_fn=_render)
     cached = make_sample_batch_fn(dict(arrays, rgb=frames), index, spec, norms, 16, {},
                                   frame_key="rgb")  # fmt: skip
-    a, b = jax.jit(live)(jax.random.key(3)), jax.jit(cached)(jax.random.key(3))
+    a = jax.jit(live.fn)(live.data, jax.random.key(3))
+    b = jax.jit(cached.fn)(cached.data, jax.random.key(3))
     np.testing.assert_array_equal(a["obs"]["rgb"], b["obs"]["rgb"])
     np.testing.assert_array_equal(a["action"], b["action"])
     with pytest.raises(ValueError, match="not both"):

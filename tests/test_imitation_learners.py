@@ -272,10 +272,10 @@ def test_learning_signal(kind):
 
     state = _init(config, config.seed)
     mse_before = act_mse(state.params)
-    chunk_fn = im.make_train_chunk(config, sample_batch_fn, NUM_LEARN_UPDATES)
+    chunk_fn = im.make_train_chunk(config, lambda _, key: sample_batch_fn(key), NUM_LEARN_UPDATES)
     train_chunk = _jit(chunk_fn, compiler_options=SCAN_COMPILE, donate_argnums=0)
-    state, metrics_first = train_chunk(state)
-    state, metrics_last = train_chunk(state)
+    state, metrics_first = train_chunk(state, None)
+    state, metrics_last = train_chunk(state, None)
     assert train_chunk._cache_size() == 1  # one compile for both chunks
     assert int(state.step) == 2 * NUM_LEARN_UPDATES
     for name, value in metrics_last.items():

@@ -115,7 +115,8 @@ def test_balanced_batches_take_each_tasks_rows_from_its_own_store():
         )  # fmt: skip
         for a in parts
     ]
-    batch = jax.jit(make_multitask_sample_batch_fn(fns))(jax.random.key(3))
+    sampler = make_multitask_sample_batch_fn(fns)
+    batch = jax.jit(sampler.fn)(sampler.data, jax.random.key(3))
     assert batch["obs"]["rgb"].shape == (6, 2, 1, 2, 2, 3) and batch["action"].shape == (6, 4, 7)
     np.testing.assert_array_equal(batch["obs"]["task"], [0, 0, 0, 1, 1, 1])
     action = np.asarray(norm_lib.unnormalize(norms["action"], batch["action"]))

@@ -81,7 +81,7 @@ def test_frame_cache_gives_the_rendered_batches_and_resumes_either_way(demos, tm
     cached_cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, frame_cache=True))
     cached, _ = imitation.build_data(cached_cfg, store, env, mesh)
     for key in (jax.random.key(0), jax.random.key(5)):
-        a, b = jax.jit(rendered)(key), jax.jit(cached)(key)
+        a, b = jax.jit(rendered.fn)(rendered.data, key), jax.jit(cached.fn)(cached.data, key)
         assert a["obs"]["rgb"].shape == (4, 2, 2, 16, 16, 3)  # B, To, cameras, H, W, RGB
         np.testing.assert_array_equal(a["obs"]["rgb"], b["obs"]["rgb"])
         np.testing.assert_array_equal(a["action"], b["action"])
@@ -95,10 +95,41 @@ def test_frame_cache_gives_the_rendered_batches_and_resumes_either_way(demos, tm
     (cached_parts,) = imitation.with_frame_cache(cached_cfg, [env], parts)
     need = imitation.frame_cache_bytes(cached_cfg, parts)
     assert cached_parts["rgb"].nbytes == need
+    # Several stores: each gets the frames of its own states.
+    twice = imitation.with_frame_cache(
+        cached_cfg, [env, env], [parts[0], dict(parts[0], qpos=parts[0]["qpos"][::-1])]
+    )
+    np.testing.assert_array_equal(twice[0]["rgb"], cached_parts["rgb"])
+    np.testing.assert_array_equal(twice[1]["rgb"], cached_parts["rgb"][::-1])
     imitation.check_frame_cache_fits(cached_cfg, parts, None)
     imitation.check_frame_cache_fits(cached_cfg, parts, 2 * need)
     with pytest.raises(ValueError, match="needs .* GB of device memory for the frames"):
         imitation.check_frame_cache_fits(cached_cfg, parts, need)
+
+
+def test_the_train_step_takes_the_demonstrations_as_an_argument(demos, tmp_path):
+    """A jitted step that closed over the store would compile it in as constants: a
+    multi-GB frame cache then stalls XLA's compile for many minutes and sits on the
+    device twice. The step must read its arrays from its ``data`` argument."""
+    cfg = _cfg(demos, tmp_path / "r", 2)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, frame_cache=True))
+    mesh = imitation.sharding.make_mesh()
+    sampler, _ = imitation.build_data(cfg, imitation.load_demos(cfg), imitation.make_env(cfg), mesh)
+    frames = sampler.data["arrays"]["rgb"]
+    state = learner.init(cfg.policy, jax.random.key(0))
+    chunk = learner.make_train_chunk(cfg.policy, sampler.fn, 1)
+    assert sum(np.asarray(c).nbytes for c in jax.make_jaxpr(chunk)(state, sampler.data).consts) < (
+        frames.nbytes / 100
+    )
+    compiled = jax.jit(chunk).lower(state, sampler.data).compile()
+    memory = compiled.memory_analysis()
+    if memory is not None:  # where the backend reports it, the frames are an input
+        assert memory.argument_size_in_bytes >= frames.nbytes
+    black = jax.tree.map(lambda x: x, sampler.data)
+    black["arrays"] = dict(black["arrays"], rgb=jax.numpy.zeros_like(frames))
+    _, seen = compiled(state, sampler.data)
+    _, blind = compiled(state, black)  # the same program on other frames
+    assert float(seen["train/loss"]) != float(blind["train/loss"])
 
 
 def test_run_dir_with_another_experiment_is_refused(demos, tmp_path):

@@ -46,6 +46,7 @@ from mjxrobust.data import load_store
 from mjxrobust.data import normalize as norm_lib
 from mjxrobust.data import sequence as seq_lib
 from mjxrobust.data.batches import (
+    Sampler,
     make_multitask_sample_batch_fn,
     make_sample_batch_fn,
     per_task_batch_size,
@@ -205,6 +206,8 @@ def with_frame_cache(cfg: ExperimentConfig, envs, parts: list[dict]) -> list[dic
     stats = jax.devices()[0].memory_stats() or {}  # none on a CPU
     check_frame_cache_fits(cfg, parts, stats.get("bytes_limit"))
     t0 = time.perf_counter()
+    # One store after another: each render's scratch (rays of 1,024 states' cameras) is
+    # tens of GB on a GPU, so renders side by side would run out of device memory.
     frames = [
         render_stored_frames(_render_fn(e), a["qpos"]) for e, a in zip(envs, parts, strict=True)
     ]
@@ -233,12 +236,12 @@ def _task_sampler(cfg: ExperimentConfig, store, env, arrays, norms, batch_size: 
 
 
 def build_data(cfg: ExperimentConfig, store, env, mesh):
-    """Device arrays, normalisers and the jit-able ``sample_batch_fn`` of one task."""
+    """The ``Sampler`` (its batches split over the mesh) and normalisers of one task."""
     arrays = task_arrays(cfg, store, env)
     norms = fit_normalizers([arrays])
     (arrays,) = with_frame_cache(cfg, [env], [arrays])
     sample = _task_sampler(cfg, store, env, arrays, norms, cfg.train.batch_size)
-    return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
+    return _on_mesh(sample, mesh), norms
 
 
 def build_multitask_data(cfg: ExperimentConfig, stores, envs, mesh):
@@ -253,7 +256,17 @@ def build_multitask_data(cfg: ExperimentConfig, stores, envs, mesh):
         for s, e, a in zip(stores, envs, parts, strict=True)
     ]
     sample = make_multitask_sample_batch_fn(fns)
-    return (lambda key: sharding.shard_batch(sample(key), mesh)), norms
+    return _on_mesh(sample, mesh), norms
+
+
+def _on_mesh(sampler: Sampler, mesh) -> Sampler:
+    """The sampler with its data on every device of the mesh and its batches split over
+    the mesh's ``data`` axis."""
+    fn = sampler.fn
+    return Sampler(
+        lambda data, key: sharding.shard_batch(fn(data, key), mesh),
+        sharding.replicate(sampler.data, mesh),
+    )
 
 
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
@@ -270,9 +283,9 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     envs = [make_env(cfg, t) for t in cfg.task_names]
     stores = [load_demos(cfg, t) for t in cfg.task_names]
     if cfg.multitask:
-        sample_batch_fn, norms = build_multitask_data(cfg, stores, envs, mesh)
+        sampler, norms = build_multitask_data(cfg, stores, envs, mesh)
     else:
-        sample_batch_fn, norms = build_data(cfg, stores[0], envs[0], mesh)
+        sampler, norms = build_data(cfg, stores[0], envs[0], mesh)
     policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
     state = learner.init(policy, jax.random.key(cfg.seed))
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
@@ -280,10 +293,9 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         state, _, step = ckpt.restore(state)
         print(f"resuming {run_dir} from step {step}")
     state = sharding.replicate(state, mesh)
-    chunk = jax.jit(
-        learner.make_train_chunk(policy, sample_batch_fn, cfg.train.chunk), donate_argnums=0
-    )
-    state = run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress)
+    chunk = jax.jit(learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk), donate_argnums=0)
+    data = sampler.data
+    state = run_loop(cfg, lambda s: chunk(s, data), state, ckpt, norms, run_dir, progress)
     ckpt.close()
     if cfg.eval.episodes == 0:
         return {"step": int(state.step)}

@@ -10,10 +10,17 @@ Multi-task training (DisDP Sec. 4: one policy over ten Colosseum tasks) keeps on
 store per task, since the tasks' states differ in size: ``make_multitask_sample_batch_fn``
 draws an equal sub-batch from every task's own sampler (each rendering with its
 own task's scene) and concatenates them, with ``obs["task"]`` the task index.
+
+A sampler keeps its arrays apart from its code (``Sampler``): the jitted train step
+takes them as an argument. Device arrays a jitted function closes over are compiled
+into the program as constants, so a store (and above all a frame cache of several
+GB) would be copied into the executable, its compile slowed for minutes and the
+device made to hold it twice.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -24,6 +31,21 @@ from mjxrobust.data import normalize as norm_lib
 from mjxrobust.data import sequence as seq_lib
 
 RenderFn = Callable[[jax.Array], jax.Array]  # qpos [nq] -> rgb [C, H, W, 3] uint8
+Batch = dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class Sampler:
+    """A batch sampler: the pure ``fn(data, key) -> batch`` and the device arrays
+    ``data`` (a pytree) it reads. Jitted code calls ``fn`` with ``data`` passed in as
+    an argument (``learner.make_train_chunk``); calling the sampler itself,
+    ``sampler(key)``, is ``fn(data, key)`` for eager use."""
+
+    fn: Callable[[Any, jax.Array], Batch]
+    data: Any
+
+    def __call__(self, key: jax.Array) -> Batch:
+        return self.fn(self.data, key)
 
 
 def make_sample_batch_fn(
@@ -37,8 +59,8 @@ def make_sample_batch_fn(
     render_fn: RenderFn | None = None,
     state_key: str = "qpos",
     frame_key: str | None = None,
-) -> Callable[[jax.Array], dict[str, Any]]:
-    """Builds ``sample_batch_fn(key) -> batch`` for a learner's ``make_train_chunk``.
+) -> Sampler:
+    """Builds the ``Sampler`` of one store for a learner's ``make_train_chunk``.
 
     Args:
       arrays: nested dict of step arrays ``[E, T, ...]`` already on device.
@@ -56,7 +78,8 @@ def make_sample_batch_fn(
         them, the same windows as the states.
 
     Returns:
-      A pure function of a key giving ``{"obs": {...}, "action": [B, H, Da]}``.
+      A ``Sampler`` over ``{"arrays": arrays, "index": index}`` whose ``fn(data, key)``
+      gives ``{"obs": {...}, "action": [B, H, Da]}``.
     """
     if render_fn is not None and frame_key is not None:
         raise ValueError("give render_fn or frame_key, not both: the frames come from one")
@@ -65,8 +88,9 @@ def make_sample_batch_fn(
         raise ValueError(f"no normaliser for {missing}; fit them on the training episodes")
     lowdim = tuple(sorted(lowdim_keys.items()))
 
-    def sample_batch_fn(key: jax.Array) -> dict[str, Any]:
-        rows = seq_lib.sample_index(key, index, batch_size)
+    def sample_batch_fn(data: Any, key: jax.Array) -> Batch:
+        arrays = data["arrays"]
+        rows = seq_lib.sample_index(key, data["index"], batch_size)
         batch = seq_lib.gather_sequences(arrays, rows, spec, dict(lowdim), action_key)
         obs = {k: norm_lib.normalize(normalizers[k], v) for k, v in batch["obs"].items()}
         if render_fn is not None:
@@ -79,7 +103,7 @@ def make_sample_batch_fn(
         action = norm_lib.normalize(normalizers["action"], batch["action"])
         return {"obs": obs, "action": action.astype(jnp.float32)}
 
-    return sample_batch_fn
+    return Sampler(sample_batch_fn, {"arrays": arrays, "index": index})
 
 
 def render_stored_frames(render_fn: RenderFn, states: jax.Array, chunk: int = 1024) -> jax.Array:
@@ -114,30 +138,32 @@ def per_task_batch_size(batch_size: int, num_tasks: int) -> int:
     return batch_size // num_tasks
 
 
-def make_multitask_sample_batch_fn(
-    task_fns: Sequence[Callable[[jax.Array], dict[str, Any]]],
-) -> Callable[[jax.Array], dict[str, Any]]:
-    """Builds a balanced multi-task ``sample_batch_fn(key) -> batch``.
+def make_multitask_sample_batch_fn(task_samplers: Sequence[Sampler]) -> Sampler:
+    """Builds a balanced multi-task ``Sampler``.
 
-    Task ``i``'s rows come from ``task_fns[i]`` (a ``make_sample_batch_fn`` over its own
-    store, with its own ``render_fn``) drawn with ``fold_in(key, i)``; the sub-batches are
-    concatenated in task order and ``obs["task"]`` [B] int32 holds each row's task index.
+    Task ``i``'s rows come from ``task_samplers[i]`` (a ``make_sample_batch_fn`` over its
+    own store, with its own ``render_fn``) drawn with ``fold_in(key, i)``; the sub-batches
+    are concatenated in task order and ``obs["task"]`` [B] int32 holds each row's task
+    index.
 
     Args:
-      task_fns: one sampler per task, each giving ``B / num_tasks`` rows of the same
+      task_samplers: one sampler per task, each giving ``B / num_tasks`` rows of the same
         observation streams and action shape.
 
     Returns:
-      A pure function of a key giving ``{"obs": {..., "task": [B]}, "action": [B, H, Da]}``.
+      A ``Sampler`` over the tuple of the tasks' data whose ``fn(data, key)`` gives
+      ``{"obs": {..., "task": [B]}, "action": [B, H, Da]}``.
     """
-    if not task_fns:
+    if not task_samplers:
         raise ValueError("make_multitask_sample_batch_fn needs at least one task sampler")
+    fns = tuple(s.fn for s in task_samplers)
 
-    def sample_batch_fn(key: jax.Array) -> dict[str, Any]:
-        parts = [fn(jax.random.fold_in(key, i)) for i, fn in enumerate(task_fns)]
+    def sample_batch_fn(data: Any, key: jax.Array) -> Batch:
+        pairs = enumerate(zip(fns, data, strict=True))
+        parts = [fn(d, jax.random.fold_in(key, i)) for i, (fn, d) in pairs]
         for i, part in enumerate(parts):
             b = part["action"].shape[0]
             part["obs"]["task"] = jnp.full((b,), i, jnp.int32)
         return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=0), *parts)
 
-    return sample_batch_fn
+    return Sampler(sample_batch_fn, tuple(s.data for s in task_samplers))

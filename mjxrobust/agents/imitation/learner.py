@@ -7,8 +7,8 @@ owns the one jit boundary, e.g.::
 
     config = tiny_config("beso")
     state = init(config, jax.random.key(config.seed))
-    train_chunk = jax.jit(make_train_chunk(config, sample_batch_fn, 100), donate_argnums=0)
-    state, metrics = train_chunk(state)
+    train_chunk = jax.jit(make_train_chunk(config, sampler.fn, 100), donate_argnums=0)
+    state, metrics = train_chunk(state, sampler.data)  # a mjxrobust.data Sampler
     actions = jax.jit(functools.partial(act, config))(state.ema_params, obs, key)
 
 Batch contract (all arrays batch-first, shapes checked at trace time)::
@@ -493,19 +493,24 @@ def act(
 
 
 def make_train_chunk(
-    config: PolicyConfig, sample_batch_fn: Callable[[jax.Array], Batch], num_updates: int
-) -> Callable[[TrainState], tuple[TrainState, Metrics]]:
-    """Builds ``train_chunk(state) -> (state, metrics)``: ``num_updates`` updates in one scan.
+    config: PolicyConfig, sample_batch_fn: Callable[[Any, jax.Array], Batch], num_updates: int
+) -> Callable[[TrainState, Any], tuple[TrainState, Metrics]]:
+    """Builds ``train_chunk(state, data) -> (state, metrics)``: ``num_updates`` updates in
+    one scan.
 
-    Each update draws its batch as ``sample_batch_fn(key_batch)`` inside the scan,
-    so sampling (and any re-rendering of observations) is part of the same
-    compiled program. Jit the result once and donate the state::
+    Each update draws its batch as ``sample_batch_fn(data, key_batch)`` inside the scan,
+    so sampling (and any re-rendering of observations) is part of the same compiled
+    program. The demonstrations come in as the argument ``data`` rather than through
+    a closure, which would compile them into the program as constants
+    (``mjxrobust.data.batches``). Jit the result once and donate the state::
 
-        train_chunk = jax.jit(make_train_chunk(config, sample_batch_fn, 100), donate_argnums=0)
+        sampler = make_sample_batch_fn(...)
+        train_chunk = jax.jit(make_train_chunk(config, sampler.fn, 100), donate_argnums=0)
+        state, metrics = train_chunk(state, sampler.data)
 
     Args:
       config: policy config (validated here).
-      sample_batch_fn: pure ``key -> batch`` (module docstring for the batch).
+      sample_batch_fn: pure ``(data, key) -> batch`` (module docstring for the batch).
       num_updates: updates per call (>= 1).
 
     Returns:
@@ -515,12 +520,12 @@ def make_train_chunk(
     if num_updates < 1:
         raise ValueError(f"num_updates must be >= 1; got {num_updates}")
 
-    def train_body(state: TrainState, _) -> tuple[TrainState, Metrics]:
-        key_batch, key_state = jax.random.split(state.key)
-        batch = sample_batch_fn(key_batch)
-        return update(config, state.replace(key=key_state), batch)
+    def train_chunk(state: TrainState, data: Any) -> tuple[TrainState, Metrics]:
+        def train_body(state: TrainState, _) -> tuple[TrainState, Metrics]:
+            key_batch, key_state = jax.random.split(state.key)
+            batch = sample_batch_fn(data, key_batch)
+            return update(config, state.replace(key=key_state), batch)
 
-    def train_chunk(state: TrainState) -> tuple[TrainState, Metrics]:
         if num_updates == 1:  # no loop: XLA:CPU runs convolutions in loop bodies far slower
             return train_body(state, None)
         state, metrics = jax.lax.scan(train_body, state, length=num_updates)
