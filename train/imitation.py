@@ -416,14 +416,18 @@ def evaluate(
     index = cfg.task_names.index(name) if cfg.multitask else None
     steps = cfg.eval.steps or env.config.episode_steps
     spec = ChunkSpec(policy.obs_horizon, policy.pred_horizon, policy.action_horizon)
-    act_fn = make_act_fn(policy, params, norms, cfg.obs_mode, index)
-    rollout = jax.jit(make_chunk_rollout(env, act_fn, spec, steps))
+
+    def run_episodes(params, keys):  # params an argument: a closure would compile them in
+        act_fn = make_act_fn(policy, params, norms, cfg.obs_mode, index)
+        return make_chunk_rollout(env, act_fn, spec, steps)(keys)
+
+    rollout = jax.jit(run_episodes)
     batch = min(cfg.eval.batch_size, cfg.eval.episodes)
     sharding.check_divisible(batch, mesh, "--eval.batch-size")
     parts, t0 = [], time.perf_counter()
     for first in range(0, cfg.eval.episodes, batch):
         keys = sharding.shard_batch(episode_keys(cfg.seed, "eval", first, batch), mesh)
-        _, final, records = rollout(keys)
+        _, final, records = rollout(params, keys)
         records = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), records)
         parts.append(collect_lib.episode_summary(name, records, final))
     seconds = time.perf_counter() - t0
