@@ -168,10 +168,6 @@ def fit_normalizers(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return norms
 
 
-# States rendered at once when filling the frame cache (``render_stored_frames``).
-FRAME_CACHE_CHUNK = 256
-
-
 def _render_fn(env):
     """``qpos -> rgb`` of the task's cameras in its training scene."""
     variation = env.default_variation(jax.random.key(0))
@@ -210,13 +206,10 @@ def with_frame_cache(cfg: ExperimentConfig, envs, parts: list[dict]) -> list[dic
     stats = jax.devices()[0].memory_stats() or {}  # none on a CPU
     check_frame_cache_fits(cfg, parts, stats.get("bytes_limit"))
     t0 = time.perf_counter()
-    # One store after another, FRAME_CACHE_CHUNK states at a time: the renderer's scratch
-    # grows with the rays in flight times the scene's geoms (rendering 900 tabletop
-    # states with four 64x64 cameras at once asked an H100 for one 9.7 GB buffer), and
-    # it stays with the process's allocator through training.
+    # One store after another: the renderer's scratch stays with the process's allocator
+    # through training, and side by side the stores' scratch would add up.
     frames = [
-        render_stored_frames(_render_fn(e), a["qpos"], chunk=FRAME_CACHE_CHUNK)
-        for e, a in zip(envs, parts, strict=True)
+        render_stored_frames(_render_fn(e), a["qpos"]) for e, a in zip(envs, parts, strict=True)
     ]
     jax.block_until_ready(frames)
     gb = sum(f.nbytes for f in frames) / 2**30

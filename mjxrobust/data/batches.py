@@ -106,14 +106,17 @@ def make_sample_batch_fn(
     return Sampler(sample_batch_fn, {"arrays": arrays, "index": index})
 
 
-def render_stored_frames(render_fn: RenderFn, states: jax.Array, chunk: int = 1024) -> jax.Array:
+def render_stored_frames(render_fn: RenderFn, states: jax.Array, chunk: int = 256) -> jax.Array:
     """Every stored state's frames, rendered once: ``[E, T, ...]`` states to ``[E, T, C, H,
     W, 3]`` frames, for ``make_sample_batch_fn(frame_key=...)``.
 
     Trades device memory (``E * T * C * H * W * 3`` bytes) for the render in every
     training step. The renderer is a pure function of the state, so the batches are the
     ones ``render_fn`` gives in the step. Episodes go through ``lax.map`` about
-    ``chunk`` states at a time, which bounds the renderer's scratch memory.
+    ``chunk`` states at a time, which bounds the renderer's scratch memory: its rays
+    times the scene's geoms. On an H100 a 15,000-state tabletop store (four 64x64
+    cameras) peaked at 3.8 GB and compiled in 12 s at 256 states, against 12.5 GB and
+    26 s at 1,024; either renders in under a second.
     """
     if states.ndim < 2:
         raise ValueError(f"states must be [E, T, ...]; got shape {states.shape}")
