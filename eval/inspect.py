@@ -384,8 +384,12 @@ def rollout_frames(run: runs.LoadedRun, env: Any, cfg: InspectConfig) -> np.ndar
     """
     p = run.policy
     spec = ChunkSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
-    rollout = make_chunk_rollout(env, runs.make_run_act_fn(run), spec, cfg.steps, _rgb_record)
-    _, _, rgb = jax.jit(rollout)(episode_keys(cfg.seed, "eval", 0, cfg.episodes))
+
+    def episodes(params, keys):  # params an argument, not compiled in as constants
+        act_fn = runs.make_run_act_fn(run, params)
+        return make_chunk_rollout(env, act_fn, spec, cfg.steps, _rgb_record)(keys)
+
+    _, _, rgb = jax.jit(episodes)(run.params, episode_keys(cfg.seed, "eval", 0, cfg.episodes))
     return np.swapaxes(np.asarray(rgb), 0, 1)
 
 
