@@ -125,8 +125,9 @@ def test_the_train_step_takes_the_demonstrations_as_an_argument(demos, tmp_path)
     memory = compiled.memory_analysis()
     if memory is not None:  # where the backend reports it, the frames are an input
         assert memory.argument_size_in_bytes >= frames.nbytes
-    black = jax.tree.map(lambda x: x, sampler.data)
-    black["arrays"] = dict(black["arrays"], rgb=jax.numpy.zeros_like(frames))
+    black = dict(
+        sampler.data, arrays=dict(sampler.data["arrays"], rgb=jax.numpy.zeros_like(frames))
+    )
     _, seen = compiled(state, sampler.data)
     _, blind = compiled(state, black)  # the same program on other frames
     assert float(seen["train/loss"]) != float(blind["train/loss"])

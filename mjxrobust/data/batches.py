@@ -38,14 +38,11 @@ Batch = dict[str, Any]
 class Sampler:
     """A batch sampler: the pure ``fn(data, key) -> batch`` and the device arrays
     ``data`` (a pytree) it reads. Jitted code calls ``fn`` with ``data`` passed in as
-    an argument (``learner.make_train_chunk``); calling the sampler itself,
-    ``sampler(key)``, is ``fn(data, key)`` for eager use."""
+    an argument (``learner.make_train_chunk``). It is deliberately not callable with a
+    key alone: jitting such a call would close over ``data`` again."""
 
     fn: Callable[[Any, jax.Array], Batch]
     data: Any
-
-    def __call__(self, key: jax.Array) -> Batch:
-        return self.fn(self.data, key)
 
 
 def make_sample_batch_fn(
