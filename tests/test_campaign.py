@@ -128,6 +128,51 @@ def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):
     assert sum(c["name"] == "ok" for c in again.data["commands"]) == 1
 
 
+# A child that "runs out of device memory" while another child holds the token dir: it
+# registers itself, waits for the others to start, and fails as XLA does when the card
+# is full if it was not alone.
+_GREEDY = """
+import os, pathlib, sys, time
+d = pathlib.Path(sys.argv[1]); d.mkdir(exist_ok=True)
+me = d / str(os.getpid()); me.touch(); time.sleep(1.0)
+crowded = len(list(d.iterdir())) > 1
+time.sleep(0.5); me.unlink()
+if crowded:
+    sys.exit("jax.errors.JaxRuntimeError: RESOURCE_EXHAUSTED: Out of memory while trying "
+             "to allocate 2.01GiB with allocator GPU_0_bfc")
+print("alone")
+"""
+
+
+def test_a_stage_reruns_children_that_ran_out_of_device_memory_fewer_at_a_time(tmp_path):
+    ledger = campaign.Ledger(tmp_path / "campaign.json", _cfg(tmp_path, "smoke"))
+    tokens = tmp_path / "tokens"
+    cmds = [campaign.Command("eval", f"t{i}", (sys.executable, "-c", _GREEDY, str(tokens)))
+            for i in range(3)]  # fmt: skip
+    said: list[str] = []
+    campaign.run_stage("eval x", cmds, 3, ledger, tmp_path / "logs", said.append)
+    record = json.loads((tmp_path / "campaign.json").read_text())["commands"]
+    assert [c["rc"] for c in record if c["name"] == "t0"][-1] == 0
+    assert all(any(c["name"] == f"t{i}" and c["rc"] == 0 for c in record) for i in range(3))
+    assert any(c["rc"] != 0 for c in record)  # the first round did crowd the card
+    assert any("ran out of device memory" in s and "1 at once" in s for s in said)
+    # A failure of another kind is not retried: it stops the stage with its log.
+    bad = campaign.Command("eval", "bad", (sys.executable, "-c", "raise SystemExit('boom')"))
+    with pytest.raises(RuntimeError, match="boom"):
+        campaign.run_stage("eval y", [bad], 2, ledger, tmp_path / "logs", said.append)
+    assert sum(c["name"] == "bad" for c in ledger.data["commands"]) == 1
+
+
+def test_out_of_memory_is_read_from_the_last_attempt_of_a_log(tmp_path):
+    log = tmp_path / "eval-a.log"
+    log.write_text("$ python -m eval.robustness\nCUDA_ERROR_OUT_OF_MEMORY: out of memory\n"
+                   "$ python -m eval.robustness\nValueError: bad suite\n")  # fmt: skip
+    assert not campaign.ran_out_of_memory(log)
+    log.write_text("$ python -m x\nfine\n$ python -m x\nRESOURCE_EXHAUSTED: ...\n")
+    assert campaign.ran_out_of_memory(log)
+    assert not campaign.ran_out_of_memory(tmp_path / "missing.log")
+
+
 def test_eval_stage_end_to_end_matches_a_direct_evaluation(trained_run, monkeypatch):
     """The campaign's eval stage on the shared trained run (linked in as its run): one
     ``eval.robustness`` child, then ``--merge`` writes the table with its numbers."""

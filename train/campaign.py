@@ -27,8 +27,10 @@ Everything lands in ``--out``: ``runs/``, ``robustness/<suite>/`` (the tables),
 ``logs/`` (one log per child), ``gpu_utilization.csv`` (where ``nvidia-smi``
 exists) and ``campaign.json`` (every command, its exit status and seconds).
 Re-running the same command skips the commands that already succeeded and
-resumes the rest (training resumes from its latest checkpoint). A failing child
-stops the campaign after its stage, with the end of its log.
+resumes the rest (training resumes from its latest checkpoint). Children that ran
+out of device memory side by side run again, half as many at once, down to one at a
+time. Any other failing child stops the campaign after its stage, with the end of its
+log.
 """
 
 from __future__ import annotations
@@ -317,6 +319,43 @@ def start_gpu_log(out: pathlib.Path) -> subprocess.Popen | None:
          "-l", "5"], stdout=f, stderr=subprocess.DEVNULL)  # fmt: skip
 
 
+# How running out of device memory reads in a child's log: XLA's allocator, the CUDA
+# driver, or (seen on an H100 shared by ten evaluations) a solver handle that could not
+# be created because the card was full.
+_OUT_OF_MEMORY = ("RESOURCE_EXHAUSTED", "CUDA_ERROR_OUT_OF_MEMORY", "out of memory",
+                  "gpusolverDnCreate(&handle) failed")  # fmt: skip
+
+
+def ran_out_of_memory(log: pathlib.Path) -> bool:
+    """Whether the last attempt in ``log`` (the text after its last ``$ command`` line)
+    failed for want of device memory."""
+    if not log.is_file():
+        return False
+    text = log.read_text(errors="replace")
+    last = text.rfind("\n$ ")
+    attempt = text[last + 1 :] if last >= 0 else text
+    return any(marker in attempt for marker in _OUT_OF_MEMORY)
+
+
+def run_stage(name: str, commands: list[Command], jobs: int, ledger: Ledger,
+              logs: pathlib.Path, say=print) -> None:  # fmt: skip
+    """Runs one stage's commands, ``jobs`` at a time. Children that ran out of device
+    memory beside the others run again, half as many at once, down to one at a time
+    (each resumes where it can: training from its checkpoint, evaluation per task).
+    Raises RuntimeError with the end of each log if any command still fails."""
+    failed = run_commands(commands, jobs, ledger, logs, say)
+    while jobs > 1 and (short := [c for c in failed if ran_out_of_memory(logs / c.log_name)]):
+        jobs = max(1, min(jobs // 2, len(short) - 1))
+        say(f"{name}: {len(short)} process(es) ran out of device memory beside the others; "
+            f"running them again, {jobs} at once")  # fmt: skip
+        failed = [c for c in failed if c not in short]
+        failed += run_commands(short, jobs, ledger, logs, say)
+    if failed:
+        tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
+                            f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
+        raise RuntimeError(f"{len(failed)} command(s) of the {name} stage failed:\n{tails}")
+
+
 def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     """Runs the stages; returns ``{"tables": {suite: dir}, "seconds": s}``. Raises
     ValueError (before starting anything) on bad flags or presets that do not fit
@@ -343,11 +382,7 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     def stage(name: str, commands: list[Command], jobs: int) -> None:
         say(f"== {name}: {len(commands)} process(es), {jobs} at once "
             f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
-        failed = run_commands(commands, jobs, ledger, logs, say)
-        if failed:
-            tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
-                                f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
-            raise RuntimeError(f"{len(failed)} command(s) of the {name} stage failed:\n{tails}")
+        run_stage(name, commands, jobs, ledger, logs, say)
 
     try:
         if "collect" in cfg.stages:
