@@ -128,6 +128,22 @@ def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):
     assert sum(c["name"] == "ok" for c in again.data["commands"]) == 1
 
 
+def test_children_share_a_compilation_cache_in_the_campaign_dir(tmp_path, monkeypatch):
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    ledger = campaign.Ledger(tmp_path / "campaign.json", _cfg(tmp_path, "smoke"))
+    show = "import os; print('cache=' + os.environ['JAX_COMPILATION_CACHE_DIR'])"
+    cmd = campaign.Command("eval", "env", (sys.executable, "-c", show))
+    env = campaign.child_env(tmp_path / "c")
+    assert campaign.run_commands([cmd], 1, ledger, tmp_path / "logs", print, env) == []
+    assert (
+        f"cache={tmp_path / 'c' / 'xla_cache'}" in (tmp_path / "logs" / "eval-env.log").read_text()
+    )
+    assert "JAX_COMPILATION_CACHE_DIR" not in campaign.child_env()  # no campaign dir, no cache
+    # A cache the user chose wins.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+    assert campaign.child_env(tmp_path / "c")["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "mine")
+
+
 # A child that "runs out of device memory" while another child holds the token dir: it
 # registers itself, waits for the others to start, and fails as XLA does when the card
 # is full if it was not alone.

@@ -24,8 +24,9 @@ memory it uses: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless set):
    then ``--merge`` puts the runs side by side.
 
 Everything lands in ``--out``: ``runs/``, ``robustness/<suite>/`` (the tables),
-``logs/`` (one log per child), ``gpu_utilization.csv`` (where ``nvidia-smi``
-exists) and ``campaign.json`` (every command, its exit status and seconds).
+``logs/`` (one log per child), ``xla_cache/`` (the children's compiled programs),
+``gpu_utilization.csv`` (where ``nvidia-smi`` exists) and ``campaign.json`` (every
+command, its exit status and seconds).
 Re-running the same command skips the commands that already succeeded and
 resumes the rest (training resumes from its latest checkpoint). Children that ran
 out of device memory side by side run again, half as many at once, down to one at a
@@ -250,19 +251,25 @@ class Ledger:
         self.path.write_text(json.dumps(self.data, indent=2) + "\n")
 
 
-def child_env() -> dict[str, str]:
+def child_env(out: pathlib.Path | None = None) -> dict[str, str]:
     """The children's environment: several processes share one accelerator, so none
-    takes most of its memory up front."""
+    takes most of its memory up front. With ``out``, the children share a persistent
+    compilation cache in ``out/xla_cache`` (unless ``JAX_COMPILATION_CACHE_DIR`` is
+    set): a command run again, after a failure or to resume, loads its programs
+    instead of compiling them for minutes."""
     env = dict(os.environ)
     env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     env.setdefault("PYTHONUNBUFFERED", "1")
+    if out is not None:
+        env.setdefault("JAX_COMPILATION_CACHE_DIR", str(out / "xla_cache"))
     return env
 
 
 def run_commands(commands: list[Command], jobs: int, ledger: Ledger, logs: pathlib.Path,
-                 say=print) -> list[Command]:  # fmt: skip
-    """Runs the commands, ``jobs`` at a time, each logging to ``logs/``; returns those
-    that failed. Commands the ledger has seen succeed are skipped."""
+                 say=print, env: dict[str, str] | None = None) -> list[Command]:  # fmt: skip
+    """Runs the commands, ``jobs`` at a time, each logging to ``logs/`` with ``env``
+    (default :func:`child_env`); returns those that failed. Commands the ledger has
+    seen succeed are skipped."""
     logs.mkdir(parents=True, exist_ok=True)
     todo = [c for c in commands if not ledger.done(c)]
     for c in commands:
@@ -278,7 +285,7 @@ def run_commands(commands: list[Command], jobs: int, ledger: Ledger, logs: pathl
                 log.write(f"$ {shlex.join(cmd.argv)}\n")
                 log.flush()
                 proc = subprocess.Popen(cmd.argv, stdout=log, stderr=subprocess.STDOUT,
-                                        env=child_env())  # fmt: skip
+                                        env=env or child_env())  # fmt: skip
                 running.append((cmd, proc, time.perf_counter(), log))
                 say(f"{cmd.stage} {cmd.name}: started (log {logs / cmd.log_name})")
             time.sleep(0.5)
@@ -338,18 +345,18 @@ def ran_out_of_memory(log: pathlib.Path) -> bool:
 
 
 def run_stage(name: str, commands: list[Command], jobs: int, ledger: Ledger,
-              logs: pathlib.Path, say=print) -> None:  # fmt: skip
+              logs: pathlib.Path, say=print, env: dict[str, str] | None = None) -> None:  # fmt: skip
     """Runs one stage's commands, ``jobs`` at a time. Children that ran out of device
     memory beside the others run again, half as many at once, down to one at a time
     (each resumes where it can: training from its checkpoint, evaluation per task).
     Raises RuntimeError with the end of each log if any command still fails."""
-    failed = run_commands(commands, jobs, ledger, logs, say)
+    failed = run_commands(commands, jobs, ledger, logs, say, env)
     while jobs > 1 and (short := [c for c in failed if ran_out_of_memory(logs / c.log_name)]):
         jobs = max(1, min(jobs // 2, len(short) - 1))
         say(f"{name}: {len(short)} process(es) ran out of device memory beside the others; "
             f"running them again, {jobs} at once")  # fmt: skip
         failed = [c for c in failed if c not in short]
-        failed += run_commands(short, jobs, ledger, logs, say)
+        failed += run_commands(short, jobs, ledger, logs, say, env)
     if failed:
         tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
                             f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
@@ -375,14 +382,14 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
                     say(shlex.join(c.argv))
         return {"tables": {}, "seconds": 0.0}
     cfg.out.mkdir(parents=True, exist_ok=True)
-    ledger, logs = Ledger(cfg.out / "campaign.json", cfg), cfg.out / "logs"
+    ledger, logs, env = Ledger(cfg.out / "campaign.json", cfg), cfg.out / "logs", child_env(cfg.out)
     gpu_log = start_gpu_log(cfg.out)
     t0 = time.perf_counter()
 
     def stage(name: str, commands: list[Command], jobs: int) -> None:
         say(f"== {name}: {len(commands)} process(es), {jobs} at once "
             f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
-        run_stage(name, commands, jobs, ledger, logs, say)
+        run_stage(name, commands, jobs, ledger, logs, say, env)
 
     try:
         if "collect" in cfg.stages:
