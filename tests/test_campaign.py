@@ -144,15 +144,18 @@ def test_children_share_a_compilation_cache_in_the_campaign_dir(tmp_path, monkey
     assert campaign.child_env(tmp_path / "c")["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "mine")
 
 
-# A child that "runs out of device memory" while another child holds the token dir: it
-# registers itself, waits for the others to start, and fails as XLA does when the card
-# is full if it was not alone.
+# A child that "runs out of device memory" when another child runs beside it: it leaves
+# a token in a shared directory for 2 s, watching for the others' tokens, and fails as
+# XLA does on a full card if it saw one.
 _GREEDY = """
 import os, pathlib, sys, time
 d = pathlib.Path(sys.argv[1]); d.mkdir(exist_ok=True)
-me = d / str(os.getpid()); me.touch(); time.sleep(1.0)
-crowded = len(list(d.iterdir())) > 1
-time.sleep(0.5); me.unlink()
+me = d / str(os.getpid()); me.touch()
+crowded = False
+for _ in range(20):
+    crowded = crowded or len(list(d.iterdir())) > 1
+    time.sleep(0.1)
+me.unlink()
 if crowded:
     sys.exit("jax.errors.JaxRuntimeError: RESOURCE_EXHAUSTED: Out of memory while trying "
              "to allocate 2.01GiB with allocator GPU_0_bfc")
