@@ -147,10 +147,13 @@ def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
     def checksum(d, v):
         return render_lib.render(env.model, d, env.cameras, v).rgb.sum(dtype=jnp.int32)
 
-    render = jax.jit(jax.vmap(checksum))
+    render = jax.jit(jax.vmap(checksum)).lower(data, var).compile()
     _, best = _time(lambda: render(data, var), repeats)
     frames = num_envs * len(env.camera_names)
-    return {"camera_frames_per_s": frames / best, "seconds_per_batch": best}
+    # XLA's scratch for one batch: the renderer's share of an env step's device memory.
+    scratch = render.memory_analysis().temp_size_in_bytes
+    return {"camera_frames_per_s": frames / best, "seconds_per_batch": best,
+            "scratch_mb": scratch / 1e6}  # fmt: skip
 
 
 def bench_ray_only(name: str, num_envs: int, res: int, repeats: int) -> dict:

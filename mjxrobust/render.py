@@ -543,7 +543,12 @@ def render(
     pos, rot = _camera_poses(data, cameras, variation)
     data = data.replace(geom_xpos=data.geom_xpos + variation.geom_pos_offset)  # rendering only
     cam_fn = functools.partial(_render_camera, model, data, cameras.geomgroup, variation)
-    rgb, depth, seg = jax.vmap(cam_fn)(pos, rot, cameras.rays_cam)
+    # One camera after another: a ray's per-geom intermediates are the renderer's whole
+    # scratch, and side by side the cameras would hold C times as much. Four 64x64
+    # tabletop cameras over 32 envs took 673 MB of XLA scratch under vmap and 170 MB
+    # this way, and rendered 214 frames/s against 122 on a 2-core CPU
+    # (docs/benchmarks.md). Batched over envs, each camera is still one wide computation.
+    rgb, depth, seg = jax.lax.map(lambda args: cam_fn(*args), (pos, rot, cameras.rays_cam))
     return Frames(
         rgb=rgb.reshape(num_cams, h, w, 3),
         depth=depth.reshape(num_cams, h, w),

@@ -70,6 +70,15 @@ def test_wrong_env_name_on_load(demo_dir):
         load_store(demo_dir, "insertion")
 
 
+def test_bench_render_only_reports_frames_and_the_renderers_scratch():
+    from eval import bench
+
+    run = bench.bench_render_only("pusht", 2, 16, 1)
+    assert run["camera_frames_per_s"] > 0 and run["seconds_per_batch"] > 0
+    # Two envs of two 16x16 cameras: some scratch, far less than a 64x64 batch would need.
+    assert 0 < run["scratch_mb"] < 64
+
+
 def test_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     proc = _run(

@@ -556,6 +556,25 @@ def test_vmap_jit_equals_single_renders(scene):
     assert np.any(batch.rgb[0] != batch.rgb[1]) and np.any(batch.seg[1] != batch.seg[2])
 
 
+def test_cameras_render_one_after_another_in_the_scratch_of_one(scene):
+    """Six cameras need about the scratch of one: the renderer runs them in turn, not side
+    by side (under ``vmap`` six would hold six times the per-geom ray intermediates)."""
+    mj_model, model = scene["mj_model"], scene["model"]
+    data = scene["pose_fn"](jnp.asarray(_qpos(mj_model)))
+    datas = jax.tree.map(lambda x: jnp.stack([x] * 8), data)
+
+    def scratch(names):
+        cams = render.make_cameras(mj_model, names, H, W)
+        var = render.default_variation(mj_model, len(names))
+        variations = jax.tree.map(lambda x: jnp.stack([x] * 8), var)
+        fn = jax.jit(jax.vmap(render.render, in_axes=(None, 0, None, 0)))
+        compiled = fn.lower(model, datas, cams, variations).compile()
+        return compiled.memory_analysis().temp_size_in_bytes
+
+    one, six = scratch(CAM_NAMES[:1]), scratch(CAM_NAMES)
+    assert one > 0 and six < 1.5 * one, (one, six)
+
+
 def test_default_variation_uses_material_colour(scene):
     mj_model, var = scene["mj_model"], scene["var"]
     np.testing.assert_allclose(var.geom_rgb[0], [0.8, 0.8, 0.8])  # floor material
