@@ -15,8 +15,8 @@ import pytest
 TWO = "--xla_force_host_platform_device_count=2"
 
 
-def _run(args, tmp, **env):
-    full = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(tmp / "cache"))
+def _run(args, cache, **env):
+    full = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache))
     proc = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
                           env=full | env)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -27,13 +27,14 @@ def _rows(run_dir):
     return [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_two_devices_train_like_one(tmp_path):
-    demos = tmp_path / "demos"
-    common = ["train.imitation", "smoke", "--data.demos", str(demos), "--data.num-demos", "2",
-              "--data.collect-steps", "24", "--train.steps", "6", "--train.log-every", "2",
-              "--eval.episodes", "0"]  # fmt: skip
-    _run([*common, "--run-dir", str(tmp_path / "one")], tmp_path)
-    _run([*common, "--run-dir", str(tmp_path / "two")], tmp_path, XLA_FLAGS=TWO)
+def test_two_devices_train_like_one(trained_run, tmp_path):
+    """On the session's smoke demos and compilation cache: the one-device run is the
+    session's trained program, loaded rather than compiled again."""
+    tmp, _ = trained_run
+    common = ["train.imitation", "smoke", "--data.demos", str(tmp / "demos"),
+              "--train.steps", "6", "--train.log-every", "2", "--eval.episodes", "0"]  # fmt: skip
+    _run([*common, "--run-dir", str(tmp_path / "one")], tmp / "cache")
+    _run([*common, "--run-dir", str(tmp_path / "two")], tmp / "cache", XLA_FLAGS=TWO)
     one, two = _rows(tmp_path / "one"), _rows(tmp_path / "two")
     assert [r["step"] for r in one] == [r["step"] for r in two] == [2, 4, 6]
     # The same global batch of 8, split 4 + 4: the same updates up to the order of the

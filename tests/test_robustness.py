@@ -305,8 +305,11 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
             ("noise:scene@0.25", "0"),
         ]
     _check_videos(out / "videos" / "smoke")
-    # Same arguments, fresh process: byte-identical results.
-    _run(_robustness_args(run_dir), tmp)
+    # Same arguments, fresh process (its program loaded from the compilation cache):
+    # byte-identical results.
+    stamp = (out / "timing.json").stat().st_mtime_ns
+    _run(_robustness_args(run_dir, "--video", "1"), tmp)
+    assert (out / "timing.json").stat().st_mtime_ns != stamp  # it did evaluate again
     assert (out / "results.json").read_bytes() == first
     # The default ran both conditions side by side in one call.
     timing = json.loads((out / "timing.json").read_text())
