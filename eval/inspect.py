@@ -53,6 +53,7 @@ import numpy as np
 import tyro
 
 from eval import runs
+from mjxrobust import viz
 from mjxrobust.agents.imitation.networks import PolicyNet, make_image_encoder
 from mjxrobust.nets import projection
 from mjxrobust.nets.cnn import flatten_leading
@@ -458,15 +459,6 @@ def project_2d(x: np.ndarray, seed: int, umap_first: bool = False) -> tuple[np.n
 # -- pictures ----------------------------------------------------------------------------
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _image_grid(plt, n: int, c: int, scale: float = 2.2):
     fig, axes = plt.subplots(n, c, figsize=(scale * c, scale * n + 0.5), squeeze=False)
     for ax in axes.flat:
@@ -506,7 +498,7 @@ def save_saliency(
       saliency: [N, C, H, W] per-camera saliency (each image scaled by its own max).
       row_titles: [N] labels; camera_names: [C] labels; title: figure title.
     """
-    plt = _pyplot()
+    plt = viz.pyplot()
     n, c = frames.shape[:2]
     fig, axes = _image_grid(plt, n, c)
     for i in range(n):
@@ -537,7 +529,7 @@ def save_keypoints(
       points: [N, C, K, 2] ``(column, row)`` pixel positions; keypoint k has one colour.
       row_titles: [N] labels; camera_names: [C] labels; title: figure title.
     """
-    plt = _pyplot()
+    plt = viz.pyplot()
     n, c = frames.shape[:2]
     num_kp = points.shape[2]
     colours = plt.get_cmap("hsv")(np.arange(num_kp) / max(num_kp, 1))
@@ -571,7 +563,7 @@ def save_embedding(
       shared: optional [M] bool: shared embeddings are drawn as dots, private ones
         as crosses, each camera in one colour.
     """
-    plt = _pyplot()
+    plt = viz.pyplot()
     fig, ax = plt.subplots(figsize=(6.0, 5.0))
     for j, name in enumerate(camera_names):
         sel = camera == j

@@ -38,6 +38,7 @@ from tqdm import tqdm
 from envs.insertion import variants
 from eval import inspect as inspect_lib
 from eval import rl_robustness
+from mjxrobust import viz
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.agents.rl import networks as nets
@@ -223,7 +224,7 @@ def save_scatter(
       points: [N, 2]; part: [N] part type of each point; parts: the legend's part types.
       seed: seed of the draw order; title: figure title.
     """
-    plt = inspect_lib._pyplot()
+    plt = viz.pyplot()
     colour = {p: f"C{j % 10}" for j, p in enumerate(parts)}
     order = np.random.default_rng(seed).permutation(len(points))
     fig, ax = plt.subplots(figsize=(6.5, 5.5))

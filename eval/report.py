@@ -159,18 +159,9 @@ def write_csv(path: pathlib.Path, result: dict) -> None:
                                 s["episodes"], *vals])  # fmt: skip
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_bars(path: pathlib.Path, result: dict, metric: str) -> None:
     """Grouped bars: one group per condition, one bar per run, error bars = std over seeds."""
-    plt = _pyplot()
+    plt = viz.pyplot()
     conds, runs = result["conditions"], result["runs"]
     x = np.arange(len(conds))
     width = 0.8 / len(runs)
@@ -210,7 +201,7 @@ def plot_noise(path: pathlib.Path, result: dict) -> bool:
     curves = noise_curves(result)
     if not curves:
         return False
-    plt = _pyplot()
+    plt = viz.pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.6))
     for r in result["runs"]:
         for axis, pts in curves.items():

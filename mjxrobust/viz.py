@@ -8,6 +8,16 @@ from collections.abc import Sequence
 import numpy as np
 
 
+def pyplot():
+    """``matplotlib.pyplot`` on the file-only Agg backend (no display is needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def save_camera_grid(
     path: pathlib.Path,
     frames: np.ndarray,
@@ -27,11 +37,7 @@ def save_camera_grid(
     Returns:
       The path written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     frames = np.asarray(frames)
     if frames.ndim != 5 or frames.shape[-1] != 3:
         raise ValueError(f"frames must be [N, C, H, W, 3], got shape {frames.shape}")

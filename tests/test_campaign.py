@@ -103,9 +103,12 @@ def test_dry_run_prints_every_stage_and_runs_nothing(tmp_path):
     assert campaign.campaign(cfg, said.append) == {"tables": {}, "seconds": 0.0}
     heads = [s for s in said if s.startswith("==")]
     assert heads == ["== collect: 1 process(es)", "== train: 2 process(es)",
-                     "== eval pusht-camera-mask: 3 process(es)"]  # fmt: skip
+                     "== probe: 2 process(es)", "== eval pusht-camera-mask: 3 process(es)"]  # fmt: skip
     train = said[said.index("== train: 2 process(es)") + 1].split()
     assert train[1:5] == ["-m", "train.imitation", "smoke", "--run-dir"]
+    probe = said[said.index("== probe: 2 process(es)") + 1].split()
+    assert probe[1:] == ["-m", "eval.probe", str(tmp_path / "c" / "runs" / "smoke"),
+                         "--out", str(tmp_path / "c" / "probe" / "smoke")]  # fmt: skip
     assert said[-1].split()[3] == "--merge"
     assert not (tmp_path / "c").exists() and not (tmp_path / "demos").exists()
 

@@ -18,12 +18,15 @@ memory it uses: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless set):
    collected before training so that runs sharing one are not racing to write it.
 2. ``train``: every preset at once (``--train-jobs`` bounds it), ``python -m
    train.imitation PRESET --run-dir OUT/runs/PRESET`` plus ``--train-args``.
-3. ``eval``: every suite on every run. Multi-task runs: one ``python -m
+3. ``probe``: ``python -m eval.probe`` on every run with cameras: held-out R^2 of
+   linear read-outs of the stored state from each camera's features (and a
+   disentangled run's shared and private embeddings), in ``OUT/probe/PRESET``.
+4. ``eval``: every suite on every run. Multi-task runs: one ``python -m
    eval.robustness`` per task (``--tasks``, all runs side by side), then the call
    that joins them into the tables over tasks. Single-task runs: one call per run,
    then ``--merge`` puts the runs side by side.
 
-Everything lands in ``--out``: ``runs/``, ``robustness/<suite>/`` (the tables),
+Everything lands in ``--out``: ``runs/``, ``probe/``, ``robustness/<suite>/`` (the tables),
 ``logs/`` (one log per child), ``xla_cache/`` (the children's compiled programs),
 ``gpu_utilization.csv`` (where ``nvidia-smi`` exists) and ``campaign.json`` (every
 command, its exit status and seconds).
@@ -52,7 +55,7 @@ import tyro
 from train import rundir
 from train.configs.imitation import PRESETS, ExperimentConfig
 
-STAGES = ("collect", "train", "eval")
+STAGES = ("collect", "train", "probe", "eval")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,6 +195,26 @@ def train_commands(cfg: CampaignConfig) -> list[Command]:
             (sys.executable, "-m", "train.imitation", p, "--run-dir", str(run_dir(cfg, p)), *extra),
         )  # fmt: skip
         for p in cfg.presets
+    ]
+
+
+def probe_commands(cfg: CampaignConfig, configs: dict[str, ExperimentConfig]) -> list[Command]:
+    """``eval.probe OUT/runs/PRESET --out OUT/probe/PRESET`` for every run with cameras."""
+    return [
+        Command(
+            "probe",
+            p,
+            (
+                sys.executable,
+                "-m",
+                "eval.probe",
+                str(run_dir(cfg, p)),
+                "--out",
+                str(cfg.out / "probe" / p),
+            ),
+        )  # fmt: skip
+        for p, exp in configs.items()
+        if exp.policy.num_cams > 0
     ]
 
 
@@ -373,7 +396,8 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
         exp.validate()
     evals = {s: eval_commands(cfg, configs, s) for s in cfg.suites} if "eval" in cfg.stages else {}
     if cfg.dry_run:
-        plan = [("collect", collect_commands(configs)), ("train", train_commands(cfg))]
+        plan = [("collect", collect_commands(configs)), ("train", train_commands(cfg)),
+                ("probe", probe_commands(cfg, configs))]  # fmt: skip
         plan += [(f"eval {s}", [*parts, tables]) for s, (parts, tables) in evals.items()]
         for name, commands in plan:
             if name.split()[0] in cfg.stages:
@@ -396,6 +420,8 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
             stage("collect", collect_commands(configs), cfg.jobs)
         if "train" in cfg.stages:
             stage("train", train_commands(cfg), cfg.train_jobs or len(cfg.presets))
+        if "probe" in cfg.stages:
+            stage("probe", probe_commands(cfg, configs), cfg.jobs)
         for suite, (parts, tables) in evals.items():
             stage(f"eval {suite}", parts, cfg.jobs)
             stage(f"tables {suite}", [tables], 1)

@@ -168,7 +168,7 @@ def fit_normalizers(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return norms
 
 
-def _render_fn(env):
+def training_render_fn(env):
     """``qpos -> rgb`` of the task's cameras in its training scene."""
     variation = env.default_variation(jax.random.key(0))
 
@@ -209,7 +209,8 @@ def with_frame_cache(cfg: ExperimentConfig, envs, parts: list[dict]) -> list[dic
     # One store after another: the renderer's scratch stays with the process's allocator
     # through training, and side by side the stores' scratch would add up.
     frames = [
-        render_stored_frames(_render_fn(e), a["qpos"]) for e, a in zip(envs, parts, strict=True)
+        render_stored_frames(training_render_fn(e), a["qpos"])
+        for e, a in zip(envs, parts, strict=True)
     ]
     jax.block_until_ready(frames)
     gb = sum(f.nbytes for f in frames) / 2**30
@@ -229,7 +230,7 @@ def _task_sampler(cfg: ExperimentConfig, store, env, arrays, norms, batch_size: 
     if "rgb" in arrays:
         frame_key = "rgb"
     elif p.num_cams:
-        render_fn = _render_fn(env)
+        render_fn = training_render_fn(env)
     return make_sample_batch_fn(
         arrays, index, spec, norms, batch_size, lowdim, render_fn=render_fn, frame_key=frame_key
     )

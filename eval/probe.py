@@ -1,0 +1,282 @@
+"""Linear probes of a trained run's camera representations: which state each one encodes.
+
+``python -m eval.probe RUN_DIR`` takes states of the run's demonstration store, renders
+the run's cameras there (the training scene, as the trainer does) and fits a ridge
+regression from each representation to the stored state ``qpos``:
+
+* every run: each camera's encoder features ``f_c``;
+* disentangled runs (DisDP, DisBC): each camera's shared ``v_c`` and private ``u_c``
+  embeddings (DisDP Eq. 5), and the shared embeddings averaged over the cameras.
+
+Held-out R^2 per state coordinate says how much of that coordinate a linear read-out of
+the representation recovers: DisDP Sec. 3.2 wants the shared embeddings to hold what
+all views see and the private ones what only their own view sees. Whole episodes are
+split into fitting (80%) and held-out (20%), so near-identical neighbouring frames
+never sit on both sides. Coordinates that do not vary in the store are left out.
+
+Writes ``probe.json``, ``probe.md`` (representations by coordinates) and ``probe.png``
+to ``RUN_DIR/probe/`` (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import tyro
+
+from eval import inspect, runs
+from mjxrobust import viz
+from train import imitation
+
+FIT_FRACTION = 0.8
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeConfig:
+    """Linear probes of one trained imitation run.
+
+    Attributes:
+      run_dir: the run directory (``python -m train.imitation ... --run-dir``).
+      out: where the files go (default ``RUN_DIR/probe``).
+      states: states sampled from the store (split by episode into fit and held-out).
+      ridge: ridge penalty on the standardised features (per fitting sample).
+      task: the task whose store is probed (multi-task runs; default the first).
+      chunk: states rendered and encoded at a time.
+      seed: seed of the episode split and the state sample.
+      checkpoint: checkpoint step to load (default: the latest).
+    """
+
+    run_dir: tyro.conf.Positional[pathlib.Path]
+    out: pathlib.Path | None = None
+    states: int = 2000
+    ridge: float = 1e-3
+    task: str = ""
+    chunk: int = 256
+    seed: int = 0
+    checkpoint: int | None = None
+
+    def validate(self) -> None:
+        """ValueError on flags that cannot work."""
+        if self.states < 10 or self.chunk < 1 or self.ridge < 0:
+            raise ValueError("--states must be >= 10, --chunk >= 1 and --ridge >= 0")
+
+
+def ridge_r2(
+    x_fit: np.ndarray, y_fit: np.ndarray, x_test: np.ndarray, y_test: np.ndarray, ridge: float
+) -> np.ndarray:
+    """Held-out R^2 of a ridge regression, per target column.
+
+    Features are standardised with the fitting set's mean and std (constant features
+    dropped); targets are centred on the fitting mean. The weights solve
+    ``(X^T X + ridge * n I) w = X^T y`` (``n`` fitting rows), and
+    ``R^2 = 1 - sum (y - y_hat)^2 / sum (y - mean_test y)^2`` on the held-out rows.
+
+    Args:
+      x_fit, y_fit: [n, D] features and [n, T] targets to fit on.
+      x_test, y_test: [m, D] and [m, T] held-out rows.
+      ridge: penalty per fitting row (0: least squares).
+
+    Returns:
+      [T] R^2 (at most 1; negative when the fit is worse than the held-out mean).
+    """
+    x_fit, x_test = np.asarray(x_fit, np.float64), np.asarray(x_test, np.float64)
+    y_fit, y_test = np.asarray(y_fit, np.float64), np.asarray(y_test, np.float64)
+    mean, std = x_fit.mean(0), x_fit.std(0)
+    keep = std > 1e-12
+    a = (x_fit[:, keep] - mean[keep]) / std[keep]
+    b = (x_test[:, keep] - mean[keep]) / std[keep]
+    y_mean = y_fit.mean(0)
+    gram = a.T @ a + ridge * len(a) * np.eye(a.shape[1])
+    w = np.linalg.lstsq(gram, a.T @ (y_fit - y_mean), rcond=None)[0]
+    pred = b @ w + y_mean
+    residual = np.sum((y_test - pred) ** 2, axis=0)
+    total = np.sum((y_test - y_test.mean(0)) ** 2, axis=0)
+    return 1.0 - residual / np.maximum(total, 1e-12)
+
+
+def representations(policy: Any, params: Any, rgb: jax.Array) -> dict[str, jax.Array]:
+    """``{"f": [N, C, F]}``, plus ``"v"`` and ``"u"`` [N, C, D] for disentangled policies."""
+    out = {"f": inspect.camera_features(policy, params, rgb)}
+    if policy.disentangled:
+        out["v"], out["u"] = inspect.shared_private_embeddings(policy, params, rgb)
+    return out
+
+
+def split_states(num_episodes: int, num_steps: int, states: int, seed: int):
+    """``(fit, test)`` flat state indices ``e * T + t``: whole episodes on each side
+    (``FIT_FRACTION`` of them fitting, at least one each), ``states`` in all, spread
+    over each side's episodes in proportion."""
+    if num_episodes < 2:
+        raise ValueError("the probe needs a store of at least 2 episodes (fit and held-out)")
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(num_episodes)
+    n_fit = min(max(1, round(FIT_FRACTION * num_episodes)), num_episodes - 1)
+    sides = []
+    for episodes, share in ((order[:n_fit], FIT_FRACTION), (order[n_fit:], 1 - FIT_FRACTION)):
+        flat = (episodes[:, None] * num_steps + np.arange(num_steps)).ravel()
+        take = min(len(flat), max(1, round(share * states)))
+        sides.append(np.sort(rng.choice(flat, take, replace=False)))
+    return sides[0], sides[1]
+
+
+def qpos_labels(env: Any, nq: int) -> list[str]:
+    """A name per qpos coordinate: ``joint`` or ``joint[i]`` (``q[i]`` without a model)."""
+    m = getattr(env, "mj_model", None)
+    if m is None or m.nq != nq:
+        return [f"q[{i}]" for i in range(nq)]
+    labels = [f"q[{i}]" for i in range(nq)]
+    width = {0: 7, 1: 4, 2: 1, 3: 1}  # free, ball, slide, hinge
+    for j in range(m.njnt):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+        adr, n = int(m.jnt_qposadr[j]), width[int(m.jnt_type[j])]
+        for k in range(n):
+            labels[adr + k] = name if n == 1 else f"{name}[{k}]"
+    return labels
+
+
+def encode_states(run, env, qpos: np.ndarray, chunk: int) -> dict[str, np.ndarray]:
+    """Renders ``qpos [N, nq]`` in the training scene and encodes the frames, ``chunk``
+    states per call of one jitted function: ``{"f": [N, C, F], ...}``."""
+    render_fn = imitation.training_render_fn(env)
+
+    @jax.jit
+    def encode(q):
+        rgb = jax.vmap(render_fn)(q)[:, : run.policy.num_cams]
+        return representations(run.policy, run.params, rgb)
+
+    parts = []
+    for start in range(0, len(qpos), chunk):
+        q = qpos[start : start + chunk]
+        pad = chunk - len(q)
+        padded = np.concatenate([q, np.repeat(q[:1], pad, 0)]) if pad else q
+        out = jax.device_get(encode(jnp.asarray(padded, jnp.float32)))
+        parts.append({k: v[: len(q)] for k, v in out.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def probe_rows(
+    reps: dict[str, np.ndarray], targets: np.ndarray, fit: np.ndarray, test: np.ndarray,
+    camera_names: list[str], ridge: float,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """One row per representation: ``{"name", "dim", "r2": [T]}`` over the target columns."""
+    named = []
+    for c, cam in enumerate(camera_names):
+        named.append((f"{cam} features", reps["f"][:, c]))
+    if "v" in reps:
+        for c, cam in enumerate(camera_names):
+            named.append((f"{cam} shared", reps["v"][:, c]))
+        for c, cam in enumerate(camera_names):
+            named.append((f"{cam} private", reps["u"][:, c]))
+        named.append(("shared, mean over cameras", reps["v"].mean(1)))
+    return [
+        {"name": name, "dim": int(x.shape[-1]),
+         "r2": ridge_r2(x[fit], targets[fit], x[test], targets[test], ridge).tolist()}
+        for name, x in named
+    ]  # fmt: skip
+
+
+def probe(cfg: ProbeConfig) -> dict[str, Any]:
+    """Probes the run; writes the files and returns what ``probe.json`` holds.
+
+    Raises:
+      ValueError: bad flags, a directory that is not a run, a run without cameras, a
+        task the run was not trained on, or a store of fewer than 2 episodes.
+    """
+    cfg.validate()
+    run = runs.load_run(cfg.run_dir, cfg.checkpoint)
+    if run.policy.num_cams == 0:
+        raise ValueError(f"{cfg.run_dir} is a '{run.config.obs_mode}' run without cameras")
+    tasks = runs.run_tasks(run) or (run.config.data.env,)
+    task = cfg.task or tasks[0]
+    if task not in tasks:
+        raise ValueError(f"{cfg.run_dir} was not trained on {task!r}; its tasks: {list(tasks)}")
+    env = imitation.make_env(run.config, task)
+    names = list(env.camera_names)[: run.policy.num_cams]
+    store = imitation.load_demos(dataclasses.replace(run.config, data=dataclasses.replace(
+        run.config.data, collect_if_missing=False)), task)  # fmt: skip
+    qpos = np.asarray(store.steps["qpos"], np.float32)
+    e, t = qpos.shape[:2]
+    fit, test = split_states(e, t, cfg.states, cfg.seed)
+    flat = qpos.reshape(e * t, -1)
+    labels = qpos_labels(env, flat.shape[1])
+    varies = flat[np.concatenate([fit, test])].std(0) > 1e-6
+    chosen = np.concatenate([fit, test])
+    reps = encode_states(run, env, flat[chosen], cfg.chunk)
+    targets = flat[chosen][:, varies]
+    local_fit, local_test = np.arange(len(fit)), len(fit) + np.arange(len(test))
+    rows = probe_rows(reps, targets, local_fit, local_test, names, cfg.ridge)
+    result = {
+        "run": run.name, "run_dir": str(run.run_dir), "checkpoint_step": run.step,
+        "task": task, "representation": run.policy.representation,
+        "targets": [lab for lab, v in zip(labels, varies, strict=True) if v],
+        "fit_states": len(fit), "test_states": len(test), "ridge": cfg.ridge,
+        "episodes": int(e), "rows": rows,
+    }  # fmt: skip
+    out = cfg.out or run.run_dir / "probe"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "probe.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "probe.md").write_text(markdown(result))
+    save_plot(result, out / "probe.png")
+    return result
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The held-out R^2 table: representations (rows) by state coordinates and their mean."""
+    head = ["representation", "dim", *result["targets"], "mean"]
+    lines = [
+        f"# Linear probes: {result['run']} (step {result['checkpoint_step']}, {result['task']})",
+        "",
+        f"Held-out R^2 of a ridge read-out of the stored state from each representation: "
+        f"{result['fit_states']} states of {round(FIT_FRACTION * 100)}% of "
+        f"{result['episodes']} episodes fitted, {result['test_states']} states of the "
+        f"others held out; ridge {result['ridge']:g}.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "| " + " | ".join("---" for _ in head) + " |",
+    ]
+    for row in result["rows"]:
+        r2 = row["r2"]
+        cells = [row["name"], str(row["dim"]), *(f"{v:.3f}" for v in r2), f"{np.mean(r2):.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def save_plot(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
+    """Grouped bars: R^2 per state coordinate (groups) and representation (bars)."""
+    plt = viz.pyplot()
+    rows, targets = result["rows"], result["targets"]
+    width = 0.8 / len(rows)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(targets) + 2), 4.0))
+    x = np.arange(len(targets))
+    for i, row in enumerate(rows):
+        ax.bar(x + (i - (len(rows) - 1) / 2) * width, np.clip(row["r2"], -0.1, 1.0), width,
+               label=row["name"])  # fmt: skip
+    ax.set_xticks(x, targets, rotation=30, ha="right")
+    ax.set_ylim(-0.1, 1.0)
+    ax.set_ylabel("held-out R^2")
+    ax.set_title(f"linear probes: {result['run']}")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    cfg = tyro.cli(ProbeConfig)
+    try:
+        result = probe(cfg)
+    except ValueError as err:
+        raise SystemExit(f"error: {err}") from None
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,139 @@
+"""``eval.probe``: ridge R^2 against least squares and by hand, the episode split, the qpos
+names, the rows of a disentangled run, and the command on the session's smoke run."""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from eval import probe
+
+
+def _r2(y, pred):
+    return 1.0 - np.sum((y - pred) ** 2, 0) / np.sum((y - y.mean(0)) ** 2, 0)
+
+
+def test_ridge_r2_by_hand():
+    # y = 2 x fitted exactly; held out, y = 2 x gives R^2 = 1, y = 2 x + 1 gives
+    # predictions 6, 8 for 7, 9: residual 2, total 2, R^2 = 0.
+    x_fit, y_fit = np.array([[0.0], [1.0], [2.0]]), np.array([[0.0], [2.0], [4.0]])
+    x_test = np.array([[3.0], [4.0]])
+    assert probe.ridge_r2(x_fit, y_fit, x_test, np.array([[6.0], [8.0]]), 0.0) == pytest.approx(
+        [1.0]
+    )
+    assert probe.ridge_r2(x_fit, y_fit, x_test, np.array([[7.0], [9.0]]), 0.0) == pytest.approx(
+        [0.0], abs=1e-9
+    )
+
+
+def test_ridge_r2_without_penalty_is_least_squares_and_the_penalty_shrinks():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 6)) * rng.uniform(0.1, 5.0, 6) + rng.normal(size=6)
+    w = rng.normal(size=(6, 3))
+    y = x @ w + 0.3 * rng.normal(size=(300, 3))
+    y[:, 2] = rng.normal(size=300)  # a column no feature explains
+    fit, test = slice(0, 200), slice(200, None)
+    design = np.c_[x[fit], np.ones(200)]
+    coef = np.linalg.lstsq(design, y[fit], rcond=None)[0]
+    want = _r2(y[test], np.c_[x[test], np.ones(100)] @ coef)
+    got = probe.ridge_r2(x[fit], y[fit], x[test], y[test], 0.0)
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    assert got[0] > 0.9 and got[1] > 0.9 and got[2] < 0.1
+    # A heavy penalty pulls the read-out towards the mean: R^2 falls towards 0.
+    shrunk = probe.ridge_r2(x[fit], y[fit], x[test], y[test], 100.0)
+    assert np.all(shrunk[:2] < 0.3)
+    # A constant feature is dropped, not divided by zero.
+    with_const = np.c_[x, np.full(300, 4.0)]
+    np.testing.assert_allclose(
+        probe.ridge_r2(with_const[fit], y[fit], with_const[test], y[test], 0.0), got, atol=1e-9
+    )
+
+
+def test_split_states_keeps_whole_episodes_apart():
+    fit, test = probe.split_states(10, 7, 50, seed=3)
+    assert len(fit) == 40 and len(test) == 10
+    fit_eps, test_eps = set(fit // 7), set(test // 7)
+    assert not fit_eps & test_eps and len(fit_eps | test_eps) <= 10
+    assert len(set(fit)) == len(fit) and fit.max() < 70 and test.max() < 70
+    # More states than a side holds: all of that side.
+    fit, test = probe.split_states(2, 5, 1000, seed=0)
+    assert len(fit) == len(test) == 5
+    with pytest.raises(ValueError, match="at least 2 episodes"):
+        probe.split_states(1, 5, 10, seed=0)
+
+
+def test_qpos_labels_name_every_coordinate_of_the_joints():
+    xml = """<mujoco><worldbody>
+      <body><joint name="slider" type="slide"/><geom size=".1"/>
+        <body><joint name="hinge" type="hinge"/><geom size=".1"/></body></body>
+      <body><freejoint name="free"/><geom size=".1"/></body>
+    </worldbody></mujoco>"""
+
+    class Env:
+        mj_model = mujoco.MjModel.from_xml_string(xml)
+
+    labels = probe.qpos_labels(Env(), 9)
+    assert labels == ["slider", "hinge", *(f"free[{k}]" for k in range(7))]
+    assert probe.qpos_labels(object(), 3) == ["q[0]", "q[1]", "q[2]"]
+
+
+def test_rows_of_a_disentangled_run_read_out_what_each_embedding_holds():
+    """Stand-in embeddings: the state is linear in camera 0's shared embedding only."""
+    rng = np.random.default_rng(1)
+    n, c, d = 400, 2, 8
+    reps = {k: rng.normal(size=(n, c, d)) for k in ("f", "v", "u")}
+    targets = reps["v"][:, 0] @ rng.normal(size=(d, 2))
+    fit, test = np.arange(300), np.arange(300, n)
+    rows = probe.probe_rows(reps, targets, fit, test, ["scene", "tool"], 1e-3)
+    names = [r["name"] for r in rows]
+    assert names == ["scene features", "tool features", "scene shared", "tool shared",
+                     "scene private", "tool private", "shared, mean over cameras"]  # fmt: skip
+    r2 = {r["name"]: np.mean(r["r2"]) for r in rows}
+    assert r2["scene shared"] > 0.99
+    assert all(r2[k] < 0.1 for k in ("tool shared", "scene private", "tool features"))
+    assert 0.2 < r2["shared, mean over cameras"] < 0.99  # half of the mean is the signal
+
+
+def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path, capsys):
+    tmp, run_dir = trained_run
+    cfg = probe.ProbeConfig(run_dir=run_dir, out=tmp_path, states=60, chunk=32)
+    with compilation_cache(tmp / "cache"):
+        result = probe.probe(cfg)
+    assert json.loads((tmp_path / "probe.json").read_text()) == result
+    assert (tmp_path / "probe.png").stat().st_size > 0
+    assert result["fit_states"] == 48 and result["test_states"] == 12
+    # Push-T's qpos: the agent's two slides and the block's x, y and angle, all moving.
+    assert len(result["targets"]) == 5
+    assert [r["name"] for r in result["rows"]] == ["scene features", "tool features"]
+    for row in result["rows"]:
+        assert len(row["r2"]) == 5 and all(np.isfinite(row["r2"])) and max(row["r2"]) <= 1.0
+    table = (tmp_path / "probe.md").read_text().splitlines()
+    assert table[4].startswith("| representation | dim | ") and table[4].endswith(" | mean |")
+    with pytest.raises(ValueError, match="was not trained on 'close_box'"):
+        probe.probe(probe.ProbeConfig(run_dir=run_dir, out=tmp_path, task="close_box"))
+    with pytest.raises(ValueError, match="--states"):
+        probe.probe(probe.ProbeConfig(run_dir=run_dir, states=3))
+
+
+def test_representations_of_a_disentangled_policy_are_its_encoder_and_head_outputs():
+    import jax
+
+    from eval import inspect
+    from mjxrobust.agents import imitation as im
+
+    config = im.tiny_config("beso", representation="disentangled", proprio_dim=0)
+    params = im.init(config, jax.random.key(0)).params
+    size, c = config.image_size, config.num_cams
+    rgb = jax.random.randint(jax.random.key(1), (3, c, size, size, 3), 0, 256).astype("uint8")
+    reps = probe.representations(config, params, rgb)
+    assert set(reps) == {"f", "v", "u"}
+    assert reps["f"].shape == (3, c, config.feature_dim)
+    assert reps["v"].shape == reps["u"].shape == (3, c, config.disent_dim)
+    v, u = inspect.shared_private_embeddings(config, params, rgb)
+    np.testing.assert_array_equal(reps["v"], v)
+    np.testing.assert_array_equal(reps["u"], u)
+    plain = im.tiny_config("beso", proprio_dim=0)
+    assert set(probe.representations(plain, im.init(plain, jax.random.key(0)).params, rgb)) == {"f"}
