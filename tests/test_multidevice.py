@@ -28,8 +28,8 @@ def _rows(run_dir):
 
 
 def test_two_devices_train_like_one(trained_run, tmp_path):
-    """On the session's smoke demos and compilation cache: the one-device run is the
-    session's trained program, loaded rather than compiled again."""
+    """On the test run's smoke demos and compilation cache: the one-device run is the
+    smoke run's own program, loaded rather than compiled again."""
     tmp, _ = trained_run
     common = ["train.imitation", "smoke", "--data.demos", str(tmp / "demos"),
               "--train.steps", "6", "--train.log-every", "2", "--eval.episodes", "0"]  # fmt: skip

@@ -1,5 +1,5 @@
 """``eval.probe``: ridge R^2 against least squares and by hand, the episode split, the qpos
-names, the rows of a disentangled run, and the command on the session's smoke run."""
+names, the rows of a disentangled run, and the command on the test run's smoke run."""
 
 from __future__ import annotations
 
