@@ -32,7 +32,7 @@ import numpy as np
 import tyro
 
 from eval import inspect, runs
-from mjxrobust import viz
+from mjxrobust import sharding, viz
 from train import imitation
 
 FIT_FRACTION = 0.8
@@ -153,10 +153,8 @@ def encode_states(run, env, qpos: np.ndarray, chunk: int) -> dict[str, np.ndarra
 
     parts = []
     for start in range(0, len(qpos), chunk):
-        q = qpos[start : start + chunk]
-        pad = chunk - len(q)
-        padded = np.concatenate([q, np.repeat(q[:1], pad, 0)]) if pad else q
-        out = jax.device_get(encode(jnp.asarray(padded, jnp.float32)))
+        q = jnp.asarray(qpos[start : start + chunk], jnp.float32)
+        out = jax.device_get(encode(sharding.pad_batch(q, chunk)))
         parts.append({k: v[: len(q)] for k, v in out.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -206,10 +204,10 @@ def probe(cfg: ProbeConfig) -> dict[str, Any]:
     fit, test = split_states(e, t, cfg.states, cfg.seed)
     flat = qpos.reshape(e * t, -1)
     labels = qpos_labels(env, flat.shape[1])
-    varies = flat[np.concatenate([fit, test])].std(0) > 1e-6
-    chosen = np.concatenate([fit, test])
-    reps = encode_states(run, env, flat[chosen], cfg.chunk)
-    targets = flat[chosen][:, varies]
+    states = flat[np.concatenate([fit, test])]
+    varies = states.std(0) > 1e-6
+    reps = encode_states(run, env, states, cfg.chunk)
+    targets = states[:, varies]
     local_fit, local_test = np.arange(len(fit)), len(fit) + np.arange(len(test))
     rows = probe_rows(reps, targets, local_fit, local_test, names, cfg.ridge)
     result = {

@@ -338,19 +338,13 @@ def condition_keys(cfg: RobustnessConfig) -> jax.Array:
     return jnp.concatenate(parts)
 
 
-def _pad(keys: jax.Array, size: int) -> jax.Array:
-    """``keys`` padded to ``size`` with copies of the first (their results are dropped)."""
-    pad = size - keys.shape[0]
-    return jnp.concatenate([keys, jnp.repeat(keys[:1], pad, axis=0)]) if pad else keys
-
-
 def compile_eval_fn(
     eval_fn, params, keys: jax.Array, batch: int, per_call: int, mesh
 ) -> tuple[Any, float]:
     """Compiles ``eval_fn`` for batches of ``batch`` sharded keys under ``per_call``
     conditions; returns it and the seconds."""
     t0 = time.perf_counter()
-    example = sharding.shard_batch(_pad(keys[:batch], batch), mesh)
+    example = sharding.shard_batch(sharding.pad_batch(keys[:batch], batch), mesh)
     compiled = eval_fn.lower(params, example, jnp.zeros((per_call,), jnp.int32)).compile()
     return compiled, time.perf_counter() - t0
 
@@ -382,7 +376,9 @@ def _run_batches(eval_fn, params, keys, conds: list[int], per_call: int, batch: 
     parts, replay = [], None
     for first in range(0, keys.shape[0], batch):
         chunk = keys[first : first + batch]
-        out, rep = eval_fn(params, sharding.shard_batch(_pad(chunk, batch), mesh), padded)
+        out, rep = eval_fn(
+            params, sharding.shard_batch(sharding.pad_batch(chunk, batch), mesh), padded
+        )
         n = chunk.shape[0]
         parts.append(jax.tree.map(lambda x, n=n: np.asarray(x)[: len(conds), :n], out))
         replay = rep if replay is None else replay

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -50,6 +51,13 @@ def check_divisible(size: int, mesh: Mesh, what: str) -> None:
     n = mesh.devices.size
     if size % n:
         raise ValueError(f"{what} = {size} must be a multiple of the {n} devices in the mesh")
+
+
+def pad_batch(x: jax.Array, size: int) -> jax.Array:
+    """``x`` padded along its leading axis to ``size`` rows with copies of its first row
+    (a fixed batch shape for one compiled program; the padded rows' results are dropped)."""
+    pad = size - x.shape[0]
+    return jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]) if pad else x
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:

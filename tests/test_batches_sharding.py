@@ -120,3 +120,11 @@ def test_sharding_over_forced_host_devices():
     )
     proc = subprocess.run([sys.executable, "-c", SHARDED], capture_output=True, text=True, env=env)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr[-2000:]
+
+
+def test_pad_batch_repeats_the_first_row_up_to_the_size():
+    from mjxrobust.sharding import pad_batch
+
+    x = jnp.arange(6).reshape(3, 2)
+    np.testing.assert_array_equal(pad_batch(x, 5), [[0, 1], [2, 3], [4, 5], [0, 1], [0, 1]])
+    assert pad_batch(x, 3) is x

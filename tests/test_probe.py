@@ -97,7 +97,7 @@ def test_rows_of_a_disentangled_run_read_out_what_each_embedding_holds():
     assert 0.2 < r2["shared, mean over cameras"] < 0.99  # half of the mean is the signal
 
 
-def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path, capsys):
+def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path):
     tmp, run_dir = trained_run
     cfg = probe.ProbeConfig(run_dir=run_dir, out=tmp_path, states=60, chunk=32)
     with compilation_cache(tmp / "cache"):
