@@ -82,6 +82,21 @@ def test_eval_commands_split_multitask_by_task_and_merge_single_task_runs(tmp_pa
         campaign.eval_commands(_cfg(tmp_path, *mixed), mixed, "pusht-camera-mask")
 
 
+def test_flag_strings_may_follow_their_flag_after_a_space():
+    argv = ["smoke", "--train-args", "--train.steps 4 --data.frame-cache", "--suites",
+            "pusht-camera-mask", "--eval-args", "--steps 9", "--jobs", "2"]  # fmt: skip
+    joined = campaign.join_flag_strings(argv)
+    assert joined == ["smoke", "--train-args=--train.steps 4 --data.frame-cache", "--suites",
+                      "pusht-camera-mask", "--eval-args=--steps 9", "--jobs", "2"]  # fmt: skip
+    cfg = tyro.cli(campaign.CampaignConfig, args=joined)
+    assert (cfg.train_args, cfg.eval_args, cfg.jobs) == ("--train.steps 4 --data.frame-cache",
+                                                         "--steps 9", 2)  # fmt: skip
+    # The "=" form, and everything else, passes through as it was.
+    same = ["smoke", "--train-args=--train.steps 4", "--out", "x"]
+    assert campaign.join_flag_strings(same) == same
+    assert campaign.join_flag_strings(["smoke", "--train-args"]) == ["smoke", "--train-args"]
+
+
 def test_bad_flags_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(ValueError, match="unknown preset"):
         _cfg(tmp_path, "smok").validate()

@@ -48,6 +48,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from typing import Annotated, Any
 
 import tyro
@@ -73,7 +74,7 @@ class CampaignConfig:
       eval_args: further ``eval.robustness`` flags, one string (``"--steps 100"``).
       jobs: collection and evaluation processes at once.
       train_jobs: training processes at once; 0 trains every preset at once.
-      stages: stages to run, of ``collect``, ``train``, ``eval``.
+      stages: stages to run, of ``collect``, ``train``, ``probe``, ``eval``.
       dry_run: print every stage's commands and run none.
     """
 
@@ -434,8 +435,29 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     return {"tables": tables, "seconds": time.perf_counter() - t0}
 
 
-def main() -> None:
-    cfg = tyro.cli(CampaignConfig)
+# Flags whose value is itself a string of flags.
+FLAG_STRING_FLAGS = ("--train-args", "--eval-args")
+
+
+def join_flag_strings(argv: Sequence[str]) -> list[str]:
+    """``--train-args "--x 1"`` rewritten as ``--train-args=--x 1`` (same for ``--eval-args``).
+
+    A value that starts with ``-`` would otherwise be read as a flag of its own
+    (argparse's rule, which tyro follows) and the flag reported as missing its value.
+    """
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in FLAG_STRING_FLAGS and i + 1 < len(argv):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    cfg = tyro.cli(CampaignConfig, args=join_flag_strings(sys.argv[1:] if argv is None else argv))
     try:
         campaign(cfg)
     except (ValueError, RuntimeError) as err:
