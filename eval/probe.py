@@ -101,6 +101,35 @@ def ridge_r2(
     return 1.0 - residual / np.maximum(total, 1e-12)
 
 
+def cosine_geometry(x: np.ndarray) -> dict[str, Any]:
+    """Mean cosines of ``[N, C, D]`` embeddings over the pairs the InfoNCE positives pull
+    together: other cameras at the same state (``L_shared``, DisDP Eq. 10) and the same
+    camera at other states (``L_private``, Eq. 11).
+
+    A private embedding whose cosine to itself at other states is near 1 points one way
+    whatever the state (what Eq. 11 asks for); any state it carries is in its norm or in
+    small deviations, which the R^2 probe (on standardised features) still reads.
+
+    Returns:
+      ``{"cross_camera": mean over states and camera pairs c != c'`` (None for one
+      camera), ``"cross_state": [C]`` per camera, mean over state pairs n != n'}.
+    """
+    n, c, _ = x.shape
+    if n < 2:
+        raise ValueError(f"need at least 2 states; got {n}")
+    z = x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+    z = z.astype(np.float64)
+    # sum_{i != j} <z_i, z_j> = |sum_i z_i|^2 - sum_i |z_i|^2, with |z_i| = 1.
+    per_state = np.sum(z, axis=1)
+    cross_camera = None
+    if c > 1:
+        off_diag = np.sum(per_state**2, axis=-1) - c
+        cross_camera = float(np.mean(off_diag / (c * (c - 1))))
+    per_camera = np.sum(z, axis=0)
+    cross_state = (np.sum(per_camera**2, axis=-1) - n) / (n * (n - 1))
+    return {"cross_camera": cross_camera, "cross_state": cross_state.tolist()}
+
+
 def representations(policy: Any, params: Any, rgb: jax.Array) -> dict[str, jax.Array]:
     """``{"f": [N, C, F]}``, plus ``"v"`` and ``"u"`` [N, C, D] for disentangled policies."""
     out = {"f": inspect.camera_features(policy, params, rgb)}
@@ -210,12 +239,14 @@ def probe(cfg: ProbeConfig) -> dict[str, Any]:
     targets = states[:, varies]
     local_fit, local_test = np.arange(len(fit)), len(fit) + np.arange(len(test))
     rows = probe_rows(reps, targets, local_fit, local_test, names, cfg.ridge)
+    kinds = {"f": "features", "v": "shared", "u": "private"}
+    geometry = {name: cosine_geometry(reps[k]) for k, name in kinds.items() if k in reps}
     result = {
         "run": run.name, "run_dir": str(run.run_dir), "checkpoint_step": run.step,
         "task": task, "representation": run.policy.representation,
         "targets": [lab for lab, v in zip(labels, varies, strict=True) if v],
         "fit_states": len(fit), "test_states": len(test), "ridge": cfg.ridge,
-        "episodes": int(e), "rows": rows,
+        "episodes": int(e), "rows": rows, "cameras": names, "geometry": geometry,
     }  # fmt: skip
     out = cfg.out or run.run_dir / "probe"
     out.mkdir(parents=True, exist_ok=True)
@@ -243,7 +274,27 @@ def markdown(result: dict[str, Any]) -> str:
         r2 = row["r2"]
         cells = [row["name"], str(row["dim"]), *(f"{v:.3f}" for v in r2), f"{np.mean(r2):.3f}"]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", *geometry_markdown(result)]
     return "\n".join(lines) + "\n"
+
+
+def geometry_markdown(result: dict[str, Any]) -> list[str]:
+    """Lines of the mean-cosine table (``cosine_geometry``), one row per embedding kind."""
+    cams = result["cameras"]
+    head = ["embedding", "other cameras, same state", *(f"{c}, other states" for c in cams)]
+    lines = [
+        "Mean cosine similarity over the pairs that DisDP's InfoNCE positives pull "
+        "together (Eq. 10: other cameras at the same state; Eq. 11: the same camera at "
+        "other states); 1 means the embeddings of those pairs point the same way.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "| " + " | ".join("---" for _ in head) + " |",
+    ]
+    for kind, g in result["geometry"].items():
+        cross = "-" if g["cross_camera"] is None else f"{g['cross_camera']:.3f}"
+        lines.append("| " + " | ".join([kind, cross, *(f"{v:.3f}" for v in g["cross_state"])])
+                     + " |")  # fmt: skip
+    return lines
 
 
 def save_plot(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:

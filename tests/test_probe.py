@@ -97,6 +97,30 @@ def test_rows_of_a_disentangled_run_read_out_what_each_embedding_holds():
     assert 0.2 < r2["shared, mean over cameras"] < 0.99  # half of the mean is the signal
 
 
+def test_cosine_geometry_by_hand_and_against_pairwise_loops():
+    # 2 states x 2 cameras in 2-d. Camera 0 points along x at both states; camera 1 along
+    # y at state 0 and along x (scaled: the norm must not matter) at state 1.
+    x = np.array([[[1.0, 0.0], [0.0, 2.0]], [[3.0, 0.0], [0.5, 0.0]]])
+    g = probe.cosine_geometry(x)
+    # Same state, other camera: cos 0 at state 0, cos 1 at state 1.
+    assert g["cross_camera"] == pytest.approx(0.5)
+    # Same camera, other state: camera 0 keeps its direction (1), camera 1 turns by 90 deg (0).
+    np.testing.assert_allclose(g["cross_state"], [1.0, 0.0], atol=1e-12)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(7, 3, 5))
+    z = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    g = probe.cosine_geometry(x)
+    cross_camera = np.mean([z[n, a] @ z[n, b] for n in range(7)
+                            for a in range(3) for b in range(3) if a != b])  # fmt: skip
+    cross_state = [np.mean([z[i, c] @ z[j, c] for i in range(7) for j in range(7) if i != j])
+                   for c in range(3)]  # fmt: skip
+    assert g["cross_camera"] == pytest.approx(cross_camera, abs=1e-12)
+    np.testing.assert_allclose(g["cross_state"], cross_state, atol=1e-12)
+    assert probe.cosine_geometry(x[:, :1])["cross_camera"] is None
+    with pytest.raises(ValueError, match="at least 2 states"):
+        probe.cosine_geometry(x[:1])
+
+
 def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path):
     tmp, run_dir = trained_run
     cfg = probe.ProbeConfig(run_dir=run_dir, out=tmp_path, states=60, chunk=32)
@@ -112,6 +136,10 @@ def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path):
         assert len(row["r2"]) == 5 and all(np.isfinite(row["r2"])) and max(row["r2"]) <= 1.0
     table = (tmp_path / "probe.md").read_text().splitlines()
     assert table[4].startswith("| representation | dim | ") and table[4].endswith(" | mean |")
+    assert result["cameras"] == ["scene", "tool"] and set(result["geometry"]) == {"features"}
+    g = result["geometry"]["features"]
+    assert -1.0 <= g["cross_camera"] <= 1.0 and len(g["cross_state"]) == 2
+    assert "| features | " in table[-1]
     with pytest.raises(ValueError, match="was not trained on 'close_box'"):
         probe.probe(probe.ProbeConfig(run_dir=run_dir, out=tmp_path, task="close_box"))
     with pytest.raises(ValueError, match="--states"):
