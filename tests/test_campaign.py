@@ -146,6 +146,39 @@ def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):
     assert sum(c["name"] == "ok" for c in again.data["commands"]) == 1
 
 
+def test_a_failed_probe_fails_the_campaign_only_after_the_evaluation(tmp_path, monkeypatch):
+    marker = tmp_path / "evaluated"
+
+    def failing(stage, names):
+        code = f"raise SystemExit('{stage} broke')"
+        return [campaign.Command(stage, n, (sys.executable, "-c", code)) for n in names]
+
+    def fake_probes(cfg, configs):
+        return failing("probe", configs)
+
+    def fake_eval(cfg, configs, suite):
+        touch = f"import pathlib; pathlib.Path({str(marker)!r}).touch()"
+        return ([campaign.Command("eval", "part", (sys.executable, "-c", touch))],
+                campaign.Command("tables", "merge", (sys.executable, "-c", "print('merged')")))  # fmt: skip
+
+    monkeypatch.setattr(campaign, "probe_commands", fake_probes)
+    monkeypatch.setattr(campaign, "eval_commands", fake_eval)
+    cfg = _cfg(tmp_path, "smoke", suites=("pusht-camera-mask",), stages=("probe", "eval"))
+    said: list[str] = []
+    with pytest.raises(RuntimeError, match="probe broke(.|\n)*every other stage ran"):
+        campaign.campaign(cfg, said.append)
+    assert marker.exists()
+    assert any(s.startswith("== tables pusht-camera-mask") for s in said)
+    # A failure of any other stage still stops the campaign at once.
+    marker.unlink()
+    monkeypatch.setattr(campaign, "probe_commands", lambda cfg, configs: [])
+    monkeypatch.setattr(campaign, "train_commands", lambda cfg: failing("train", cfg.presets))
+    cfg = _cfg(tmp_path, "smoke", suites=("pusht-camera-mask",), stages=("train", "eval"))
+    with pytest.raises(RuntimeError, match="train broke"):
+        campaign.campaign(cfg, said.append)
+    assert not marker.exists()
+
+
 def test_children_share_a_compilation_cache_in_the_campaign_dir(tmp_path, monkeypatch):
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     ledger = campaign.Ledger(tmp_path / "campaign.json", _cfg(tmp_path, "smoke"))

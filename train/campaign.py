@@ -34,7 +34,7 @@ Re-running the same command skips the commands that already succeeded and
 resumes the rest (training resumes from its latest checkpoint). Children that ran
 out of device memory side by side run again, half as many at once, down to one at a
 time. Any other failing child stops the campaign after its stage, with the end of its
-log.
+log; a failed probe only after the evaluation, which it must not cost.
 """
 
 from __future__ import annotations
@@ -416,19 +416,27 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
             f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
         run_stage(name, commands, jobs, ledger, logs, say, env)
 
+    probe_failure = None
     try:
         if "collect" in cfg.stages:
             stage("collect", collect_commands(configs), cfg.jobs)
         if "train" in cfg.stages:
             stage("train", train_commands(cfg), cfg.train_jobs or len(cfg.presets))
         if "probe" in cfg.stages:
-            stage("probe", probe_commands(cfg, configs), cfg.jobs)
+            try:
+                stage("probe", probe_commands(cfg, configs), cfg.jobs)
+            except RuntimeError as err:  # a diagnostic: it must not cost the evaluation
+                probe_failure = err
+                say(f"{err}\nthe evaluation goes on; the campaign fails at its end")
         for suite, (parts, tables) in evals.items():
             stage(f"eval {suite}", parts, cfg.jobs)
             stage(f"tables {suite}", [tables], 1)
     finally:
         if gpu_log is not None:
             gpu_log.terminate()
+    if probe_failure is not None:
+        raise RuntimeError(f"{probe_failure}\n(every other stage ran; the same command "
+                           "runs the failed probes again)")  # fmt: skip
     tables = {s: str(cfg.out / "robustness" / s) for s in evals}
     say(f"campaign done in {time.perf_counter() - t0:.0f} s; tables: "
         + ", ".join(f"{d}/table.md" for d in tables.values()))  # fmt: skip
