@@ -176,14 +176,14 @@ def encode_states(run, env, qpos: np.ndarray, chunk: int) -> dict[str, np.ndarra
     render_fn = imitation.training_render_fn(env)
 
     @jax.jit
-    def encode(q):
+    def encode(params, q):  # params as an argument, not baked into the program as constants
         rgb = jax.vmap(render_fn)(q)[:, : run.policy.num_cams]
-        return representations(run.policy, run.params, rgb)
+        return representations(run.policy, params, rgb)
 
     parts = []
     for start in range(0, len(qpos), chunk):
         q = jnp.asarray(qpos[start : start + chunk], jnp.float32)
-        out = jax.device_get(encode(sharding.pad_batch(q, chunk)))
+        out = jax.device_get(encode(run.params, sharding.pad_batch(q, chunk)))
         parts.append({k: v[: len(q)] for k, v in out.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 

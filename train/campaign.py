@@ -213,7 +213,7 @@ def probe_commands(cfg: CampaignConfig, configs: dict[str, ExperimentConfig]) ->
                 "--out",
                 str(cfg.out / "probe" / p),
             ),
-        )  # fmt: skip
+        )
         for p, exp in configs.items()
         if exp.policy.num_cams > 0
     ]
@@ -464,8 +464,8 @@ def join_flag_strings(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    cfg = tyro.cli(CampaignConfig, args=join_flag_strings(sys.argv[1:] if argv is None else argv))
+def main() -> None:
+    cfg = tyro.cli(CampaignConfig, args=join_flag_strings(sys.argv[1:]))
     try:
         campaign(cfg)
     except (ValueError, RuntimeError) as err:
