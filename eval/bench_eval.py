@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from tqdm import tqdm
 
 from eval import robustness, runs, suites
-from mjxrobust import sharding
+from mjxrobust import memory, sharding
 from mjxrobust.agents.imitation import learner
 from mjxrobust.data import normalize as norm_lib
 
@@ -164,6 +164,8 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
                 "conditions_per_call": timing["conditions_per_call"],
                 "calls": len(timing["calls"]),
                 "compile_seconds": timing["compile_seconds"],
+                "program_memory": timing["program_memory"],
+                "device_peak_bytes": memory.device_peak_bytes(),
                 "rollout_seconds": rollout_s,
                 "seconds": total,
                 "episodes": episodes,

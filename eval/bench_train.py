@@ -3,7 +3,8 @@
 For every compute dtype asked for, builds the preset's data pipeline (demos from
 ``--demos``, camera frames re-rendered from the stored states inside the step, as
 ``train.imitation`` does), compiles one ``learner.make_train_chunk`` of ``--chunk``
-updates and times ``--repeats`` calls of it after a warm-up call. The figure is
+updates and times ``--repeats`` calls of it after a warm-up call. Each row also
+records the compiled chunk's bytes and the device's peak bytes (``mjxrobust.memory``). The figure is
 what ``train.imitation`` logs as ``train/samples_per_s``, without a run directory,
 checkpoints or evaluation, so settings can be compared in a minute each.
 
@@ -89,7 +90,7 @@ def bench_one(
     """Samples/s of one compiled training chunk of the preset at ``compute_dtype`` on the
     first ``num_devices`` devices; a multi-task preset samples every task's store under
     ``--demos``, as in training."""
-    from mjxrobust import sharding
+    from mjxrobust import memory, sharding
     from mjxrobust.agents.imitation import learner
     from train import imitation
 
@@ -107,9 +108,11 @@ def bench_one(
     state = sharding.replicate(learner.init(exp.policy, jax.random.key(0)), mesh)
     t0 = time.perf_counter()
     chunk = jax.jit(learner.make_train_chunk(exp.policy, sample.fn, cfg.chunk), donate_argnums=0)
+    chunk = chunk.lower(state, sample.data).compile()
+    compile_s = time.perf_counter() - t0
     state, metrics = chunk(state, sample.data)
     jax.block_until_ready(metrics)
-    compile_s = time.perf_counter() - t0
+    first_s = time.perf_counter() - t0
     best = math.inf
     for _ in range(cfg.repeats):
         t = time.perf_counter()
@@ -126,8 +129,13 @@ def bench_one(
         "samples_per_s": samples / best,
         "steps_per_s": cfg.chunk / best,
         "seconds_per_chunk": best,
-        "first_call_seconds": compile_s,
+        "compile_seconds": compile_s,
+        "first_call_seconds": first_s,
         "loss": float(metrics["train/loss"]),
+        # The chunk's program (state, data, scratch) and the process's peak so far,
+        # which includes the data pipeline's arrays and the earlier settings' buffers.
+        "program_memory": memory.program_memory(chunk),
+        "device_peak_bytes": memory.device_peak_bytes(),
     }
 
 

@@ -26,7 +26,8 @@ Outputs (``RUN_DIR/robustness/<suite>/``, or ``--out``): ``results.json``
 (conditions x runs, mean ± std over seeds, best in bold), ``results.csv``,
 ``success.png`` / ``coverage.png`` (bars per condition), ``noise.png``
 (success against noise level, for suites with noisy cameras), ``timing.json``
-and, with ``--video K``, ``videos/<run>/<condition>.gif``: K episodes, every
+(seconds per call and condition; each run's compiled program's bytes and the
+device's peak bytes, ``mjxrobust.memory``) and, with ``--video K``, ``videos/<run>/<condition>.gif``: K episodes, every
 camera as the policy saw it.
 
 A multi-task run (``python -m train.imitation colosseum-disdp``) is evaluated on
@@ -69,8 +70,8 @@ from tqdm import tqdm
 
 from envs import registry
 from eval import report, runs, suites
+from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
-from mjxrobust import perturb, sharding
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
 
@@ -439,6 +440,7 @@ def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -
     eval_fn, compile_seconds = compile_eval_fn(eval_fn, params, keys, batch, per_call, mesh)
     results = {}
     timing = {"compile_seconds": compile_seconds, "conditions_per_call": per_call,
+              "program_memory": memory.program_memory(eval_fn),
               "conditions": {}, "calls": []}  # fmt: skip
     for group in condition_groups(len(suite.conditions), per_call):
         names = [suite.conditions[i].name for i in group]
@@ -582,6 +584,7 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
         "episodes_per_s_after_compile": total_eps / max(seconds - compile_s, 1e-9),
         "device": jax.devices()[0].device_kind,
         "num_devices": jax.device_count(),
+        "device_peak_bytes": memory.device_peak_bytes(),
     }
     report.write_all(out_dir, result, timing, plots=cfg.plots)
     print(f"{total_eps} episodes in {seconds:.1f} s, {compile_s:.1f} s of it compiling "

@@ -39,6 +39,13 @@ def test_eval_bench_times_both_settings_with_equal_results(tmp_path):
     assert all(v <= 1e-3 for v in gap.values()), str(gap)
     means = batched["condition_means"]
     assert abs(means["nominal"]["mu2t"] - means["mask:scene"]["mu2t"]) > 0.1
+    # Both programs take the same params and keys, and the conditions of their call as
+    # int32 indices (1 or 4 of them); the side-by-side one returns the episodes of four
+    # conditions where the other returns one's.
+    mem_one, mem_batched = one["program_memory"], batched["program_memory"]
+    assert mem_batched["arguments"] - mem_one["arguments"] == 3 * 4
+    assert mem_batched["outputs"] > mem_one["outputs"] > 0
+    assert one["device_peak_bytes"] is None  # a CPU reports no peak
 
 
 def test_unknown_preset_is_named():

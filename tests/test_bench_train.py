@@ -40,6 +40,13 @@ def test_train_bench_times_the_smoke_preset_and_writes_json(
     # Frames rendered once before training: the same batches, so the same loss.
     assert (row["frame_cache"], cached["frame_cache"]) == (False, True)
     assert cached["samples_per_s"] > 0 and cached["loss"] == pytest.approx(row["loss"], rel=1e-5)
+    for r in (row, cached):
+        mem = r["program_memory"]
+        # The state is donated: its buffers are both an argument and an output.
+        assert 0 < mem["aliased"] <= min(mem["arguments"], mem["outputs"])
+        assert r["device_peak_bytes"] is None  # a CPU reports no peak
+    # The cached frames are an argument of the chunk: the stored states' images.
+    assert cached["program_memory"]["arguments"] > row["program_memory"]["arguments"]
 
 
 def test_device_counts_get_a_batch_per_device_and_their_scaling_efficiency(monkeypatch, tmp_path):

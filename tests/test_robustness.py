@@ -314,6 +314,9 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
     # The default ran both conditions side by side in one call.
     timing = json.loads((out / "timing.json").read_text())
     assert timing["runs"]["smoke"]["conditions_per_call"] == 2
+    mem = timing["runs"]["smoke"]["program_memory"]
+    assert min(mem["arguments"], mem["outputs"], mem["temp"]) > 0
+    assert timing["device_peak_bytes"] is None  # a CPU reports no peak
     assert [c["conditions"] for c in timing["runs"]["smoke"]["calls"]] == [CONDITIONS]
     # Sharded over 4 (forced host) devices, 2 episodes padded to 4, and one condition per
     # call: the same numbers.
