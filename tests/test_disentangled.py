@@ -145,7 +145,8 @@ def test_encode_shapes_and_heads(compiled, kind):
 def test_update_contract(compiled, kind):
     c = compiled[kind]
     names = {"loss", "loss_policy", "loss_shared", "loss_private", "loss_disent", "loss_ortho"}
-    names |= {"grad_norm", "lr"} | ({"camera_dropped"} if kind == "beso" else set())
+    names |= {"grad_norm", "lr", "grad_norm_embed_policy", "grad_norm_embed_disent"}
+    names |= {"camera_dropped"} if kind == "beso" else set()
     assert set(c.metrics1) == {f"train/{n}" for n in names}
     for name, value in c.metrics1.items():
         assert value.shape == () and np.isfinite(value), name
@@ -198,6 +199,99 @@ def test_total_loss_is_eq14_from_the_contrastive_functions(compiled, kind):
     policy = got["loss_policy"]
     total = policy + LAMBDA_DISENT * (shared + private) + LAMBDA_ORTHO * ortho
     np.testing.assert_allclose(got["loss"], total, rtol=1e-5)
+
+
+def _loss_key_and_mask(c: Compiled) -> tuple[jax.Array, jax.Array]:
+    """update's loss key after the camera key, and the camera mask it drew."""
+    key = jax.random.split(c.state0.key)[0]
+    if c.config.camera_dropout == 0:
+        return key, _ones_mask(c.config)
+    key, key_cameras = jax.random.split(key)
+    return key, im.sample_camera_mask(c.config, key_cameras, B)
+
+
+@pytest.mark.parametrize("kind", ["bc", "beso"])
+def test_embedding_gradient_of_the_disentanglement_terms(compiled, kind):
+    """``train/grad_norm_embed_disent`` is the norm of d(lambda_d (L_shared + L_private) +
+    lambda_o L_ortho) / d(v, u) at the embeddings the update's step saw."""
+    c = compiled[kind]
+    _, mask = _loss_key_and_mask(c)
+    _, (v, u) = c.encode(c.state0.params, c.batch["obs"], mask)
+
+    def weighted(v, u):
+        terms = im.disentanglement_losses(c.config, v, u, mask)
+        disent = terms["shared"] + terms["private"]
+        return LAMBDA_DISENT * disent + LAMBDA_ORTHO * terms["ortho"]
+
+    dv, du = jax.grad(weighted, argnums=(0, 1))(v, u)
+    want = np.sqrt(np.sum(np.square(dv)) + np.sum(np.square(du)))
+    got = float(c.metrics1["train/grad_norm_embed_disent"])
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+    assert want > 0
+
+
+def test_embedding_gradient_of_the_policy_loss_by_hand(compiled):
+    """DisBC: ``train/grad_norm_embed_policy`` is the norm of the BC loss's gradient on the
+    observation tokens that hold v and u (token ``2c`` and ``2c + 1`` of each step;
+    DisBC here has no proprio), from the decoder alone."""
+    c = compiled["bc"]
+    cfg, params = c.config, c.state0.params
+    assert cfg.proprio_dim == 0 and cfg.num_tasks == 0 and cfg.dropout == 0
+    key, mask = _loss_key_and_mask(c)
+    cond, _ = c.encode(params, c.batch["obs"], mask)
+    model = im.PolicyNet(cfg)
+
+    def bc_loss(cond):
+        pred = model.apply({"params": params}, cond, None, None, True, method=im.PolicyNet.decode)
+        return jnp.mean((pred - c.batch["action"]) ** 2)
+
+    g = np.asarray(jax.grad(bc_loss)(cond))
+    assert g.shape == (B, cfg.obs_horizon * 2 * cfg.num_cams, cfg.disent_dim)
+    want = np.sqrt(np.sum(np.square(g)))  # every token is a v or a u
+    np.testing.assert_allclose(float(c.metrics1["train/grad_norm_embed_policy"]), want, rtol=1e-4)
+    # The split as embedding_gradients lays it out: step t, camera k, v then u.
+    split = im.embedding_gradients(cfg, {"cond": jnp.asarray(g), "shared": None, "private": None})
+    for t in range(cfg.obs_horizon):
+        for k in range(cfg.num_cams):
+            token = t * 2 * cfg.num_cams + 2 * k
+            np.testing.assert_array_equal(split["policy"][0][:, t, k], g[:, token])
+            np.testing.assert_array_equal(split["policy"][1][:, t, k], g[:, token + 1])
+
+
+def test_embedding_gradients_skip_the_task_and_proprio_tokens():
+    """One task token first, then per step v0, u0, v1, u1, proprio."""
+    cfg = im.tiny_config("beso", representation="disentangled", num_tasks=3, proprio_dim=3)
+    t, c, d = cfg.obs_horizon, cfg.num_cams, cfg.disent_dim
+    assert cfg.num_obs_tokens == 1 + t * (2 * c + 1)
+    tokens = np.arange(cfg.num_obs_tokens, dtype=np.float32)
+    g = jnp.broadcast_to(tokens[None, :, None], (2, cfg.num_obs_tokens, d))
+    probes = {"cond": g, "shared": None, "private": None}
+    dv, du = im.embedding_gradients(cfg, probes)["policy"]
+    assert dv.shape == du.shape == (2, t, c, d)
+    for step in range(t):
+        first = 1 + step * (2 * c + 1)
+        np.testing.assert_array_equal(dv[0, step, :, 0], [first, first + 2])
+        np.testing.assert_array_equal(du[0, step, :, 0], [first + 1, first + 3])
+
+
+def test_gradient_probes_leave_the_loss_and_parameter_gradients_alone(compiled):
+    c = compiled["beso"]
+    key = jax.random.split(c.state0.key)[0]
+    probes = im.gradient_probes(c.config, B)
+
+    def both(params):
+        grad = jax.grad(im.loss_fn, argnums=1, has_aux=True)
+        plain = grad(c.config, params, c.batch, key)
+        probed = grad(c.config, params, c.batch, key, probes)
+        return plain, probed
+
+    (g0, m0), (g1, m1) = _jit(both)(c.state0.params)
+    np.testing.assert_array_equal(np.asarray(m0["loss"]), np.asarray(m1["loss"]))
+    for a, b in zip(jax.tree.leaves(g0), jax.tree.leaves(g1), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="disentangled config only"):
+        plain = im.tiny_config("beso")
+        im.loss_fn(plain, None, _random_batch(plain, jax.random.key(0), 2), key, probes)
 
 
 @pytest.mark.parametrize("kind", ["bc", "beso"])

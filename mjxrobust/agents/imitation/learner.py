@@ -310,8 +310,11 @@ def _policy_loss(
     batch: Batch,
     camera_mask: jax.Array | None,
     key: jax.Array,
+    cond_probe: jax.Array | None = None,
 ) -> tuple[jax.Array, tuple[jax.Array, jax.Array] | None]:
-    """The kind's own loss (bc MSE, beso Eq. 9, dp_unet eps-MSE) and the embeddings."""
+    """The kind's own loss (bc MSE, beso Eq. 9, dp_unet eps-MSE) and the embeddings;
+    ``cond_probe`` (zeros like the condition) is added to the condition, so its
+    gradient is the policy loss's alone (``gradient_probes``)."""
     key_dropout, key_noise = jax.random.split(key)
     rngs = {"dropout": key_dropout}
     model, actions = PolicyNet(config), batch["action"].astype(jnp.float32)
@@ -322,6 +325,8 @@ def _policy_loss(
     cond, embeddings = model.apply(
         variables, batch["obs"], camera_mask, method=PolicyNet.encode_with_embeddings
     )
+    if cond_probe is not None:
+        cond = cond + cond_probe
     if config.kind == "bc":
         pred = model.apply(variables, cond, None, None, True, rngs=rngs, method=PolicyNet.decode)
         loss = jnp.mean((pred - actions) ** 2)
@@ -334,8 +339,50 @@ def _policy_loss(
     return loss, embeddings
 
 
+def gradient_probes(config: PolicyConfig, batch_size: int) -> dict[str, jax.Array]:
+    """Zero inputs whose gradients split a disentangled model's embedding gradient by loss.
+
+    ``"cond"`` [B, N, D] is added to the transformer's observation tokens, which only
+    the policy loss reads; ``"shared"`` and ``"private"`` [B, To, C, D] are added to
+    ``v`` and ``u`` where only the disentanglement losses read them. Adding zeros
+    changes no value, and the gradients with respect to them are, for the same
+    tensors ``v`` and ``u``, the policy loss's and ``lambda_disent L_disent +
+    lambda_ortho L_ortho``'s parts of the total (DisDP Eq. 14), from the one
+    backward pass that training takes anyway.
+    """
+    b, t, c, d = batch_size, config.obs_horizon, config.num_cams, config.disent_dim
+    return {
+        "cond": jnp.zeros((b, config.num_obs_tokens, config.token_dim), jnp.float32),
+        "shared": jnp.zeros((b, t, c, d), jnp.float32),
+        "private": jnp.zeros((b, t, c, d), jnp.float32),
+    }
+
+
+def embedding_gradients(config: PolicyConfig, probe_grads: dict[str, jax.Array]) -> dict:
+    """The policy's and the disentanglement terms' gradients on ``(v, u)``, from the
+    gradients of ``gradient_probes``: ``{"policy": (dv, du), "disent": (dv, du)}``,
+    each [B, To, C, D].
+
+    The policy's are the ``v[c]``, ``u[c]`` tokens of the condition (the task token
+    first and the proprio token last of each step left out; ``disentangled_tokens``
+    gives the layout).
+    """
+    g = probe_grads["cond"][:, 1:] if config.num_tasks > 0 else probe_grads["cond"]
+    b, t, c = g.shape[0], config.obs_horizon, config.num_cams
+    steps = g.reshape(b, t, -1, g.shape[-1])[:, :, : 2 * c]  # [B, To, 2C, D]
+    pairs = steps.reshape(b, t, c, 2, -1)
+    return {
+        "policy": (pairs[:, :, :, 0], pairs[:, :, :, 1]),
+        "disent": (probe_grads["shared"], probe_grads["private"]),
+    }
+
+
 def loss_fn(
-    config: PolicyConfig, params: Any, batch: Batch, key: jax.Array
+    config: PolicyConfig,
+    params: Any,
+    batch: Batch,
+    key: jax.Array,
+    probes: dict[str, jax.Array] | None = None,
 ) -> tuple[jax.Array, Metrics]:
     """Training loss of ``config.kind`` on one batch.
 
@@ -359,6 +406,8 @@ def loss_fn(
       batch: ``{"obs": ..., "action": [B, H, Da]}`` (module docstring).
       key: PRNG key, split into dropout and diffusion-noise keys (after a camera
         key when camera_dropout > 0).
+      probes: optional ``gradient_probes`` of a disentangled config (zeros: the
+        loss is unchanged; their gradients split the embeddings' gradient).
 
     Returns:
       ``(scalar loss, metrics)``: ``{"loss": loss}``; disentangled configs add
@@ -379,8 +428,13 @@ def loss_fn(
         key, key_cameras = jax.random.split(key)
         camera_mask = sample_camera_mask(config, key_cameras, b)
         metrics["camera_dropped"] = 1.0 - jnp.mean(camera_mask)
-    loss, embeddings = _policy_loss(config, params, batch, camera_mask, key)
+    if probes is not None and not config.disentangled:
+        raise ValueError("gradient probes split the embeddings of a disentangled config only")
+    cond_probe = None if probes is None else probes["cond"]
+    loss, embeddings = _policy_loss(config, params, batch, camera_mask, key, cond_probe)
     if config.disentangled:
+        if probes is not None:
+            embeddings = (embeddings[0] + probes["shared"], embeddings[1] + probes["private"])
         terms = disentanglement_losses(config, *embeddings, camera_mask)
         disent = terms["shared"] + terms["private"]  # Eq. 12
         metrics.update(
@@ -405,17 +459,26 @@ def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[Train
     Returns:
       ``(next state, metrics)`` with scalar ``"train/loss"``, ``"train/grad_norm"``
       (before clipping) and ``"train/lr"`` (the rate this step used), plus
-      ``"train/<name>"`` for every further term of ``loss_fn``'s metrics.
+      ``"train/<name>"`` for every further term of ``loss_fn``'s metrics. A
+      disentangled config adds ``"train/grad_norm_embed_policy"`` and
+      ``"train/grad_norm_embed_disent"``: the global norms of the policy loss's and
+      the weighted disentanglement terms' gradients on the embeddings ``(v, u)``
+      (``gradient_probes``), which tell which of them steers the heads and encoders.
     """
     key_loss, key_next = jax.random.split(state.key)
-    grad_fn = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)
-    (_, aux), grads = grad_fn(config, state.params, batch, key_loss)
+    grad_fn = jax.value_and_grad(loss_fn, argnums=(1, 4), has_aux=True)
+    probes = gradient_probes(config, check_batch(config, batch)) if config.disentangled else None
+    (_, aux), (grads, probe_grads) = grad_fn(config, state.params, batch, key_loss, probes)
     updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
     d = config.ema_decay
     ema_params = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
     metrics = {f"train/{name}": value for name, value in aux.items()}
     metrics["train/grad_norm"] = optax.global_norm(grads)
+    if probes is not None:
+        split = embedding_gradients(config, probe_grads)
+        metrics["train/grad_norm_embed_policy"] = optax.global_norm(split["policy"])
+        metrics["train/grad_norm_embed_disent"] = optax.global_norm(split["disent"])
     metrics["train/lr"] = make_lr_schedule(config)(state.step)
     new_state = state.replace(
         params=params, ema_params=ema_params, opt_state=opt_state, step=state.step + 1, key=key_next
