@@ -45,6 +45,7 @@ import tyro
 from mujoco import mjx
 
 from envs import registry
+from mjxrobust import memory
 from mjxrobust import render as render_lib
 
 
@@ -151,7 +152,7 @@ def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
     _, best = _time(lambda: render(data, var), repeats)
     frames = num_envs * len(env.camera_names)
     # XLA's scratch for one batch: the renderer's share of an env step's device memory.
-    scratch = render.memory_analysis().temp_size_in_bytes
+    scratch = memory.program_memory(render)["temp"]
     return {"camera_frames_per_s": frames / best, "seconds_per_batch": best,
             "scratch_mb": scratch / 1e6}  # fmt: skip
 

@@ -3,10 +3,11 @@
 For every compute dtype asked for, builds the preset's data pipeline (demos from
 ``--demos``, camera frames re-rendered from the stored states inside the step, as
 ``train.imitation`` does), compiles one ``learner.make_train_chunk`` of ``--chunk``
-updates and times ``--repeats`` calls of it after a warm-up call. Each row also
-records the compiled chunk's bytes and the device's peak bytes (``mjxrobust.memory``). The figure is
+updates and times ``--repeats`` calls of it after a warm-up call. The figure is
 what ``train.imitation`` logs as ``train/samples_per_s``, without a run directory,
-checkpoints or evaluation, so settings can be compared in a minute each.
+checkpoints or evaluation, so settings can be compared in a minute each. Each row
+also records the compiled chunk's bytes and the device's peak bytes
+(``mjxrobust.memory``).
 
 ``--devices 1 0`` measures on one device and on all of them, ``--batch-size`` on each
 (data parallel over a ``jax.sharding`` mesh of the first ``n`` devices, as training

@@ -27,8 +27,8 @@ Outputs (``RUN_DIR/robustness/<suite>/``, or ``--out``): ``results.json``
 ``success.png`` / ``coverage.png`` (bars per condition), ``noise.png``
 (success against noise level, for suites with noisy cameras), ``timing.json``
 (seconds per call and condition; each run's compiled program's bytes and the
-device's peak bytes, ``mjxrobust.memory``) and, with ``--video K``, ``videos/<run>/<condition>.gif``: K episodes, every
-camera as the policy saw it.
+device's peak bytes, ``mjxrobust.memory``) and, with ``--video K``,
+``videos/<run>/<condition>.gif``: K episodes, every camera as the policy saw it.
 
 A multi-task run (``python -m train.imitation colosseum-disdp``) is evaluated on
 every one of its tasks: each task's env, the suite built for it and the task's

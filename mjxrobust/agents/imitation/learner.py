@@ -416,6 +416,8 @@ def loss_fn(
       cameras dropped.
     """
     b = check_batch(config, batch)
+    if probes is not None and not config.disentangled:
+        raise ValueError("gradient probes split the embeddings of a disentangled config only")
     camera_mask, metrics = None, {}
     if config.image_shift > 0:
         key, key_shift = jax.random.split(key)
@@ -428,8 +430,6 @@ def loss_fn(
         key, key_cameras = jax.random.split(key)
         camera_mask = sample_camera_mask(config, key_cameras, b)
         metrics["camera_dropped"] = 1.0 - jnp.mean(camera_mask)
-    if probes is not None and not config.disentangled:
-        raise ValueError("gradient probes split the embeddings of a disentangled config only")
     cond_probe = None if probes is None else probes["cond"]
     loss, embeddings = _policy_loss(config, params, batch, camera_mask, key, cond_probe)
     if config.disentangled:
