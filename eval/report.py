@@ -177,10 +177,15 @@ def plot_bars(path: pathlib.Path, result: dict, metric: str) -> None:
     ax.set_title(f"{result['suite']}: {METRIC_INFO[metric][0].lower()}")
     if metric in ("success", "final_coverage"):
         ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _legend_outside(ax)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+def _legend_outside(ax) -> None:
+    # Beside the axes rather than on them: with several runs an inside legend covers
+    # bars and curves (the merged Push-T tables' four runs and two cameras did).
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 def noise_curves(result: dict) -> dict[str, list[tuple[float, str]]]:
@@ -203,19 +208,23 @@ def plot_noise(path: pathlib.Path, result: dict) -> bool:
         return False
     plt = viz.pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.6))
-    for r in result["runs"]:
-        for axis, pts in curves.items():
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D")]
+    # Colour names the run and line style the camera, so runs x cameras stay legible.
+    for i, r in enumerate(result["runs"]):
+        for j, (axis, pts) in enumerate(curves.items()):
             cells = [r["results"][name] for _, name in pts]
+            line, marker = styles[j % len(styles)]
             ax.errorbar([lvl for lvl, _ in pts], [c["mean"]["success"] for c in cells],
-                        yerr=[c["std"]["success"] for c in cells], marker="o", capsize=2,
+                        yerr=[c["std"]["success"] for c in cells], marker=marker,
+                        linestyle=line, color=colours[i % len(colours)], capsize=2,
                         label=f"{r['name']}: {axis} noisy")  # fmt: skip
     ax.set_xlabel("noise level 1 - M")
     ax.set_ylabel("Success rate")
     ax.set_ylim(-0.02, 1.05)
     ax.set_title(f"{result['suite']}: success against camera noise")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _legend_outside(ax)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return True
 
