@@ -118,12 +118,14 @@ def test_dry_run_prints_every_stage_and_runs_nothing(tmp_path):
     assert campaign.campaign(cfg, said.append) == {"tables": {}, "seconds": 0.0}
     heads = [s for s in said if s.startswith("==")]
     assert heads == ["== collect: 1 process(es)", "== train: 2 process(es)",
-                     "== probe: 2 process(es)", "== eval pusht-camera-mask: 3 process(es)"]  # fmt: skip
+                     "== eval + probe: 4 process(es)",
+                     "== tables pusht-camera-mask: 1 process(es)"]  # fmt: skip
     train = said[said.index("== train: 2 process(es)") + 1].split()
     assert train[1:5] == ["-m", "train.imitation", "smoke", "--run-dir"]
-    probe = said[said.index("== probe: 2 process(es)") + 1].split()
-    assert probe[1:] == ["-m", "eval.probe", str(tmp_path / "c" / "runs" / "smoke"),
-                         "--out", str(tmp_path / "c" / "probe" / "smoke")]  # fmt: skip
+    after = said[said.index("== eval + probe: 4 process(es)") + 1 :][:4]
+    assert [a.split()[2] for a in after] == ["eval.robustness"] * 2 + ["eval.probe"] * 2
+    assert after[2].split()[1:] == ["-m", "eval.probe", str(tmp_path / "c" / "runs" / "smoke"),
+                                    "--out", str(tmp_path / "c" / "probe" / "smoke")]  # fmt: skip
     assert said[-1].split()[3] == "--merge"
     assert not (tmp_path / "c").exists() and not (tmp_path / "demos").exists()
 
@@ -177,6 +179,45 @@ def test_a_failed_probe_fails_the_campaign_only_after_the_evaluation(tmp_path, m
     with pytest.raises(RuntimeError, match="train broke"):
         campaign.campaign(cfg, said.append)
     assert not marker.exists()
+
+
+# A child that succeeds only if the other named child runs at the same time: it leaves
+# its token and waits up to 20 s for the other's.
+_MEET = """
+import pathlib, sys, time
+d = pathlib.Path(sys.argv[1]); d.mkdir(exist_ok=True)
+(d / sys.argv[2]).touch()
+for _ in range(200):
+    if (d / sys.argv[3]).exists():
+        sys.exit(0)
+    time.sleep(0.1)
+sys.exit(f"{sys.argv[3]} never ran beside {sys.argv[2]}")
+"""
+
+
+def test_probes_and_evaluations_run_side_by_side_before_the_tables(tmp_path, monkeypatch):
+    tokens = tmp_path / "tokens"
+
+    def meet(stage, me, other):
+        return campaign.Command(stage, me, (sys.executable, "-c", _MEET, str(tokens), me, other))
+
+    def fake_eval(cfg, configs, suite):
+        tables = f"import pathlib; assert len(list(pathlib.Path({str(tokens)!r}).iterdir())) == 2"
+        return ([meet("eval", "part", "probe")],
+                campaign.Command("eval", f"{suite}-tables", (sys.executable, "-c", tables)))  # fmt: skip
+
+    monkeypatch.setattr(
+        campaign, "probe_commands", lambda cfg, configs: [meet("probe", "probe", "part")]
+    )
+    monkeypatch.setattr(campaign, "eval_commands", fake_eval)
+    cfg = _cfg(tmp_path, "smoke", suites=("pusht-camera-mask",), stages=("probe", "eval"), jobs=2)
+    said: list[str] = []
+    campaign.campaign(cfg, said.append)
+    record = json.loads((tmp_path / "c" / "campaign.json").read_text())["commands"]
+    assert [(c["name"], c["rc"]) for c in record][-1] == ("pusht-camera-mask-tables", 0)
+    assert sorted(c["name"] for c in record if c["rc"] == 0) == [
+        "part", "probe", "pusht-camera-mask-tables"]  # fmt: skip
+    assert any(s.startswith("== eval + probe: 2 process(es), 2 at once") for s in said)
 
 
 def test_children_share_a_compilation_cache_in_the_campaign_dir(tmp_path, monkeypatch):

@@ -26,6 +26,10 @@ memory it uses: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless set):
    that joins them into the tables over tasks. Single-task runs: one call per run,
    then ``--merge`` puts the runs side by side.
 
+The probes and every suite's evaluation calls share one queue, ``--jobs`` at once,
+since none needs another's output: their compiles overlap on the host's cores and
+their episodes on the accelerator. Each suite's tables follow once all of them ended.
+
 Everything lands in ``--out``: ``runs/``, ``probe/``, ``robustness/<suite>/`` (the tables),
 ``logs/`` (one log per child), ``xla_cache/`` (the children's compiled programs),
 ``gpu_utilization.csv`` (where ``nvidia-smi`` exists) and ``campaign.json`` (every
@@ -374,6 +378,15 @@ def run_stage(name: str, commands: list[Command], jobs: int, ledger: Ledger,
     memory beside the others run again, half as many at once, down to one at a time
     (each resumes where it can: training from its checkpoint, evaluation per task).
     Raises RuntimeError with the end of each log if any command still fails."""
+    failed = run_with_retries(name, commands, jobs, ledger, logs, say, env)
+    if failed:
+        raise stage_failure(name, failed, logs)
+
+
+def run_with_retries(name: str, commands: list[Command], jobs: int, ledger: Ledger,
+                     logs: pathlib.Path, say=print,
+                     env: dict[str, str] | None = None) -> list[Command]:  # fmt: skip
+    """:func:`run_stage` without the raise: returns the commands that still failed."""
     failed = run_commands(commands, jobs, ledger, logs, say, env)
     while jobs > 1 and (short := [c for c in failed if ran_out_of_memory(logs / c.log_name)]):
         jobs = max(1, min(jobs // 2, len(short) - 1))
@@ -381,10 +394,14 @@ def run_stage(name: str, commands: list[Command], jobs: int, ledger: Ledger,
             f"running them again, {jobs} at once")  # fmt: skip
         failed = [c for c in failed if c not in short]
         failed += run_commands(short, jobs, ledger, logs, say, env)
-    if failed:
-        tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
-                            f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
-        raise RuntimeError(f"{len(failed)} command(s) of the {name} stage failed:\n{tails}")
+    return failed
+
+
+def stage_failure(name: str, failed: list[Command], logs: pathlib.Path) -> RuntimeError:
+    """The error naming the failed commands of a stage, with the end of each log."""
+    tails = "\n\n".join(f"{c.stage} {c.name} ({logs / c.log_name}):\n"
+                        f"{_log_tail(logs / c.log_name)}" for c in failed)  # fmt: skip
+    return RuntimeError(f"{len(failed)} command(s) of the {name} stage failed:\n{tails}")
 
 
 def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
@@ -396,15 +413,19 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     for exp in configs.values():
         exp.validate()
     evals = {s: eval_commands(cfg, configs, s) for s in cfg.suites} if "eval" in cfg.stages else {}
+    probes = probe_commands(cfg, configs) if "probe" in cfg.stages else []
+    # Evaluation calls first: with few --jobs, the tables' inputs come before diagnostics.
+    after = [c for parts, _ in evals.values() for c in parts] + probes
+    after_name = " + ".join(n for n, todo in (("eval", evals), ("probe", probes)) if todo)
     if cfg.dry_run:
-        plan = [("collect", collect_commands(configs)), ("train", train_commands(cfg)),
-                ("probe", probe_commands(cfg, configs))]  # fmt: skip
-        plan += [(f"eval {s}", [*parts, tables]) for s, (parts, tables) in evals.items()]
+        plan = [("collect", collect_commands(configs)), ("train", train_commands(cfg))]
+        plan = [(n, cmds) for n, cmds in plan if n in cfg.stages]
+        plan += [(after_name, after)] if after else []
+        plan += [(f"tables {s}", [tables]) for s, (_, tables) in evals.items()]
         for name, commands in plan:
-            if name.split()[0] in cfg.stages:
-                say(f"== {name}: {len(commands)} process(es)")
-                for c in commands:
-                    say(shlex.join(c.argv))
+            say(f"== {name}: {len(commands)} process(es)")
+            for c in commands:
+                say(shlex.join(c.argv))
         return {"tables": {}, "seconds": 0.0}
     cfg.out.mkdir(parents=True, exist_ok=True)
     ledger, logs, env = Ledger(cfg.out / "campaign.json", cfg), cfg.out / "logs", child_env(cfg.out)
@@ -422,14 +443,16 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
             stage("collect", collect_commands(configs), cfg.jobs)
         if "train" in cfg.stages:
             stage("train", train_commands(cfg), cfg.train_jobs or len(cfg.presets))
-        if "probe" in cfg.stages:
-            try:
-                stage("probe", probe_commands(cfg, configs), cfg.jobs)
-            except RuntimeError as err:  # a diagnostic: it must not cost the evaluation
-                probe_failure = err
-                say(f"{err}\nthe evaluation goes on; the campaign fails at its end")
-        for suite, (parts, tables) in evals.items():
-            stage(f"eval {suite}", parts, cfg.jobs)
+        if after:
+            say(f"== {after_name}: {len(after)} process(es), {cfg.jobs} at once "
+                f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
+            failed = run_with_retries(after_name, after, cfg.jobs, ledger, logs, say, env)
+            if any(c.stage != "probe" for c in failed):
+                raise stage_failure(after_name, failed, logs)
+            if failed:  # only probes, a diagnostic: they must not cost the tables
+                probe_failure = stage_failure("probe", failed, logs)
+                say(f"{probe_failure}\nthe evaluation goes on; the campaign fails at its end")
+        for suite, (_, tables) in evals.items():
             stage(f"tables {suite}", [tables], 1)
     finally:
         if gpu_log is not None:
