@@ -2,7 +2,8 @@
 
 ``python -m eval.probe RUN_DIR`` takes states of the run's demonstration store, renders
 the run's cameras there (the training scene, as the trainer does) and fits a ridge
-regression from each representation to the stored state ``qpos``:
+regression from each representation to the stored state ``qpos`` (a hinge joint
+without limits as the cosine and sine of its angle, :func:`state_targets`):
 
 * every run: each camera's encoder features ``f_c``;
 * disentangled runs (DisDP, DisBC): each camera's shared ``v_c`` and private ``u_c``
@@ -170,6 +171,35 @@ def qpos_labels(env: Any, nq: int) -> list[str]:
     return labels
 
 
+def state_targets(env: Any, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The probe's targets from ``qpos [N, nq]`` and their names: every coordinate as
+    stored (named by :func:`qpos_labels`), except each hinge joint without limits,
+    read as ``cos`` and ``sin`` of its angle.
+
+    A camera sees such an angle only modulo 2 pi, so no read-out can follow the raw
+    angle across its wrap: Push-T's block yaw is drawn from U(-pi, pi), and even
+    features holding exactly (cos, sin) of it give the raw angle a held-out R^2 of
+    only about 0.6 (the best linear fit 2 sin(yaw) explains 2 of its variance pi^2/3).
+    """
+    qpos = np.asarray(qpos)
+    labels = qpos_labels(env, qpos.shape[1])
+    m = getattr(env, "mj_model", None)
+    circular = set()
+    if m is not None and m.nq == qpos.shape[1]:
+        hinge = int(mujoco.mjtJoint.mjJNT_HINGE)
+        circular = {int(m.jnt_qposadr[j]) for j in range(m.njnt)
+                    if int(m.jnt_type[j]) == hinge and not m.jnt_limited[j]}  # fmt: skip
+    columns, names = [], []
+    for i, label in enumerate(labels):
+        if i in circular:
+            columns += [np.cos(qpos[:, i]), np.sin(qpos[:, i])]
+            names += [f"{label} cos", f"{label} sin"]
+        else:
+            columns.append(qpos[:, i])
+            names.append(label)
+    return np.stack(columns, axis=1), names
+
+
 def encode_states(run, env, qpos: np.ndarray, chunk: int) -> dict[str, np.ndarray]:
     """Renders ``qpos [N, nq]`` in the training scene and encodes the frames, ``chunk``
     states per call of one jitted function: ``{"f": [N, C, F], ...}``."""
@@ -232,11 +262,11 @@ def probe(cfg: ProbeConfig) -> dict[str, Any]:
     e, t = qpos.shape[:2]
     fit, test = split_states(e, t, cfg.states, cfg.seed)
     flat = qpos.reshape(e * t, -1)
-    labels = qpos_labels(env, flat.shape[1])
     states = flat[np.concatenate([fit, test])]
-    varies = states.std(0) > 1e-6
+    values, labels = state_targets(env, states)
+    varies = values.std(0) > 1e-6
     reps = encode_states(run, env, states, cfg.chunk)
-    targets = states[:, varies]
+    targets = values[:, varies]
     local_fit, local_test = np.arange(len(fit)), len(fit) + np.arange(len(test))
     rows = probe_rows(reps, targets, local_fit, local_test, names, cfg.ridge)
     kinds = {"f": "features", "v": "shared", "u": "private"}

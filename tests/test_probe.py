@@ -80,6 +80,36 @@ def test_qpos_labels_name_every_coordinate_of_the_joints():
     assert probe.qpos_labels(object(), 3) == ["q[0]", "q[1]", "q[2]"]
 
 
+def test_unlimited_hinges_are_probed_as_cosine_and_sine():
+    xml = """<mujoco><worldbody>
+      <body><joint name="slider" type="slide"/><geom size=".1"/>
+        <body><joint name="yaw" type="hinge"/><geom size=".1"/>
+          <body><joint name="elbow" type="hinge" limited="true" range="-1 1"/>
+            <geom size=".1"/></body></body></body>
+    </worldbody></mujoco>"""
+
+    class Env:
+        mj_model = mujoco.MjModel.from_xml_string(xml)
+
+    rng = np.random.default_rng(0)
+    q = np.stack([rng.normal(size=500), rng.uniform(-np.pi, np.pi, 500),
+                  rng.uniform(-1, 1, 500)], 1)  # fmt: skip
+    values, labels = probe.state_targets(Env(), q)
+    assert labels == ["slider", "yaw cos", "yaw sin", "elbow"]
+    np.testing.assert_allclose(values, np.stack([q[:, 0], np.cos(q[:, 1]), np.sin(q[:, 1]),
+                                                 q[:, 2]], 1))  # fmt: skip
+    # Without a model every coordinate stays as stored.
+    raw, names = probe.state_targets(object(), q)
+    assert names == ["q[0]", "q[1]", "q[2]"] and np.array_equal(raw, q)
+    # Features that hold the angle exactly read (cos, sin) perfectly, yet the raw angle
+    # only to R^2 = 6 / pi^2 = 0.61: 2 sin(yaw) explains 2 of its variance pi^2 / 3.
+    feats = np.stack([np.cos(q[:, 1]), np.sin(q[:, 1])], 1)
+    r2 = probe.ridge_r2(feats[:400], values[:400, 1:3], feats[400:], values[400:, 1:3], 0.0)
+    assert np.all(r2 > 0.999)
+    raw_r2 = probe.ridge_r2(feats[:400], q[:400, 1:2], feats[400:], q[400:, 1:2], 0.0)[0]
+    assert abs(raw_r2 - 6 / np.pi**2) < 0.1
+
+
 def test_rows_of_a_disentangled_run_read_out_what_each_embedding_holds():
     """Stand-in embeddings: the state is linear in camera 0's shared embedding only."""
     rng = np.random.default_rng(1)
@@ -129,11 +159,13 @@ def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path):
     assert json.loads((tmp_path / "probe.json").read_text()) == result
     assert (tmp_path / "probe.png").stat().st_size > 0
     assert result["fit_states"] == 48 and result["test_states"] == 12
-    # Push-T's qpos: the agent's two slides and the block's x, y and angle, all moving.
-    assert len(result["targets"]) == 5
+    # Push-T's qpos: the agent's two slides and the block's x, y and angle (its cos and
+    # sin: the hinge has no limits), all moving.
+    assert result["targets"] == ["block_x", "block_y", "block_yaw cos", "block_yaw sin",
+                                 "tool_x", "tool_y"]  # fmt: skip
     assert [r["name"] for r in result["rows"]] == ["scene features", "tool features"]
     for row in result["rows"]:
-        assert len(row["r2"]) == 5 and all(np.isfinite(row["r2"])) and max(row["r2"]) <= 1.0
+        assert len(row["r2"]) == 6 and all(np.isfinite(row["r2"])) and max(row["r2"]) <= 1.0
     table = (tmp_path / "probe.md").read_text().splitlines()
     assert table[4].startswith("| representation | dim | ") and table[4].endswith(" | mean |")
     assert result["cameras"] == ["scene", "tool"] and set(result["geometry"]) == {"features"}
