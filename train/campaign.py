@@ -432,9 +432,12 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     gpu_log = start_gpu_log(cfg.out)
     t0 = time.perf_counter()
 
-    def stage(name: str, commands: list[Command], jobs: int) -> None:
+    def header(name: str, commands: list[Command], jobs: int) -> None:
         say(f"== {name}: {len(commands)} process(es), {jobs} at once "
             f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
+
+    def stage(name: str, commands: list[Command], jobs: int) -> None:
+        header(name, commands, jobs)
         run_stage(name, commands, jobs, ledger, logs, say, env)
 
     probe_failure = None
@@ -444,8 +447,7 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
         if "train" in cfg.stages:
             stage("train", train_commands(cfg), cfg.train_jobs or len(cfg.presets))
         if after:
-            say(f"== {after_name}: {len(after)} process(es), {cfg.jobs} at once "
-                f"(+{time.perf_counter() - t0:.0f} s)")  # fmt: skip
+            header(after_name, after, cfg.jobs)
             failed = run_with_retries(after_name, after, cfg.jobs, ledger, logs, say, env)
             if any(c.stage != "probe" for c in failed):
                 raise stage_failure(after_name, failed, logs)
