@@ -32,18 +32,26 @@ def test_two_devices_train_like_one(trained_run, tmp_path):
     smoke run's own program, loaded rather than compiled again."""
     tmp, _ = trained_run
     common = ["train.imitation", "smoke", "--data.demos", str(tmp / "demos"),
-              "--train.steps", "6", "--train.log-every", "2", "--eval.episodes", "0"]  # fmt: skip
+              "--train.steps", "4", "--train.log-every", "1", "--eval.episodes", "0"]  # fmt: skip
     _run([*common, "--run-dir", str(tmp_path / "one")], tmp / "cache")
     _run([*common, "--run-dir", str(tmp_path / "two")], tmp / "cache", XLA_FLAGS=TWO)
     one, two = _rows(tmp_path / "one"), _rows(tmp_path / "two")
-    assert [r["step"] for r in one] == [r["step"] for r in two] == [2, 4, 6]
-    # The same global batch of 8, split 4 + 4: the same updates up to the order of the
-    # sums across devices.
-    for a, b in zip(one, two, strict=True):
+    assert [r["step"] for r in one] == [r["step"] for r in two] == [1, 2, 3, 4]
+    # The same global batch of 8, split 4 + 4. The first step's loss and gradient norm
+    # come from the initial parameters: equal up to the order of the sums across
+    # devices. (A batch split wrongly changes the loss; gradients summed rather than
+    # averaged over devices change the norm, though not Adam's updates.)
+    for k in ("train/loss", "train/grad_norm"):
+        assert two[0][k] == pytest.approx(one[0][k], rel=1e-5), k
+    # Adam's first update is about lr * sign(g) per parameter, so a gradient element
+    # within rounding of zero moves by +-lr on either side: later steps agree to about
+    # 1e-3 (seen: 7e-4 on the smoke demos), not to rounding.
+    for a, b in zip(one[1:], two[1:], strict=True):
         for k in ("train/loss", "train/grad_norm"):
-            assert b[k] == pytest.approx(a[k], rel=1e-4), (a["step"], k)
-    # Later steps differ from the first: the comparison can fail.
-    assert one[0]["train/loss"] != pytest.approx(one[-1]["train/loss"], rel=1e-3)
+            assert b[k] == pytest.approx(a[k], rel=1e-2), (a["step"], k)
+    # The losses span more than that tolerance: the comparison can fail.
+    losses = [r["train/loss"] for r in one]
+    assert (max(losses) - min(losses)) / max(losses) > 2e-2
 
     bad = subprocess.run([sys.executable, "-m", "eval.bench", "train", "--preset", "smoke",
                           "--devices", "3", "--out", str(tmp_path / "x.json")],
