@@ -2,8 +2,8 @@
 
 ``python -m eval.probe RUN_DIR`` takes states of the run's demonstration store, renders
 the run's cameras there (the training scene, as the trainer does) and fits a ridge
-regression from each representation to the stored state ``qpos`` (a hinge joint
-without limits as the cosine and sine of its angle, :func:`state_targets`):
+regression from each representation to the stored state ``qpos`` (orientations as
+what a camera can tell apart, :func:`state_targets`):
 
 * every run: each camera's encoder features ``f_c``;
 * disentangled runs (DisDP, DisBC): each camera's shared ``v_c`` and private ``u_c``
@@ -173,30 +173,47 @@ def qpos_labels(env: Any, nq: int) -> list[str]:
 
 def state_targets(env: Any, qpos: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """The probe's targets from ``qpos [N, nq]`` and their names: every coordinate as
-    stored (named by :func:`qpos_labels`), except each hinge joint without limits,
-    read as ``cos`` and ``sin`` of its angle.
+    stored (named by :func:`qpos_labels`), except orientations, which a camera sees
+    only up to what leaves the picture unchanged:
 
-    A camera sees such an angle only modulo 2 pi, so no read-out can follow the raw
-    angle across its wrap: Push-T's block yaw is drawn from U(-pi, pi), and even
-    features holding exactly (cos, sin) of it give the raw angle a held-out R^2 of
-    only about 0.6 (the best linear fit 2 sin(yaw) explains 2 of its variance pi^2/3).
+    * a hinge joint without limits, as ``cos`` and ``sin`` of its angle. No read-out
+      can follow the raw angle across its wrap: Push-T's block yaw is drawn from
+      U(-pi, pi), and even features holding exactly (cos, sin) of it give the raw
+      angle a held-out R^2 of only about 0.6 (the best linear fit 2 sin(yaw) explains
+      2 of its variance pi^2/3);
+    * the quaternion of a free or ball joint, as the first two columns of its rotation
+      matrix (``R00 R10 R20 R01 R11 R21``): ``q`` and ``-q`` are the same orientation,
+      and those six entries are continuous in it and fix it.
     """
     qpos = np.asarray(qpos)
     labels = qpos_labels(env, qpos.shape[1])
     m = getattr(env, "mj_model", None)
-    circular = set()
+    special: dict[int, tuple[str, int]] = {}  # qpos address -> (kind, width replaced)
     if m is not None and m.nq == qpos.shape[1]:
-        hinge = int(mujoco.mjtJoint.mjJNT_HINGE)
-        circular = {int(m.jnt_qposadr[j]) for j in range(m.njnt)
-                    if int(m.jnt_type[j]) == hinge and not m.jnt_limited[j]}  # fmt: skip
-    columns, names = [], []
-    for i, label in enumerate(labels):
-        if i in circular:
+        for j in range(m.njnt):
+            kind, adr = int(m.jnt_type[j]), int(m.jnt_qposadr[j])
+            if kind == int(mujoco.mjtJoint.mjJNT_HINGE) and not m.jnt_limited[j]:
+                special[adr] = ("angle", 1)
+            elif kind == int(mujoco.mjtJoint.mjJNT_FREE):
+                special[adr + 3] = ("quat", 4)
+            elif kind == int(mujoco.mjtJoint.mjJNT_BALL):
+                special[adr] = ("quat", 4)
+    columns, names, i = [], [], 0
+    while i < len(labels):
+        kind, width = special.get(i, ("raw", 1))
+        if kind == "angle":
             columns += [np.cos(qpos[:, i]), np.sin(qpos[:, i])]
-            names += [f"{label} cos", f"{label} sin"]
+            names += [f"{labels[i]} cos", f"{labels[i]} sin"]
+        elif kind == "quat":
+            w, x, y, z = (qpos[:, i + k] for k in range(4))
+            columns += [1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+                        2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)]  # fmt: skip
+            base = labels[i].split("[")[0]
+            names += [f"{base} R{r}{c}" for c in range(2) for r in range(3)]
         else:
             columns.append(qpos[:, i])
-            names.append(label)
+            names.append(labels[i])
+        i += width
     return np.stack(columns, axis=1), names
 
 

@@ -80,7 +80,7 @@ def test_qpos_labels_name_every_coordinate_of_the_joints():
     assert probe.qpos_labels(object(), 3) == ["q[0]", "q[1]", "q[2]"]
 
 
-def test_unlimited_hinges_are_probed_as_cosine_and_sine():
+def test_orientations_are_probed_as_what_a_camera_tells_apart():
     xml = """<mujoco><worldbody>
       <body><joint name="slider" type="slide"/><geom size=".1"/>
         <body><joint name="yaw" type="hinge"/><geom size=".1"/>
@@ -98,6 +98,26 @@ def test_unlimited_hinges_are_probed_as_cosine_and_sine():
     assert labels == ["slider", "yaw cos", "yaw sin", "elbow"]
     np.testing.assert_allclose(values, np.stack([q[:, 0], np.cos(q[:, 1]), np.sin(q[:, 1]),
                                                  q[:, 2]], 1))  # fmt: skip
+    # A free joint's quaternion: the first two columns of its rotation matrix, the same
+    # for q and -q.
+    free_xml = """<mujoco><worldbody><body><freejoint name="box"/><geom size=".1"/></body>
+      </worldbody></mujoco>"""
+
+    class Free:
+        mj_model = mujoco.MjModel.from_xml_string(free_xml)
+
+    quat = rng.normal(size=(50, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    qf = np.concatenate([rng.normal(size=(50, 3)), quat], 1)
+    vf, lf = probe.state_targets(Free(), qf)
+    assert lf == ["box[0]", "box[1]", "box[2]", "box R00", "box R10", "box R20", "box R01",
+                  "box R11", "box R21"]  # fmt: skip
+    for row, qu in zip(vf, quat, strict=True):
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, qu)
+        np.testing.assert_allclose(row[3:], mat.reshape(3, 3)[:, :2].T.ravel(), atol=1e-12)
+    flipped = np.concatenate([qf[:, :3], -quat], 1)
+    np.testing.assert_allclose(probe.state_targets(Free(), flipped)[0], vf, atol=1e-12)
     # Without a model every coordinate stays as stored.
     raw, names = probe.state_targets(object(), q)
     assert names == ["q[0]", "q[1]", "q[2]"] and np.array_equal(raw, q)
