@@ -86,12 +86,14 @@ def _cell(mean: float | None, std: float | None) -> str:
 
 
 def _best(values: list[float | None], higher: bool) -> set[int]:
-    """Indices of the best mean (ties all bold); none with a single run."""
+    """Indices of the best mean (ties all bold); none with a single run, and none
+    when every run ties, since then no run is better than another."""
     vals = [(i, v) for i, v in enumerate(values) if v is not None]
     if len(values) < 2 or not vals:
         return set()
     target = max(v for _, v in vals) if higher else min(v for _, v in vals)
-    return {i for i, v in vals if np.isclose(v, target, rtol=0, atol=5e-4)}
+    best = {i for i, v in vals if np.isclose(v, target, rtol=0, atol=5e-4)}
+    return set() if len(best) == len(values) else best
 
 
 def markdown_table(result: dict, metric: str) -> list[str]:

@@ -210,7 +210,10 @@ def test_markdown_table_bolds_the_best_run_per_condition():
     )
     assert lines[2] == "| Condition | run0 | run1 |"
     assert lines[4] == "| Nominal | 0.500 ± 0.000 | **0.750 ± 0.000** |"
-    assert lines[5] == "| Drop | **0.200 ± 0.000** | **0.200 ± 0.000** |"  # a tie
+    # All runs tied: none is best, so none is bold (a row of zeros stays plain).
+    assert lines[5] == "| Drop | 0.200 ± 0.000 | 0.200 ± 0.000 |"
+    three = report.markdown_table(_fake_result({"drop": [0.2, 0.4, 0.4]}), "success")
+    assert three[4] == "| Drop | 0.200 ± 0.000 | **0.400 ± 0.000** | **0.400 ± 0.000** |"
     single = report.markdown_table(_fake_result({"nominal": [0.5]}), "success")
     assert "**" not in "\n".join(single)
 
