@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import shlex
 import sys
 
 import pytest
@@ -146,6 +147,50 @@ def test_run_commands_logs_records_and_skips_what_succeeded(tmp_path):
     assert campaign.run_commands([ok, bad], 1, again, tmp_path / "logs", said.append) == [bad]
     assert "eval ok: done in an earlier call, skipped" in said
     assert sum(c["name"] == "ok" for c in again.data["commands"]) == 1
+
+
+def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
+    """``NAME=PRESET FLAGS`` (an ablation) trains the preset into runs/NAME with its flags
+    after --train-args (so they win), and goes into the tables under NAME."""
+    demos = tmp_path / "demos"
+    cfg = _cfg(tmp_path, "pusht-quick", "quick-lr=pusht-quick --policy.lr 1e-3",
+               suites=("pusht-camera-mask",), dry_run=True,
+               train_args=f"--data.demos {demos} --policy.lr 5e-4")  # fmt: skip
+    assert [(r.name, r.preset, r.flags) for r in cfg.runs] == [
+        ("pusht-quick", "pusht-quick", ()), ("quick-lr", "pusht-quick", ("--policy.lr", "1e-3"))]  # fmt: skip
+    configs = campaign.resolve_runs(cfg)
+    assert (configs["pusht-quick"].policy.lr, configs["quick-lr"].policy.lr) == (5e-4, 1e-3)
+    said: list[str] = []
+    campaign.campaign(cfg, said.append)
+    runs = tmp_path / "c" / "runs"
+    # One store for both (same data flags), two runs.
+    assert "== collect: 1 process(es)" in said
+    start = said.index("== train: 2 process(es)") + 1
+    train = [shlex.split(line)[1:] for line in said[start : start + 2]]
+    common = ["--data.demos", str(demos), "--policy.lr", "5e-4"]
+    assert train == [
+        ["-m", "train.imitation", "pusht-quick", "--run-dir", str(runs / "pusht-quick"), *common],
+        ["-m", "train.imitation", "pusht-quick", "--run-dir", str(runs / "quick-lr"), *common,
+         "--policy.lr", "1e-3"],
+    ]  # fmt: skip
+    probes = [shlex.split(line) for line in said if " eval.probe " in line]
+    assert [p[3] for p in probes] == [str(runs / "pusht-quick"), str(runs / "quick-lr")]
+    out = tmp_path / "c" / "robustness" / "pusht-camera-mask"
+    assert shlex.split(said[-1])[3:] == ["--merge", str(out / "pusht-quick"), str(out / "quick-lr"),
+                                         "--out", str(out)]  # fmt: skip
+
+    def refused(*runs, match):
+        with pytest.raises(ValueError, match=match):
+            campaign.resolve_runs(_cfg(tmp_path, *runs, suites=("pusht-camera-mask",)))
+
+    refused("=pusht-quick --policy.lr 1e-3", match="NAME=PRESET")
+    refused("pusht-quick --policy.lr 1e-3", match="NAME=PRESET")
+    refused("x=", match="names no preset")
+    refused("x=pusht-quik", match="unknown preset")
+    refused("pusht-quick", "pusht-quick=pusht-quick --policy.lr 1e-3", match="given twice")
+    refused("x=pusht-quick --run-dir y", match="--run-dir")
+    refused("x=pusht-quick --policy.no-such 1", match="do not parse for x")
+    assert not (tmp_path / "c").exists()
 
 
 def test_a_failed_probe_fails_the_campaign_only_after_the_evaluation(tmp_path, monkeypatch):

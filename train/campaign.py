@@ -6,6 +6,11 @@ Example (DisDP Tables 1-2 on the Colosseum-style suite, one GPU)::
         --train-args="--train.max-minutes 15 --data.frame-cache --eval.episodes 0" \\
         --suites colosseum-mask colosseum-noise --episodes 20 --seeds 2
 
+A run given as ``NAME=PRESET FLAGS`` (one word: quote it) is a variant, for an
+ablation beside its preset: ``"disbc-ld0.1=pusht-disbc-image --policy.lambda-disent
+0.1"`` trains ``pusht-disbc-image`` with that flag after ``--train-args`` (so it wins)
+into ``OUT/runs/disbc-ld0.1``, and the tables name the run ``disbc-ld0.1``.
+
 (``--train-args=`` and ``--eval-args=`` take their flags as one string, joined by
 ``=``: a separate word starting with ``--`` would read as a flag of this command.)
 
@@ -16,11 +21,12 @@ memory it uses: ``XLA_PYTHON_CLIENT_PREALLOCATE=false`` unless set):
 1. ``collect``: every demonstration store the presets need and lack, one
    ``python -m train.collect`` per store, ``--jobs`` at once. The stores are
    collected before training so that runs sharing one are not racing to write it.
-2. ``train``: every preset at once (``--train-jobs`` bounds it), ``python -m
-   train.imitation PRESET --run-dir OUT/runs/PRESET`` plus ``--train-args``.
+2. ``train``: every run at once (``--train-jobs`` bounds it), ``python -m
+   train.imitation PRESET --run-dir OUT/runs/NAME`` plus ``--train-args`` and the
+   run's own flags.
 3. ``probe``: ``python -m eval.probe`` on every run with cameras: held-out R^2 of
    linear read-outs of the stored state from each camera's features (and a
-   disentangled run's shared and private embeddings), in ``OUT/probe/PRESET``.
+   disentangled run's shared and private embeddings), in ``OUT/probe/NAME``.
 4. ``eval``: every suite on every run. Multi-task runs: one ``python -m
    eval.robustness`` per task (``--tasks``, all runs side by side), then the call
    that joins them into the tables over tasks. Single-task runs: one call per run,
@@ -47,6 +53,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import re
 import shlex
 import shutil
 import subprocess
@@ -61,6 +68,41 @@ from train import rundir
 from train.configs.imitation import PRESETS, ExperimentConfig
 
 STAGES = ("collect", "train", "probe", "eval")
+# A run name: a run directory's name and a table column.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign: its name (run directory, table column), the
+    ``train.imitation`` preset it trains and its own flags (after ``--train-args``)."""
+
+    name: str
+    preset: str
+    flags: tuple[str, ...] = ()
+
+
+def parse_run(spec: str) -> RunSpec:
+    """``PRESET`` (the run is named after it) or ``NAME=PRESET FLAGS`` (a variant).
+
+    Raises:
+      ValueError: on a spec that is neither (a bare preset with flags, a bad name).
+    """
+    head, sep, rest = spec.partition("=")
+    if sep and _NAME.fullmatch(head):
+        try:
+            words = shlex.split(rest)
+        except ValueError as err:
+            raise ValueError(f"run {spec!r}: {err}") from None
+        if not words:
+            raise ValueError(f"run {spec!r} names no preset after '='")
+        return RunSpec(head, words[0], tuple(words[1:]))
+    if not _NAME.fullmatch(spec):
+        raise ValueError(
+            f"run {spec!r} is neither a preset nor NAME=PRESET FLAGS (a variant with its own "
+            "name, letters, digits, '.', '_' and '-')"
+        )
+    return RunSpec(spec, spec)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +110,8 @@ class CampaignConfig:
     """Collect, train side by side and evaluate a set of imitation presets.
 
     Attributes:
-      presets: ``train.imitation`` presets to compare.
+      presets: runs to compare: ``train.imitation`` presets, or ``NAME=PRESET FLAGS``
+        for a variant of one under its own name, with its own flags.
       out: campaign directory.
       train_args: ``train.imitation`` flags for every preset, one string
         (``"--train.max-minutes 15 --data.frame-cache"``).
@@ -94,15 +137,22 @@ class CampaignConfig:
     stages: tuple[str, ...] = STAGES
     dry_run: bool = False
 
+    @property
+    def runs(self) -> tuple[RunSpec, ...]:
+        """The runs, parsed (ValueError on a bad one)."""
+        return tuple(parse_run(p) for p in self.presets)
+
     def validate(self) -> None:
         """ValueError on flags that cannot work (before any process starts)."""
         if not self.presets:
             raise ValueError("give at least one preset")
-        unknown = [p for p in self.presets if p not in PRESETS]
+        runs = self.runs
+        unknown = [r.preset for r in runs if r.preset not in PRESETS]
         if unknown:
             raise ValueError(f"unknown preset(s) {unknown}; presets: {', '.join(sorted(PRESETS))}")
-        if len(set(self.presets)) != len(self.presets):
-            raise ValueError(f"a preset is given twice: {list(self.presets)}")
+        names = [r.name for r in runs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"a run name is given twice: {names}")
         bad = [s for s in self.stages if s not in STAGES]
         if bad:
             raise ValueError(f"unknown stage(s) {bad}; stages: {', '.join(STAGES)}")
@@ -110,8 +160,10 @@ class CampaignConfig:
             raise ValueError("--jobs, --episodes and --seeds must be >= 1, --train-jobs >= 0")
         if "eval" in self.stages and not self.suites:
             raise ValueError("the eval stage needs --suites (or leave it out of --stages)")
-        if any(a.split("=")[0] == "--run-dir" for a in shlex.split(self.train_args)):
-            raise ValueError("--train-args must not set --run-dir: runs go to OUT/runs/PRESET")
+        flags = [*shlex.split(self.train_args), *(f for r in runs for f in r.flags)]
+        if any(a.split("=")[0] == "--run-dir" for a in flags):
+            raise ValueError("--train-args and run flags must not set --run-dir: runs go to "
+                             "OUT/runs/NAME")  # fmt: skip
         from eval import suites as suites_lib
 
         unknown = [s for s in self.suites if s not in suites_lib.SUITES]
@@ -151,16 +203,27 @@ def cli_args(cfg: Any) -> list[str]:
     return args
 
 
-def resolve(preset: str, train_args: str) -> ExperimentConfig:
+def resolve(preset: str, train_args: str, name: str | None = None) -> ExperimentConfig:
     """The preset's config with ``train_args`` applied, as ``train.imitation`` sees it."""
     try:
         return tyro.cli(ExperimentConfig, default=PRESETS[preset](), args=shlex.split(train_args))
     except SystemExit as err:  # tyro printed what is wrong with the flags
-        raise ValueError(f"--train-args {train_args!r} do not parse for {preset}") from err
+        raise ValueError(f"flags {train_args!r} do not parse for {name or preset}") from err
 
 
-def run_dir(cfg: CampaignConfig, preset: str) -> pathlib.Path:
-    return cfg.out / "runs" / preset
+def run_args(cfg: CampaignConfig, run: RunSpec) -> list[str]:
+    """The run's ``train.imitation`` flags: ``--train-args``, then its own (which win)."""
+    return [*shlex.split(cfg.train_args), *run.flags]
+
+
+def resolve_runs(cfg: CampaignConfig) -> dict[str, ExperimentConfig]:
+    """Every run's config by run name, after ``cfg.validate()``; ValueError on bad flags."""
+    cfg.validate()
+    return {r.name: resolve(r.preset, shlex.join(run_args(cfg, r)), r.name) for r in cfg.runs}
+
+
+def run_dir(cfg: CampaignConfig, name: str) -> pathlib.Path:
+    return cfg.out / "runs" / name
 
 
 def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
@@ -191,20 +254,27 @@ def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
 
 
 def train_commands(cfg: CampaignConfig) -> list[Command]:
-    """``train.imitation PRESET --run-dir OUT/runs/PRESET`` plus the train flags, each."""
-    extra = shlex.split(cfg.train_args)
+    """``train.imitation PRESET --run-dir OUT/runs/NAME`` plus the run's flags, each."""
     return [
         Command(
             "train",
-            p,
-            (sys.executable, "-m", "train.imitation", p, "--run-dir", str(run_dir(cfg, p)), *extra),
+            r.name,
+            (
+                sys.executable,
+                "-m",
+                "train.imitation",
+                r.preset,
+                "--run-dir",
+                str(run_dir(cfg, r.name)),
+                *run_args(cfg, r),
+            ),
         )  # fmt: skip
-        for p in cfg.presets
+        for r in cfg.runs
     ]
 
 
 def probe_commands(cfg: CampaignConfig, configs: dict[str, ExperimentConfig]) -> list[Command]:
-    """``eval.probe OUT/runs/PRESET --out OUT/probe/PRESET`` for every run with cameras."""
+    """``eval.probe OUT/runs/NAME --out OUT/probe/NAME`` for every run with cameras."""
     return [
         Command(
             "probe",
@@ -239,7 +309,8 @@ def eval_commands(
     common = ("--suite", suite, "--episodes", str(cfg.episodes), "--seeds", str(cfg.seeds),
               *shlex.split(cfg.eval_args))  # fmt: skip
     base = (sys.executable, "-m", "eval.robustness")
-    dirs = tuple(str(run_dir(cfg, p)) for p in cfg.presets)
+    names = [r.name for r in cfg.runs]
+    dirs = tuple(str(run_dir(cfg, n)) for n in names)
     if kinds == {True}:
         (task_names,) = tasks
         parts = [
@@ -251,9 +322,9 @@ def eval_commands(
         return parts, Command("eval", f"{suite}-tables", (*base, *dirs, *common, "--out", str(out)))
     parts = [
         Command("eval", f"{suite}-{p}", (*base, d, *common, "--out", str(out / p)))
-        for p, d in zip(cfg.presets, dirs, strict=True)
+        for p, d in zip(names, dirs, strict=True)
     ]
-    merged = (*base, "--merge", *(str(out / p) for p in cfg.presets), "--out", str(out))
+    merged = (*base, "--merge", *(str(out / n) for n in names), "--out", str(out))
     return parts, Command("eval", f"{suite}-tables", merged)
 
 
@@ -408,8 +479,7 @@ def campaign(cfg: CampaignConfig, say=print) -> dict[str, Any]:
     """Runs the stages; returns ``{"tables": {suite: dir}, "seconds": s}``. Raises
     ValueError (before starting anything) on bad flags or presets that do not fit
     together, and RuntimeError naming the failed commands after a stage."""
-    cfg.validate()
-    configs = {p: resolve(p, cfg.train_args) for p in cfg.presets}
+    configs = resolve_runs(cfg)
     for exp in configs.values():
         exp.validate()
     evals = {s: eval_commands(cfg, configs, s) for s in cfg.suites} if "eval" in cfg.stages else {}
