@@ -113,7 +113,7 @@ class CampaignConfig:
       presets: runs to compare: ``train.imitation`` presets, or ``NAME=PRESET FLAGS``
         for a variant of one under its own name, with its own flags.
       out: campaign directory.
-      train_args: ``train.imitation`` flags for every preset, one string
+      train_args: ``train.imitation`` flags for every run, one string
         (``"--train.max-minutes 15 --data.frame-cache"``).
       suites: robustness suites to evaluate every run on.
       episodes: episodes per seed and condition.
@@ -255,20 +255,13 @@ def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
 
 def train_commands(cfg: CampaignConfig) -> list[Command]:
     """``train.imitation PRESET --run-dir OUT/runs/NAME`` plus the run's flags, each."""
+    base = (sys.executable, "-m", "train.imitation")
     return [
         Command(
             "train",
             r.name,
-            (
-                sys.executable,
-                "-m",
-                "train.imitation",
-                r.preset,
-                "--run-dir",
-                str(run_dir(cfg, r.name)),
-                *run_args(cfg, r),
-            ),
-        )  # fmt: skip
+            (*base, r.preset, "--run-dir", str(run_dir(cfg, r.name)), *run_args(cfg, r)),
+        )
         for r in cfg.runs
     ]
 
@@ -321,8 +314,8 @@ def eval_commands(
         ]
         return parts, Command("eval", f"{suite}-tables", (*base, *dirs, *common, "--out", str(out)))
     parts = [
-        Command("eval", f"{suite}-{p}", (*base, d, *common, "--out", str(out / p)))
-        for p, d in zip(names, dirs, strict=True)
+        Command("eval", f"{suite}-{n}", (*base, d, *common, "--out", str(out / n)))
+        for n, d in zip(names, dirs, strict=True)
     ]
     merged = (*base, "--merge", *(str(out / n) for n in names), "--out", str(out))
     return parts, Command("eval", f"{suite}-tables", merged)
