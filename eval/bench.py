@@ -9,6 +9,9 @@
 ``eval`` times robustness evaluation of a preset's policy over a suite, with the
 conditions one call each and side by side (``eval/bench_eval.py``).
 
+``profile`` records a preset's compiled training chunk with ``jax.profiler`` and breaks
+its device time down by stage, module, primitive and kernel (``eval/bench_profile.py``).
+
 ``params`` counts the total and learnable parameters of imitation presets
 (shapes only), for comparison with DINOv2-DP's Table I.
 
@@ -298,6 +301,7 @@ def run_params_bench(cfg: ParamsBench) -> dict[str, Any]:
 
 def main() -> None:
     from eval.bench_eval import EvalBench, run_eval_bench
+    from eval.bench_profile import ProfileBench, run_profile_bench
     from eval.bench_sac import SacBench, run_sac_bench
     from eval.bench_train import TrainBench, run_train_bench
 
@@ -306,12 +310,14 @@ def main() -> None:
             "env": EnvBench,
             "eval": EvalBench,
             "params": ParamsBench,
+            "profile": ProfileBench,
             "sac": SacBench,
             "train": TrainBench,
         }  # fmt: skip
     )
     run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
-           SacBench: run_sac_bench, EnvBench: run_env_bench}[type(cfg)]  # fmt: skip
+           SacBench: run_sac_bench, EnvBench: run_env_bench,
+           ProfileBench: run_profile_bench}[type(cfg)]  # fmt: skip
     try:
         run(cfg)
     except ValueError as err:  # bad flags or names: say what to change, no traceback

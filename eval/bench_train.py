@@ -46,6 +46,9 @@ class TrainBench:
       chunk: updates per timed call.
       repeats: timed calls (the best is kept).
       out: JSON file to write (rewritten after every measurement).
+      tasks: multi-task presets: these of the preset's tasks only (the batch keeps
+        ``batch_size`` rows), so a measurement needs only their demos.
+      image_size: camera resolution (0: the preset's).
     """
 
     preset: str = "pusht-beso-image"
@@ -58,6 +61,8 @@ class TrainBench:
     chunk: int = 50
     repeats: int = 3
     out: pathlib.Path = pathlib.Path("bench_results/train.json")
+    tasks: tuple[str, ...] = ()
+    image_size: int = 0
 
 
 def experiment(
@@ -72,26 +77,36 @@ def experiment(
     if cfg.chunk < 1 or cfg.repeats < 1 or cfg.batch_size < 1:
         raise ValueError("--chunk, --repeats and --batch-size must be >= 1")
     exp = PRESETS[cfg.preset]()
-    policy = dataclasses.replace(exp.policy, compute_dtype=compute_dtype).validate()
+    overrides: dict[str, Any] = {"compute_dtype": compute_dtype}
+    if cfg.image_size:
+        overrides["image_size"] = cfg.image_size
+    data = dataclasses.replace(
+        exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
+    )
+    if cfg.tasks:
+        unknown = [t for t in cfg.tasks if t not in exp.data.tasks]
+        if unknown:
+            raise ValueError(f"--tasks {unknown} are not tasks of {cfg.preset}: {exp.data.tasks}")
+        data = dataclasses.replace(data, env=cfg.tasks[0], tasks=cfg.tasks)
+        overrides["num_tasks"] = len(cfg.tasks)
+    policy = dataclasses.replace(exp.policy, **overrides).validate()
     return dataclasses.replace(
         exp,
         policy=policy,
-        data=dataclasses.replace(
-            exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
-        ),
+        data=data,
         train=dataclasses.replace(
             exp.train, batch_size=cfg.batch_size * num_devices, chunk=cfg.chunk
         ),
     )
 
 
-def bench_one(
+def build_chunk(
     cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
 ) -> dict[str, Any]:
-    """Samples/s of one compiled training chunk of the preset at ``compute_dtype`` on the
-    first ``num_devices`` devices; a multi-task preset samples every task's store under
-    ``--demos``, as in training."""
-    from mjxrobust import memory, sharding
+    """The preset's compiled training chunk and its inputs, as ``train.imitation`` builds
+    them: ``{"exp", "chunk", "state", "data", "batch", "data_seconds", "compile_seconds"}``;
+    a multi-task preset samples every task's store under ``--demos``, as in training."""
+    from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
     from train import imitation
 
@@ -111,13 +126,29 @@ def bench_one(
     chunk = jax.jit(learner.make_train_chunk(exp.policy, sample.fn, cfg.chunk), donate_argnums=0)
     chunk = chunk.lower(state, sample.data).compile()
     compile_s = time.perf_counter() - t0
-    state, metrics = chunk(state, sample.data)
+    return {"exp": exp, "chunk": chunk, "state": state, "data": sample.data,
+            "batch": exp.train.batch_size, "data_seconds": data_s,
+            "compile_seconds": compile_s}  # fmt: skip
+
+
+def bench_one(
+    cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
+) -> dict[str, Any]:
+    """Samples/s of one compiled training chunk of the preset at ``compute_dtype`` on the
+    first ``num_devices`` devices (``build_chunk``)."""
+    from mjxrobust import memory
+
+    built = build_chunk(cfg, compute_dtype, frame_cache, num_devices)
+    exp, chunk, state, data = built["exp"], built["chunk"], built["state"], built["data"]
+    data_s, compile_s = built["data_seconds"], built["compile_seconds"]
+    t0 = time.perf_counter()
+    state, metrics = chunk(state, data)
     jax.block_until_ready(metrics)
-    first_s = time.perf_counter() - t0
+    first_s = compile_s + time.perf_counter() - t0
     best = math.inf
     for _ in range(cfg.repeats):
         t = time.perf_counter()
-        state, metrics = chunk(state, sample.data)
+        state, metrics = chunk(state, data)
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t)
     samples = cfg.chunk * exp.train.batch_size

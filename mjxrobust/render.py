@@ -37,6 +37,7 @@ camera's principal point (`cam_intrinsic`) is taken to be the image centre.
 """
 
 import functools
+import os
 import warnings
 from collections.abc import Sequence
 
@@ -504,6 +505,29 @@ def _render_camera(
     return rgb, depth, gid.astype(jnp.int32)
 
 
+CAMERA_LOOPS = ("auto", "side-by-side", "in-turn")
+
+
+def camera_loop() -> str:
+    """How ``render`` draws an env's cameras: "side-by-side" (``vmap``) or "in-turn"
+    (``lax.map``), read when a render is traced.
+
+    ``MJXROBUST_CAMERA_LOOP`` picks one; "auto" (the default) draws them side by side on
+    an accelerator and in turn on a CPU. A ray's per-geom intermediates are the
+    renderer's whole scratch, and side by side the cameras hold C times as much: on a
+    2-core CPU four 64x64 tabletop cameras over 32 envs took 673 MB under ``vmap`` and
+    170 MB in turn, and rendered 1.75 times faster in turn; on a GPU side by side is the
+    faster (``docs/benchmarks.md``). Set "in-turn" where device memory is what limits a
+    run (a large evaluation batch of four-camera scenes).
+    """
+    choice = os.environ.get("MJXROBUST_CAMERA_LOOP", "auto")
+    if choice not in CAMERA_LOOPS:
+        raise ValueError(f"MJXROBUST_CAMERA_LOOP must be one of {CAMERA_LOOPS}; got {choice!r}")
+    if choice == "auto":
+        return "in-turn" if jax.default_backend() == "cpu" else "side-by-side"
+    return choice
+
+
 def render(
     model: mjx.Model, data: mjx.Data, cameras: Cameras, variation: RenderVariation
 ) -> Frames:
@@ -543,12 +567,10 @@ def render(
     pos, rot = _camera_poses(data, cameras, variation)
     data = data.replace(geom_xpos=data.geom_xpos + variation.geom_pos_offset)  # rendering only
     cam_fn = functools.partial(_render_camera, model, data, cameras.geomgroup, variation)
-    # One camera after another: a ray's per-geom intermediates are the renderer's whole
-    # scratch, and side by side the cameras would hold C times as much. Four 64x64
-    # tabletop cameras over 32 envs took 673 MB of XLA scratch under vmap and 170 MB
-    # this way, and rendered 214 frames/s against 122 on a 2-core CPU
-    # (docs/benchmarks.md). Batched over envs, each camera is still one wide computation.
-    rgb, depth, seg = jax.lax.map(lambda args: cam_fn(*args), (pos, rot, cameras.rays_cam))
+    if camera_loop() == "side-by-side":
+        rgb, depth, seg = jax.vmap(cam_fn)(pos, rot, cameras.rays_cam)
+    else:
+        rgb, depth, seg = jax.lax.map(lambda args: cam_fn(*args), (pos, rot, cameras.rays_cam))
     return Frames(
         rgb=rgb.reshape(num_cams, h, w, 3),
         depth=depth.reshape(num_cams, h, w),

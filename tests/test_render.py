@@ -575,6 +575,27 @@ def test_cameras_render_one_after_another_in_the_scratch_of_one(scene):
     assert one > 0 and six < 1.5 * one, (one, six)
 
 
+def test_cameras_side_by_side_render_the_frames_drawn_in_turn(scene, monkeypatch):
+    """The two camera loops (``render.camera_loop``) are one function: vmap over the
+    cameras (accelerators' default) against lax.map (the CPU's)."""
+    mj_model, model = scene["mj_model"], scene["model"]
+    data = scene["pose_fn"](jnp.asarray(_qpos(mj_model)))
+    cams = scene["cams"]
+    assert render.camera_loop() == "in-turn"  # the CPU's default
+    frames = {}
+    for loop in ("in-turn", "side-by-side"):
+        monkeypatch.setenv("MJXROBUST_CAMERA_LOOP", loop)
+        fn = jax.jit(render.render)  # a fresh jit: the loop is read when it traces
+        frames[loop] = jax.tree.map(np.asarray, fn(model, data, cams, scene["var"]))
+    a, b = frames["in-turn"], frames["side-by-side"]
+    np.testing.assert_array_equal(a.seg, b.seg)
+    np.testing.assert_allclose(a.depth, b.depth, rtol=1e-5)
+    assert np.max(np.abs(a.rgb.astype(int) - b.rgb)) <= 1
+    monkeypatch.setenv("MJXROBUST_CAMERA_LOOP", "sideways")
+    with pytest.raises(ValueError, match="MJXROBUST_CAMERA_LOOP"):
+        render.camera_loop()
+
+
 def test_default_variation_uses_material_colour(scene):
     mj_model, var = scene["mj_model"], scene["var"]
     np.testing.assert_allclose(var.geom_rgb[0], [0.8, 0.8, 0.8])  # floor material

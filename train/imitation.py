@@ -197,13 +197,37 @@ def check_frame_cache_fits(cfg: ExperimentConfig, parts: list[dict], limit: int 
         )
 
 
+# Share of an accelerator's memory the frame cache may take when ``data.frame_cache`` is
+# None (decided by the device): the rest is for the model, its activations and scratch.
+AUTO_FRAME_CACHE_SHARE = 0.5
+
+
+def use_frame_cache(cfg: ExperimentConfig, parts: list[dict], limit: int | None) -> bool:
+    """Whether to render the frames once: ``data.frame_cache`` when set; when None, on
+    an accelerator whose memory ``limit`` (bytes) holds the frames in at most
+    ``AUTO_FRAME_CACHE_SHARE`` of it, saying what was chosen and why."""
+    if not cfg.policy.num_cams:
+        return False
+    if cfg.data.frame_cache is not None:
+        return cfg.data.frame_cache
+    need = frame_cache_bytes(cfg, parts)
+    if not limit:  # a CPU: no memory figure, and no renderer bottleneck to remove
+        return False
+    fits = need <= AUTO_FRAME_CACHE_SHARE * limit
+    print(f"frame cache {'on' if fits else 'off'} (automatic): the frames take "
+          f"{need / 2**30:.1f} GB of the device's {limit / 2**30:.1f} GB"
+          + ("" if fits else f", over {AUTO_FRAME_CACHE_SHARE:.0%}; frames are rendered "
+             "in every step (--data.frame-cache True to force it)"))  # fmt: skip
+    return fits
+
+
 def with_frame_cache(cfg: ExperimentConfig, envs, parts: list[dict]) -> list[dict]:
-    """With ``data.frame_cache``, every task's arrays gain ``"rgb"``: its stored states'
-    frames, rendered once; else unchanged. Says what that cost, since it is part of
-    the run's startup."""
-    if not (cfg.data.frame_cache and cfg.policy.num_cams):
-        return parts
+    """With the frame cache (``use_frame_cache``), every task's arrays gain ``"rgb"``: its
+    stored states' frames, rendered once; else unchanged. Says what that cost, since it
+    is part of the run's startup."""
     stats = jax.devices()[0].memory_stats() or {}  # none on a CPU
+    if not use_frame_cache(cfg, parts, stats.get("bytes_limit")):
+        return parts
     check_frame_cache_fits(cfg, parts, stats.get("bytes_limit"))
     t0 = time.perf_counter()
     # One store after another: the renderer's scratch stays with the process's allocator

@@ -85,6 +85,7 @@ def make_sample_batch_fn(
         raise ValueError(f"no normaliser for {missing}; fit them on the training episodes")
     lowdim = tuple(sorted(lowdim_keys.items()))
 
+    @jax.named_scope("sample_batch")  # a profile's name for this stage (eval.bench profile)
     def sample_batch_fn(data: Any, key: jax.Array) -> Batch:
         arrays = data["arrays"]
         rows = seq_lib.sample_index(key, data["index"], batch_size)
@@ -93,7 +94,8 @@ def make_sample_batch_fn(
         if render_fn is not None:
             states = seq_lib.gather_states(arrays, rows, spec, {"state": state_key})["state"]
             flat = states.reshape((-1,) + states.shape[2:])
-            rgb = jax.vmap(render_fn)(flat)
+            with jax.named_scope("render"):
+                rgb = jax.vmap(render_fn)(flat)
             obs["rgb"] = rgb.reshape(states.shape[:2] + rgb.shape[1:])
         elif frame_key is not None:
             obs["rgb"] = seq_lib.gather_states(arrays, rows, spec, {"rgb": frame_key})["rgb"]

@@ -7,7 +7,7 @@ head are all fields, so the same module also gives a flatten + dense encoder.
 """
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import flax.linen as nn
 import jax
@@ -49,7 +49,7 @@ def flatten_leading(images: jax.Array) -> tuple[jax.Array, tuple[int, ...]]:
     return images.reshape((-1, *images.shape[-3:])), lead
 
 
-def make_norm(kind: Norm, channels: int, name: str) -> nn.Module | None:
+def make_norm(kind: Norm, channels: int, name: str, dtype: Any = jnp.float32) -> nn.Module | None:
     """Builds a per-layer normaliser for channels-last feature maps.
 
     Args:
@@ -57,14 +57,15 @@ def make_norm(kind: Norm, channels: int, name: str) -> nn.Module | None:
         ``max(1, channels // 16)`` groups) or "none".
       channels: number of channels of the features it will normalise.
       name: submodule name.
+      dtype: output dtype (flax takes the statistics in float32 either way).
 
     Returns:
       The normaliser, or None for "none".
     """
     if kind == "layer":
-        return nn.LayerNorm(name=name)
+        return nn.LayerNorm(dtype=dtype, name=name)
     if kind == "group":
-        return nn.GroupNorm(num_groups=max(1, channels // 16), epsilon=1e-5, name=name)
+        return nn.GroupNorm(num_groups=max(1, channels // 16), epsilon=1e-5, dtype=dtype, name=name)
     if kind == "none":
         return None
     raise ValueError(f"norm must be 'layer', 'group' or 'none'; got {kind!r}")
@@ -84,6 +85,8 @@ class ConvEncoder(nn.Module):
         channels as keypoint maps (K = filters[-1]).
       learnable_temperature: learn the spatial softmax temperature.
       out_dim: if set, a final Dense layer to this many features.
+      dtype: compute dtype of the convs and norms (e.g. ``jnp.bfloat16`` for mixed
+        precision on accelerators); parameters, the head and the output stay float32.
     """
 
     filters: Sequence[int] = (32, 64, 128, 256)
@@ -95,6 +98,7 @@ class ConvEncoder(nn.Module):
     num_keypoints: int | None = None
     learnable_temperature: bool = False
     out_dim: int | None = None
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, images: jax.Array) -> jax.Array:
@@ -112,12 +116,16 @@ class ConvEncoder(nn.Module):
                 f"and {len(self.strides)}"
             )
         x, lead = flatten_leading(to_float_image(images))
+        x = x.astype(self.dtype)
         for i, (features, stride) in enumerate(zip(self.filters, self.strides, strict=True)):
             k = (self.kernel_size, self.kernel_size)
-            x = nn.Conv(features, k, strides=stride, padding=self.padding, name=f"conv{i}")(x)
-            norm = make_norm(self.norm, features, name=f"norm{i}")
+            conv = nn.Conv(
+                features, k, strides=stride, padding=self.padding, dtype=self.dtype, name=f"conv{i}"
+            )
+            norm = make_norm(self.norm, features, name=f"norm{i}", dtype=self.dtype)
+            x = conv(x)
             x = nn.silu(x if norm is None else norm(x))
-        x = self._head(x)
+        x = self._head(x.astype(jnp.float32))
         if self.out_dim is not None:
             x = nn.Dense(self.out_dim, name="out")(x)
         return x.reshape((*lead, x.shape[-1]))

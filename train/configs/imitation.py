@@ -45,7 +45,9 @@ class DataConfig:
       frame_cache: render the camera frames of every stored state once, before training,
         and sample them from device memory instead of rendering each batch (the same
         batches). Costs episodes x steps x cameras x H x W x 3 bytes per task, e.g.
-        0.74 GB for 100 tabletop demos of 150 steps, four cameras at 64x64.
+        0.74 GB for 100 tabletop demos of 150 steps, four cameras at 64x64. None (the
+        default) decides by the device: on when the frames take at most half of an
+        accelerator's memory, off on a CPU or when they do not fit; the run says which.
     """
 
     env: str = "pusht"
@@ -55,7 +57,7 @@ class DataConfig:
     action_noise: float = 0.0
     tasks: tuple[str, ...] = ()
     collect_steps: int = 0
-    frame_cache: bool = False
+    frame_cache: bool | None = None
 
 
 @dataclasses.dataclass(frozen=True)

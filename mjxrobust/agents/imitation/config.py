@@ -28,7 +28,7 @@ Sampler = Literal["ddim", "euler", "euler_ancestral"]
 NoiseCond = Literal["add", "token"]
 LrSchedule = Literal["cosine", "constant"]
 Representation = Literal["plain", "disentangled"]
-ComputeDtype = Literal["float32", "bfloat16"]
+ComputeDtype = Literal["auto", "float32", "bfloat16"]
 
 KINDS = ("bc", "beso", "dp_unet")
 ENCODERS = ("resnet18", "cnn", "dinov2")
@@ -176,10 +176,12 @@ class PolicyConfig:
     """Training-time camera dropout: each camera of each sample is dropped (its images
     of all ``To`` steps zeroed, Eq. 2 with M = 0) with this probability, and one
     dropped camera is restored when all would be (BESO-ACT-dropout: 0.1)."""
-    compute_dtype: ComputeDtype = "float32"
+    compute_dtype: ComputeDtype = "auto"
     """Compute dtype of the ResNet-18 trunks: "bfloat16" runs their convs and norms in
     mixed precision (parameters, statistics, pooling and everything after the trunk stay
-    float32), which the accelerators' tensor cores run faster. ResNet-18 only."""
+    float32), which the accelerators' tensor cores run faster; "auto" is bfloat16 on an
+    accelerator and float32 on a CPU (``mjxrobust.precision``). Other encoders stay
+    float32 under "auto"; "bfloat16" is for ResNet-18 only."""
     image_shift: int = 0
     """Training-time random shift of the camera images by up to this many pixels each way
     (DrQ's edge-padded crop, ``representation.augment.random_shift``; one draw per sample,
@@ -387,9 +389,11 @@ def _check_representation(c: PolicyConfig) -> list[str]:
     tau = c.contrastive_temperature
     if not (math.isfinite(tau) and tau > 0):
         out.append(f"contrastive_temperature must be finite and > 0; got {tau}")
-    if c.compute_dtype not in ("float32", "bfloat16"):
-        out.append(f"compute_dtype must be 'float32' or 'bfloat16'; got {c.compute_dtype!r}")
-    elif c.compute_dtype != "float32" and c.encoder != "resnet18":
+    if c.compute_dtype not in ("auto", "float32", "bfloat16"):
+        out.append(
+            f"compute_dtype must be 'auto', 'float32' or 'bfloat16'; got {c.compute_dtype!r}"
+        )
+    elif c.compute_dtype == "bfloat16" and c.encoder != "resnet18":
         out.append(f"compute_dtype={c.compute_dtype!r} applies to the resnet18 encoder only")
     if c.image_shift < 0 or (c.image_shift and 2 * c.image_shift >= c.image_size):
         out.append(f"image_shift must be in [0, image_size / 2); got {c.image_shift}")

@@ -469,10 +469,12 @@ def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[Train
     grad_fn = jax.value_and_grad(loss_fn, argnums=(1, 4), has_aux=True)
     probes = gradient_probes(config, check_batch(config, batch)) if config.disentangled else None
     (_, aux), (grads, probe_grads) = grad_fn(config, state.params, batch, key_loss, probes)
-    updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, updates)
+    with jax.named_scope("optimizer"):  # scope names: eval.bench profile's stages
+        updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
     d = config.ema_decay
-    ema_params = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
+    with jax.named_scope("ema"):
+        ema_params = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
     metrics = {f"train/{name}": value for name, value in aux.items()}
     metrics["train/grad_norm"] = optax.global_norm(grads)
     if probes is not None:

@@ -50,7 +50,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from mjxrobust import nets
+from mjxrobust import nets, precision
 from mjxrobust.agents.imitation.config import PolicyConfig
 from mjxrobust.nets import projection, vit
 
@@ -75,7 +75,7 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
             stem_pool=config.resnet_stem_pool,
             widths=config.resnet_widths,
             num_keypoints=config.num_keypoints,
-            dtype=jnp.dtype(config.compute_dtype),
+            dtype=precision.compute_dtype(config.compute_dtype),
             name=name,
         )
     if config.encoder == "cnn":

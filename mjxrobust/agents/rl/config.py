@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from mjxrobust import precision
+
 Objective = Literal["none", "drq", "svea", "pad", "deepmdp", "dbc", "mvdeepmdp"]
 Fusion = Literal["concat", "poe", "gpoe"]
 StateFusion = Literal["separate", "concat"]
@@ -62,7 +64,13 @@ class SACConfig:
     cnn_filters: tuple[int, ...] = (32, 64, 128, 256)
     """Channels of the image encoder's conv layers (Sec. III-B: 32, 64, 128, 256)."""
     cnn_strides: tuple[int, ...] = (2, 1, 1, 1)
-    """Stride of each conv layer (same length as ``cnn_filters``)."""
+    """Stride of each conv layer (same length as ``cnn_filters``). The paper gives none;
+    at 128 px cameras (2, 2, 2, 1) does about a fourteenth of the conv work and keeps a
+    16 x 16 keypoint map (``docs/benchmarks.md``)."""
+    compute_dtype: str = "auto"
+    """Compute dtype of the image encoders' convs and norms ("auto": bfloat16 on an
+    accelerator, float32 on a CPU; ``mjxrobust.precision``). Parameters, losses and
+    everything after the convs stay float32."""
     encoder_hidden_dims: tuple[int, ...] = (512, 512)
     """Dense layers of the state encoders (Sec. III-B: 2 x 512, LayerNorm + SiLU)."""
     model_hidden_dims: tuple[int, ...] = (512, 512)
@@ -173,6 +181,10 @@ def _check_sizes(c: SACConfig) -> list[str]:
             problems.append(f"{name} must be >= 1; got {getattr(c, name)}")
     if c.updates_per_step < 0:
         problems.append(f"updates_per_step must be >= 0; got {c.updates_per_step}")
+    if c.compute_dtype not in precision.COMPUTE_DTYPES:
+        problems.append(
+            f"compute_dtype must be one of {precision.COMPUTE_DTYPES}; got {c.compute_dtype!r}"
+        )
     if len(c.cnn_filters) != len(c.cnn_strides) or not c.cnn_filters:
         problems.append("cnn_filters and cnn_strides must be non-empty and of equal length")
     for name in ("encoder_hidden_dims", "model_hidden_dims", "hidden_dims"):

@@ -27,6 +27,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from mjxrobust import precision
 from mjxrobust.agents.rl.config import SACConfig
 from mjxrobust.nets.cnn import ConvEncoder
 from mjxrobust.representation import poe
@@ -242,7 +243,11 @@ class ModalityEncoders(nn.Module):
         for i, (x, kind) in enumerate(zip(inputs, self.kinds, strict=True)):
             if kind == "image":
                 conv = ConvEncoder(
-                    filters=c.cnn_filters, strides=c.cnn_strides, norm="layer", name=f"cnn{i}"
+                    filters=c.cnn_filters,
+                    strides=c.cnn_strides,
+                    norm="layer",
+                    dtype=precision.compute_dtype(c.compute_dtype),
+                    name=f"cnn{i}",
                 )
                 features.append(conv(x))
             else:
