@@ -39,6 +39,8 @@ class TaskSpec:
       stl_interval: recorded steps per STL sampling interval (1 s at the task's rate).
       stl_inputs: step infos [E, T, ...] -> (pos, rot, target_pos, target_rot,
         rot_kind) of the object the STL metrics follow.
+      success_rule: the env's ``success`` rule in a few words, for report headings where
+        another rule's success sits beside it (Push-T's coverage rule); "" for none.
     """
 
     config_cls: type
@@ -47,6 +49,7 @@ class TaskSpec:
     make_expert: Callable[[Env, Any], Callable]
     stl_interval: int
     stl_inputs: Callable[[dict], tuple]
+    success_rule: str = ""
 
 
 def _pusht_stl_inputs(info: dict) -> tuple:
@@ -104,6 +107,7 @@ TASKS: dict[str, TaskSpec] = {
         make_expert=_pusht_expert,
         stl_interval=10,
         stl_inputs=_pusht_stl_inputs,
+        success_rule="2 cm / 10 deg",
     ),
     "slide_block_to_target": TaskSpec(
         config_cls=tabletop_env.TabletopConfig,

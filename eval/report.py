@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from envs import registry
+from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
 
 VERSION = 1
@@ -23,6 +25,9 @@ VERSION = 1
 METRIC_INFO = {
     "success": ("Success rate", True),
     "success_ever": ("Success at any step", True),
+    "success_cov95": ("success_cov95: coverage > 0.95 at any step (the benchmark's rule)", True),
+    "max_coverage": ("max_coverage: mean of each episode's largest coverage", True),
+    "dp_score": ("dp_score: mean max of min(coverage / 0.95, 1) (Diffusion Policy's)", True),
     "final_coverage": ("Final coverage", True),
     "mu1": ("mu1 (motion detection)", True),
     "mu2t": ("mu2t (translation accuracy)", True),
@@ -32,15 +37,32 @@ METRIC_INFO = {
 }
 
 
+def heading(metric: str, task: str | None = None) -> str:
+    """The metric's heading; the task's success rule named in those of its own success
+    where another rule's sits beside it (Push-T: "Success rate (2 cm / 10 deg)")."""
+    text, rule = METRIC_INFO[metric][0], success_rule(task)
+    return f"{text} ({rule})" if rule and metric in ("success", "success_ever") else text
+
+
+def success_rule(task: str | None) -> str:
+    """The registered task's success rule in a few words ("" for none or no such task)."""
+    return registry.spec(task).success_rule if task in registry.TASKS else ""
+
+
 def slug(name: str) -> str:
     """A file-name-safe version of a condition name."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "condition"
 
 
-def results_dict(cfg, suite, loaded: list, per_run: dict, steps: int) -> dict[str, Any]:
-    """The content of ``results.json``: settings, conditions and per-run results."""
+def results_dict(
+    cfg, suite, loaded: list, per_run: dict, steps: int, coverage: str | None = None
+) -> dict[str, Any]:
+    """The content of ``results.json``: settings, conditions and per-run results;
+    ``coverage`` names the env's coverage method (recorded when given)."""
+    method = {} if coverage is None else {"coverage": coverage}
     return {
         "version": VERSION,
+        **method,
         "suite": suite.name,
         "task": suite.task,
         "description": suite.description,
@@ -98,9 +120,10 @@ def _best(values: list[float | None], higher: bool) -> set[int]:
 
 def markdown_table(result: dict, metric: str) -> list[str]:
     """Rows of one table: conditions as rows, one column per run, mean ± std over seeds."""
-    heading, higher = METRIC_INFO[metric]
+    higher = METRIC_INFO[metric][1]
     names = [r["name"] for r in result["runs"]]
-    lines = [f"### {heading}", "", "| Condition | " + " | ".join(names) + " |"]
+    title = heading(metric, result.get("task"))
+    lines = [f"### {title}", "", "| Condition | " + " | ".join(names) + " |"]
     lines.append("| --- |" + " --- |" * len(names))
     for cond in result["conditions"]:
         cells = [r["results"][cond["name"]] for r in result["runs"]]
@@ -116,9 +139,11 @@ def markdown_table(result: dict, metric: str) -> list[str]:
 
 def stl_table(result: dict) -> list[str]:
     """All metrics of every run under each condition (the layout of DINOv2-DP Table II)."""
-    metrics = [m for m in ("mu1", "mu2t", "mu2r", "mu3", "success", "final_coverage")
+    metrics = [m for m in ("mu1", "mu2t", "mu2r", "mu3", "success", "success_cov95",
+                           "max_coverage", "final_coverage")
                if m in _metrics_present(result)]  # fmt: skip
-    short = {"success": "Success", "final_coverage": "Coverage"}
+    rule = success_rule(result.get("task"))
+    short = {"success": f"Success ({rule})" if rule else "Success"}
     lines = ["### All metrics per run", ""]
     lines.append("| Condition | Run | " + " | ".join(short.get(m, m) for m in metrics) + " |")
     lines.append("| --- | --- |" + " --- |" * len(metrics))
@@ -175,9 +200,10 @@ def plot_bars(path: pathlib.Path, result: dict, metric: str) -> None:
         ax.bar(x + (j - (len(runs) - 1) / 2) * width, mean, width, yerr=std, capsize=2,
                label=r["name"])  # fmt: skip
     ax.set_xticks(x, [c["label"] for c in conds], rotation=30, ha="right", fontsize=8)
-    ax.set_ylabel(METRIC_INFO[metric][0])
-    ax.set_title(f"{result['suite']}: {METRIC_INFO[metric][0].lower()}")
-    if metric in ("success", "final_coverage"):
+    label = heading(metric, result.get("task"))
+    ax.set_ylabel(label.split(":")[0])
+    ax.set_title(f"{result['suite']}: {label}", fontsize=9)
+    if metric in ("success", "final_coverage", *metrics_lib.COVERAGE_KEYS):
         ax.set_ylim(0, 1.05)
     _legend_outside(ax)
     fig.savefig(path, dpi=110, bbox_inches="tight")
@@ -255,6 +281,9 @@ def write_all(
     if "final_coverage" in _metrics_present(result):
         paths["coverage_plot"] = out_dir / "coverage.png"
         plot_bars(paths["coverage_plot"], result, "final_coverage")
+    if "success_cov95" in _metrics_present(result):
+        paths["success_cov95_plot"] = out_dir / "success_cov95.png"
+        plot_bars(paths["success_cov95_plot"], result, "success_cov95")
     if plot_noise(out_dir / "noise.png", result):
         paths["noise_plot"] = out_dir / "noise.png"
     return paths
@@ -401,9 +430,8 @@ def multitask_results(per_task: dict[str, dict]) -> dict[str, Any]:
 
 def multitask_table(result: dict, run: dict, metric: str) -> list[str]:
     """One run's table: conditions as rows, one column per task and the average."""
-    heading, _ = METRIC_INFO[metric]
     tasks = result["tasks"]
-    lines = [f"### {run['name']}: {heading}", ""]
+    lines = [f"### {run['name']}: {heading(metric)}", ""]
     lines.append("| Condition | " + " | ".join(tasks) + " | Average |")
     lines.append("| --- |" + " --- |" * (len(tasks) + 1))
     for cond in result["conditions"]:

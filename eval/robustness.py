@@ -69,6 +69,7 @@ from brax.envs.base import Env, State, Wrapper
 from tqdm import tqdm
 
 from envs import registry
+from envs.pusht.geometry import COVERAGE_METHOD
 from eval import report, runs, suites
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
@@ -83,7 +84,7 @@ FAULTS = "camera_faults"
 METRICS = (
     "success",
     "success_ever",
-    "final_coverage",
+    *metrics_lib.COVERAGE_KEYS,
     "mu1",
     "mu2t",
     "mu2r",
@@ -237,8 +238,8 @@ def episode_metrics(task: str, records: dict, final: State) -> dict[str, jax.Arr
 
     The jit-able twin of ``train.collect.episode_summary``: STL metrics of the
     task's object over the recorded steps and the final state, success at the
-    end, success at any step, final coverage (when the task reports one) and
-    steps to the first success (-1 if never).
+    end, success at any step, the coverage figures (``metrics.coverage_metrics``,
+    when the task reports a coverage) and steps to the first success (-1 if never).
     """
     spec = registry.spec(task)
     rec_info = records["info"]
@@ -258,7 +259,9 @@ def episode_metrics(task: str, records: dict, final: State) -> dict[str, jax.Arr
     out["success"] = success[:, -1] > 0
     out["success_ever"] = jnp.max(success, axis=1) > 0
     if "coverage" in final.metrics:
-        out["final_coverage"] = final.metrics["coverage"]
+        steps = jnp.swapaxes(records["metrics"]["coverage"], 0, 1)
+        coverage = jnp.concatenate([steps, final.metrics["coverage"][:, None]], 1)
+        out.update(metrics_lib.coverage_metrics(coverage))
     return out
 
 
@@ -571,7 +574,8 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
         )
     bar.close()
     steps = cfg.steps or envs[0].config.episode_steps
-    result = report.results_dict(cfg, suite, loaded, per_run, steps)
+    result = report.results_dict(cfg, suite, loaded, per_run, steps,
+                                 coverage=getattr(envs[0], "coverage_method", None))  # fmt: skip
     total_eps = len(loaded) * len(suite.conditions) * cfg.episodes * cfg.seeds
     seconds = time.perf_counter() - t0
     compile_s = sum(t["compile_seconds"] for t in timing.values())
@@ -597,11 +601,35 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
 SAME_IN_MERGE = ("version", "suite", "task", "episodes_per_seed", "seeds", "split", "steps")
 
 
+def check_coverage_method(parts: list[dict], dirs: list[pathlib.Path]) -> None:
+    """ValueError naming the first output with coverage figures not computed by this
+    version's method (``envs.pusht.geometry.COVERAGE_METHOD``). An output without the
+    ``coverage`` field predates it: its figures come from the 2.5 mm grid, whose error
+    near the goal reaches a few percent of the T's area."""
+    for part, d in zip(parts, dirs, strict=True):
+        means = [c.get("mean", {}) for r in part.get("runs", []) for c in r["results"].values()]
+        has_coverage = any(k in m for m in means for k in metrics_lib.COVERAGE_KEYS)
+        method = part.get("coverage")
+        if not has_coverage or method == COVERAGE_METHOD:
+            continue
+        made = (
+            "the old 2.5 mm grid coverage (its results.json has no 'coverage' field)"
+            if method is None
+            else f"coverage {method!r}"
+        )
+        raise ValueError(
+            f"{d} was computed with {made}, this version with {COVERAGE_METHOD!r}: outputs "
+            "of different coverage methods do not merge; evaluate that run again "
+            "(python -m eval.robustness RUN_DIR --suite ...) and merge the new output"
+        )
+
+
 def merge(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """``--merge``: joins the outputs' ``results.json`` (``report.merge_results``) and
     writes every report of the joined result to ``--out``."""
     cfg.validate()
     parts, timings = report.read_outputs(list(cfg.merge))
+    check_coverage_method(parts, list(cfg.merge))
     result = report.merge_results(parts, SAME_IN_MERGE)
     report.write_all(cfg.out, result, {"merged": timings}, plots=cfg.plots)
     if progress:

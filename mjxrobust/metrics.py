@@ -5,6 +5,8 @@ Implements the goal-driven evaluation criteria of Montejo & Iturrate,
 under the DINOv2 Visual Encoder" (Sec. III-B, Eq. 5-10): motion detection
 ``mu1``, translational / rotational motion accuracy ``mu2t`` / ``mu2r``, time
 within the target area ``mu3``, and the success rate defined after Eq. 10.
+``coverage_metrics`` reduces a per-step goal coverage (Push-T's) to the figures the
+Push-T benchmark reports.
 
 Everything is a pure ``jnp`` function over batch-first arrays, so it runs under
 ``jax.jit`` (with ``interval`` and ``rot_kind`` static) and ``jax.vmap``:
@@ -448,3 +450,38 @@ def summarize(metrics: dict[str, jax.Array]) -> dict[str, float]:
     tts = host["time_to_success"][reached]
     out["time_to_success"] = float(np.mean(tts)) if tts.size else float("nan")
     return out
+
+
+# Coverage above which a step counts as solved in the Push-T benchmark (gym-pusht's and
+# Diffusion Policy's ``success_threshold``; their reward is min(coverage / 0.95, 1)).
+COVERAGE_SUCCESS = 0.95
+# Per-episode results of ``coverage_metrics``, in report order.
+COVERAGE_KEYS = ("success_cov95", "max_coverage", "dp_score", "final_coverage")
+
+
+def coverage_metrics(coverage: np.ndarray | jax.Array) -> dict[str, np.ndarray | jax.Array]:
+    """Per-episode figures from the covered fraction of the goal at every step.
+
+    * ``success_cov95``: coverage > 0.95 at some step, the benchmark's success
+      (gym-pusht's ``is_success``, which also ends its episodes).
+    * ``max_coverage``: the episode's largest coverage.
+    * ``dp_score``: the episode's largest reward min(coverage / 0.95, 1); its mean
+      over episodes is Diffusion Policy's Push-T score ("mean_score", the mean max
+      reward).
+    * ``final_coverage``: coverage at the last step.
+
+    Works on NumPy and JAX arrays alike (under ``jit`` too).
+
+    Args:
+      coverage: [E, T] coverage per episode and step, the final state last.
+
+    Returns:
+      Dict of [E] arrays keyed by ``COVERAGE_KEYS``.
+    """
+    peak = coverage.max(-1)
+    return {
+        "success_cov95": (coverage > COVERAGE_SUCCESS).any(-1),
+        "max_coverage": peak,
+        "dp_score": (peak / COVERAGE_SUCCESS).clip(0.0, 1.0),
+        "final_coverage": coverage[..., -1],
+    }

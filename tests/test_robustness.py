@@ -16,6 +16,7 @@ import pytest
 from brax.envs.base import State
 
 from envs import registry
+from envs.pusht.geometry import COVERAGE_METHOD
 from eval import report, robustness, runs, suites
 from train import collect as collect_lib
 
@@ -146,18 +147,22 @@ def test_episode_metrics_match_collect_episode_summary():
     frac = np.linspace(0, 1, t + 1, dtype=np.float32)[None, :, None] * speed
     poses = start + frac * (goal - start)  # [E, T+1, 3]
     success = (np.linalg.norm(poses[..., :2] - goal[:2], axis=-1) < 0.02).astype(np.float32)
+    # Coverage rising to a peak at step 20 and falling after: 0.97, 0.9, 0.3 at the peak.
+    peak = np.array([0.97, 0.9, 0.3], np.float32)[:, None]
+    coverage = peak * (1 - np.abs(np.arange(t + 1) - 20) / 40).astype(np.float32)[None]
     target = np.broadcast_to(goal, (e, t + 1, 3))
     info = {"block_pose": poses, "target_pose": target}
     records = {
         "info": {k: np.swapaxes(v[:, :t], 0, 1) for k, v in info.items()},  # [T, E, ...]
-        "metrics": {"success": np.swapaxes(success[:, :t], 0, 1)},
+        "metrics": {"success": np.swapaxes(success[:, :t], 0, 1),
+                    "coverage": np.swapaxes(coverage[:, :t], 0, 1)},  # fmt: skip
     }
     final = State(
         pipeline_state=None,
         obs={},
         reward=np.zeros(e),
         done=np.zeros(e),
-        metrics={"success": success[:, t], "coverage": rng.uniform(size=e)},
+        metrics={"success": success[:, t], "coverage": coverage[:, t]},
         info={k: v[:, t] for k, v in info.items()},
     )
     host = {"info": {k: np.swapaxes(v, 0, 1) for k, v in records["info"].items()},
@@ -168,6 +173,13 @@ def test_episode_metrics_match_collect_episode_summary():
     for k in got:
         np.testing.assert_allclose(np.asarray(got[k]), want[k], rtol=1e-6, err_msg=k)
     assert want["success"].tolist() == [True, False, False]
+    # The benchmark's figures, by hand: only the first episode passes 0.95; the peaks;
+    # Diffusion Policy's score min(peak / 0.95, 1); the last step's 0.875 of the peak.
+    assert want["success_cov95"].tolist() == [True, False, False]
+    np.testing.assert_allclose(want["max_coverage"], [0.97, 0.9, 0.3], rtol=1e-6)
+    np.testing.assert_allclose(want["dp_score"], [1.0, 0.9 / 0.95, 0.3 / 0.95], rtol=1e-6)
+    np.testing.assert_allclose(want["final_coverage"], 0.875 * peak[:, 0], rtol=1e-6)
+    assert {"success_cov95", "max_coverage", "dp_score", "final_coverage"} <= set(got)
 
 
 def test_seed_summaries_and_aggregates_by_hand():
@@ -254,6 +266,63 @@ def test_merge_joins_runs_and_condition_splits_and_refuses_what_does_not_fit():
         merge([{**_part("bc", 10, {"nominal": 0.5}), "tasks": ["a", "b"]}])
     with pytest.raises(ValueError, match="--out"):
         robustness.RobustnessConfig(merge=(pathlib.Path("x"),)).validate()
+
+
+def _coverage_part(run: str, coverage: str | None) -> dict:
+    """A Push-T output with coverage figures, made with ``coverage`` (None: the field is
+    absent, as in outputs of the 2.5 mm grid)."""
+    part = _part(run, 10, {"nominal": 0.5})
+    cell = part["runs"][0]["results"]["nominal"]
+    for k in ("success_cov95", "max_coverage", "final_coverage"):
+        cell["per_seed"][0][k] = cell["mean"][k] = 0.25
+        cell["std"][k] = 0.0
+    part["description"] = "Push-T"
+    return part if coverage is None else {**part, "coverage": coverage}
+
+
+def _write_output(folder: pathlib.Path, part: dict) -> pathlib.Path:
+    folder.mkdir(parents=True)
+    (folder / "results.json").write_text(json.dumps(part))
+    return folder
+
+
+def test_merge_refuses_outputs_of_the_old_grid_coverage(tmp_path):
+    new = _write_output(tmp_path / "new", _coverage_part("bc", COVERAGE_METHOD))
+    old = _write_output(tmp_path / "old", _coverage_part("beso", None))
+    other = _write_output(tmp_path / "other", _coverage_part("dp", "grid-2.5mm"))
+    cfg = lambda *dirs: robustness.RobustnessConfig(  # noqa: E731
+        merge=dirs, out=tmp_path / "merged", plots=False
+    )
+    # Old beside new, and old beside old alike: an output without the field is refused.
+    for dirs in ((new, old), (old, old)):
+        with pytest.raises(ValueError, match="old 2.5 mm grid coverage") as err:
+            robustness.merge(cfg(*dirs), progress=False)
+        assert str(old) in str(err.value) and "exact-polygon-v1" in str(err.value)
+    with pytest.raises(ValueError, match="'grid-2.5mm'"):
+        robustness.merge(cfg(new, other), progress=False)
+    # Outputs of this version merge and keep the field; outputs without coverage figures
+    # (a task without coverage) need none.
+    twin = _write_output(tmp_path / "twin", _coverage_part("dp", COVERAGE_METHOD))
+    joined = robustness.merge(cfg(new, twin), progress=False)
+    assert joined["coverage"] == COVERAGE_METHOD and len(joined["runs"]) == 2
+    plain = [_write_output(tmp_path / n, {**_part(n, 10, {"nominal": 0.5}), "description": "d"})
+             for n in ("a", "b")]  # fmt: skip
+    assert len(robustness.merge(cfg(*plain), progress=False)["runs"]) == 2
+    table = (tmp_path / "merged" / "table.md").read_text()
+    assert "### Success rate (2 cm / 10 deg)" in table  # a Push-T output names its rule
+
+
+def test_push_t_tables_name_both_success_rules():
+    part = _coverage_part("bc", COVERAGE_METHOD)
+    lines = report.markdown_table(part, "success_cov95")
+    assert lines[0] == "### success_cov95: coverage > 0.95 at any step (the benchmark's rule)"
+    assert report.markdown_table(part, "success")[0] == "### Success rate (2 cm / 10 deg)"
+    stl = report.stl_table(part)
+    assert stl[2] == ("| Condition | Run | Success (2 cm / 10 deg) | success_cov95 | "
+                      "max_coverage | final_coverage |")  # fmt: skip
+    # A task without a second rule keeps the plain heading.
+    tabletop = {**part, "task": "close_box"}
+    assert report.markdown_table(tabletop, "success")[0] == "### Success rate"
 
 
 # -- end to end -------------------------------------------------------------------------

@@ -106,7 +106,10 @@ def episode_summary(name: str, records: dict, final: Any) -> dict[str, np.ndarra
     out["success"] = success[:, -1] > 0
     out["success_ever"] = success.max(-1) > 0
     if "coverage" in final.metrics:  # Push-T's covered fraction of the goal
-        out["final_coverage"] = np.asarray(final.metrics["coverage"])
+        coverage = np.concatenate(
+            [records["metrics"]["coverage"], np.asarray(final.metrics["coverage"])[:, None]], 1
+        )
+        out.update(metrics_lib.coverage_metrics(coverage))
     return out
 
 
@@ -129,6 +132,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     batch = _batch_size(cfg, env, steps)
     config = {"collect": {k: str(v) for k, v in dataclasses.asdict(cfg).items()}}
     config["env_config"] = dataclasses.asdict(env.config)
+    coverage_method = getattr(env, "coverage_method", None)
+    if coverage_method is not None:  # how the stored coverage figures were computed
+        config["coverage"] = coverage_method
     start = time.perf_counter()
     summaries = []
     with StoreWriter(cfg.out, cfg.env, config=config, overwrite=cfg.overwrite) as writer:
@@ -153,6 +159,8 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     elapsed = time.perf_counter() - start
     merged = {k: np.concatenate([s[k] for s in summaries]) for k in summaries[0]}
     result = summarize_run(cfg, merged, elapsed, steps)
+    if coverage_method is not None:
+        result["coverage"] = coverage_method
     write_reports(cfg, result)
     if cfg.views:
         write_views(cfg, env.config)
@@ -166,8 +174,9 @@ def summarize_episodes(ep: dict[str, np.ndarray]) -> dict[str, Any]:
         "success_rate": float(np.mean(ep["success"])),
         "success_ever_rate": float(np.mean(ep["success_ever"])),
     }
-    if "final_coverage" in ep:
-        out["final_coverage"] = float(np.mean(ep["final_coverage"]))
+    for k in metrics_lib.COVERAGE_KEYS:
+        if k in ep:
+            out[k] = float(np.mean(ep[k]))
     out["stl"] = metrics_lib.summarize({k: ep[k] for k in keys})
     return out
 
@@ -199,8 +208,7 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
         "",
         "| metric | value |",
         "| --- | --- |",
-        f"| success at the end of the episode | {result['success_rate']:.3f} |",
-        f"| success at any step | {result['success_ever_rate']:.3f} |",
+        *success_rows(result["env"], result),
         f"| mu1 (motion) | {stl['mu1']:.3f} |",
         f"| mu2t (translation accuracy) | {stl['mu2t']:.3f} |",
         f"| mu2r (rotation accuracy) | {stl['mu2r']:.3f} |",
@@ -208,9 +216,30 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
         f"| mean steps to success | {stl['time_to_success']:.1f} |",
         "",
     ]
-    if "final_coverage" in result:  # Push-T only; after the two success rows
-        lines.insert(8, f"| coverage at the end | {result['final_coverage']:.3f} |")
     (out / "report.md").write_text("\n".join(lines))
+
+
+# Report labels of ``coverage_metrics``' means (Push-T's benchmark figures).
+COVERAGE_LABELS = {
+    "success_cov95": "success_cov95 (coverage > 0.95 at any step, the benchmark's rule)",
+    "max_coverage": "max_coverage (mean of each episode's largest coverage)",
+    "dp_score": "dp_score (mean max of min(coverage / 0.95, 1), Diffusion Policy's score)",
+    "final_coverage": "final_coverage (coverage at the end)",
+}
+
+
+def success_rows(task: str, result: dict[str, Any]) -> list[str]:
+    """Markdown rows of a summary's success rates, the task's rule named where another
+    rule sits beside it, then the coverage figures when the task reports coverage."""
+    rule = registry.spec(task).success_rule if task in registry.TASKS else ""
+    named = f" ({rule})" if rule else ""
+    rows = [
+        f"| success{named} at the end of the episode | {result['success_rate']:.3f} |",
+        f"| success{named} at any step | {result['success_ever_rate']:.3f} |",
+    ]
+    return rows + [
+        f"| {label} | {result[k]:.3f} |" for k, label in COVERAGE_LABELS.items() if k in result
+    ]
 
 
 def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:

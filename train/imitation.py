@@ -39,6 +39,8 @@ import numpy as np
 import tyro
 
 from envs import registry
+from envs.pusht.geometry import COVERAGE_METHOD
+from mjxrobust import metrics as metrics_lib
 from mjxrobust import sharding
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
@@ -340,6 +342,8 @@ def finished_evaluation(
     same = (
         result.get("train_steps") == step
         and result.get("eval_config") == rundir.as_json(cfg)["eval"]
+        # Coverage of an earlier method (no "coverage" field: the 2.5 mm grid) is redone.
+        and ("final_coverage" not in result or result.get("coverage") == COVERAGE_METHOD)
     )
     return result if same else None
 
@@ -434,6 +438,8 @@ def evaluate(
     seconds = time.perf_counter() - t0
     ep = {k: np.concatenate([p[k] for p in parts])[: cfg.eval.episodes] for k in parts[0]}
     summary = collect_lib.summarize_episodes(ep)
+    if getattr(env, "coverage_method", None) is not None:  # how the coverage was computed
+        summary["coverage"] = env.coverage_method
     summary.update(
         episodes=int(cfg.eval.episodes),
         steps_per_episode=steps,
@@ -451,7 +457,7 @@ def mean_over_tasks(per_task: dict[str, dict[str, Any]]) -> dict[str, Any]:
     results = list(per_task.values())
     out = {
         k: float(np.mean([r[k] for r in results]))
-        for k in ("success_rate", "success_ever_rate", "final_coverage")
+        for k in ("success_rate", "success_ever_rate", *metrics_lib.COVERAGE_KEYS)
         if all(k in r for r in results)
     }
     out["stl"] = {k: float(np.mean([r["stl"][k] for r in results])) for k in results[0]["stl"]}
@@ -479,11 +485,13 @@ def evaluate_tasks(cfg, policy, envs, params, norms, mesh, progress: bool) -> di
     }
 
 
-def _metric_rows(result: dict[str, Any]) -> list[tuple[str, str]]:
-    """(metric, value) rows of one result: success, coverage when present, STL."""
-    rows = [("success", f"{result['success_rate']:.3f}")]
-    if "final_coverage" in result:
-        rows.append(("coverage at the end", f"{result['final_coverage']:.3f}"))
+def _metric_rows(result: dict[str, Any], task: str = "") -> list[tuple[str, str]]:
+    """(metric, value) rows of one result: success (named by the task's rule where
+    another sits beside it), the coverage figures when present, STL."""
+    rule = registry.spec(task).success_rule if task in registry.TASKS else ""
+    rows = [(f"success ({rule})" if rule else "success", f"{result['success_rate']:.3f}")]
+    rows += [(label, f"{result[k]:.3f}") for k, label in collect_lib.COVERAGE_LABELS.items()
+             if k in result]  # fmt: skip
     return rows + [(k, f"{result['stl'][k]:.3f}") for k in ("mu1", "mu2t", "mu2r", "mu3")]
 
 
@@ -518,7 +526,7 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         "",
         "| metric | value |",
         "| --- | --- |",
-        *(f"| {m} | {v} |" for m, v in _metric_rows(result)),
+        *(f"| {m} | {v} |" for m, v in _metric_rows(result, cfg.data.env)),
         "",
     ]
     (run_dir / "report.md").write_text("\n".join(lines))

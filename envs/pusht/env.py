@@ -101,6 +101,9 @@ def default_config() -> PushTConfig:
 class PushT(Env):
     """Push-T as a brax ``Env`` over an MJX model (unbatched; vmap it or use brax wrappers)."""
 
+    # How ``metrics["coverage"]`` is computed, recorded beside the figures made from it.
+    coverage_method = geometry.COVERAGE_METHOD
+
     def __init__(self, config: PushTConfig | None = None):
         self.config = config or default_config()
         self.config.validate()

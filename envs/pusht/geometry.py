@@ -99,15 +99,112 @@ def _coverage_grid(spacing: float) -> np.ndarray:
     return np.concatenate(pts).astype(np.float32)
 
 
-# 2.5 mm cells: 48x12 + 12x36 = 1008 points; error of the overlap area < 1 %.
+# 2.5 mm cells: 48x12 + 12x36 = 1008 points.
 COVERAGE_GRID = _coverage_grid(0.0025)
+
+
+def coverage_grid(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
+    """The earlier, approximate coverage: the goal's area sampled on a 2.5 mm grid of
+    equal-area cells, a cell counting when its centre lies inside the block. Kept to
+    compare against ``coverage``; outputs made with it lack ``COVERAGE_METHOD``.
+
+    Args:
+      block_pose: [..., 3] (x, y, yaw) of the block.
+      goal_pose: [..., 3] (x, y, yaw) of the goal.
+
+    Returns:
+      [...] fraction of the grid's cells inside the block, in [0, 1].
+    """
+    grid = jnp.asarray(COVERAGE_GRID)
+    world = to_world(goal_pose, jnp.broadcast_to(grid, goal_pose.shape[:-1] + grid.shape))
+    return jnp.mean(inside(to_local(block_pose, world)).astype(jnp.float32), -1)
+
+
+# -- exact coverage ------------------------------------------------------------------
+
+# Recorded in evaluation outputs and demo stores beside their coverage figures, so
+# figures of different methods are never set side by side ("grid-2.5mm" was the
+# earlier cell sampling; outputs without the field are of that method).
+COVERAGE_METHOD = "exact-polygon-v1"
+# Vertices of a rectangle of half sizes (1, 1), counter-clockwise.
+_UNIT_CORNERS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], np.float32)
+# A convex quadrilateral clipped by the four sides of a rectangle keeps at most 4 + 4
+# vertices (each clipping line adds at most one).
+_MAX_VERTS = 8
+
+
+def _clip_half_plane(
+    verts: jax.Array, count: jax.Array, normal: jax.Array, offset: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """One Sutherland-Hodgman pass: the polygon ``verts[:count]`` [K, 2] (in order) cut
+    to the closed half-plane ``normal . p <= offset``; the result padded to K slots."""
+    k = verts.shape[0]
+    idx = jnp.arange(k)
+    nxt_idx = jnp.where(idx + 1 < count, idx + 1, 0)
+    nxt = verts[nxt_idx]
+    f_cur = offset - verts @ normal  # >= 0 inside
+    f_nxt = offset - nxt @ normal
+    valid = idx < count
+    in_cur, in_nxt = f_cur >= 0, f_nxt >= 0
+    cross = valid & (in_cur != in_nxt)
+    denom = jnp.where(cross, f_cur - f_nxt, 1.0)  # non-zero where it crosses
+    t = jnp.where(cross, f_cur / denom, 0.0)
+    hit = verts + t[:, None] * (nxt - verts)
+    # Each edge emits its start (if inside) and then its crossing (if any), in order.
+    emit = jnp.stack([valid & in_cur, cross], 1).reshape(-1)
+    pts = jnp.stack([verts, hit], 1).reshape(-1, 2)
+    slot = jnp.cumsum(emit) - 1
+    out = jnp.zeros_like(verts).at[jnp.where(emit, slot, 2 * k)].set(pts, mode="drop")
+    return out, jnp.minimum(jnp.sum(emit), k)
+
+
+def _polygon_area(verts: jax.Array, count: jax.Array) -> jax.Array:
+    """Shoelace area of the counter-clockwise polygon ``verts[:count]``."""
+    idx = jnp.arange(verts.shape[0])
+    nxt = verts[jnp.where(idx + 1 < count, idx + 1, 0)]
+    cross = verts[:, 0] * nxt[:, 1] - verts[:, 1] * nxt[:, 0]
+    return 0.5 * jnp.sum(jnp.where(idx < count, cross, 0.0))
+
+
+def _box_overlap(quad: jax.Array, half: jax.Array) -> jax.Array:
+    """Area of the convex quadrilateral ``quad`` [4, 2] (counter-clockwise) inside the
+    axis-aligned box [-half, half] (``half`` [2]), by Sutherland-Hodgman clipping."""
+    verts = jnp.zeros((_MAX_VERTS, 2), quad.dtype).at[:4].set(quad)
+    count = jnp.asarray(4)
+    for axis in range(2):
+        for sign in (1.0, -1.0):
+            normal = jnp.zeros(2, quad.dtype).at[axis].set(sign)
+            verts, count = _clip_half_plane(verts, count, normal, half[axis])
+    return _polygon_area(verts, count)
+
+
+def _overlap_area(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
+    """Area [m^2] of the block T inside the goal T, for one pair of poses [3]."""
+    # The block in the goal's frame: small coordinates keep float32 rounding small.
+    rel_yaw = block_pose[2] - goal_pose[2]
+    rel_pos = to_local(goal_pose, block_pose[None, :2])[0]
+    rects = jnp.asarray(RECTS)
+    corners = rects[:, None, :2] + rects[:, None, 2:] * jnp.asarray(_UNIT_CORNERS)  # [2, 4, 2]
+    rel_pose = jnp.concatenate([rel_pos, rel_yaw[None]])
+    block = to_world(rel_pose, corners.reshape(-1, 2)).reshape(2, 4, 2)
+    # The two rectangles of a T share only an edge (no area), so the overlap of the
+    # unions is the sum of the four rectangle-rectangle overlaps: the inclusion-
+    # exclusion terms of intersections within one T all have zero area.
+    total = jnp.zeros((), block.dtype)
+    for i in range(2):
+        for j in range(2):
+            total = total + _box_overlap(block[i] - rects[j, :2], rects[j, 2:])
+    return total
 
 
 def coverage(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
     """Fraction of the goal T's area covered by the block T (the benchmark's coverage).
 
-    The goal's area is sampled on a regular grid of equal-area cells; a cell
-    counts when its centre lies inside the block.
+    Exact up to float rounding (``COVERAGE_METHOD``): each rectangle of the block,
+    seen in the goal's frame, is clipped to each rectangle of the goal
+    (Sutherland-Hodgman) and the four areas add up. Batched over leading axes,
+    jit-able, and differentiable in both poses wherever the clipped polygons do
+    not change their vertex count.
 
     Args:
       block_pose: [..., 3] (x, y, yaw) of the block.
@@ -116,6 +213,5 @@ def coverage(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
     Returns:
       [...] overlap area / T area, in [0, 1].
     """
-    grid = jnp.asarray(COVERAGE_GRID)
-    world = to_world(goal_pose, jnp.broadcast_to(grid, goal_pose.shape[:-1] + grid.shape))
-    return jnp.mean(inside(to_local(block_pose, world)).astype(jnp.float32), -1)
+    overlap = jnp.vectorize(_overlap_area, signature="(3),(3)->()")
+    return jnp.clip(overlap(block_pose, goal_pose) / AREA, 0.0, 1.0)
