@@ -47,6 +47,12 @@ def test_collect_writes_a_valid_store(demo_dir):
     assert (demo_dir / "views.png").stat().st_size > 1000
     assert (demo_dir / "episode0.gif").stat().st_size > 1000
     assert "mu3" in (demo_dir / "report.md").read_text()
+    # The benchmark's figures beside the 2 cm / 10 deg success, and how coverage was had.
+    assert {"success_cov95", "max_coverage", "dp_score", "final_coverage"} <= set(summary)
+    assert summary["coverage"] == store.config["coverage"] == "exact-polygon-v1"
+    assert store.episodes["success_cov95"].shape == (3,)
+    text = (demo_dir / "report.md").read_text()
+    assert "| success (2 cm / 10 deg) at any step |" in text and "| success_cov95 (" in text
 
 
 def test_collect_refuses_to_overwrite(demo_dir):

@@ -365,8 +365,12 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
         (seed,) = r["results"][cond]["per_seed"]
         assert seed["episodes"] == 2 and 0.0 <= seed["success"] <= 1.0
         assert {"final_coverage", "mu1", "mu2t", "mu2r", "mu3"} <= set(seed)
+        assert {"success_cov95", "max_coverage", "dp_score"} <= set(seed)
+        assert seed["max_coverage"] >= seed["final_coverage"]
+    assert result["coverage"] == COVERAGE_METHOD
     table = (out / "table.md").read_text().splitlines()
-    start = table.index("### Success rate")
+    assert "### success_cov95: coverage > 0.95 at any step (the benchmark's rule)" in table
+    start = table.index("### Success rate (2 cm / 10 deg)")
     assert table[start + 2] == "| Condition | smoke |"
     rows = table[start + 4 : start + 6]
     assert [row.split(" | ")[0] for row in rows] == ["| Nominal", "| scene noisy, M = 0.25"]

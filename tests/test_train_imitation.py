@@ -160,6 +160,9 @@ def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     assert result["episodes"] == 4 and 0.0 <= result["success_rate"] <= 1.0
     assert result["train_steps"] == 40 and result["eval_config"]["episodes"] == 4
     assert "success" in (run_dir / "report.md").read_text()
+    assert result["coverage"] == "exact-polygon-v1" and 0.0 <= result["success_cov95"] <= 1.0
+    assert result["max_coverage"] >= result["final_coverage"]
+    assert "| success (2 cm / 10 deg) |" in (run_dir / "report.md").read_text()
     written = (run_dir / "eval.json").stat().st_mtime_ns
     argv, env = smoke_command(tmp)
     again = subprocess.run(argv, capture_output=True, text=True, env=env)
@@ -206,6 +209,12 @@ def test_finished_evaluation_needs_the_same_step_and_eval_settings(tmp_path):
     assert imitation.finished_evaluation(tmp_path, cfg, 20) is None  # training went on
     more = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, episodes=8))
     assert imitation.finished_evaluation(tmp_path, more, 40) is None
+    # Coverage figures of the old grid (no "coverage" field) are evaluated again.
+    (tmp_path / "eval.json").write_text(json.dumps(dict(saved, final_coverage=0.5)))
+    assert imitation.finished_evaluation(tmp_path, cfg, 40) is None
+    exact = dict(saved, final_coverage=0.5, coverage="exact-polygon-v1")
+    (tmp_path / "eval.json").write_text(json.dumps(exact))
+    assert imitation.finished_evaluation(tmp_path, cfg, 40) == exact
 
 
 def test_method_presets_differ_from_their_kind_only_where_the_papers_say():

@@ -134,16 +134,16 @@ _MAX_VERTS = 8
 
 
 def _clip_half_plane(
-    verts: jax.Array, count: jax.Array, normal: jax.Array, offset: jax.Array
+    verts: jax.Array, count: jax.Array, axis: int, sign: float, offset: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """One Sutherland-Hodgman pass: the polygon ``verts[:count]`` [K, 2] (in order) cut
-    to the closed half-plane ``normal . p <= offset``; the result padded to K slots."""
+    to the closed half-plane ``sign * p[axis] <= offset``; the result padded to K slots."""
     k = verts.shape[0]
     idx = jnp.arange(k)
     nxt_idx = jnp.where(idx + 1 < count, idx + 1, 0)
     nxt = verts[nxt_idx]
-    f_cur = offset - verts @ normal  # >= 0 inside
-    f_nxt = offset - nxt @ normal
+    f_cur = offset - sign * verts[:, axis]  # >= 0 inside
+    f_nxt = offset - sign * nxt[:, axis]
     valid = idx < count
     in_cur, in_nxt = f_cur >= 0, f_nxt >= 0
     cross = valid & (in_cur != in_nxt)
@@ -153,8 +153,11 @@ def _clip_half_plane(
     # Each edge emits its start (if inside) and then its crossing (if any), in order.
     emit = jnp.stack([valid & in_cur, cross], 1).reshape(-1)
     pts = jnp.stack([verts, hit], 1).reshape(-1, 2)
-    slot = jnp.cumsum(emit) - 1
-    out = jnp.zeros_like(verts).at[jnp.where(emit, slot, 2 * k)].set(pts, mode="drop")
+    # Compacted by one-hot selection rather than a scatter (dense and cheap at these
+    # sizes on every backend); a masked sum, not a matmul, which a GPU may round to TF32.
+    slot = jnp.where(emit, jnp.cumsum(emit) - 1, -1)
+    pick = slot[None, :] == idx[:, None]  # [K, 2K]
+    out = jnp.sum(jnp.where(pick[..., None], pts[None], 0.0), axis=1)
     return out, jnp.minimum(jnp.sum(emit), k)
 
 
@@ -173,20 +176,24 @@ def _box_overlap(quad: jax.Array, half: jax.Array) -> jax.Array:
     count = jnp.asarray(4)
     for axis in range(2):
         for sign in (1.0, -1.0):
-            normal = jnp.zeros(2, quad.dtype).at[axis].set(sign)
-            verts, count = _clip_half_plane(verts, count, normal, half[axis])
+            verts, count = _clip_half_plane(verts, count, axis, sign, half[axis])
     return _polygon_area(verts, count)
+
+
+def _rotate(yaw: jax.Array, xy: jax.Array) -> jax.Array:
+    """Points [..., 2] rotated by ``yaw``, elementwise (``rot2``'s einsum is a matmul,
+    which a GPU may round to TF32: about 1e-4 m here, 1e-2 of the coverage)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
 
 
 def _overlap_area(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
     """Area [m^2] of the block T inside the goal T, for one pair of poses [3]."""
     # The block in the goal's frame: small coordinates keep float32 rounding small.
-    rel_yaw = block_pose[2] - goal_pose[2]
-    rel_pos = to_local(goal_pose, block_pose[None, :2])[0]
+    rel_pos = _rotate(-goal_pose[2], block_pose[:2] - goal_pose[:2])
     rects = jnp.asarray(RECTS)
     corners = rects[:, None, :2] + rects[:, None, 2:] * jnp.asarray(_UNIT_CORNERS)  # [2, 4, 2]
-    rel_pose = jnp.concatenate([rel_pos, rel_yaw[None]])
-    block = to_world(rel_pose, corners.reshape(-1, 2)).reshape(2, 4, 2)
+    block = _rotate(block_pose[2] - goal_pose[2], corners) + rel_pos  # [2, 4, 2]
     # The two rectangles of a T share only an edge (no area), so the overlap of the
     # unions is the sum of the four rectangle-rectangle overlaps: the inclusion-
     # exclusion terms of intersections within one T all have zero area.
@@ -203,8 +210,8 @@ def coverage(block_pose: jax.Array, goal_pose: jax.Array) -> jax.Array:
     Exact up to float rounding (``COVERAGE_METHOD``): each rectangle of the block,
     seen in the goal's frame, is clipped to each rectangle of the goal
     (Sutherland-Hodgman) and the four areas add up. Batched over leading axes,
-    jit-able, and differentiable in both poses wherever the clipped polygons do
-    not change their vertex count.
+    jit-able, and differentiable in both poses wherever no vertex of one T lies on
+    an edge line of the other. No matmuls: a GPU's TF32 rounding cannot reach it.
 
     Args:
       block_pose: [..., 3] (x, y, yaw) of the block.
