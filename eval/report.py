@@ -39,9 +39,12 @@ METRIC_INFO = {
 
 def heading(metric: str, task: str | None = None) -> str:
     """The metric's heading; the task's success rule named in those of its own success
-    where another rule's sits beside it (Push-T: "Success rate (2 cm / 10 deg)")."""
+    where another rule's sits beside it (Push-T: "Success rate (2 cm / 10 deg, end of
+    episode)")."""
     text, rule = METRIC_INFO[metric][0], success_rule(task)
-    return f"{text} ({rule})" if rule and metric in ("success", "success_ever") else text
+    if rule and metric == "success":
+        return f"{text} ({rule}, end of episode)"
+    return f"{text} ({rule})" if rule and metric == "success_ever" else text
 
 
 def success_rule(task: str | None) -> str:

@@ -154,8 +154,10 @@ def test_episode_metrics_match_collect_episode_summary():
     info = {"block_pose": poses, "target_pose": target}
     records = {
         "info": {k: np.swapaxes(v[:, :t], 0, 1) for k, v in info.items()},  # [T, E, ...]
-        "metrics": {"success": np.swapaxes(success[:, :t], 0, 1),
-                    "coverage": np.swapaxes(coverage[:, :t], 0, 1)},  # fmt: skip
+        "metrics": {
+            "success": np.swapaxes(success[:, :t], 0, 1),
+            "coverage": np.swapaxes(coverage[:, :t], 0, 1),
+        },
     }
     final = State(
         pipeline_state=None,
@@ -309,14 +311,15 @@ def test_merge_refuses_outputs_of_the_old_grid_coverage(tmp_path):
              for n in ("a", "b")]  # fmt: skip
     assert len(robustness.merge(cfg(*plain), progress=False)["runs"]) == 2
     table = (tmp_path / "merged" / "table.md").read_text()
-    assert "### Success rate (2 cm / 10 deg)" in table  # a Push-T output names its rule
+    assert "### Success rate (2 cm / 10 deg, end of episode)" in table  # Push-T names its rule
 
 
 def test_push_t_tables_name_both_success_rules():
     part = _coverage_part("bc", COVERAGE_METHOD)
     lines = report.markdown_table(part, "success_cov95")
     assert lines[0] == "### success_cov95: coverage > 0.95 at any step (the benchmark's rule)"
-    assert report.markdown_table(part, "success")[0] == "### Success rate (2 cm / 10 deg)"
+    title = report.markdown_table(part, "success")[0]
+    assert title == "### Success rate (2 cm / 10 deg, end of episode)"
     stl = report.stl_table(part)
     assert stl[2] == ("| Condition | Run | Success (2 cm / 10 deg) | success_cov95 | "
                       "max_coverage | final_coverage |")  # fmt: skip
@@ -370,7 +373,7 @@ def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
     assert result["coverage"] == COVERAGE_METHOD
     table = (out / "table.md").read_text().splitlines()
     assert "### success_cov95: coverage > 0.95 at any step (the benchmark's rule)" in table
-    start = table.index("### Success rate (2 cm / 10 deg)")
+    start = table.index("### Success rate (2 cm / 10 deg, end of episode)")
     assert table[start + 2] == "| Condition | smoke |"
     rows = table[start + 4 : start + 6]
     assert [row.split(" | ")[0] for row in rows] == ["| Nominal", "| scene noisy, M = 0.25"]

@@ -162,7 +162,7 @@ def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     assert "success" in (run_dir / "report.md").read_text()
     assert result["coverage"] == "exact-polygon-v1" and 0.0 <= result["success_cov95"] <= 1.0
     assert result["max_coverage"] >= result["final_coverage"]
-    assert "| success (2 cm / 10 deg) |" in (run_dir / "report.md").read_text()
+    assert "| success (2 cm / 10 deg, end of episode) |" in (run_dir / "report.md").read_text()
     written = (run_dir / "eval.json").stat().st_mtime_ns
     argv, env = smoke_command(tmp)
     again = subprocess.run(argv, capture_output=True, text=True, env=env)

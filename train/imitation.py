@@ -489,7 +489,8 @@ def _metric_rows(result: dict[str, Any], task: str = "") -> list[tuple[str, str]
     """(metric, value) rows of one result: success (named by the task's rule where
     another sits beside it), the coverage figures when present, STL."""
     rule = registry.spec(task).success_rule if task in registry.TASKS else ""
-    rows = [(f"success ({rule})" if rule else "success", f"{result['success_rate']:.3f}")]
+    name = f"success ({rule}, end of episode)" if rule else "success"
+    rows = [(name, f"{result['success_rate']:.3f}")]
     rows += [(label, f"{result[k]:.3f}") for k, label in collect_lib.COVERAGE_LABELS.items()
              if k in result]  # fmt: skip
     return rows + [(k, f"{result['stl'][k]:.3f}") for k in ("mu1", "mu2t", "mu2r", "mu3")]
