@@ -46,7 +46,7 @@ be split over processes (``--tasks``, one share each) and joined by a last call:
 
 Single-task runs evaluated apart (on other machines, or months ago) are put side by
 side by ``--merge``, which reads their ``results.json`` and checks they saw the same
-episodes::
+episodes and computed coverage alike (it refuses outputs of the old grid coverage)::
 
     python -m eval.robustness --merge runs/bc/robustness/pusht-camera-mask \
         runs/beso1/robustness/pusht-camera-mask --out reports/mask

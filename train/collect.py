@@ -88,7 +88,8 @@ def _flat(tree: Any) -> dict[str, np.ndarray]:
 
 
 def episode_summary(name: str, records: dict, final: Any) -> dict[str, np.ndarray]:
-    """Per-episode flags and STL metrics [E] from step records [E, T, ...] and final states."""
+    """Per-episode flags, STL metrics and (a task with coverage) the coverage figures of
+    ``metrics.coverage_metrics``, [E], from step records [E, T, ...] and final states."""
     spec = registry.spec(name)
     info = jax.tree.map(
         lambda r, f: np.concatenate([r, np.asarray(f)[:, None]], 1),
