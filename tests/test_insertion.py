@@ -28,6 +28,9 @@ from mjxrobust.rollout import episode_keys
 
 MM = 1e-3
 NUM_EXPERT = 32
+# The same episodes under a "blind" expert that drives the observed pose stream (relative
+# to the estimated insertion pose) to zero, as an agent without cameras or F/T would.
+NUM_BLIND = 32
 T = 40
 # Scripted cases: name -> (initial TCP (x, y, z, yaw), action per step until `until`, then 0).
 CASES = {
@@ -37,7 +40,7 @@ CASES = {
     "press": ((8 * MM, 0.0, 1 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), 2),
     "leave": ((12 * MM, 0.0, 5 * MM, 0.0), (1.0, 0.0, 0.0, 0.0), T),
 }
-CASE_ROW = {name: NUM_EXPERT + i for i, name in enumerate(CASES)}
+CASE_ROW = {name: NUM_EXPERT + NUM_BLIND + i for i, name in enumerate(CASES)}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +55,8 @@ def _record(s):
         "force_exceeded": s.metrics["force_exceeded"],
         "done": s.done,
         "reward": s.reward,
-        "proprio": s.obs["proprio"],
+        "proprio": s.info["rel_pose"],  # the true relative pose: the physics tests' frame
+        "observed": s.obs["proprio"],
         "force": s.obs["force"],
     }
 
@@ -60,15 +64,21 @@ def _record(s):
 @pytest.fixture(scope="module")
 def runs(env):
     """Records [T, E, ...] and final states of the expert episodes and scripted cases."""
-    num = NUM_EXPERT + len(CASES)
+    num = NUM_EXPERT + NUM_BLIND + len(CASES)
     keys = episode_keys(11, "eval", 0, num)
+    keys = keys.at[NUM_EXPERT : NUM_EXPERT + NUM_BLIND].set(keys[:NUM_BLIND])  # same episodes
     scripted = np.zeros((num, T, 4), np.float32)
-    use_expert = np.arange(num) < NUM_EXPERT
+    use_expert = np.arange(num) < NUM_EXPERT + NUM_BLIND
+    blind = (np.arange(num) >= NUM_EXPERT) & use_expert
     q0 = np.zeros((num, 4), np.float32)
     for name, (q, action, until) in CASES.items():
         q0[CASE_ROW[name]] = q
         scripted[CASE_ROW[name], :until] = action
     expert = make_expert(env)
+
+    def act(s, k, is_blind):
+        seen = s.info["rel_pose"] if not is_blind else s.obs["proprio"]
+        return expert(s.replace(info=dict(s.info, rel_pose=seen)), k)
 
     @jax.jit
     def run(keys, q0, scripted):
@@ -81,7 +91,10 @@ def runs(env):
 
         def step_body(s, t):
             k = jax.vmap(lambda key: jax.random.fold_in(key, t))(keys)
-            a = jnp.where(use_expert[:, None], jax.vmap(expert)(s, k), scripted[:, t])
+            a_true = jax.vmap(lambda s, k: act(s, k, False))(s, k)
+            a_blind = jax.vmap(lambda s, k: act(s, k, True))(s, k)
+            a = jnp.where(jnp.asarray(blind)[:, None], a_blind, a_true)
+            a = jnp.where(use_expert[:, None], a, scripted[:, t])
             s = jax.vmap(env.step)(s, a)
             return s, _record(s)
 
@@ -242,6 +255,51 @@ def test_expert_success_rate(runs):
     assert rec["force_exceeded"][:, :NUM_EXPERT].max() == 0.0
 
 
+def test_pose_stream_alone_no_longer_finds_the_hole(runs):
+    """With the target-pose estimation error, the expert's policy fed the observed pose
+    stream instead of the true pose (what an agent without cameras or F/T can use)
+    succeeds in clearly fewer of the same 32 episodes than with the true pose."""
+    final, rec = runs
+    rows = slice(NUM_EXPERT, NUM_EXPERT + NUM_BLIND)
+    err = final.info["pose_error"][rows]
+    assert np.all(np.linalg.norm(err[:, :2], axis=1) > 0)  # every episode has an error
+    true_rate = float(rec["success"][:, :NUM_EXPERT].max(axis=0).mean())
+    blind_rate = float(rec["success"][:, rows].max(axis=0).mean())
+    print(f"success with the true pose {true_rate:.3f}, with the pose stream {blind_rate:.3f}")
+    assert blind_rate <= 0.5 * true_rate
+    # The observed stream is the true pose less the episode's error.
+    np.testing.assert_allclose(
+        rec["observed"][:, rows, :2], rec["proprio"][:, rows, :2] - err[None, :, :2], atol=1e-6
+    )
+
+
+def test_pose_error_distribution_and_observation(env):
+    keys = jax.random.split(jax.random.key(1), 2000)
+    err = np.asarray(jax.vmap(env.sample_pose_error)(keys))
+    sigma_xy, sigma_yaw = env.config.pose_error_std
+    assert (sigma_xy, sigma_yaw) == (0.5 * MM, pytest.approx(np.deg2rad(0.5)))
+    assert np.all(np.abs(err[:, :2]) <= 2 * sigma_xy + 1e-9)
+    assert np.all(np.abs(err[:, 2]) <= 2 * sigma_yaw + 1e-9)
+    # A normal truncated at 2 sigma has std 0.880 sigma.
+    np.testing.assert_allclose(err[:, :2].std(axis=0), 0.880 * sigma_xy, rtol=0.06)
+    np.testing.assert_allclose(err[:, 2].std(), 0.880 * sigma_yaw, rtol=0.06)
+    block = InsertionConfig(render=False, block=1)
+    assert block.pose_error_std == (1.0 * MM, pytest.approx(np.deg2rad(1.0)))
+    # At the true insertion pose with an error of (0.4 mm, -0.2 mm, 0.5 deg): the stream
+    # reads minus the error, and success (on the true pose) holds.
+    rel = jnp.asarray([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    e = jnp.asarray([0.4 * MM, -0.2 * MM, np.deg2rad(0.5)])
+    np.testing.assert_allclose(
+        env.observed_pose(rel, e), [-0.4 * MM, 0.2 * MM, 0, 0, 0, -np.deg2rad(0.5)], atol=1e-9
+    )
+    success, _, _ = outcome(rel, jnp.zeros(6), env.config)
+    assert float(success) == 1.0
+    exact = Insertion(InsertionConfig(render=False, pose_error_xy=0.0, pose_error_yaw=0.0))
+    assert not np.any(np.asarray(exact.sample_pose_error(jax.random.key(0))))
+    with pytest.raises(ValueError, match="pose_error_xy must be >= 0"):
+        InsertionConfig(pose_error_xy=-1.0).validate()
+
+
 # -- contract ---------------------------------------------------------------------------
 
 
@@ -250,11 +308,19 @@ def test_observation_shapes_without_render(env, runs):
     assert env.observation_size == {"proprio": (6,), "twist": (6,), "force": (6,)}
     assert set(final.obs) == {"proprio", "twist", "force"}
     for key in ("proprio", "twist", "force"):
-        assert final.obs[key].shape == (NUM_EXPERT + len(CASES), 6)
+        assert final.obs[key].shape == (NUM_EXPERT + NUM_BLIND + len(CASES), 6)
         assert final.obs[key].dtype == np.float32
         assert np.all(np.isfinite(final.obs[key]))
     assert env.action_size == 4
-    for key in ("variation", "target_pose", "tool_pose", "start_height", "step"):
+    for key in (
+        "variation",
+        "target_pose",
+        "tool_pose",
+        "rel_pose",
+        "pose_error",
+        "start_height",
+        "step",
+    ):
         assert key in final.info
     np.testing.assert_allclose(final.info["target_pose"][0], [0, 0, -2 * MM, 0, 0, 0])
 

@@ -42,6 +42,22 @@ contact force exceeded ``force_limit`` (``||F|| > 30 N``). The episode ends
 Initial pose: ``xy ~ U(-5, 5)^2 mm``, ``yaw ~ U(-15, 15) deg`` around the
 insertion site, lead tips ``start_height`` above the board (2-20 mm, a
 curriculum may raise it per episode through ``reset_at``).
+
+Target-pose estimation error. On the real cell the insertion poses are not known
+exactly: a PCB's come from its CAD model projected into the workspace through
+fiducial markers, a block's were measured by hand (MVDeepMDP Sec. IV-A). So
+``proprio`` is the TCP pose relative to an *estimated* insertion pose, off the true
+one by an error drawn once per episode (``info["pose_error"]`` = (dx, dy, dyaw)):
+each of dx, dy ~ N(0, sigma_xy^2) and dyaw ~ N(0, sigma_yaw^2), truncated at two
+sigma. Reward, success and failure stay defined on the true pose, and the scripted
+expert reads the true pose (``info["rel_pose"]``). Defaults: sigma_xy = 0.5 mm and
+sigma_yaw = 0.5 deg for PCBs (marker-based pose estimates at arm's length are good to
+about a millimetre and a degree at worst), 1 mm and 1 deg for blocks (a hand
+measurement). Either is several times the hole clearance (0.08-0.5 mm,
+``variants``) and comparable with the 1 mm success tolerance, so an agent that
+drives the pose stream to zero lands beside the hole about as often as in it, and has
+to find the hole with its cameras and its force/torque sensor. Set both to 0 for the
+exact pose (the behaviour before the error model).
 """
 
 from __future__ import annotations
@@ -94,6 +110,11 @@ class InsertionConfig:
       reward_rot_scale: yaw scale of the shaping term, radians.
       success_bonus: reward added on the step of success.
       failure_penalty: reward subtracted on the step of failure.
+      pose_error_xy: std of the estimated insertion pose's x and y error on a PCB,
+        metres (module doc; truncated at two std).
+      pose_error_yaw: std of its yaw error on a PCB, radians.
+      block_pose_error_xy: the same for a block on the mockup, metres.
+      block_pose_error_yaw: the same for a block, radians.
     """
 
     part: int = 1
@@ -115,6 +136,17 @@ class InsertionConfig:
     reward_rot_scale: float = float(np.deg2rad(15.0))
     success_bonus: float = 10.0
     failure_penalty: float = 100.0
+    pose_error_xy: float = 0.0005
+    pose_error_yaw: float = float(np.deg2rad(0.5))
+    block_pose_error_xy: float = 0.001
+    block_pose_error_yaw: float = float(np.deg2rad(1.0))
+
+    @property
+    def pose_error_std(self) -> tuple[float, float]:
+        """(sigma_xy metres, sigma_yaw radians) of this variant's target-pose estimate."""
+        if self.block:
+            return self.block_pose_error_xy, self.block_pose_error_yaw
+        return self.pose_error_xy, self.pose_error_yaw
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -127,6 +159,19 @@ class InsertionConfig:
             raise ValueError("init_xy_range puts initial poses outside the workspace")
         if not 0.0 <= self.init_yaw_range < MAX_YAW:
             raise ValueError(f"init_yaw_range must be in [0, pi/4), got {self.init_yaw_range}")
+        errors = {
+            "pose_error_xy": self.pose_error_xy,
+            "pose_error_yaw": self.pose_error_yaw,
+            "block_pose_error_xy": self.block_pose_error_xy,
+            "block_pose_error_yaw": self.block_pose_error_yaw,
+        }
+        for name, value in errors.items():
+            if not value >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        if 2 * max(self.pose_error_xy, self.block_pose_error_xy) * np.sqrt(2) >= (
+            self.workspace_radius - self.init_xy_range * np.sqrt(2)
+        ):
+            raise ValueError("the pose errors' two-sigma bound leaves no room in the workspace")
 
 
 def default_config() -> InsertionConfig:
@@ -252,6 +297,8 @@ class Insertion(Env):
         info = {
             "variation": self.default_variation(key_var),
             "target_pose": self.target_pose,
+            # Its own stream, so the initial poses and looks are those of the exact model.
+            "pose_error": self.sample_pose_error(jax.random.fold_in(rng, 7)),
             "start_height": jnp.asarray(start_height, jnp.float32),
             "step": jnp.zeros((), jnp.int32),
         }
@@ -286,6 +333,19 @@ class Insertion(Env):
         xy = jax.random.uniform(k_xy, (2,), minval=-c.init_xy_range, maxval=c.init_xy_range)
         yaw = jax.random.uniform(k_yaw, (1,), minval=-c.init_yaw_range, maxval=c.init_yaw_range)
         return jnp.concatenate([xy, jnp.reshape(start_height, (1,)), yaw])
+
+    def sample_pose_error(self, key: jax.Array) -> jax.Array:
+        """The episode's target-pose estimation error (dx, dy, dyaw) [3] (module doc)."""
+        sigma_xy, sigma_yaw = self.config.pose_error_std
+        z = jax.random.truncated_normal(key, -2.0, 2.0, (3,))  # N(0, 1) within two sigma
+        return z * jnp.asarray([sigma_xy, sigma_xy, sigma_yaw], jnp.float32)
+
+    def observed_pose(self, rel_pose: jax.Array, pose_error: jax.Array) -> jax.Array:
+        """``proprio``: the TCP pose [6] relative to the estimated insertion pose, which
+        is the true one moved by ``pose_error`` (dx, dy, dyaw)."""
+        offset = jnp.stack([pose_error[0], pose_error[1], 0.0, 0.0, 0.0, pose_error[2]])
+        observed = rel_pose - offset
+        return observed.at[5].set(wrap_angle(observed[5]))
 
     def target_from_action(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:
         """New target pose [4] after ``action`` [4] from target ``ctrl`` [4]; the yaw
@@ -336,7 +396,7 @@ class Insertion(Env):
         obs: dict[str, jax.Array] = {}
         if self.config.render:
             obs["rgb"] = render_lib.render(self.sys, data, self.cameras, info["variation"]).rgb
-        obs["proprio"] = self.relative_pose(data)
+        obs["proprio"] = self.observed_pose(self.relative_pose(data), info["pose_error"])
         obs["twist"] = self.twist(data)
         obs["force"] = self.wrench(data)
         return obs
@@ -349,13 +409,13 @@ class Insertion(Env):
         if self.config.render:
             data = mjx.camlight(self.sys, mjx.kinematics(self.sys, data))
         obs = self.observe(data, info)
-        rel = obs["proprio"]
+        rel = self.relative_pose(data)  # the true pose: reward, success and failure
         success, left, too_hard = outcome(rel, obs["force"], self.config)
         failure = jnp.maximum(left, too_hard)
         pos_err = jnp.linalg.norm(rel[:3])
         reward = shaped_reward(pos_err, rel[5], success, failure, self.config)
         done = jnp.maximum(prev_done, jnp.maximum(success, failure))
-        info = dict(info, tool_pose=rel + self.target_pose)
+        info = dict(info, tool_pose=rel + self.target_pose, rel_pose=rel)
         metrics = {
             "success": success,
             "left_workspace": left,

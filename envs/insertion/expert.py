@@ -61,7 +61,7 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     def expert(state: State, key: jax.Array) -> jax.Array:
         del key  # deterministic
         ctrl = state.pipeline_state.ctrl  # [4] target (x, y, z, yaw), world frame
-        rel = state.obs["proprio"]  # [6] TCP pose relative to the insertion pose
+        rel = state.info["rel_pose"]  # [6] TCP pose relative to the true insertion pose
         fz = state.obs["force"][2]
         aligned = (jnp.linalg.norm(rel[:2]) < cfg.xy_tol) & (
             jnp.abs(wrap_angle(rel[5])) < cfg.yaw_tol
