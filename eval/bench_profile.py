@@ -55,6 +55,8 @@ class ProfileBench:
       compute_dtype: trunk compute dtype (empty: the preset's).
       frame_cache: render the frames once before training (imitation).
       cnn_strides: RL image encoders' conv strides (empty: the preset's).
+      seeds: training seeds side by side in one compiled program (``vmap`` over the
+        seed axis); samples/s and updates/s then count every seed's.
       chunk: updates (imitation) or train steps (RL) per call.
       chunks: calls traced.
       top: kernels and scopes listed in the printed tables.
@@ -70,6 +72,7 @@ class ProfileBench:
     compute_dtype: str = ""
     frame_cache: bool = False
     cnn_strides: tuple[int, ...] = ()
+    seeds: int = 1
     chunk: int = 20
     chunks: int = 3
     top: int = 12
@@ -282,13 +285,13 @@ def _imitation_chunk(cfg: ProfileBench):
         image_size=cfg.image_size,
     )
     built = bench_train.build_chunk(tb, cfg.compute_dtype or exp.policy.compute_dtype,
-                                    cfg.frame_cache, 1)  # fmt: skip
+                                    cfg.frame_cache, 1, seeds=cfg.seeds)  # fmt: skip
     chunk, state, data, batch = built["chunk"], built["state"], built["data"], built["batch"]
 
     def step(s):
         return chunk(s, data)[0]
 
-    return step, state, chunk, cfg.chunk, cfg.chunk * batch
+    return step, state, chunk, cfg.chunk * cfg.seeds, cfg.chunk * batch * cfg.seeds
 
 
 def _rl_chunk(cfg: ProfileBench):
@@ -312,13 +315,14 @@ def _rl_chunk(cfg: ProfileBench):
     )
     env = rl_train.make_env(exp)
     agent_cfg = rl_train.agent_config(exp)
-    init = rl_train._compile(lambda k: rl.init_run_state(env, agent_cfg, k), exp, jax.random.key(0))
-    run = rl_train.strong_types(init(jax.random.key(exp.seed)))
-    chunk = rl_train._compile(rl_train.make_chunk(env, exp), exp, run, donate_argnums=0)
+    keys = jax.random.split(jax.random.key(exp.seed), cfg.seeds)
+    init = rl_train._compile(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
+    run = rl_train.strong_types(init(keys))
+    chunk = rl_train._compile(jax.vmap(rl_train.make_chunk(env, exp)), exp, run, donate_argnums=0)
     # Fill the replay buffer past learning_starts, so the traced calls update.
-    while int(run.env_steps) < agent_cfg.learning_starts + agent_cfg.num_envs:
+    while int(run.env_steps[0]) < agent_cfg.learning_starts + agent_cfg.num_envs:
         run, _ = chunk(run)
-    updates = cfg.chunk * agent_cfg.updates_per_step
+    updates = cfg.chunk * agent_cfg.updates_per_step * cfg.seeds
 
     def step(r):
         return chunk(r)[0]
@@ -330,8 +334,8 @@ def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
     """Profiles the preset's chunk; prints and writes the breakdown."""
     from train.configs import imitation, rl
 
-    if cfg.chunk < 1 or cfg.chunks < 1:
-        raise ValueError("--chunk and --chunks must be >= 1")
+    if cfg.chunk < 1 or cfg.chunks < 1 or cfg.seeds < 1:
+        raise ValueError("--chunk, --chunks and --seeds must be >= 1")
     if cfg.preset in imitation.PRESETS:
         step, state, compiled, updates, samples = _imitation_chunk(cfg)
     elif cfg.preset in rl.PRESETS:
@@ -357,6 +361,7 @@ def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
                 ("dtype", cfg.compute_dtype or "preset"),
                 ("frame_cache", cfg.frame_cache),
                 ("cnn_strides", cfg.cnn_strides or "preset"),
+                ("seeds", cfg.seeds),
                 ("image_size", cfg.image_size or "preset"),
                 ("batch", cfg.batch_size or "preset"),
             )

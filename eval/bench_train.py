@@ -101,11 +101,17 @@ def experiment(
 
 
 def build_chunk(
-    cfg: TrainBench, compute_dtype: str, frame_cache: bool = False, num_devices: int = 1
+    cfg: TrainBench,
+    compute_dtype: str,
+    frame_cache: bool = False,
+    num_devices: int = 1,
+    seeds: int = 1,
 ) -> dict[str, Any]:
     """The preset's compiled training chunk and its inputs, as ``train.imitation`` builds
     them: ``{"exp", "chunk", "state", "data", "batch", "data_seconds", "compile_seconds"}``;
-    a multi-task preset samples every task's store under ``--demos``, as in training."""
+    a multi-task preset samples every task's store under ``--demos``, as in training.
+    With ``seeds > 1`` the state holds that many seeds' learners stacked on a leading
+    axis and the chunk trains them side by side (``vmap``) on the same data."""
     from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
     from train import imitation
@@ -121,9 +127,16 @@ def build_chunk(
     else:
         sample, _ = imitation.build_data(exp, stores[0], envs[0], mesh)
     data_s = time.perf_counter() - t0
-    state = sharding.replicate(learner.init(exp.policy, jax.random.key(0)), mesh)
+    chunk_fn = learner.make_train_chunk(exp.policy, sample.fn, cfg.chunk)
+    if seeds > 1:
+        keys = jax.random.split(jax.random.key(0), seeds)
+        state = jax.jit(jax.vmap(lambda k: learner.init(exp.policy, k)))(keys)
+        chunk_fn = jax.vmap(chunk_fn, in_axes=(0, None))
+    else:
+        state = learner.init(exp.policy, jax.random.key(0))
+    state = sharding.replicate(state, mesh)
     t0 = time.perf_counter()
-    chunk = jax.jit(learner.make_train_chunk(exp.policy, sample.fn, cfg.chunk), donate_argnums=0)
+    chunk = jax.jit(chunk_fn, donate_argnums=0)
     chunk = chunk.lower(state, sample.data).compile()
     compile_s = time.perf_counter() - t0
     return {"exp": exp, "chunk": chunk, "state": state, "data": sample.data,

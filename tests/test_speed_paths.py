@@ -17,6 +17,7 @@ from mjxrobust.agents.rl.config import SACConfig
 from mjxrobust.nets.cnn import ConvEncoder
 from train import imitation
 from train.configs.imitation import PRESETS
+from train.configs.rl import PRESETS as PRESETS_RL
 
 
 def test_auto_compute_dtype_is_bfloat16_on_accelerators_only():
@@ -174,3 +175,49 @@ def test_profile_breakdown_sums_merges_and_charges_kernels():
     assert b["scopes_ms"]["PolicyNet/cam*/conv1 [conv, forward]"] == pytest.approx(2.0)
     assert b["unattributed_ms"] == pytest.approx({"m:x9:mystery": 1.0})
     assert bench_profile.breakdown([], names, calls=1) == {"device_events": 0}
+
+
+def test_seeds_side_by_side_train_like_seeds_one_by_one():
+    """Two imitation learners in one program (vmap over the seed axis, the data shared)
+    end where each ends alone: the seeds really are independent runs."""
+    config = im.tiny_config("beso", num_cams=0, proprio_dim=2).validate()
+    key = jax.random.key(5)
+    batch = {
+        "obs": {"proprio": jax.random.uniform(key, (8, config.obs_horizon, 2), minval=-1.0)},
+        "action": jax.random.uniform(
+            jax.random.fold_in(key, 1), (8, config.pred_horizon, 2), minval=-1.0
+        ),
+    }
+    chunk_fn = learner.make_train_chunk(config, lambda data, k: data, 3)
+    keys = jax.random.split(jax.random.key(0), 2)
+    both, metrics = jax.jit(jax.vmap(chunk_fn, in_axes=(0, None)))(
+        jax.vmap(lambda k: learner.init(config, k))(keys), batch
+    )
+    single = jax.jit(chunk_fn)
+    lr_sum = sum(float(learner.make_lr_schedule(config)(t)) for t in range(3))
+    for i in range(2):
+        alone, m = single(learner.init(config, keys[i]), batch)
+        np.testing.assert_allclose(metrics["train/loss"][i], m["train/loss"], rtol=1e-5)
+        # Adam moves a parameter whose gradient is within rounding of zero by up to its
+        # step size either way, so the two can differ by twice the summed learning rates
+        # (about 2e-5 in this warm-up); a swapped seed would differ by the initial
+        # parameters' scale, about 0.1.
+        for a, b in zip(jax.tree.leaves(alone.params), jax.tree.leaves(both.params), strict=True):
+            np.testing.assert_allclose(b[i], a, rtol=1e-4, atol=2 * lr_sum + 1e-7)
+    assert not np.allclose(metrics["train/loss"][0], metrics["train/loss"][1])
+
+
+def test_profile_bench_runs_rl_seeds_side_by_side_on_cpu(tmp_path):
+    """The profile command end to end on the CPU (no device kernels to attribute there):
+    two RL seeds in one program, their updates counted together."""
+    cfg = bench_profile.ProfileBench(
+        preset="rl-smoke", seeds=2, chunk=2, chunks=1, out=tmp_path / "p.json"
+    )
+    result = bench_profile.run_profile_bench(cfg)
+    updates_per_step = PRESETS_RL["rl-smoke"]().agent.updates_per_step
+    assert result["updates_per_call"] == 2 * updates_per_step * 2
+    assert result["updates_per_s"] > 0 and "seeds=2" in result["setting"]
+    assert result["breakdown"] == {"device_events": 0}
+    assert (tmp_path / "p.md").read_text().startswith("rl-smoke: no device kernels")
+    with pytest.raises(ValueError, match="--seeds"):
+        bench_profile.run_profile_bench(dataclasses.replace(cfg, seeds=0))
