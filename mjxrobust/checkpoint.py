@@ -6,12 +6,16 @@ renames it, so a crash never leaves a half checkpoint that restores), each
 holding the train state and a small JSON item (e.g. normaliser stats); typed
 PRNG keys are written as their raw data and re-wrapped on restore. Runs
 resume by restoring the latest step into a freshly initialised state of the
-same structure.
+same structure. When the latest checkpoint does not restore (a truncated or deleted
+file), ``restore`` falls back to the newest one that does and says which it skipped
+and why; ``set_aside`` moves the skipped ones out of the way of the next save.
 """
 
 from __future__ import annotations
 
 import pathlib
+import shutil
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -70,6 +74,7 @@ class Checkpointer:
         self._manager = ocp.CheckpointManager(
             self.directory, options=options, item_names=("state", "extra")
         )
+        self.skipped: list[int] = []  # steps the last ``restore`` skipped
 
     @property
     def latest_step(self) -> int | None:
@@ -95,24 +100,66 @@ class Checkpointer:
 
         Args:
           target: a pytree like the saved state (e.g. a freshly initialised one).
-          step: which checkpoint; the latest when None.
+          step: which checkpoint; when None the latest that restores: a checkpoint that
+            fails (a missing or truncated file) is skipped with a line on stderr saying
+            which and why, and the next older one is tried.
 
         Returns:
           (state, extra, step).
 
         Raises:
           FileNotFoundError: if there is no checkpoint to restore.
+          ValueError: if no checkpoint restores (each one's error in the message).
         """
-        step = self.latest_step if step is None else step
-        if step is None:
+        if step is not None:
+            return self._restore_step(target, step)
+        steps = self.all_steps[::-1]
+        if not steps:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
+        errors, self.skipped = [], []
+        for s in steps:
+            try:
+                out = self._restore_step(target, s)
+            except Exception as err:  # orbax and tensorstore raise many kinds
+                reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+                errors.append(f"{s} ({reason})")
+                self.skipped.append(s)
+                print(f"skipping checkpoint {self.directory / str(s)}: it does not restore "
+                      f"({reason})", file=sys.stderr)  # fmt: skip
+                continue
+            if errors:
+                print(f"restored checkpoint {s} instead", file=sys.stderr)
+            return out
+        raise ValueError(f"no checkpoint in {self.directory} restores: {'; '.join(errors)}")
+
+    def _restore_step(self, target: Any, step: int) -> tuple[Any, dict[str, Any], int]:
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _keys_to_data(target))
         args = ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract), extra=ocp.args.JsonRestore()
         )
         restored = self._manager.restore(step, args=args)
+        if restored["extra"] is None:
+            raise ValueError(f"checkpoint {step} has no extra item")
         state = _data_to_keys(restored["state"], target)
         return state, dict(restored["extra"] or {}), step
+
+    def set_aside(self, steps: list[int]) -> pathlib.Path | None:
+        """Moves the checkpoints of ``steps`` (e.g. ``skipped``) into
+        ``<directory>-skipped/`` so training can save those steps again; returns that
+        directory (None when ``steps`` is empty)."""
+        if not steps:
+            return None
+        dest = self.directory.parent / f"{self.directory.name}-skipped"
+        dest.mkdir(exist_ok=True)
+        for s in steps:
+            src = self.directory / str(s)
+            target = dest / str(s)
+            if target.exists():
+                shutil.rmtree(target)
+            src.rename(target)
+        self._manager.reload()
+        print(f"moved unrestorable checkpoint(s) {steps} to {dest}", file=sys.stderr)
+        return dest
 
     def close(self) -> None:
         """Releases orbax's resources."""

@@ -10,10 +10,13 @@ from __future__ import annotations
 import json
 import math
 import pathlib
+import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
+
+from mjxrobust.fileio import atomic_write_text
 
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
 
@@ -45,19 +48,48 @@ class JsonlLogger:
             f.write(json.dumps(row) + "\n")
 
     def read(self) -> list[dict[str, Any]]:
-        """All rows logged so far."""
+        """All rows logged so far. A torn last line (a run killed mid-write) is dropped
+        with a warning; a bad line before it is a ValueError naming the file and line."""
         if not self.path.exists():
             return []
-        return [json.loads(line) for line in self.path.read_text().splitlines() if line]
+        lines = self.path.read_text().splitlines()
+        rows = []
+        for i, line in enumerate(lines):
+            if not line:
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as err:
+                if i < len(lines) - 1:
+                    raise ValueError(f"{self.path} line {i + 1} is not JSON ({err})") from None
+                print(f"warning: {self.path} ends in a torn line (dropped): {line[:60]!r}",
+                      file=sys.stderr)  # fmt: skip
+        return rows
+
+    def rewind(self, step: int) -> int:
+        """Keeps only the rows up to ``step`` (a resumed run's checkpoint, whose later rows it
+        logs again) and drops a torn last line; rewrites the file atomically if that changes
+        it. Returns the number of rows dropped."""
+        if not self.path.exists():
+            return 0
+        text = self.path.read_text()
+        rows = self.read()
+        kept = [r for r in rows if r.get("step", 0) <= step]
+        new = "".join(json.dumps(r) + "\n" for r in kept)
+        if new != text:
+            atomic_write_text(self.path, new)
+        return len(rows) - len(kept)
 
 
 class TensorBoardLogger:
-    """Scalars to TensorBoard event files in ``directory``."""
+    """Scalars to TensorBoard event files in ``directory``. ``purge_step``: a resumed run's
+    first new step; TensorBoard then hides the earlier events from that step on, which
+    the run logs again."""
 
-    def __init__(self, directory: str | pathlib.Path):
+    def __init__(self, directory: str | pathlib.Path, purge_step: int | None = None):
         from tensorboardX import SummaryWriter
 
-        self._writer = SummaryWriter(str(directory))
+        self._writer = SummaryWriter(str(directory), purge_step=purge_step)
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
         for k, v in _scalars(metrics).items():

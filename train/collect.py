@@ -29,7 +29,9 @@ from envs import registry
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
 from mjxrobust.data import StoreWriter, load_store
+from mjxrobust.fileio import atomic_write_json, atomic_write_text
 from mjxrobust.rollout import default_record, episode_keys, make_rollout
+from train import rundir
 
 # Host memory one batch of rendered frames may take.
 FRAME_BYTES_PER_BATCH = 2 * 2**30
@@ -112,8 +114,10 @@ def episode_summary(name: str, records: dict, final: Any) -> dict[str, np.ndarra
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     """Runs the collection and returns the summary written to ``summary.json``."""
-    if cfg.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+    rundir.check_counts({
+        "--episodes": (cfg.episodes, 1), "--batch-size": (cfg.batch_size, 0),
+        "--resolution": (cfg.resolution, 1), "--steps": (cfg.steps, 0), "--views": (cfg.views, 0),
+    })  # fmt: skip
     env = registry.make(cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution)
     steps = cfg.steps or env.config.episode_steps
     interval = registry.spec(cfg.env).stl_interval
@@ -131,7 +135,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     config["env_config"] = dataclasses.asdict(env.config)
     start = time.perf_counter()
     summaries = []
-    with StoreWriter(cfg.out, cfg.env, config=config, overwrite=cfg.overwrite) as writer:
+    writer = StoreWriter(
+        cfg.out, cfg.env, config=config, overwrite=cfg.overwrite, overwrite_flag="--overwrite"
+    )
+    with writer:
         bar = tqdm(total=cfg.episodes, unit="ep", desc=f"collect {cfg.env}", disable=not progress)
         for first in range(0, cfg.episodes, batch):
             count = min(batch, cfg.episodes - first)
@@ -189,7 +196,7 @@ def summarize_run(cfg: CollectConfig, ep: dict, elapsed: float, steps: int) -> d
 def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
     """``summary.json`` and a short ``report.md`` next to the store's arrays."""
     out = pathlib.Path(cfg.out)
-    (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", result)
     stl = result["stl"]
     lines = [
         f"# Expert demonstrations: {result['env']}",
@@ -210,7 +217,7 @@ def write_reports(cfg: CollectConfig, result: dict[str, Any]) -> None:
     ]
     if "final_coverage" in result:  # Push-T only; after the two success rows
         lines.insert(8, f"| coverage at the end | {result['final_coverage']:.3f} |")
-    (out / "report.md").write_text("\n".join(lines))
+    atomic_write_text(out / "report.md", "\n".join(lines))
 
 
 def write_views(cfg: CollectConfig, env_config: Any) -> pathlib.Path:

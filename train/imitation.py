@@ -52,6 +52,7 @@ from mjxrobust.data.batches import (
     per_task_batch_size,
     render_stored_frames,
 )
+from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
@@ -67,13 +68,51 @@ from train.configs.imitation import PRESETS, ExperimentConfig
 
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
 # moved elsewhere resumes there; ``data.frame_cache``: the same batches either way).
-RESUMABLE_CHANGES = ("run_dir", "train.steps", "train.max_minutes", "eval", "data.frame_cache")
+RESUMABLE_CHANGES = (
+    "run_dir", "train.steps", "train.max_minutes", "train.override_schedule", "eval",
+    "data.frame_cache",
+)  # fmt: skip
 
 
-def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
+def resumable_changes(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """``RESUMABLE_CHANGES``, and ``policy.total_steps`` with ``train.override_schedule``."""
+    extra = ("policy.total_steps",) if cfg.train.override_schedule else ()
+    return RESUMABLE_CHANGES + extra
+
+
+def prepare_run_dir(cfg: ExperimentConfig, write: bool = True) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
-    (``train.rundir``)."""
-    return rundir.prepare(cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig())
+    (``train.rundir``), and (``write``) records the config."""
+    return rundir.prepare(
+        cfg.resolved_run_dir, cfg, resumable_changes(cfg), ExperimentConfig(), write=write
+    )
+
+
+def check_counts(cfg: ExperimentConfig) -> None:
+    """ValueError naming the first count flag out of range, before anything is written."""
+    t, e, d = cfg.train, cfg.eval, cfg.data
+    rundir.check_counts({
+        "--train.steps": (t.steps, 1), "--train.batch-size": (t.batch_size, 1),
+        "--train.chunk": (t.chunk, 1), "--train.log-every": (t.log_every, 1),
+        "--train.checkpoint-every": (t.checkpoint_every, 1), "--train.keep": (t.keep, 1),
+        "--train.max-minutes": (t.max_minutes, 0), "--eval.episodes": (e.episodes, 0),
+        "--eval.steps": (e.steps, 0), "--eval.batch-size": (e.batch_size, 1),
+        "--data.num-demos": (d.num_demos, 1), "--data.collect-steps": (d.collect_steps, 0),
+    })  # fmt: skip
+
+
+def check_schedule(cfg: ExperimentConfig) -> None:
+    """ValueError when the run would train past ``policy.total_steps``, where the cosine
+    schedule's learning rate is 0, unless ``train.override_schedule`` says so."""
+    p, t = cfg.policy, cfg.train
+    if p.lr_schedule == "cosine" and t.steps > p.total_steps and not t.override_schedule:
+        raise ValueError(
+            f"--train.steps {t.steps} exceeds --policy.total-steps {p.total_steps}, where the "
+            "cosine learning-rate schedule reaches 0, so the steps after it would not train: "
+            f"pass --policy.total-steps {t.steps} for a new run, or --train.override-schedule "
+            "True to train past the schedule's end (or, resuming a run, to give it another "
+            "--policy.total-steps from here on)"
+        )
 
 
 def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
@@ -273,9 +312,16 @@ def _on_mesh(sampler: Sampler, mesh) -> Sampler:
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
     cfg.validate()
+    check_counts(cfg)
+    check_schedule(cfg)
     if cfg.multitask:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
-    run_dir = prepare_run_dir(cfg)
+    run_dir = prepare_run_dir(cfg, write=False)
+    with rundir.lock(run_dir):
+        return _train(cfg, run_dir, progress)
+
+
+def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict[str, Any]:
     done = finished_run(run_dir, cfg)
     if done is not None:
         return done
@@ -289,9 +335,11 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         sampler, norms = build_data(cfg, stores[0], envs[0], mesh)
     policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
     state = learner.init(policy, jax.random.key(cfg.seed))
+    prepare_run_dir(cfg)  # the inputs loaded: record the config
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
     if ckpt.latest_step is not None:
         state, _, step = ckpt.restore(state)
+        ckpt.set_aside(ckpt.skipped)
         print(f"resuming {run_dir} from step {step}")
     state = sharding.replicate(state, mesh)
     chunk = jax.jit(learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk), donate_argnums=0)
@@ -325,6 +373,8 @@ def finished_run(run_dir: pathlib.Path, cfg: ExperimentConfig) -> dict[str, Any]
     if previous is not None:
         eval_json = run_dir / "eval.json"
         print(f"{run_dir} is finished: {eval_json} holds step {step} with these --eval settings")
+        if not (run_dir / "report.md").exists():
+            write_report(run_dir, cfg, previous)
     return previous
 
 
@@ -336,7 +386,11 @@ def finished_evaluation(
     path = run_dir / "eval.json"
     if not path.exists():
         return None
-    result = json.loads(path.read_text())
+    try:
+        result = read_json(path)
+    except ValueError as err:
+        print(f"warning: {err}: evaluating again")
+        return None
     same = (
         result.get("train_steps") == step
         and result.get("eval_config") == rundir.as_json(cfg)["eval"]
@@ -348,9 +402,10 @@ def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` steps, checkpoints every ``checkpoint_every`` and when the
     ``max_minutes`` budget runs out (which ends the loop early)."""
-    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
-    tb = TensorBoardLogger(run_dir / "tb")
     step = int(state.step)
+    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
+    jsonl.rewind(step)  # rows after the checkpoint are logged again
+    tb = TensorBoardLogger(run_dir / "tb", purge_step=step + 1)
     bar = ProgressBar(cfg.train.steps, initial=step, desc=cfg.name, disable=not progress)
     log_fn = make_progress_fn(jsonl, tb, guard=False)
     extra = {"normalizers": norm_lib.to_dict(norms)}
@@ -499,12 +554,12 @@ def _multitask_table(result: dict[str, Any]) -> list[str]:
 
 
 def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str, Any]) -> None:
-    """``eval.json`` and a short ``report.md`` (a multi-task run: one column per task and
-    their mean)."""
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    """``report.md`` and then ``eval.json`` (the mark of a finished run), each written
+    atomically (a multi-task run: one column per task and their mean)."""
     rows = jsonl_rate(run_dir)
     if cfg.multitask:
-        (run_dir / "report.md").write_text("\n".join(_multitask_report(cfg, result, rows)))
+        atomic_write_text(run_dir / "report.md", "\n".join(_multitask_report(cfg, result, rows)))
+        atomic_write_json(run_dir / "eval.json", result)
         return
     lines = [
         f"# {cfg.name}",
@@ -521,7 +576,8 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         *(f"| {m} | {v} |" for m, v in _metric_rows(result)),
         "",
     ]
-    (run_dir / "report.md").write_text("\n".join(lines))
+    atomic_write_text(run_dir / "report.md", "\n".join(lines))
+    atomic_write_json(run_dir / "eval.json", result)
 
 
 def _multitask_report(cfg: ExperimentConfig, result: dict[str, Any], rate: float) -> list[str]:
@@ -561,6 +617,8 @@ def main() -> None:
         result = train(cfg)
     except (ValueError, FloatingPointError) as err:
         raise SystemExit(f"error: {err}") from None
+    except KeyboardInterrupt:
+        rundir.exit_interrupted(cfg.resolved_run_dir, "step")
     print(json.dumps(result, indent=2))
 
 

@@ -46,6 +46,7 @@ from envs.insertion.env import InsertionConfig
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.checkpoint import Checkpointer, abstract_state
+from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
@@ -70,12 +71,24 @@ TASK = "insertion"
 # -- run directory ---------------------------------------------------------------------
 
 
-def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
+def prepare_run_dir(cfg: ExperimentConfig, write: bool = True) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
-    (``train.rundir``)."""
+    (``train.rundir``), and (``write``) records the config."""
     return rundir.prepare(
-        cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig(), LEGACY_VALUES
+        cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig(), LEGACY_VALUES, write
     )
+
+
+def check_counts(cfg: ExperimentConfig) -> None:
+    """ValueError naming the first count flag out of range, before anything is written."""
+    t, e = cfg.train, cfg.eval
+    rundir.check_counts({
+        "--train.env-steps": (t.env_steps, 1), "--train.chunk": (t.chunk, 1),
+        "--train.log-every": (t.log_every, 1), "--train.checkpoint-every": (t.checkpoint_every, 1),
+        "--train.keep": (t.keep, 1), "--train.max-minutes": (t.max_minutes, 0),
+        "--eval.episodes": (e.episodes, 0), "--eval.steps": (e.steps, 0),
+        "--eval.batch-size": (e.batch_size, 1),
+    })  # fmt: skip
 
 
 def load_config(run_dir: str | pathlib.Path) -> ExperimentConfig:
@@ -88,7 +101,7 @@ def load_config(run_dir: str | pathlib.Path) -> ExperimentConfig:
             f"{run_dir} holds no config.json and checkpoints/, so it is not an RL run "
             "directory; train one with `python -m train.rl PRESET --run-dir DIR`"
         )
-    data = json.loads((run_dir / "config.json").read_text())
+    data = read_json(run_dir / "config.json")
     return runs._build(ExperimentConfig, data, "", []).validate()
 
 
@@ -229,14 +242,22 @@ def restore_run(ckpt: Checkpointer, abstract: rl.RunState, with_buffer: bool, st
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
     cfg.validate()
-    run_dir = prepare_run_dir(cfg)
+    check_counts(cfg)
+    run_dir = prepare_run_dir(cfg, write=False)
+    with rundir.lock(run_dir):
+        return _train(cfg, run_dir, progress)
+
+
+def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict[str, Any]:
     env = make_env(cfg)
     agent_cfg = agent_config(cfg)
     abstract = abstract_run_state(env, cfg)
     keep_buffer = keeps_buffer(cfg, abstract)
+    prepare_run_dir(cfg)  # the inputs built: record the config
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
     if ckpt.latest_step is not None:
         run, _, step = restore_run(ckpt, abstract, keep_buffer)
+        ckpt.set_aside(ckpt.skipped)
         print(f"resuming {run_dir} from env step {step}")
     else:
         init = _compile(lambda k: rl.init_run_state(env, agent_cfg, k), cfg, jax.random.key(0))
@@ -271,8 +292,10 @@ def run_loop(cfg, chunk, run, ckpt, keep_buffer: bool, run_dir: pathlib.Path, pr
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` env steps, checkpoints every ``checkpoint_every`` and when the
     ``max_minutes`` budget runs out (which ends the loop early)."""
-    jsonl, tb = JsonlLogger(run_dir / "metrics.jsonl"), TensorBoardLogger(run_dir / "tb")
     total, step = cfg.train.env_steps, int(run.env_steps)
+    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
+    jsonl.rewind(step)  # rows after the checkpoint are logged again
+    tb = TensorBoardLogger(run_dir / "tb", purge_step=step + 1)
     bar = ProgressBar(total, initial=step, desc=cfg.name, disable=not progress)
     log_fn = make_progress_fn(jsonl, tb, guard=False)
     extra = {"buffer_saved": keep_buffer, "name": cfg.name}
@@ -468,8 +491,7 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 
 
 def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str, Any]) -> None:
-    """``eval.json`` and a short ``report.md``."""
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    """A short ``report.md``, then ``eval.json``, each written atomically."""
     a, e = cfg.agent, cfg.env
     rows = JsonlLogger(run_dir / "metrics.jsonl").read()
     rates = [r["train/env_steps_per_s"] for r in rows if "train/env_steps_per_s" in r]
@@ -500,7 +522,8 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         f"| force limit exceeded [%] | {100 * result['force_exceeded_rate']:.0f} |",
         "",
     ]
-    (run_dir / "report.md").write_text("\n".join(lines))
+    atomic_write_text(run_dir / "report.md", "\n".join(lines))
+    atomic_write_json(run_dir / "eval.json", result)
 
 
 # -- loading a trained run ---------------------------------------------------------------
@@ -531,6 +554,8 @@ def main() -> None:
         result = train(cfg)
     except (ValueError, FloatingPointError) as err:
         raise SystemExit(f"error: {err}") from None
+    except KeyboardInterrupt:
+        rundir.exit_interrupted(cfg.resolved_run_dir, "env step")
     print(json.dumps(result, indent=2))
 
 

@@ -6,6 +6,11 @@ experiment, up to the fields that may change between a run and its resumption (a
 longer training, another wall-clock budget, other evaluation settings, and the
 directory's own path, so a run moved elsewhere resumes there), and to config fields
 added since the run began whose new defaults the command keeps.
+
+A launcher calls ``prepare(..., write=False)`` first and records the config only once
+the run's inputs have loaded, so a start that fails (a wrong demo path, say) leaves no config behind to refuse
+the corrected command. ``lock`` keeps a second process out of a directory in use, and
+``check_counts`` refuses a negative or zero count before anything is written.
 """
 
 from __future__ import annotations
@@ -13,9 +18,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
 import pathlib
+import sys
 from collections.abc import Iterable
 from typing import Any
+
+from mjxrobust.fileio import FileLock, atomic_write_json, read_json
 
 
 def as_json(cfg: Any) -> dict[str, Any]:
@@ -65,22 +74,46 @@ def with_new_defaults(
     return out
 
 
+def _differences(old: Any, new: Any, where: str = "") -> list[str]:
+    """``"field: A in the run, B now"`` for every leaf where two config dicts differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new), key=str):
+            path = f"{where}.{k}" if where else str(k)
+            if k not in old:
+                out.append(f"{path}: absent in the run, {json.dumps(new[k])} now")
+            elif k not in new:
+                out.append(f"{path}: {json.dumps(old[k])} in the run, absent now")
+            else:
+                out.extend(_differences(old[k], new[k], path))
+        return out
+    return [] if old == new else [f"{where}: {json.dumps(old)} in the run, {json.dumps(new)} now"]
+
+
 def prepare(
     run_dir: pathlib.Path,
     cfg: Any,
     resumable: Iterable[str],
     defaults: Any,
     legacy: dict[str, Any] | None = None,
+    write: bool = True,
 ) -> pathlib.Path:
     """Creates ``run_dir`` for ``cfg``, or checks that it holds the same experiment up to
-    ``resumable`` fields (ValueError naming the fields that differ), then writes
-    ``cfg`` to its ``config.json``. ``defaults`` is the config class's default instance;
-    ``legacy`` as ``with_new_defaults``'."""
+    ``resumable`` fields (ValueError naming each field that differs and both values),
+    then (with ``write``) records ``cfg`` in its ``config.json`` (``write_config``). A
+    launcher checks first with ``write=False`` and writes once the run's inputs loaded.
+    ``defaults`` is the config class's default instance; ``legacy`` as
+    ``with_new_defaults``'."""
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / "config.json"
     new = as_json(cfg)
+    if not path.exists() and latest_checkpoint(run_dir) is not None:
+        raise ValueError(
+            f"{run_dir} holds checkpoints but no config.json, so nothing says which "
+            "experiment they belong to; restore its config.json, or pass another --run-dir"
+        )
     if path.exists():
-        saved = json.loads(path.read_text())
+        saved = read_json(path)
         old = with_new_defaults(saved, new, as_json(defaults), legacy)
         old, cur = drop_fields(old, resumable), drop_fields(new, resumable)
         if old != cur:
@@ -92,8 +125,50 @@ def prepare(
                 and k.partition(".")[0] in diff
             ]
             raise ValueError(
-                f"{run_dir} holds a different experiment (fields {diff} differ)"
+                f"{run_dir} holds a different experiment (fields {diff} differ: "
+                f"{'; '.join(_differences(old, cur))})"
                 f"{''.join(hints)}; pass another --run-dir or delete it"
             )
-    path.write_text(json.dumps(new, indent=2) + "\n")
+    if write:
+        write_config(run_dir, cfg)
     return run_dir
+
+
+def write_config(run_dir: pathlib.Path, cfg: Any) -> None:
+    """Records ``cfg`` in ``run_dir/config.json`` (atomically), after ``prepare`` checked it."""
+    atomic_write_json(run_dir / "config.json", as_json(cfg))
+
+
+def lock(run_dir: pathlib.Path) -> FileLock:
+    """The held lock of ``run_dir`` (``run_dir/.lock``; LockedError naming the process
+    that holds it). Release it when the run ends (``with rundir.lock(d): ...``)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return FileLock(run_dir / ".lock", f"run directory {run_dir}").acquire()
+
+
+def check_counts(counts: dict[str, tuple[float, float]]) -> None:
+    """ValueError naming the first flag whose value is below its minimum
+    (``{"--train.steps": (value, 1), ...}``)."""
+    for flag, (value, minimum) in counts.items():
+        if not value >= minimum:
+            raise ValueError(f"{flag} must be >= {minimum:g}, got {value}")
+
+
+def latest_checkpoint(run_dir: pathlib.Path) -> int | None:
+    """The newest complete step directory under ``run_dir/checkpoints`` (orbax names a step
+    being written ``<step>.orbax-checkpoint-tmp-...``), without opening orbax."""
+    d = run_dir / "checkpoints"
+    steps = [int(p.name) for p in d.iterdir() if p.name.isdigit()] if d.is_dir() else []
+    return max(steps, default=None)
+
+
+def exit_interrupted(run_dir: pathlib.Path, unit: str) -> None:
+    """Ends the process after Ctrl-C with one line saying where the run resumes from.
+    ``os._exit``: orbax's and TensorBoard's threads would print tracebacks at shutdown
+    (every metric row and checkpoint on disk is complete, each written whole)."""
+    step = latest_checkpoint(run_dir)
+    where = f"from {unit} {step}" if step is not None else "from the start (no checkpoint yet)"
+    print(f"\ninterrupted: re-run the same command to resume {run_dir} {where}", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)

@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import datetime
+import glob
 import json
 import math
 import os
@@ -49,6 +50,7 @@ from typing import Any
 import numpy as np
 
 import mjxrobust
+from mjxrobust.fileio import FileLock
 
 STORE_VERSION: int = 1
 """Version of the on-disk format written by this module."""
@@ -311,8 +313,30 @@ def _batch_arrays(steps: Mapping, episodes: Mapping) -> tuple[dict[str, np.ndarr
     return {**flat_steps, **flat_eps}, num_eps
 
 
-def _check_target(path: pathlib.Path, overwrite: bool) -> None:
-    """Refuses to write where data would be lost without the caller's consent."""
+def _check_interrupted_replace(path: pathlib.Path) -> None:
+    """Refuses to start over a replacement that a killed writer left half done: the old
+    store set aside as ``<path>.old-<pid>`` and ``path`` missing, the new one (complete:
+    it has its manifest) possibly still at ``<path>.tmp``. Says how to recover."""
+    if (path / MANIFEST_NAME).is_file():
+        return
+    old = sorted(path.parent.glob(f"{glob.escape(path.name)}.old-*"))
+    if not old:
+        return
+    tmp = path.with_name(path.name + ".tmp")
+    new = tmp if (tmp / MANIFEST_NAME).is_file() and not (tmp / _TMP_MARKER).exists() else None
+    keep_new = f"`mv {tmp} {path}` to keep the new store, or " if new else ""
+    raise StoreError(
+        f"a writer was stopped while replacing the store at {path}: the previous store is "
+        f"at {old[-1]}"
+        + (f" and the new, complete one at {tmp}" if new else "")
+        + f"; {keep_new}`mv {old[-1]} {path}` to keep the previous one, then delete the "
+        "other and run again"
+    )
+
+
+def _check_target(path: pathlib.Path, overwrite: bool, flag: str = "overwrite=True") -> None:
+    """Refuses to write where data would be lost without the caller's consent (``flag``:
+    how the caller spells the consent, for the message)."""
     if not path.exists():
         return
     if not path.is_dir():
@@ -322,12 +346,11 @@ def _check_target(path: pathlib.Path, overwrite: bool) -> None:
     if not (path / MANIFEST_NAME).is_file():
         raise StoreError(
             f"{path} is a non-empty directory that is not a demonstration store (no "
-            f"{MANIFEST_NAME}); refusing to replace it even with overwrite=True: choose another path"
+            f"{MANIFEST_NAME}); refusing to replace it even with {flag}: choose another path"
         )
     if not overwrite:
         raise StoreError(
-            f"a store already exists at {path}; pass overwrite=True to replace it, "
-            "or choose another path"
+            f"a store already exists at {path}; pass {flag} to replace it, or choose another path"
         )
 
 
@@ -356,28 +379,42 @@ class StoreWriter:
         env_name: str,
         config: Mapping[str, Any] | None = None,
         overwrite: bool = False,
+        overwrite_flag: str = "overwrite=True",
     ):
-        """Prepares ``<path>.tmp``; nothing appears at `path` until `close`.
+        """Prepares ``<path>.tmp``; nothing appears at `path` until `close`. Holds the
+        lock ``<path>.lock`` until then, so a second writer of `path` is refused.
 
         Args:
             path: Store directory to create.
             env_name: Environment the demonstrations come from (checked on load).
             config: JSON-serialisable dict (or dataclass) recorded in the manifest.
             overwrite: Replace an existing store at `path` on close.
+            overwrite_flag: How the caller spells `overwrite` in messages (a CLI flag).
 
         Raises:
             StoreError: `path` holds a store and not `overwrite`, or holds other
-                data, or `env_name`/`config` are invalid.
+                data, or `env_name`/`config` are invalid, or a killed writer left a
+                replacement half done.
+            LockedError: Another writer of `path` is open (named in the message).
         """
         if not isinstance(env_name, str) or not env_name:
             raise StoreError(f"env_name must be a non-empty string, got {env_name!r}")
         self.path = pathlib.Path(path)
         self.env_name = env_name
         self.overwrite = overwrite
+        self._flag = overwrite_flag
         self._config = _config_dict(config)
-        _check_target(self.path, overwrite)
+        _check_target(self.path, overwrite, overwrite_flag)
         self._tmp = self.path.with_name(self.path.name + ".tmp")
-        self._prepare_tmp()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = FileLock(self.path.with_name(self.path.name + ".lock"), f"store {self.path}")
+        self._lock.acquire()  # before touching <path>.tmp, which another writer may fill
+        try:
+            _check_interrupted_replace(self.path)
+            self._prepare_tmp()
+        except BaseException:
+            self._lock.release()
+            raise
         self._specs: dict[str, _KeySpec] = {}
         self._num_steps: int | None = None
         self._num_batches = 0
@@ -386,6 +423,12 @@ class StoreWriter:
     def _prepare_tmp(self) -> None:
         """Creates the tmp dir, clearing one a crashed writer left behind."""
         if self._tmp.exists():
+            if (self._tmp / MANIFEST_NAME).is_file() and not (self._tmp / _TMP_MARKER).exists():
+                raise StoreError(
+                    f"{self._tmp} is a complete store that a stopped writer did not move into "
+                    f"place: `mv {self._tmp} {self.path}` to keep it (after moving away what is "
+                    f"at {self.path}), or delete it; then run again"
+                )
             if not (self._tmp / _TMP_MARKER).is_file():
                 raise StoreError(
                     f"{self._tmp} exists and was not made by a StoreWriter; "
@@ -474,12 +517,13 @@ class StoreWriter:
             manifest = self._manifest()
             (self._tmp / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
             (self._tmp / _TMP_MARKER).unlink()
-            _check_target(self.path, self.overwrite)
+            _check_target(self.path, self.overwrite, self._flag)
             _move_into_place(self._tmp, self.path)
         except BaseException:
             self.abort()
             raise
         self._done = True
+        self._lock.release()
         return self.path
 
     def _manifest(self) -> dict[str, Any]:
@@ -509,6 +553,7 @@ class StoreWriter:
         """Discards everything written so far (removes ``<path>.tmp``)."""
         self._done = True
         shutil.rmtree(self._tmp, ignore_errors=True)
+        self._lock.release()
 
     def __enter__(self) -> StoreWriter:
         return self

@@ -74,6 +74,9 @@ class TrainConfig:
       max_minutes: wall-clock budget of this invocation's training loop (0 = none);
         when it runs out the loop checkpoints and moves on to the evaluation, and
         re-running the command resumes towards ``steps``.
+      override_schedule: let ``steps`` and ``policy.total_steps`` (where a cosine schedule's
+        learning rate reaches 0) disagree: train past the schedule's end, and change
+        ``policy.total_steps`` when resuming. Off, such a command is refused.
     """
 
     steps: int = 20_000
@@ -83,6 +86,7 @@ class TrainConfig:
     checkpoint_every: int = 2_000
     keep: int = 3
     max_minutes: float = 0.0
+    override_schedule: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
