@@ -56,6 +56,12 @@ def _data_to_keys(tree: Any, like: Any) -> Any:
     )
 
 
+def _reason(err: Exception) -> str:
+    """An exception's type and first line (orbax's messages run to pages)."""
+    text = str(err).strip()
+    return f"{type(err).__name__}: {text.splitlines()[0]}" if text else type(err).__name__
+
+
 class Checkpointer:
     """Saves and restores ``(state pytree, extra JSON)`` pairs by step.
 
@@ -112,7 +118,14 @@ class Checkpointer:
           ValueError: if no checkpoint restores (each one's error in the message).
         """
         if step is not None:
-            return self._restore_step(target, step)
+            try:
+                return self._restore_step(target, step)
+            except FileNotFoundError:
+                raise
+            except Exception as err:  # orbax and tensorstore raise many kinds
+                raise ValueError(
+                    f"checkpoint {self.directory / str(step)} does not restore ({_reason(err)})"
+                ) from err
         steps = self.all_steps[::-1]
         if not steps:
             raise FileNotFoundError(f"no checkpoint in {self.directory}")
@@ -121,7 +134,7 @@ class Checkpointer:
             try:
                 out = self._restore_step(target, s)
             except Exception as err:  # orbax and tensorstore raise many kinds
-                reason = f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+                reason = _reason(err)
                 errors.append(f"{s} ({reason})")
                 self.skipped.append(s)
                 print(f"skipping checkpoint {self.directory / str(s)}: it does not restore "

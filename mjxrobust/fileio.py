@@ -108,7 +108,8 @@ class FileLock:
             f.close()
         f.seek(0)
         f.truncate()
-        command = " ".join([pathlib.Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv else ""
+        argv = getattr(sys, "orig_argv", sys.argv)  # python -m train.imitation ...
+        command = " ".join([pathlib.Path(argv[0]).name, *argv[1:]]) if argv else ""
         f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "command": command}))
         f.flush()
         self._file = f

@@ -52,6 +52,10 @@ def _fast_compiling_prng() -> None:
 _fast_compiling_prng()
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: an end-to-end test of more than a minute")
+
+
 def pytest_unconfigure(config):
     """The controller (or a plain run) removes the cache it created once the run ends."""
     if _CREATED_CACHE is not None:

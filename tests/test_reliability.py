@@ -53,6 +53,17 @@ def _holder(path: pathlib.Path) -> subprocess.Popen:
     return proc
 
 
+@pytest.fixture
+def no_loading(monkeypatch):
+    """``train`` fails the test if it gets as far as loading or collecting demonstrations:
+    a refusal must come before."""
+
+    def reached(*args, **kwargs):
+        raise AssertionError("the launcher went on to load demonstrations")
+
+    monkeypatch.setattr(imitation, "load_demos", reached)
+
+
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     out = tmp_path_factory.mktemp("demos") / "pusht"
@@ -97,7 +108,7 @@ def _steps(run_dir) -> list[int]:
 # -- 1: the schedule's length and the run's length ----------------------------------------
 
 
-def test_training_past_the_cosine_schedule_is_refused_unless_asked(tmp_path):
+def test_training_past_the_cosine_schedule_is_refused_unless_asked(tmp_path, no_loading):
     cfg = _replace(PRESETS["smoke"](), "train", steps=300)
     cfg = dataclasses.replace(cfg, run_dir=tmp_path / "r")
     with pytest.raises(ValueError, match="--train.steps 300 exceeds --policy.total-steps 40"):
@@ -191,8 +202,8 @@ def test_a_lock_names_its_holder_and_dies_with_it(tmp_path):
     assert not path.exists()
 
 
-def test_a_second_training_of_one_run_directory_is_refused(demos, tmp_path):
-    cfg = _cfg(demos, tmp_path / "r", 2)
+def test_a_second_training_of_one_run_directory_is_refused(tmp_path, no_loading):
+    cfg = _cfg(tmp_path / "demos", tmp_path / "r", 2)
     with rundir.lock(tmp_path / "r"):
         with pytest.raises(
             fileio.LockedError, match=f"run directory .* in use by pid {os.getpid()}"
@@ -244,7 +255,7 @@ BAD_COUNTS = [
 
 @pytest.mark.parametrize(("section", "field", "value", "message"), BAD_COUNTS)
 def test_every_count_is_checked_before_anything_is_written(
-    tmp_path, section, field, value, message
+    tmp_path, no_loading, section, field, value, message
 ):
     run_dir = tmp_path / "r"
     run_dir.mkdir()
@@ -445,13 +456,19 @@ def _smoke_argv(run_dir, demos) -> list[str]:
             "--train.keep", "3", "--eval.episodes", "0"]  # fmt: skip
 
 
+def _default_sigint() -> None:
+    """In the child: Ctrl-C's default action, which a background shell may have switched
+    off (Python then installs no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run_until_rows(argv, run_dir, rows: int, sig: int) -> subprocess.CompletedProcess:
     """Starts ``argv``, sends ``sig`` once it has written metrics.jsonl (a resumed run
     rewrites it first) with at least ``rows`` rows, and waits for it to end."""
     metrics = run_dir / "metrics.jsonl"
     start = time.time()
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), cwd=ROOT)  # fmt: skip
+                            env=_env(), cwd=ROOT, preexec_fn=_default_sigint)  # fmt: skip
     deadline = start + 300
     while proc.poll() is None and time.time() < deadline:
         fresh = metrics.exists() and metrics.stat().st_mtime >= start
@@ -463,6 +480,7 @@ def _run_until_rows(argv, run_dir, rows: int, sig: int) -> subprocess.CompletedP
     return subprocess.CompletedProcess(argv, proc.returncode, out, err)
 
 
+@pytest.mark.slow  # four smoke runs, three of them CLI: about 3.5 min on a 2-core CPU
 def test_sigkill_at_a_random_point_then_rerun_equals_an_uninterrupted_run(demos, tmp_path):
     """Killed (SIGKILL) after a random number of logged rows, then interrupted (SIGINT),
     the re-run command finishes with every metric row once and the uninterrupted run's
@@ -475,6 +493,7 @@ def test_sigkill_at_a_random_point_then_rerun_equals_an_uninterrupted_run(demos,
     where = f"(killed after {kill_at} rows, interrupted after {stop_at})"
     assert killed.returncode in (-signal.SIGKILL, 0), where + killed.stderr[-2000:]
     stopped = _run_until_rows(argv, run_dir, stop_at, signal.SIGINT)
+    assert stopped.returncode in (130, 0), where + stopped.stderr[-3000:]  # 0: it had finished
     if stopped.returncode == 130:
         assert "Traceback" not in stopped.stderr, where + stopped.stderr[-3000:]
         assert "interrupted: re-run the same command to resume" in stopped.stderr, where

@@ -45,7 +45,10 @@ def test_a_run_directory_holds_one_experiment(tmp_path):
     longer = dataclasses.replace(cfg, train=Train(steps=20))
     _prepare(longer)  # a resumable change, written back
     assert json.loads((tmp_path / "run" / "config.json").read_text())["train"]["steps"] == 20
-    with pytest.raises(ValueError, match=r"different experiment \(fields \['seed'\] differ\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"different experiment \(fields \['seed'\] differ: seed: 0 in the run, 1 now\)",
+    ):
         _prepare(dataclasses.replace(cfg, seed=1))
     with pytest.raises(ValueError, match=r"fields \['train'\] differ"):
         _prepare(dataclasses.replace(cfg, train=Train(lr=1e-4)))

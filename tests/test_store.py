@@ -236,6 +236,7 @@ def test_unclosed_writer_is_not_a_store(tmp_path):
 def test_stale_tmp_from_crashed_writer_is_replaced(tmp_path):
     crashed = StoreWriter(tmp_path / "demos", ENV)
     crashed.append(*make_batch(0, 2))  # never closed: simulates a killed process
+    crashed._lock.release()  # the kernel drops a killed process's lock
     save_store(tmp_path / "demos", ENV, *make_batch(1, 3))
     assert load_store(tmp_path / "demos").num_episodes == 3
 

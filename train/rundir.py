@@ -140,10 +140,10 @@ def write_config(run_dir: pathlib.Path, cfg: Any) -> None:
 
 
 def lock(run_dir: pathlib.Path) -> FileLock:
-    """The held lock of ``run_dir`` (``run_dir/.lock``; LockedError naming the process
-    that holds it). Release it when the run ends (``with rundir.lock(d): ...``)."""
+    """The lock of ``run_dir`` (``run_dir/.lock``), to hold while a run writes there:
+    ``with rundir.lock(d): ...`` (LockedError naming the process that holds it)."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    return FileLock(run_dir / ".lock", f"run directory {run_dir}").acquire()
+    return FileLock(run_dir / ".lock", f"run directory {run_dir}")
 
 
 def check_counts(counts: dict[str, tuple[float, float]]) -> None:
