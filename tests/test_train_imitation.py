@@ -190,8 +190,10 @@ def test_a_finished_run_loads_no_demos_and_builds_no_model(trained_run, monkeypa
     monkeypatch.setattr(imitation.learner, "init", forbidden)
     saved = json.loads((run_dir / "eval.json").read_text())
     assert imitation.train(cfg, progress=False) == saved
-    # Training asked to go on: the run is not finished, so it gets as far as its data.
-    longer = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=80))
+    # Training asked to go on (past the schedule's end, which it must say): the run is not
+    # finished, so it gets as far as its data.
+    train = dataclasses.replace(cfg.train, steps=80, override_schedule=True)
+    longer = dataclasses.replace(cfg, train=train)
     with pytest.raises(AssertionError, match="must not get this far"):
         imitation.train(longer, progress=False)
 

@@ -11,7 +11,11 @@ The run directory holds ``config.json``, ``metrics.jsonl``, TensorBoard events,
 orbax checkpoints (latest k), ``eval.json`` and ``report.md``. Re-running the
 same command resumes from the latest checkpoint; a finished run whose
 ``eval.json`` holds the evaluation of its last step with the same ``--eval.*``
-settings is not evaluated again. Camera frames are rendered
+settings is not evaluated again. A second command on a run directory in use is
+refused, naming the process that holds it; a latest checkpoint that does not restore is
+skipped for the newest one that does (and moved to ``checkpoints-skipped/``); and
+``--train.steps`` past ``--policy.total-steps`` (where the cosine schedule's rate is 0)
+is refused unless ``--train.override-schedule``. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
 one jitted, receding-horizon rollout. ``--data.frame-cache`` renders every stored
@@ -110,7 +114,7 @@ def check_schedule(cfg: ExperimentConfig) -> None:
             f"--train.steps {t.steps} exceeds --policy.total-steps {p.total_steps}, where the "
             "cosine learning-rate schedule reaches 0, so the steps after it would not train: "
             f"pass --policy.total-steps {t.steps} for a new run, or --train.override-schedule "
-            "True to train past the schedule's end (or, resuming a run, to give it another "
+            "to train past the schedule's end (or, resuming a run, to give it another "
             "--policy.total-steps from here on)"
         )
 
