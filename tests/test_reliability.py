@@ -456,10 +456,13 @@ def _smoke_argv(run_dir, demos) -> list[str]:
             "--train.keep", "3", "--eval.episodes", "0"]  # fmt: skip
 
 
-def _default_sigint() -> None:
-    """In the child: Ctrl-C's default action, which a background shell may have switched
-    off (Python then installs no KeyboardInterrupt handler)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# Runs ``python -m MODULE ARGS`` with Ctrl-C's default handler, which a background shell
+# may have switched off (Python then installs none); a preexec_fn would fork a threaded
+# process.
+WITH_SIGINT = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv = sys.argv[1:]; runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)"
+)
 
 
 def _run_until_rows(argv, run_dir, rows: int, sig: int) -> subprocess.CompletedProcess:
@@ -467,8 +470,10 @@ def _run_until_rows(argv, run_dir, rows: int, sig: int) -> subprocess.CompletedP
     rewrites it first) with at least ``rows`` rows, and waits for it to end."""
     metrics = run_dir / "metrics.jsonl"
     start = time.time()
+    assert argv[1] == "-m"
+    argv = [argv[0], "-c", WITH_SIGINT, *argv[2:]]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), cwd=ROOT, preexec_fn=_default_sigint)  # fmt: skip
+                            env=_env(), cwd=ROOT)  # fmt: skip
     deadline = start + 300
     while proc.poll() is None and time.time() < deadline:
         fresh = metrics.exists() and metrics.stat().st_mtime >= start
