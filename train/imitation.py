@@ -11,7 +11,11 @@ The run directory holds ``config.json``, ``metrics.jsonl``, TensorBoard events,
 orbax checkpoints (latest k), ``eval.json`` and ``report.md``. Re-running the
 same command resumes from the latest checkpoint; a finished run whose
 ``eval.json`` holds the evaluation of its last step with the same ``--eval.*``
-settings is not evaluated again. Camera frames are rendered
+settings is not evaluated again. A second command on a run directory in use is
+refused, naming the process that holds it; a latest checkpoint that does not restore is
+skipped for the newest one that does (and moved to ``checkpoints-skipped/``); and
+``--train.steps`` past ``--policy.total-steps`` (where the cosine schedule's rate is 0)
+is refused unless ``--train.override-schedule``. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
 one jitted, receding-horizon rollout. ``--data.frame-cache`` renders every stored
@@ -54,6 +58,7 @@ from mjxrobust.data.batches import (
     per_task_batch_size,
     render_stored_frames,
 )
+from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
@@ -69,13 +74,51 @@ from train.configs.imitation import PRESETS, ExperimentConfig
 
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
 # moved elsewhere resumes there; ``data.frame_cache``: the same batches either way).
-RESUMABLE_CHANGES = ("run_dir", "train.steps", "train.max_minutes", "eval", "data.frame_cache")
+RESUMABLE_CHANGES = (
+    "run_dir", "train.steps", "train.max_minutes", "train.override_schedule", "eval",
+    "data.frame_cache",
+)  # fmt: skip
 
 
-def prepare_run_dir(cfg: ExperimentConfig) -> pathlib.Path:
+def resumable_changes(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """``RESUMABLE_CHANGES``, and ``policy.total_steps`` with ``train.override_schedule``."""
+    extra = ("policy.total_steps",) if cfg.train.override_schedule else ()
+    return RESUMABLE_CHANGES + extra
+
+
+def prepare_run_dir(cfg: ExperimentConfig, write: bool = True) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
-    (``train.rundir``)."""
-    return rundir.prepare(cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig())
+    (``train.rundir``), and (``write``) records the config."""
+    return rundir.prepare(
+        cfg.resolved_run_dir, cfg, resumable_changes(cfg), ExperimentConfig(), write=write
+    )
+
+
+def check_counts(cfg: ExperimentConfig) -> None:
+    """ValueError naming the first count flag out of range, before anything is written."""
+    t, e, d = cfg.train, cfg.eval, cfg.data
+    rundir.check_counts({
+        "--train.steps": (t.steps, 1), "--train.batch-size": (t.batch_size, 1),
+        "--train.chunk": (t.chunk, 1), "--train.log-every": (t.log_every, 1),
+        "--train.checkpoint-every": (t.checkpoint_every, 1), "--train.keep": (t.keep, 1),
+        "--train.max-minutes": (t.max_minutes, 0), "--eval.episodes": (e.episodes, 0),
+        "--eval.steps": (e.steps, 0), "--eval.batch-size": (e.batch_size, 1),
+        "--data.num-demos": (d.num_demos, 1), "--data.collect-steps": (d.collect_steps, 0),
+    })  # fmt: skip
+
+
+def check_schedule(cfg: ExperimentConfig) -> None:
+    """ValueError when the run would train past ``policy.total_steps``, where the cosine
+    schedule's learning rate is 0, unless ``train.override_schedule`` says so."""
+    p, t = cfg.policy, cfg.train
+    if p.lr_schedule == "cosine" and t.steps > p.total_steps and not t.override_schedule:
+        raise ValueError(
+            f"--train.steps {t.steps} exceeds --policy.total-steps {p.total_steps}, where the "
+            "cosine learning-rate schedule reaches 0, so the steps after it would not train: "
+            f"pass --policy.total-steps {t.steps} for a new run, or --train.override-schedule "
+            "to train past the schedule's end (or, resuming a run, to give it another "
+            "--policy.total-steps from here on)"
+        )
 
 
 def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
@@ -299,9 +342,16 @@ def _on_mesh(sampler: Sampler, mesh) -> Sampler:
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
     cfg.validate()
+    check_counts(cfg)
+    check_schedule(cfg)
     if cfg.multitask:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
-    run_dir = prepare_run_dir(cfg)
+    run_dir = prepare_run_dir(cfg, write=False)
+    with rundir.lock(run_dir):
+        return _train(cfg, run_dir, progress)
+
+
+def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict[str, Any]:
     done = finished_run(run_dir, cfg)
     if done is not None:
         return done
@@ -315,9 +365,11 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         sampler, norms = build_data(cfg, stores[0], envs[0], mesh)
     policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
     state = learner.init(policy, jax.random.key(cfg.seed))
+    prepare_run_dir(cfg)  # the inputs loaded: record the config
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
     if ckpt.latest_step is not None:
         state, _, step = ckpt.restore(state)
+        ckpt.set_aside(ckpt.skipped)
         print(f"resuming {run_dir} from step {step}")
     state = sharding.replicate(state, mesh)
     chunk = jax.jit(learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk), donate_argnums=0)
@@ -351,6 +403,8 @@ def finished_run(run_dir: pathlib.Path, cfg: ExperimentConfig) -> dict[str, Any]
     if previous is not None:
         eval_json = run_dir / "eval.json"
         print(f"{run_dir} is finished: {eval_json} holds step {step} with these --eval settings")
+        if not (run_dir / "report.md").exists():
+            write_report(run_dir, cfg, previous)
     return previous
 
 
@@ -362,7 +416,11 @@ def finished_evaluation(
     path = run_dir / "eval.json"
     if not path.exists():
         return None
-    result = json.loads(path.read_text())
+    try:
+        result = read_json(path)
+    except ValueError as err:
+        print(f"warning: {err}: evaluating again")
+        return None
     same = (
         result.get("train_steps") == step
         and result.get("eval_config") == rundir.as_json(cfg)["eval"]
@@ -376,9 +434,10 @@ def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` steps, checkpoints every ``checkpoint_every`` and when the
     ``max_minutes`` budget runs out (which ends the loop early)."""
-    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
-    tb = TensorBoardLogger(run_dir / "tb")
     step = int(state.step)
+    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
+    jsonl.rewind(step)  # rows after the checkpoint are logged again
+    tb = TensorBoardLogger(run_dir / "tb", purge_step=step + 1)
     bar = ProgressBar(cfg.train.steps, initial=step, desc=cfg.name, disable=not progress)
     log_fn = make_progress_fn(jsonl, tb, guard=False)
     extra = {"normalizers": norm_lib.to_dict(norms)}
@@ -532,12 +591,12 @@ def _multitask_table(result: dict[str, Any]) -> list[str]:
 
 
 def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str, Any]) -> None:
-    """``eval.json`` and a short ``report.md`` (a multi-task run: one column per task and
-    their mean)."""
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    """``report.md`` and then ``eval.json`` (the mark of a finished run), each written
+    atomically (a multi-task run: one column per task and their mean)."""
     rows = jsonl_rate(run_dir)
     if cfg.multitask:
-        (run_dir / "report.md").write_text("\n".join(_multitask_report(cfg, result, rows)))
+        atomic_write_text(run_dir / "report.md", "\n".join(_multitask_report(cfg, result, rows)))
+        atomic_write_json(run_dir / "eval.json", result)
         return
     lines = [
         f"# {cfg.name}",
@@ -554,7 +613,8 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         *(f"| {m} | {v} |" for m, v in _metric_rows(result, cfg.data.env)),
         "",
     ]
-    (run_dir / "report.md").write_text("\n".join(lines))
+    atomic_write_text(run_dir / "report.md", "\n".join(lines))
+    atomic_write_json(run_dir / "eval.json", result)
 
 
 def _multitask_report(cfg: ExperimentConfig, result: dict[str, Any], rate: float) -> list[str]:
@@ -594,6 +654,8 @@ def main() -> None:
         result = train(cfg)
     except (ValueError, FloatingPointError) as err:
         raise SystemExit(f"error: {err}") from None
+    except KeyboardInterrupt:
+        rundir.exit_interrupted(cfg.resolved_run_dir, "step")
     print(json.dumps(result, indent=2))
 
 
