@@ -19,6 +19,7 @@ import numpy as np
 from envs import registry
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
+from mjxrobust.fileio import atomic_write_text
 
 VERSION = 1
 # Metric -> (heading, higher is better).
@@ -172,7 +173,7 @@ def write_markdown(path: pathlib.Path, result: dict) -> None:
     for metric in _metrics_present(result):
         lines += markdown_table(result, metric)
     lines += stl_table(result)
-    path.write_text("\n".join(lines))
+    atomic_write_text(path, "\n".join(lines))
 
 
 def write_csv(path: pathlib.Path, result: dict) -> None:
@@ -273,8 +274,8 @@ def write_all(
         "table": out_dir / "table.md",
         "csv": out_dir / "results.csv",
     }
-    paths["results"].write_text(json.dumps(_json_safe(result), indent=2) + "\n")
-    paths["timing"].write_text(json.dumps(_json_safe(timing), indent=2) + "\n")
+    atomic_write_text(paths["results"], json.dumps(_json_safe(result), indent=2) + "\n")
+    atomic_write_text(paths["timing"], json.dumps(_json_safe(timing), indent=2) + "\n")
     write_markdown(paths["table"], result)
     write_csv(paths["csv"], result)
     if not plots:
@@ -462,7 +463,7 @@ def write_multitask(
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"results": out_dir / "results.json", "table": out_dir / "table.md"}
-    paths["results"].write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+    atomic_write_text(paths["results"], json.dumps(_json_safe(result), indent=2) + "\n")
     n, seeds = result["episodes_per_seed"], result["seeds"]
     lines = [
         f"# Robustness: {result['suite']} over {len(result['tasks'])} tasks",
@@ -482,7 +483,7 @@ def write_multitask(
         present = {m for cells in run["average"].values() for m in cells["mean"]}
         for metric in (m for m in METRIC_INFO if m in present):
             lines += multitask_table(result, run, metric)
-    paths["table"].write_text("\n".join(lines))
+    atomic_write_text(paths["table"], "\n".join(lines))
     if plots:
         paths["success"] = out_dir / "success.png"
         plot_bars(paths["success"], view, "success")

@@ -42,6 +42,7 @@ import tyro
 from tqdm import tqdm
 
 from eval import report
+from mjxrobust.fileio import atomic_write_text
 from mjxrobust.rollout import episode_keys
 from train import rl as train_rl
 
@@ -261,7 +262,7 @@ def paper_table(result: dict) -> str:
 def write_reports(out_dir: pathlib.Path, result: dict, timing: dict, plots: bool) -> None:
     """``eval.report``'s files and ``paper_table.md`` of one suite's ``result``."""
     report.write_all(out_dir, result, timing, plots=plots)
-    (pathlib.Path(out_dir) / "paper_table.md").write_text(paper_table(result))
+    atomic_write_text(pathlib.Path(out_dir) / "paper_table.md", paper_table(result))
 
 
 def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
