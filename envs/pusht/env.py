@@ -3,7 +3,13 @@
 The task of the diffusion-policy / LeRobot Push-T benchmark, scaled to metres
 (1 px = 1 mm): a round tool tip, position-controlled in the table plane,
 pushes a T-shaped block into the T drawn on the table at the goal pose
-(0, 0, pi/4). Control runs at 10 Hz over 300 steps (30 s), physics at 200 Hz.
+(0, 0, pi/4). Control runs at 10 Hz over 300 steps (30 s).
+
+Two mechanics (``PushTConfig.mechanics``): "gym-pusht", the default, is the
+benchmark's own (pymunk in gym-pusht: a kinematic PD-driven tip at 100 Hz,
+frictionless contact, a block that moves only while pushed), reproduced in JAX by
+``envs.pusht.mechanics``; "mjx-friction" is MuJoCo's contact dynamics at 200 Hz with
+a 1 kg tool on position actuators, tool-block friction and Coulomb table friction.
 
 Cameras follow the Push-T setup of "DINOv2 diffusion policy OOD" (Sec. III-A):
 ``scene`` oversees the workspace; ``tool`` sits 30 cm up the tool's bar and
@@ -26,7 +32,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs.pusht import geometry
+from envs.pusht import geometry, mechanics
 from mjxrobust import render as render_lib
 from mjxrobust.metrics import wrap_angle
 
@@ -37,6 +43,7 @@ WORKSPACE = 0.256  # half side of the 512 mm square workspace
 OBS_MODES = ("image", "hybrid", "state")
 ACTION_MODES = ("absolute", "delta")
 PROPRIO_DIM = {"image": 0, "hybrid": 2, "state": 6}
+MECHANICS = ("gym-pusht", "mjx-friction")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +71,11 @@ class PushTConfig:
       tool_range: half side of the square the tool's initial position is drawn from.
       min_init_error: initial block poses closer to the goal than this normalised
         SE(3) distance are redrawn, so no episode starts solved.
+      mechanics: "gym-pusht" (the benchmark's pymunk mechanics at 100 Hz, see
+        ``envs.pusht.mechanics``) or "mjx-friction" (MuJoCo contacts at 200 Hz with a
+        compliant tool, tool-block friction 0.6 and table friction), kept as a physics
+        variation. Under "gym-pusht" the block's qvel holds the pending velocity of its
+        centre of gravity (vx, vy, w) and the tool's qvel its PD velocity.
     """
 
     obs_mode: Literal["image", "hybrid", "state"] = "hybrid"
@@ -78,6 +90,7 @@ class PushTConfig:
     block_range: float = 0.15
     tool_range: float = 0.20
     min_init_error: float = 2.0
+    mechanics: Literal["gym-pusht", "mjx-friction"] = "gym-pusht"
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -89,6 +102,8 @@ class PushTConfig:
             raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
         if self.block_range + geometry.RADIUS > WORKSPACE:
             raise ValueError("block_range puts the block outside the 0.256 m workspace")
+        if self.mechanics not in MECHANICS:
+            raise ValueError(f"mechanics must be one of {MECHANICS}, got {self.mechanics!r}")
         if self.obs_mode == "image" and not self.render:
             raise ValueError("obs_mode='image' needs render=True: the observation would be empty")
 
@@ -105,6 +120,8 @@ class PushT(Env):
         self.config = config or default_config()
         self.config.validate()
         self.mj_model = mujoco.MjModel.from_xml_path(str(XML_PATH))
+        if self.config.mechanics == "gym-pusht":
+            self.mj_model.opt.timestep = mechanics.DT
         sim_dt = float(self.mj_model.opt.timestep)
         self.n_substeps = round(self.config.control_dt / sim_dt)
         if abs(self.n_substeps * sim_dt - self.config.control_dt) > 1e-9:
@@ -113,6 +130,9 @@ class PushT(Env):
         self._qadr = {
             name: int(self.mj_model.jnt_qposadr[self.mj_model.joint(name).id])
             for name in ("block_x", "block_y", "block_yaw", "tool_x", "tool_y")
+        }
+        self._dofadr = {
+            name: int(self.mj_model.jnt_dofadr[self.mj_model.joint(name).id]) for name in self._qadr
         }
         self.camera_names = CAMERA_NAMES
         self.cameras = (
@@ -165,15 +185,37 @@ class PushT(Env):
         data = state.pipeline_state
         ctrl = jnp.clip(self.target_from_action(data.qpos, action), -WORKSPACE, WORKSPACE)
         data = data.replace(ctrl=ctrl)
+        if self.config.mechanics == "gym-pusht":
+            data = self._step_gym_pusht(data)
+        else:
 
-        def substep_body(d, _):
-            return mjx.step(self.model, d), None
+            def substep_body(d, _):
+                return mjx.step(self.model, d), None
 
-        data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
+            data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
         info = dict(state.info, step=state.info["step"] + 1)
         info["block_pose"] = self.block_pose(data.qpos)
         info["tool_pos"] = self.tool_pos(data.qpos)
         return self._finish(data, info, done=state.done)
+
+    def _step_gym_pusht(self, data: mjx.Data) -> mjx.Data:
+        """``n_substeps`` 10 ms steps of gym-pusht's mechanics towards ``data.ctrl``."""
+        a, d = self._qadr, self._dofadr
+        block_q = jnp.asarray([a["block_x"], a["block_y"], a["block_yaw"]])
+        block_v = jnp.asarray([d["block_x"], d["block_y"], d["block_yaw"]])
+        tool_q = jnp.asarray([a["tool_x"], a["tool_y"]])
+        tool_v = jnp.asarray([d["tool_x"], d["tool_y"]])
+        carry = (data.qpos[block_q], data.qvel[block_v], data.qpos[tool_q], data.qvel[tool_v])
+
+        def substep_body(c, _):
+            return mechanics.step_substep(*c, data.ctrl), None
+
+        (pose, twist, tool, vel), _ = jax.lax.scan(
+            substep_body, carry, None, length=self.n_substeps
+        )
+        qpos = data.qpos.at[block_q].set(pose).at[tool_q].set(tool)
+        qvel = data.qvel.at[block_v].set(twist).at[tool_v].set(vel)
+        return data.replace(qpos=qpos, qvel=qvel, time=data.time + self.config.control_dt)
 
     # -- pieces -----------------------------------------------------------------------
 

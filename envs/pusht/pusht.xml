@@ -4,7 +4,11 @@ the origin. The T block is the benchmark's (bar 120 x 30 mm, stem 30 x 90 mm)
 with its body origin at the middle of the bar's top edge, like the benchmark's
 vertex frame. The block moves in the table plane on slide-slide-hinge joints;
 table friction is joint frictionloss (Coulomb) plus a little viscous damping,
-so the only contacts are tool tip vs. the block's two boxes.
+so the only contacts are tool tip vs. the block's two boxes. These physics
+parameters (timestep, friction, damping, actuators) are those of the
+"mjx-friction" mechanics only; under the default "gym-pusht" mechanics the env
+steps the model's qpos/qvel with envs/pusht/mechanics.py at 100 Hz and uses the
+model for its geometry, cameras and rendering.
 Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 2 the spare
 distractor objects (visible only, parked out of sight), 3 hidden.
 -->
