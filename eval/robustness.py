@@ -572,6 +572,11 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
     bar.close()
     steps = cfg.steps or envs[0].config.episode_steps
     result = report.results_dict(cfg, suite, loaded, per_run, steps)
+    made = {getattr(e.config, "mechanics", None) for e in envs}
+    if len(made) > 1:
+        raise ValueError(f"the runs' envs step different mechanics {sorted(map(str, made))}; "
+                         "evaluate them apart")  # fmt: skip
+    result["mechanics"] = made.pop()
     total_eps = len(loaded) * len(suite.conditions) * cfg.episodes * cfg.seeds
     seconds = time.perf_counter() - t0
     compile_s = sum(t["compile_seconds"] for t in timing.values())
@@ -593,8 +598,11 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
     return result
 
 
-# What outputs must share to be merged: the episodes (keys) they were evaluated on.
-SAME_IN_MERGE = ("version", "suite", "task", "episodes_per_seed", "seeds", "split", "steps")
+# What outputs must share to be merged: the episodes (keys) they were evaluated on and
+# the mechanics that stepped them (absent from outputs older than the field).
+SAME_IN_MERGE = (
+    "version", "suite", "task", "episodes_per_seed", "seeds", "split", "steps", "mechanics",
+)  # fmt: skip
 
 
 def merge(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:

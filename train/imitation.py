@@ -133,9 +133,24 @@ def make_env(cfg: ExperimentConfig, task: str | None = None):
     return registry.make(task, render=cfg.obs_mode != "state", height=res, width=res, **modes)
 
 
+def check_mechanics(store, env) -> None:
+    """Refuses demos made under other mechanics than the env's (Push-T's ``mechanics``;
+    stores that predate the field were made by "mjx-friction")."""
+    if not hasattr(env.config, "mechanics"):
+        return
+    made = store.config.get("env_config", {}).get("mechanics", "mjx-friction")
+    if made != env.config.mechanics:
+        raise ValueError(
+            f"{store.path} holds demonstrations made with mechanics {made!r}, but this run's "
+            f"env steps {env.config.mechanics!r}; collect them again under the env's mechanics "
+            "(python -m train.collect --overwrite, or another --data.demos directory)"
+        )
+
+
 def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
     """One task's device arrays ``[E, T, ...]``: ``qpos``, ``action`` in the policy's
     action space and (unless image-only) ``obs/proprio``."""
+    check_mechanics(store, env)
     arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
     if hasattr(env, "action_from_target"):
         stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
@@ -442,6 +457,8 @@ def evaluate(
         device=jax.devices()[0].device_kind,
         num_devices=jax.device_count(),
     )
+    if hasattr(env.config, "mechanics"):
+        summary["mechanics"] = env.config.mechanics
     return summary
 
 
