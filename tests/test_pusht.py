@@ -98,9 +98,15 @@ def test_reset_and_step_shapes(env, jit_fns):
     assert int(s2.info["step"]) == 1
     for leaf in jax.tree.leaves((s2.obs["proprio"], s2.reward, s2.metrics)):
         assert bool(jnp.all(jnp.isfinite(leaf)))
-    # Position control: the tip moves towards the commanded point.
+    # Position control: the tip moves towards the commanded point by gym-pusht's PD law,
+    # v += (100 (target - x) - 20 v) dt, x += v dt, ten 10 ms steps from rest (a numpy
+    # loop; near the continuous 1 - 2/e of the way, 2.6 mm of the 10 mm).
+    x, v = 0.0, 0.0
+    for _ in range(10):
+        v += (100 * (0.01 - x) - 20 * v) * 0.01
+        x += v * 0.01
     moved = np.asarray(s2.info["tool_pos"] - s.info["tool_pos"])
-    assert np.all(moved > 0.004)
+    np.testing.assert_allclose(moved, [x, x], rtol=1e-4)
 
 
 def test_image_mode_has_no_proprio():
