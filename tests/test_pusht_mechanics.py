@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 import types
 
@@ -14,6 +15,7 @@ from envs.pusht import mechanics
 from envs.pusht.env import PushT, PushTConfig
 from eval import report, robustness
 from train import imitation
+from train.configs import imitation as configs
 
 V = 0.1  # tool speed of the cases below, m/s
 
@@ -94,3 +96,27 @@ def test_merge_refuses_outputs_of_other_mechanics():
         report.merge_results([part("gym-pusht"), part("mjx-friction")], robustness.SAME_IN_MERGE)
     with pytest.raises(ValueError, match="differ in mechanics"):
         report.merge_results([part("gym-pusht"), part(None)], robustness.SAME_IN_MERGE)
+
+
+def test_eval_mechanics_are_checked_before_training_and_tabled():
+    base = configs.pusht_quick()
+    bad = dataclasses.replace(base, eval=dataclasses.replace(base.eval, mechanics=("pymunk",)))
+    with pytest.raises(ValueError, match="mechanics must be one of"):
+        bad.validate()
+    other = dataclasses.replace(base.eval, mechanics=("mjx-friction",))
+    with pytest.raises(ValueError, match="--eval.mechanics is for single-task Push-T"):
+        dataclasses.replace(
+            base, eval=other, data=dataclasses.replace(base.data, env="hockey")
+        ).validate()
+
+    def result(success):
+        stl = {"mu1": 0.0, "mu2t": 0.0, "mu2r": 0.0, "mu3": 0.0}
+        return {"success_rate": success, "final_coverage": 0.5, "stl": stl}
+
+    nominal = {**result(0.75), "mechanics": "gym-pusht"}
+    assert imitation._mechanics_table(nominal) == []
+    table = imitation._mechanics_table(
+        {**nominal, "mechanics_variation": {"mjx-friction": result(0.25)}}
+    )
+    assert "| metric | gym-pusht (nominal) | mjx-friction |" in table
+    assert "| success | 0.750 | 0.250 |" in table

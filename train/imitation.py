@@ -121,8 +121,9 @@ def _has_modes(task: str) -> bool:
     return {"obs_mode", "action_mode"} <= fields
 
 
-def make_env(cfg: ExperimentConfig, task: str | None = None):
-    """The task's env (default: the single task) with the policy's cameras and modes."""
+def make_env(cfg: ExperimentConfig, task: str | None = None, **overrides):
+    """The task's env (default: the single task) with the policy's cameras and modes
+    (``overrides``: further env config fields, e.g. Push-T's ``mechanics``)."""
     task, res = task or cfg.data.env, cfg.policy.image_size
     modes = {"obs_mode": cfg.obs_mode, "action_mode": cfg.action_mode} if _has_modes(task) else {}
     if not modes and cfg.action_mode != "delta":
@@ -130,7 +131,8 @@ def make_env(cfg: ExperimentConfig, task: str | None = None):
             f"{task} acts in end-effector deltas only; pass --action-mode delta "
             f"(got {cfg.action_mode!r})"
         )
-    return registry.make(task, render=cfg.obs_mode != "state", height=res, width=res, **modes)
+    render = cfg.obs_mode != "state"
+    return registry.make(task, render=render, height=res, width=res, **modes, **overrides)
 
 
 def check_mechanics(store, env) -> None:
@@ -321,6 +323,11 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         result = evaluate_tasks(cfg, policy, envs, state.ema_params, norms, mesh, progress)
     else:
         result = evaluate(cfg, policy, envs[0], state.ema_params, norms, mesh, progress)
+        for m in cfg.eval.mechanics:  # the physics variation: same policy and episodes
+            env = make_env(cfg, mechanics=m)
+            result.setdefault("mechanics_variation", {})[m] = evaluate(
+                cfg, policy, env, state.ema_params, norms, mesh, progress
+            )
     result["train_steps"] = int(state.step)
     result["eval_config"] = rundir.as_json(cfg)["eval"]
     write_report(run_dir, cfg, result)
@@ -537,8 +544,29 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         "| --- | --- |",
         *(f"| {m} | {v} |" for m, v in _metric_rows(result)),
         "",
+        *_mechanics_table(result),
     ]
     (run_dir / "report.md").write_text("\n".join(lines))
+
+
+def _mechanics_table(result: dict[str, Any]) -> list[str]:
+    """The robustness table of ``--eval.mechanics``: rows = metrics, columns = the nominal
+    mechanics and each variation (empty without variations)."""
+    variations = result.get("mechanics_variation", {})
+    if not variations:
+        return []
+    columns = {f"{result.get('mechanics', 'nominal')} (nominal)": result, **variations}
+    cells = {name: dict(_metric_rows(r)) for name, r in columns.items()}
+    lines = [
+        "Robustness to the mechanics (physics variation): the same policy and episodes, "
+        "stepped by other mechanics.",
+        "",
+        "| metric | " + " | ".join(columns) + " |",
+        "| --- |" + " --- |" * len(columns),
+    ]
+    for m, _ in _metric_rows(result):
+        lines.append(f"| {m} | " + " | ".join(cells[c].get(m, "n/a") for c in columns) + " |")
+    return lines + [""]
 
 
 def _multitask_report(cfg: ExperimentConfig, result: dict[str, Any], rate: float) -> list[str]:

@@ -93,11 +93,15 @@ class EvalConfig:
       episodes: evaluation episodes (drawn from the "eval" seed split); 0 skips it.
       steps: env steps per episode; 0 keeps the env's episode length.
       batch_size: episodes per jitted rollout.
+      mechanics: Push-T mechanics the policy is also evaluated under, on the same
+        episodes (a physics variation, e.g. "mjx-friction"); the report's robustness
+        table sets each beside the nominal. Empty for none.
     """
 
     episodes: int = 1000
     steps: int = 0
     batch_size: int = 1000
+    mechanics: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,6 +167,16 @@ class ExperimentConfig:
                 f"--policy.num-tasks {n} must equal the {len(tasks)} tasks of --data.tasks "
                 f"{list(tasks)} (0 for a single-task policy)"
             )
+        if self.eval.mechanics:
+            config_cls = registry.spec(self.data.env).config_cls
+            fields = {f.name for f in dataclasses.fields(config_cls)}
+            if self.multitask or "mechanics" not in fields:
+                raise ValueError(
+                    f"--eval.mechanics is for single-task Push-T runs; {list(self.task_names)} "
+                    "have no mechanics to vary"
+                )
+            for m in self.eval.mechanics:
+                dataclasses.replace(config_cls(), mechanics=m).validate()
         return self
 
 
