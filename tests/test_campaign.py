@@ -113,7 +113,7 @@ def test_bad_flags_are_refused_before_anything_runs(tmp_path):
 
 
 def test_dry_run_prints_every_stage_and_runs_nothing(tmp_path):
-    cfg = _cfg(tmp_path, "smoke", "pusht-quick", suites=("pusht-camera-mask",), dry_run=True,
+    cfg = _cfg(tmp_path, "smoke", "pusht-bc-hybrid", suites=("pusht-camera-mask",), dry_run=True,
                train_args=f"--data.demos {tmp_path / 'demos'}")  # fmt: skip
     said: list[str] = []
     assert campaign.campaign(cfg, said.append) == {"tables": {}, "seconds": 0.0}
@@ -153,13 +153,13 @@ def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
     """``NAME=PRESET FLAGS`` (an ablation) trains the preset into runs/NAME with its flags
     after --train-args (so they win), and goes into the tables under NAME."""
     demos = tmp_path / "demos"
-    cfg = _cfg(tmp_path, "pusht-quick", "quick-lr=pusht-quick --policy.lr 1e-3",
+    cfg = _cfg(tmp_path, "pusht-bc-hybrid", "quick-lr=pusht-bc-hybrid --policy.lr 1e-3",
                suites=("pusht-camera-mask",), dry_run=True,
                train_args=f"--data.demos {demos} --policy.lr 5e-4")  # fmt: skip
     assert [(r.name, r.preset, r.flags) for r in cfg.runs] == [
-        ("pusht-quick", "pusht-quick", ()), ("quick-lr", "pusht-quick", ("--policy.lr", "1e-3"))]  # fmt: skip
+        ("pusht-bc-hybrid", "pusht-bc-hybrid", ()), ("quick-lr", "pusht-bc-hybrid", ("--policy.lr", "1e-3"))]  # fmt: skip
     configs = campaign.resolve_runs(cfg)
-    assert (configs["pusht-quick"].policy.lr, configs["quick-lr"].policy.lr) == (5e-4, 1e-3)
+    assert (configs["pusht-bc-hybrid"].policy.lr, configs["quick-lr"].policy.lr) == (5e-4, 1e-3)
     said: list[str] = []
     campaign.campaign(cfg, said.append)
     runs = tmp_path / "c" / "runs"
@@ -169,27 +169,27 @@ def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
     train = [shlex.split(line)[1:] for line in said[start : start + 2]]
     common = ["--data.demos", str(demos), "--policy.lr", "5e-4"]
     assert train == [
-        ["-m", "train.imitation", "pusht-quick", "--run-dir", str(runs / "pusht-quick"), *common],
-        ["-m", "train.imitation", "pusht-quick", "--run-dir", str(runs / "quick-lr"), *common,
+        ["-m", "train.imitation", "pusht-bc-hybrid", "--run-dir", str(runs / "pusht-bc-hybrid"), *common],
+        ["-m", "train.imitation", "pusht-bc-hybrid", "--run-dir", str(runs / "quick-lr"), *common,
          "--policy.lr", "1e-3"],
     ]  # fmt: skip
     probes = [shlex.split(line) for line in said if " eval.probe " in line]
-    assert [p[3] for p in probes] == [str(runs / "pusht-quick"), str(runs / "quick-lr")]
+    assert [p[3] for p in probes] == [str(runs / "pusht-bc-hybrid"), str(runs / "quick-lr")]
     out = tmp_path / "c" / "robustness" / "pusht-camera-mask"
-    assert shlex.split(said[-1])[3:] == ["--merge", str(out / "pusht-quick"), str(out / "quick-lr"),
+    assert shlex.split(said[-1])[3:] == ["--merge", str(out / "pusht-bc-hybrid"), str(out / "quick-lr"),
                                          "--out", str(out)]  # fmt: skip
 
     def refused(*runs, match):
         with pytest.raises(ValueError, match=match):
             campaign.resolve_runs(_cfg(tmp_path, *runs, suites=("pusht-camera-mask",)))
 
-    refused("=pusht-quick --policy.lr 1e-3", match="NAME=PRESET")
-    refused("pusht-quick --policy.lr 1e-3", match="NAME=PRESET")
+    refused("=pusht-bc-hybrid --policy.lr 1e-3", match="NAME=PRESET")
+    refused("pusht-bc-hybrid --policy.lr 1e-3", match="NAME=PRESET")
     refused("x=", match="names no preset")
     refused("x=pusht-quik", match="unknown preset")
     refused("pusht-quick", "pusht-quick=pusht-quick --policy.lr 1e-3", match="given twice")
-    refused("x=pusht-quick --run-dir y", match="--run-dir")
-    refused("x=pusht-quick --policy.no-such 1", match="do not parse for x")
+    refused("x=pusht-bc-hybrid --run-dir y", match="--run-dir")
+    refused("x=pusht-bc-hybrid --policy.no-such 1", match="do not parse for x")
     assert not (tmp_path / "c").exists()
 
 

@@ -227,26 +227,24 @@ def smoke() -> ExperimentConfig:
 
 
 def pusht_quick() -> ExperimentConfig:
-    """The README's default: collect 100 demos, train a small BESO-ACT, evaluate 100 episodes.
+    """The README's default: collect 500 demos, train a small state BC policy, evaluate
+    100 episodes on the gym-pusht mechanics and again on the "mjx-friction" ones.
 
-    Sized to finish in about ten minutes on a 2-core CPU (32x32 cameras, small
-    CNN encoders, a 2+2-layer transformer of width 64, 1,500 steps of batch 32); on a GPU
-    the full presets are the ones to run.
+    Sized for a 2-core CPU (docs/pusht.md, "The default experiment"): Diffusion Policy's
+    low-dim observations (TCP and block pose) over the last 5 steps, a 2+2-layer
+    transformer of width 64 regressing 8 delta actions and executing 4, 8,000 steps of
+    batch 64 on 500 expert demos with DART noise of 1 cm. On a GPU the image presets are
+    the ones to run.
     """
     policy = PolicyConfig(
-        kind="beso",
-        encoder="cnn",
-        encoder_pool="spatial_softmax",
-        feature_dim=32,
-        num_keypoints=16,
-        cnn_filters=(16, 32, 32),
-        cnn_strides=(2, 1, 1),
-        num_cams=2,
-        image_size=32,
-        proprio_dim=2,
-        obs_horizon=2,
-        pred_horizon=16,
-        action_horizon=8,
+        kind="bc",
+        num_cams=0,
+        proprio_dim=PROPRIO_DIM["state"],
+        # The gym-pusht tool lags its target (a PD law): the policy sees its velocity
+        # over a few steps (docs/pusht.md: 1 step 8% success, 2 32%, 3 43%, 4 49%).
+        obs_horizon=5,
+        pred_horizon=8,
+        action_horizon=4,
         action_dim=2,
         embed_dim=64,
         num_heads=4,
@@ -255,15 +253,15 @@ def pusht_quick() -> ExperimentConfig:
         dropout=0.0,
         lr=1e-3,
         warmup_steps=100,
-        total_steps=1500,
+        total_steps=8000,
     ).validate()
     return ExperimentConfig(
         name="pusht-quick",
-        obs_mode="hybrid",
+        obs_mode="state",
         policy=policy,
-        data=DataConfig(demos=pathlib.Path("data/pusht"), num_demos=100),
-        train=TrainConfig(steps=1500, batch_size=32, chunk=1, checkpoint_every=500),
-        eval=EvalConfig(episodes=100, batch_size=100),
+        data=DataConfig(demos=pathlib.Path("data/pusht-quick"), num_demos=500, action_noise=0.01),
+        train=TrainConfig(steps=8000, batch_size=64, chunk=1, checkpoint_every=2000),
+        eval=EvalConfig(episodes=100, batch_size=100, mechanics=("mjx-friction",)),
     )
 
 
