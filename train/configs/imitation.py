@@ -231,8 +231,8 @@ def pusht_quick() -> ExperimentConfig:
     100 episodes on the gym-pusht mechanics and again on the "mjx-friction" ones.
 
     Sized for a 2-core CPU (docs/pusht.md, "The default experiment"): Diffusion Policy's
-    low-dim observations (TCP and block pose) over the last 5 steps, a 2+2-layer
-    transformer of width 64 regressing 8 delta actions and executing 4, 8,000 steps of
+    low-dim observations (TCP and block pose) over the last 4 steps, a 2+2-layer
+    transformer of width 64 regressing 8 delta actions and executing 4, 10,000 steps of
     batch 64 on 500 expert demos with DART noise of 1 cm. On a GPU the image presets are
     the ones to run.
     """
@@ -241,8 +241,8 @@ def pusht_quick() -> ExperimentConfig:
         num_cams=0,
         proprio_dim=PROPRIO_DIM["state"],
         # The gym-pusht tool lags its target (a PD law): the policy sees its velocity
-        # over a few steps (docs/pusht.md: 1 step 8% success, 2 32%, 3 43%, 4 49%).
-        obs_horizon=5,
+        # over a few steps (docs/pusht.md, "The default experiment").
+        obs_horizon=4,
         pred_horizon=8,
         action_horizon=4,
         action_dim=2,
@@ -253,14 +253,14 @@ def pusht_quick() -> ExperimentConfig:
         dropout=0.0,
         lr=1e-3,
         warmup_steps=100,
-        total_steps=8000,
+        total_steps=10_000,
     ).validate()
     return ExperimentConfig(
         name="pusht-quick",
         obs_mode="state",
         policy=policy,
         data=DataConfig(demos=pathlib.Path("data/pusht-quick"), num_demos=500, action_noise=0.01),
-        train=TrainConfig(steps=8000, batch_size=64, chunk=1, checkpoint_every=2000),
+        train=TrainConfig(steps=10_000, batch_size=64, chunk=1, checkpoint_every=2000),
         eval=EvalConfig(episodes=100, batch_size=100, mechanics=("mjx-friction",)),
     )
 
