@@ -166,8 +166,9 @@ def _has_modes(task: str) -> bool:
     return {"obs_mode", "action_mode"} <= fields
 
 
-def make_env(cfg: ExperimentConfig, task: str | None = None):
-    """The task's env (default: the single task) with the policy's cameras and modes."""
+def make_env(cfg: ExperimentConfig, task: str | None = None, **overrides):
+    """The task's env (default: the single task) with the policy's cameras and modes
+    (``overrides``: further env config fields, e.g. Push-T's ``mechanics``)."""
     task, res = task or cfg.data.env, cfg.policy.image_size
     modes = {"obs_mode": cfg.obs_mode, "action_mode": cfg.action_mode} if _has_modes(task) else {}
     if not modes and cfg.action_mode != "delta":
@@ -175,12 +176,28 @@ def make_env(cfg: ExperimentConfig, task: str | None = None):
             f"{task} acts in end-effector deltas only; pass --action-mode delta "
             f"(got {cfg.action_mode!r})"
         )
-    return registry.make(task, render=cfg.obs_mode != "state", height=res, width=res, **modes)
+    render = cfg.obs_mode != "state"
+    return registry.make(task, render=render, height=res, width=res, **modes, **overrides)
+
+
+def check_mechanics(store, env) -> None:
+    """Refuses demos made under other mechanics than the env's (Push-T's ``mechanics``;
+    stores that predate the field were made by "mjx-friction")."""
+    if not hasattr(env.config, "mechanics"):
+        return
+    made = store.config.get("env_config", {}).get("mechanics", "mjx-friction")
+    if made != env.config.mechanics:
+        raise ValueError(
+            f"{store.path} holds demonstrations made with mechanics {made!r}, but this run's "
+            f"env steps {env.config.mechanics!r}; collect them again under the env's mechanics "
+            "(python -m train.collect --overwrite, or another --data.demos directory)"
+        )
 
 
 def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
     """One task's device arrays ``[E, T, ...]``: ``qpos``, ``action`` in the policy's
     action space and (unless image-only) ``obs/proprio``."""
+    check_mechanics(store, env)
     arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
     if hasattr(env, "action_from_target"):
         stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
@@ -384,6 +401,11 @@ def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict
         result = evaluate_tasks(cfg, policy, envs, state.ema_params, norms, mesh, progress)
     else:
         result = evaluate(cfg, policy, envs[0], state.ema_params, norms, mesh, progress)
+        for m in cfg.eval.mechanics:  # the physics variation: same policy and episodes
+            env = make_env(cfg, mechanics=m)
+            result.setdefault("mechanics_variation", {})[m] = evaluate(
+                cfg, policy, env, state.ema_params, norms, mesh, progress
+            )
     result["train_steps"] = int(state.step)
     result["eval_config"] = rundir.as_json(cfg)["eval"]
     write_report(run_dir, cfg, result)
@@ -531,6 +553,8 @@ def evaluate(
         device=jax.devices()[0].device_kind,
         num_devices=jax.device_count(),
     )
+    if hasattr(env.config, "mechanics"):
+        summary["mechanics"] = env.config.mechanics
     return summary
 
 
@@ -612,9 +636,30 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
         "| --- | --- |",
         *(f"| {m} | {v} |" for m, v in _metric_rows(result, cfg.data.env)),
         "",
+        *_mechanics_table(result),
     ]
     atomic_write_text(run_dir / "report.md", "\n".join(lines))
     atomic_write_json(run_dir / "eval.json", result)
+
+
+def _mechanics_table(result: dict[str, Any]) -> list[str]:
+    """The robustness table of ``--eval.mechanics``: rows = metrics, columns = the nominal
+    mechanics and each variation (empty without variations)."""
+    variations = result.get("mechanics_variation", {})
+    if not variations:
+        return []
+    columns = {f"{result.get('mechanics', 'nominal')} (nominal)": result, **variations}
+    cells = {name: dict(_metric_rows(r)) for name, r in columns.items()}
+    lines = [
+        "Robustness to the mechanics (physics variation): the same policy and episodes, "
+        "stepped by other mechanics.",
+        "",
+        "| metric | " + " | ".join(columns) + " |",
+        "| --- |" + " --- |" * len(columns),
+    ]
+    for m, _ in _metric_rows(result):
+        lines.append(f"| {m} | " + " | ".join(cells[c].get(m, "n/a") for c in columns) + " |")
+    return lines + [""]
 
 
 def _multitask_report(cfg: ExperimentConfig, result: dict[str, Any], rate: float) -> list[str]:
