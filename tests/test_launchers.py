@@ -95,4 +95,6 @@ def test_bench_writes_json(tmp_path):
     result = json.loads(out.read_text())
     run = result["runs"][0]["physics"]
     assert result["backend"] == "cpu" and run["physics_steps_per_s"] > 0
-    assert run["physics_steps_per_s"] == pytest.approx(run["env_steps_per_s"] * 20)
+    # gym-pusht's mechanics (the default) take ten 10 ms steps per 10 Hz control step.
+    assert run["substeps"] == 10
+    assert run["physics_steps_per_s"] == pytest.approx(run["env_steps_per_s"] * 10)

@@ -318,8 +318,9 @@ def test_distractor_placement_reads_the_model():
 
 def test_distractors_change_no_physics():
     # The added geoms: MuJoCo steps bit-identically with and without them, and MJX
-    # reserves no contact slot for them.
-    new = registry.make("pusht", render=False).mj_model
+    # reserves no contact slot for them. MuJoCo's own contacts step the "mjx-friction"
+    # mechanics; gym-pusht's (the default) collide the tool and the T alone, in JAX.
+    new = registry.make("pusht", render=False, mechanics="mjx-friction").mj_model
     old = _without_distractors()
     trajectories = []
     for mj in (new, old):

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from envs.pusht.geometry import COVERAGE_METHOD
 from mjxrobust import fileio
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
@@ -338,7 +339,7 @@ def test_a_torn_metrics_line_is_dropped_and_the_report_still_written(tmp_path, c
         "success_rate": 0.5, "final_coverage": 0.7, "train_steps": cfg.train.steps,
         "stl": {"mu1": 0.1, "mu2t": 0.2, "mu2r": 0.3, "mu3": 0.4}, "episodes": 4,
         "steps_per_episode": 24, "episodes_per_second": 2.0, "device": "cpu",
-        "eval_config": rundir.as_json(cfg)["eval"],
+        "eval_config": rundir.as_json(cfg)["eval"], "coverage": COVERAGE_METHOD,
     }  # fmt: skip
     fileio.atomic_write_json(run_dir / "eval.json", result)
     assert imitation.finished_run(run_dir, cfg) == result
