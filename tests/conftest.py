@@ -126,3 +126,17 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.module.__name__
         item.add_marker(pytest.mark.xdist_group("trained_run" if name in shared else name))
+
+
+@pytest.fixture(scope="session")
+def smoke_demos(tmp_path_factory):
+    """Three 24-step Push-T expert demos at 16 px, collected once per test process; the
+    tests that train on them only read them."""
+    from train import collect as collect_lib
+
+    out = tmp_path_factory.mktemp("smoke-demos") / "pusht"
+    collect_lib.collect(
+        collect_lib.CollectConfig(episodes=3, steps=24, out=out, views=0, resolution=16),
+        progress=False,
+    )
+    return out

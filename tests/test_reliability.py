@@ -66,13 +66,8 @@ def no_loading(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "pusht"
-    collect_lib.collect(
-        collect_lib.CollectConfig(episodes=3, steps=24, out=out, views=0, resolution=16),
-        progress=False,
-    )
-    return out
+def demos(smoke_demos):
+    return smoke_demos
 
 
 def _cfg(demos, run_dir, steps, **train):

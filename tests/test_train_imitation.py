@@ -13,19 +13,13 @@ import pytest
 
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
-from train import collect as collect_lib
 from train import imitation
 from train.configs.imitation import PRESETS, EvalConfig, TrainConfig
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demos") / "pusht"
-    collect_lib.collect(
-        collect_lib.CollectConfig(episodes=3, steps=24, out=out, views=0, resolution=16),
-        progress=False,
-    )
-    return out
+def demos(smoke_demos):
+    return smoke_demos
 
 
 def _cfg(demos, run_dir, steps):
