@@ -55,6 +55,7 @@ class ProfileBench:
       compute_dtype: trunk compute dtype (empty: the preset's).
       frame_cache: render the frames once before training (imitation).
       cnn_strides: RL image encoders' conv strides (empty: the preset's).
+      camera_batching: imitation ``PolicyConfig.camera_batching`` (empty: the preset's).
       seeds: training seeds side by side in one compiled program (``vmap`` over the
         seed axis); samples/s and updates/s then count every seed's.
       chunk: updates (imitation) or train steps (RL) per call.
@@ -72,6 +73,7 @@ class ProfileBench:
     compute_dtype: str = ""
     frame_cache: bool = False
     cnn_strides: tuple[int, ...] = ()
+    camera_batching: str = ""
     seeds: int = 1
     chunk: int = 20
     chunks: int = 3
@@ -283,6 +285,7 @@ def _imitation_chunk(cfg: ProfileBench):
         chunk=cfg.chunk,
         tasks=cfg.tasks,
         image_size=cfg.image_size,
+        camera_batching=cfg.camera_batching,
     )
     built = bench_train.build_chunk(tb, cfg.compute_dtype or exp.policy.compute_dtype,
                                     cfg.frame_cache, 1, seeds=cfg.seeds)  # fmt: skip
@@ -361,6 +364,7 @@ def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
                 ("dtype", cfg.compute_dtype or "preset"),
                 ("frame_cache", cfg.frame_cache),
                 ("cnn_strides", cfg.cnn_strides or "preset"),
+                ("camera_batching", cfg.camera_batching or "preset"),
                 ("seeds", cfg.seeds),
                 ("image_size", cfg.image_size or "preset"),
                 ("batch", cfg.batch_size or "preset"),

@@ -49,6 +49,9 @@ class TrainBench:
       tasks: multi-task presets: these of the preset's tasks only (the batch keeps
         ``batch_size`` rows), so a measurement needs only their demos.
       image_size: camera resolution (0: the preset's).
+      camera_batching: ``PolicyConfig.camera_batching`` ("": the preset's).
+      seeds: learners trained side by side in one program (``vmap`` over a seed axis,
+        the data shared); samples/s counts every seed's samples.
     """
 
     preset: str = "pusht-beso-image"
@@ -63,6 +66,8 @@ class TrainBench:
     out: pathlib.Path = pathlib.Path("bench_results/train.json")
     tasks: tuple[str, ...] = ()
     image_size: int = 0
+    camera_batching: str = ""
+    seeds: int = 1
 
 
 def experiment(
@@ -80,6 +85,10 @@ def experiment(
     overrides: dict[str, Any] = {"compute_dtype": compute_dtype}
     if cfg.image_size:
         overrides["image_size"] = cfg.image_size
+    if cfg.camera_batching:
+        overrides["camera_batching"] = cfg.camera_batching
+    if cfg.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
     data = dataclasses.replace(
         exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
     )
@@ -151,7 +160,7 @@ def bench_one(
     first ``num_devices`` devices (``build_chunk``)."""
     from mjxrobust import memory
 
-    built = build_chunk(cfg, compute_dtype, frame_cache, num_devices)
+    built = build_chunk(cfg, compute_dtype, frame_cache, num_devices, seeds=cfg.seeds)
     exp, chunk, state, data = built["exp"], built["chunk"], built["state"], built["data"]
     data_s, compile_s = built["data_seconds"], built["compile_seconds"]
     t0 = time.perf_counter()
@@ -164,10 +173,12 @@ def bench_one(
         state, metrics = chunk(state, data)
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t)
-    samples = cfg.chunk * exp.train.batch_size
+    samples = cfg.chunk * exp.train.batch_size * cfg.seeds
     return {
         "compute_dtype": compute_dtype,
         "frame_cache": frame_cache,
+        "camera_batching": exp.policy.camera_batching,
+        "seeds": cfg.seeds,
         "num_devices": num_devices,
         "batch_size": exp.train.batch_size,
         "data_seconds": data_s,
@@ -176,7 +187,7 @@ def bench_one(
         "seconds_per_chunk": best,
         "compile_seconds": compile_s,
         "first_call_seconds": first_s,
-        "loss": float(metrics["train/loss"]),
+        "loss": float(jax.numpy.mean(metrics["train/loss"])),
         # The chunk's program (state, data, scratch) and the process's peak so far,
         # which includes the data pipeline's arrays and the earlier settings' buffers.
         "program_memory": memory.program_memory(chunk),

@@ -120,3 +120,28 @@ def test_eval_mechanics_are_checked_before_training_and_tabled():
     )
     assert "| metric | gym-pusht (nominal) | mjx-friction |" in table
     assert "| success | 0.750 | 0.250 |" in table
+
+
+def test_training_and_collection_take_the_mechanics_and_refuse_them_elsewhere():
+    """``--data.mechanics`` steps the run's env (and its collection) under the chosen
+    mechanics; tasks without mechanics refuse the flag before anything runs."""
+    from train import collect
+
+    base = configs.pusht_quick()
+    mjx = dataclasses.replace(base, data=dataclasses.replace(base.data, mechanics="mjx-friction"))
+    assert imitation.make_env(mjx.validate()).config.mechanics == "mjx-friction"
+    assert imitation.make_env(base).config.mechanics == "gym-pusht"
+    assert imitation.collect_config(mjx, "pusht").mechanics == "mjx-friction"
+    # The eval-time variation still overrides the run's own mechanics.
+    assert imitation.make_env(mjx, mechanics="gym-pusht").config.mechanics == "gym-pusht"
+    bad = dataclasses.replace(base, data=dataclasses.replace(base.data, mechanics="pymunk"))
+    with pytest.raises(ValueError, match="mechanics must be one of"):
+        bad.validate()
+    hockey = dataclasses.replace(
+        base, data=dataclasses.replace(base.data, env="hockey", mechanics="mjx-friction")
+    )
+    with pytest.raises(ValueError, match="--data.mechanics is for single-task Push-T"):
+        hockey.validate()
+    with pytest.raises(ValueError, match="--mechanics is for Push-T; hockey"):
+        collect.env_overrides("hockey", "mjx-friction")
+    assert collect.env_overrides("pusht", "") == {}

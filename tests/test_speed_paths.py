@@ -221,3 +221,51 @@ def test_profile_bench_runs_rl_seeds_side_by_side_on_cpu(tmp_path):
     assert (tmp_path / "p.md").read_text().startswith("rl-smoke: no device kernels")
     with pytest.raises(ValueError, match="--seeds"):
         bench_profile.run_profile_bench(dataclasses.replace(cfg, seeds=0))
+
+
+@pytest.mark.parametrize("encoder", ["resnet18", "cnn"])
+def test_batched_camera_encoders_equal_separate_encoders(encoder):
+    """``camera_batching="batched"`` runs the C encoders as one vmapped computation over
+    the camera axis; with the same parameter tree it gives the separate encoders'
+    features and gradients (float32 on the CPU: equal up to summation order)."""
+    from mjxrobust.agents.imitation.networks import ObservationEncoder
+
+    base = im.tiny_config("beso")
+    kw = {"encoder": encoder, "num_cams": 3, "image_size": 16, "compute_dtype": "float32",
+          "proprio_dim": 0}
+    if encoder == "cnn":
+        kw.update(encoder_pool="spatial_softmax", cnn_filters=(8, 16), cnn_strides=(2, 1))
+    sep = dataclasses.replace(base, camera_batching="separate", **kw).validate()
+    bat = dataclasses.replace(sep, camera_batching="batched").validate()
+    rgb = jax.random.randint(jax.random.key(0), (2, 2, 3, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    obs = {"rgb": rgb}
+    params = ObservationEncoder(sep, project_proprio=False).init(jax.random.key(1), obs)
+    params_b = ObservationEncoder(bat, project_proprio=False).init(jax.random.key(1), obs)
+    assert jax.tree.structure(params) == jax.tree.structure(params_b)
+    # Random parameters everywhere (init zeroes some output layers).
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(2), len(leaves))
+    params = jax.tree.unflatten(
+        tree, [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
+    )
+
+    def features(cfg, p):
+        return ObservationEncoder(cfg, project_proprio=False).apply(p, obs)[0]
+
+    f_sep, f_bat = features(sep, params), features(bat, params)
+    assert f_bat.shape == (2, 2, 3, sep.feature_dim) and float(jnp.std(f_sep)) > 1e-3
+    np.testing.assert_allclose(f_bat, f_sep, rtol=1e-5, atol=1e-5)
+    # Each camera's features come from its own encoder: permuting the cameras'
+    # parameters permutes the features.
+    swapped = jax.tree.map(lambda x: x, params)
+    swapped["params"]["cam0"], swapped["params"]["cam2"] = (
+        params["params"]["cam2"], params["params"]["cam0"])  # fmt: skip
+    f_swap = features(bat, swapped)
+    assert not np.allclose(f_swap[:, :, 0], f_bat[:, :, 0], atol=1e-3)
+
+    def loss(cfg):
+        return lambda p: jnp.sum(jnp.sin(features(cfg, p)))
+
+    g_sep, g_bat = jax.grad(loss(sep))(params), jax.grad(loss(bat))(params)
+    for a, b in zip(jax.tree.leaves(g_sep), jax.tree.leaves(g_bat)):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)

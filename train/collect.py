@@ -56,6 +56,9 @@ class CollectConfig:
       action_noise: std of Gaussian noise on the executed actions (action units,
         metres for Push-T) while the expert's clean actions are stored (DART):
         the demos then cover recoveries from a learned policy's small errors.
+      mechanics: Push-T's mechanics ("gym-pusht" or "mjx-friction"; "" keeps the
+        env's default). The store records them, and training refuses demos made under
+        other mechanics than its env's.
     """
 
     env: str = "pusht"
@@ -69,6 +72,18 @@ class CollectConfig:
     overwrite: bool = False
     views: int = 4
     action_noise: float = 0.0
+    mechanics: str = ""
+
+
+def env_overrides(task: str, mechanics: str) -> dict[str, Any]:
+    """``{"mechanics": mechanics}`` for a task whose env config has mechanics ({} when
+    ``mechanics`` is ""); a clear error for a task without them."""
+    if not mechanics:
+        return {}
+    fields = {f.name for f in dataclasses.fields(registry.spec(task).config_cls)}
+    if "mechanics" not in fields:
+        raise ValueError(f"--mechanics is for Push-T; {task} has no mechanics to choose")
+    return {"mechanics": mechanics}
 
 
 def _batch_size(cfg: CollectConfig, env: Any, steps: int) -> int:
@@ -122,7 +137,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
         "--episodes": (cfg.episodes, 1), "--batch-size": (cfg.batch_size, 0),
         "--resolution": (cfg.resolution, 1), "--steps": (cfg.steps, 0), "--views": (cfg.views, 0),
     })  # fmt: skip
-    env = registry.make(cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution)
+    env = registry.make(
+        cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution,
+        **env_overrides(cfg.env, cfg.mechanics),
+    )  # fmt: skip
     steps = cfg.steps or env.config.episode_steps
     interval = registry.spec(cfg.env).stl_interval
     if steps <= interval:

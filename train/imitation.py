@@ -138,6 +138,7 @@ def collect_config(cfg: ExperimentConfig, task: str) -> collect_lib.CollectConfi
         views=0 if cfg.multitask else 1,
         action_noise=d.action_noise,
         steps=d.collect_steps,
+        mechanics=d.mechanics,
     )
 
 
@@ -177,6 +178,7 @@ def make_env(cfg: ExperimentConfig, task: str | None = None, **overrides):
             f"(got {cfg.action_mode!r})"
         )
     render = cfg.obs_mode != "state"
+    overrides = collect_lib.env_overrides(task, cfg.data.mechanics) | overrides
     return registry.make(task, render=render, height=res, width=res, **modes, **overrides)
 
 

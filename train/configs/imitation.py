@@ -48,6 +48,8 @@ class DataConfig:
         0.74 GB for 100 tabletop demos of 150 steps, four cameras at 64x64. None (the
         default) decides by the device: on when the frames take at most half of an
         accelerator's memory, off on a CPU or when they do not fit; the run says which.
+      mechanics: Push-T's mechanics for training, collection and evaluation
+        ("gym-pusht" or "mjx-friction"; "" keeps the env's default, gym-pusht's).
     """
 
     env: str = "pusht"
@@ -58,6 +60,7 @@ class DataConfig:
     tasks: tuple[str, ...] = ()
     collect_steps: int = 0
     frame_cache: bool | None = None
+    mechanics: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +176,14 @@ class ExperimentConfig:
                 f"--policy.num-tasks {n} must equal the {len(tasks)} tasks of --data.tasks "
                 f"{list(tasks)} (0 for a single-task policy)"
             )
+        if self.data.mechanics:
+            config_cls = registry.spec(self.data.env).config_cls
+            if self.multitask or "mechanics" not in {f.name for f in dataclasses.fields(config_cls)}:
+                raise ValueError(
+                    f"--data.mechanics is for single-task Push-T runs; {list(self.task_names)} "
+                    "have no mechanics to choose"
+                )
+            dataclasses.replace(config_cls(), mechanics=self.data.mechanics).validate()
         if self.eval.mechanics:
             config_cls = registry.spec(self.data.env).config_cls
             fields = {f.name for f in dataclasses.fields(config_cls)}

@@ -29,6 +29,7 @@ NoiseCond = Literal["add", "token"]
 LrSchedule = Literal["cosine", "constant"]
 Representation = Literal["plain", "disentangled"]
 ComputeDtype = Literal["auto", "float32", "bfloat16"]
+CameraBatching = Literal["separate", "batched"]
 
 KINDS = ("bc", "beso", "dp_unet")
 ENCODERS = ("resnet18", "cnn", "dinov2")
@@ -182,6 +183,12 @@ class PolicyConfig:
     float32), which the accelerators' tensor cores run faster; "auto" is bfloat16 on an
     accelerator and float32 on a CPU (``mjxrobust.precision``). Other encoders stay
     float32 under "auto"; "bfloat16" is for ResNet-18 only."""
+    camera_batching: CameraBatching = "separate"
+    """How the per-camera encoders run: "separate" calls each camera's encoder on its own
+    images (C graphs); "batched" runs all C as one computation over a stacked camera
+    axis (``jax.vmap`` over the cameras' parameters and images, which XLA lowers to
+    grouped convolutions). The parameters (``cam0 .. cam{C-1}``) and the outputs are
+    the same either way; only the speed differs (``docs/benchmarks.md``)."""
     image_shift: int = 0
     """Training-time random shift of the camera images by up to this many pixels each way
     (DrQ's edge-padded crop, ``representation.augment.random_shift``; one draw per sample,
@@ -395,6 +402,8 @@ def _check_representation(c: PolicyConfig) -> list[str]:
         )
     elif c.compute_dtype == "bfloat16" and c.encoder != "resnet18":
         out.append(f"compute_dtype={c.compute_dtype!r} applies to the resnet18 encoder only")
+    if c.camera_batching not in ("separate", "batched"):
+        out.append(f"camera_batching must be 'separate' or 'batched'; got {c.camera_batching!r}")
     if c.image_shift < 0 or (c.image_shift and 2 * c.image_shift >= c.image_size):
         out.append(f"image_shift must be in [0, image_size / 2); got {c.image_shift}")
     elif c.image_shift and c.num_cams < 1:

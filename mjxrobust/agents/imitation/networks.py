@@ -57,12 +57,13 @@ from mjxrobust.nets import projection, vit
 Obs = dict[str, jax.Array]
 
 
-def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
+def make_image_encoder(config: PolicyConfig, name: str | None, **module_kw: Any) -> nn.Module:
     """One camera's image encoder: ``[..., H, W, 3] -> [..., F]``.
 
     Args:
       config: policy config (encoder, encoder_pool, feature_dim and sizes).
       name: submodule name.
+      module_kw: passed to the module (``parent=None`` makes an unbound one).
 
     Returns:
       A ``nets.ResNet18`` or ``nets.ConvEncoder`` ending in a Dense layer to F, or a
@@ -77,6 +78,7 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
             num_keypoints=config.num_keypoints,
             dtype=precision.compute_dtype(config.compute_dtype),
             name=name,
+            **module_kw,
         )
     if config.encoder == "cnn":
         return nets.ConvEncoder(
@@ -86,6 +88,7 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
             num_keypoints=config.num_keypoints,
             out_dim=config.feature_dim,
             name=name,
+            **module_kw,
         )
     if config.encoder == "dinov2":
         return projection.FrozenDinoEncoder(
@@ -93,6 +96,7 @@ def make_image_encoder(config: PolicyConfig, name: str) -> nn.Module:
             head=projection.HeadConfig(out_dim=config.feature_dim),
             image_size=config.vit_image_size or None,
             name=name,
+            **module_kw,
         )
     raise ValueError(f"encoder must be 'resnet18', 'cnn' or 'dinov2'; got {config.encoder!r}")
 
@@ -138,15 +142,39 @@ class ObservationEncoder(nn.Module):
             rgb = obs["rgb"]
             if rgb.ndim != 6 or rgb.shape[2] != cfg.num_cams:
                 raise ValueError(f"rgb must be [B, To, {cfg.num_cams}, H, W, 3]; got {rgb.shape}")
-            image_features = jnp.stack(
-                [make_image_encoder(cfg, f"cam{c}")(rgb[:, :, c]) for c in range(cfg.num_cams)],
-                axis=2,
-            )
+            if cfg.camera_batching == "batched" and not self.is_initializing():
+                image_features = self._batched_cameras(rgb)
+            else:
+                image_features = jnp.stack(
+                    [
+                        make_image_encoder(cfg, f"cam{c}")(rgb[:, :, c])
+                        for c in range(cfg.num_cams)
+                    ],
+                    axis=2,
+                )
         if cfg.proprio_dim > 0:
             proprio = obs["proprio"].astype(jnp.float32)
             if self.project_proprio:
                 proprio = nn.Dense(cfg.token_dim, name="proprio_proj")(proprio)
         return image_features, proprio
+
+    def _batched_cameras(self, rgb: jax.Array) -> jax.Array:
+        """All cameras' encoders as one computation: ``[B, To, C, H, W, 3] -> [B, To, C, F]``.
+
+        Reads the parameters of ``cam0 .. cam{C-1}`` (created by the separate path at
+        init, so both paths share one parameter tree), stacks them on a camera axis and
+        maps one unbound encoder over cameras and their images with ``jax.vmap``.
+        """
+        cfg = self.config
+        params = self.variables["params"]
+        stacked = jax.tree.map(
+            lambda *leaves: jnp.stack(leaves), *[params[f"cam{c}"] for c in range(cfg.num_cams)]
+        )
+        encoder = make_image_encoder(cfg, None, parent=None)
+        features = jax.vmap(lambda p, x: encoder.apply({"params": p}, x), in_axes=(0, 2))(
+            stacked, rgb
+        )  # [C, B, To, F]
+        return jnp.moveaxis(features, 0, 2)
 
 
 class DisentangleHeads(nn.Module):
