@@ -68,6 +68,7 @@ class TrainBench:
     image_size: int = 0
     camera_batching: str = ""
     seeds: int = 1
+    mechanics: str = ""
 
 
 def experiment(
@@ -90,8 +91,9 @@ def experiment(
     if cfg.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
     data = dataclasses.replace(
-        exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache
-    )
+        exp.data, demos=cfg.demos, num_demos=cfg.num_demos, frame_cache=frame_cache,
+        mechanics=cfg.mechanics or exp.data.mechanics,
+    )  # fmt: skip
     if cfg.tasks:
         unknown = [t for t in cfg.tasks if t not in exp.data.tasks]
         if unknown:
