@@ -299,3 +299,29 @@ def test_every_goal_compiles_and_is_false_on_a_spread_out_scene(suite):
         # off): no goal of the 30 holds.
         s = s.replace(pos=s.pos.at[:, 0].set(jnp.arange(len(c.entities), dtype=jnp.float32)))
         assert not bool(c(s)), p.task
+
+
+def test_task_kinds_and_the_table_in_docs():
+    kinds = {(s, i): lp.task_kind(p) for s in bddl.SUITES for i, p in enumerate(bddl.load_suite(s))}
+    assert all(kinds[("libero_spatial", i)] == "pick-place-on" for i in range(10))
+    assert all(kinds[("libero_object", i)] == "pick-place-in" for i in range(10))
+    assert [kinds[("libero_goal", i)] for i in range(10)] == [
+        "open",
+        "pick-place-on",
+        "pick-place-on",
+        "open+pick-place-in",
+        "pick-place-on",
+        "push",
+        "pick-place-on",
+        "turn-on",
+        "pick-place-on",
+        "pick-place-on",
+    ]
+    goal = bddl.load_suite("libero_goal")
+    assert lp.goal_fixtures(goal[1]) == ("flat_stove_1",)
+    assert lp.goal_fixtures(goal[5]) == ("main_table",)
+    assert lp.goal_fixtures(goal[6]) == ("akita_black_bowl_1",)
+    table = lp.tasks_markdown()
+    assert table.count("\n") == 32
+    doc = (bddl.BDDL_DIR.parents[2] / "docs" / "libero.md").read_text()
+    assert table in doc  # regenerate with: python -m envs.tabletop.libero_predicates

@@ -479,3 +479,69 @@ def compile_atoms(problem: bddl.Problem, atoms: Sequence[bddl.Atom]) -> Compiled
 def compile_goal(problem: bddl.Problem) -> Compiled:
     """``goal_check``: the task's goal, ``state -> bool[batch]``."""
     return compile_atoms(problem, problem.goal.atoms())
+
+
+def task_kind(problem: bddl.Problem) -> str:
+    """The kind of a task, read off its goal: ``open``/``close`` (a drawer),
+    ``turn-on``/``turn-off`` (the knob), ``pick-place-on`` (onto an object or a
+    fixture's site), ``pick-place-in`` (into a site; ``open+pick-place-in`` where that
+    site is a drawer that no init atom opens), ``push`` (onto a table region, with an
+    instruction that says push; ``place-on-region`` otherwise); goals of several atoms
+    join their kinds with ``+``."""
+    regions = {r.name: r for r in problem.regions}
+    opened = {a.args[0] for a in problem.init if a.predicate == "Open"}
+    kinds = []
+    for atom in problem.goal.atoms():
+        pred, args = atom.predicate, atom.args
+        if pred in ("Open", "Close"):
+            kinds.append(pred.lower())
+        elif pred in ("Turnon", "Turnoff"):
+            kinds.append({"Turnon": "turn-on", "Turnoff": "turn-off"}[pred])
+        elif pred == "In":
+            region = regions[args[1]]
+            site = SITES.get((problem.category(region.target), region.local_name))
+            drawer = site is not None and site.joint is not None
+            kinds.append(
+                "open+pick-place-in" if drawer and args[1] not in opened else "pick-place-in"
+            )
+        elif args[1] in regions and regions[args[1]].target == problem.workspace:
+            push = problem.benchmark_language.startswith("push")
+            kinds.append("push" if push else "place-on-region")
+        else:
+            kinds.append("pick-place-on")
+    return "+".join(kinds)
+
+
+def goal_fixtures(problem: bddl.Problem) -> tuple[str, ...]:
+    """Instances the goal involves besides the object moved: the supports, containers and
+    articulated fixtures its atoms name, directly or through a region's target."""
+    regions = {r.name: r for r in problem.regions}
+    out: list[str] = []
+    for atom in problem.goal.atoms():
+        args = atom.args if len(atom.args) == 1 else atom.args[1:]
+        for a in args:
+            name = regions[a].target if a in regions else a
+            if name not in out:
+                out.append(name)
+    return tuple(out)
+
+
+def tasks_markdown() -> str:
+    """The table of the 30 tasks of ``docs/libero.md``, from their BDDL files."""
+    lines = [
+        "| suite | # | LIBERO's instruction (benchmark) | file's `:language` | kind | goal | goal involves | scene fixtures |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for suite in bddl.SUITES:
+        for i, p in enumerate(bddl.load_suite(suite)):
+            fixtures = [f"{f.name} ({f.category})" for f in p.fixtures]
+            goal = " ".join(str(a) for a in p.goal.atoms())
+            lines.append(
+                f"| {suite} | {i} | {p.benchmark_language} | {p.language} | {task_kind(p)} | "
+                f"`{goal}` | {', '.join(goal_fixtures(p))} | {', '.join(fixtures)} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(tasks_markdown(), end="")
