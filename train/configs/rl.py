@@ -8,12 +8,16 @@ Every method preset trains on electronic part 1 and PCB layout 1 (Sec. IV-B)
 with the two tool cameras and the three state streams (pose, twist, F/T), each
 its own modality ("the feature extractor design outlined in Section III-B for
 all the algorithms", Sec. IV-C). The start height rises linearly from 2 mm to
-20 mm over training (Sec. IV-B). Sizes we chose where the paper is silent:
-64 x 64 cameras (the paper: 128 x 128; ``--env.height 128 --env.width 128``),
+20 mm over training (Sec. IV-B). The cameras are the paper's 128 x 128, and the image
+encoders' four conv layers (the paper's 32-64-128-256 filters and spatial softmax) use
+strides 2-2-2-1, which the paper does not give: they leave a 16 x 16 map for the
+keypoints and cost about a fourteenth of strides 2-1-1-1 (``docs/benchmarks.md``).
+Sizes we chose where the paper is silent:
 episodes of 150 steps (15 s at 10 Hz, above the paper's longest mean insertion
 time of 13.85 s), 8 envs with 8 updates per step (one update per collected
 transition, as the paper's single robot), and a replay buffer that holds all
-50,000 training transitions (2.5 GB at 64 x 64).
+50,000 training transitions (9.8 GB at 128 x 128; ``--env.height 64 --env.width 64``
+for the earlier runs' 64 px, 2.5 GB).
 """
 
 from __future__ import annotations
@@ -182,13 +186,17 @@ PAPER_AGENT = {
     "replay_capacity": 50_000,
     "learning_starts": 1_000,
     "episode_length": 150,
+    "cnn_strides": (2, 2, 2, 1),
 }
+
+CAMERA = 128  # the paper's camera side, pixels
 
 
 def _insertion(method: str) -> ExperimentConfig:
     objective, overrides = METHODS[method]
     agent = default_config(objective, **{**PAPER_AGENT, **overrides})
-    return ExperimentConfig(name=f"insertion-{method}", agent=agent).validate()
+    env = InsertionConfig(height=CAMERA, width=CAMERA)
+    return ExperimentConfig(name=f"insertion-{method}", env=env, agent=agent).validate()
 
 
 def insertion_sac_state() -> ExperimentConfig:
