@@ -280,3 +280,37 @@ def test_inspect_draws_the_fused_latents_of_the_smoke_run(smoke, capsys):
     assert code != 0 and "unknown: [9]" in err
     code, err = _main_fails(capsys, inspect_lib.main, "eval.inspect", tmp / "nope")
     assert code != 0 and "not a run directory" in err
+
+
+def test_seeds_side_by_side_end_where_each_ends_alone(smoke, tmp_path, capsys):
+    """``--seeds 0 3`` trains both seeds in one vmapped program, each in its own run
+    directory; stopped at 128 env steps and resumed, seed 0 ends where the smoke run
+    (seed 0 alone, uninterrupted) ends, and seed 3 elsewhere."""
+    base = tmp_path / "group"
+    args = ("train.rl", "rl-smoke", "--run-dir", base, "--seeds", "0", "3", "--eval.episodes", "0")
+    _main(train_rl.main, *args, "--train.env-steps", "128")
+    out = _main(train_rl.main, *args)
+    assert "resuming" in out and "from env step 128" in out
+    summary = json.loads((tmp_path / "group-seeds.json").read_text())
+    assert summary["seeds"] == [0, 3] and summary["over_seeds"]["env_steps"]["mean"] == 256
+    cfg0, alone0, _ = train_rl.load_agent(base.with_name("group-seed0"))
+    cfg3, alone3, step3 = train_rl.load_agent(base.with_name("group-seed3"))
+    assert (cfg0.seed, cfg3.seed, cfg0.seeds, step3) == (0, 3, (), 256)
+    _, straight, _ = train_rl.load_agent(smoke[1])
+
+    # Equal up to rounding: the smoke run compiled at XLA's optimisation level 0, the
+    # seeds' program at the default level (train/rl.py says why), and 57 updates carry
+    # the rounding differences to ~1e-5; another seed differs by more than 1e-2.
+    def close(a, b):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-4)
+
+    jax.tree.map(close, straight.params, alone0.params)
+    far = [np.max(np.abs(np.asarray(a) - np.asarray(b)))
+           for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(alone3.params))]  # fmt: skip
+    assert max(far) > 1e-2
+    # A seed without the others' checkpoints cannot join them.
+    code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--run-dir", base,
+                            "--seeds", "0", "4", "--eval.episodes", "0")  # fmt: skip
+    assert code == 1 and "different env steps" in err and "group-seed4: 0" in err
+    code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--seeds", "1", "1")
+    assert code == 1 and "--seeds repeats a seed" in err

@@ -23,6 +23,7 @@ successful episodes, seconds) and return.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import functools
@@ -173,9 +174,13 @@ def make_chunk(env: Env, cfg: ExperimentConfig) -> Callable:
     return chunk
 
 
-def _compile(fn: Callable, cfg: ExperimentConfig, *args, donate_argnums=()) -> Callable:
+def _compile(
+    fn: Callable, cfg: ExperimentConfig, *args, donate_argnums=(), fast: bool = True
+) -> Callable:
+    """``jit(fn)`` compiled for ``args``, at XLA's optimisation level 0 when
+    ``train.fast_compile`` (and ``fast``)."""
     lowered = jax.jit(fn, donate_argnums=donate_argnums).lower(*args)
-    return lowered.compile(FAST_COMPILE if cfg.train.fast_compile else None)
+    return lowered.compile(FAST_COMPILE if cfg.train.fast_compile and fast else None)
 
 
 def abstract_run_state(env: Env, cfg: ExperimentConfig) -> rl.RunState:
@@ -240,38 +245,113 @@ def restore_run(ckpt: Checkpointer, abstract: rl.RunState, with_buffer: bool, st
 
 
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
-    """Trains (or resumes) the experiment, evaluates it and writes the report."""
+    """Trains (or resumes) the experiment, evaluates it and writes the report; with
+    ``--seeds``, every seed side by side in one program (``ExperimentConfig.seeds``)."""
     cfg.validate()
     check_counts(cfg)
-    run_dir = prepare_run_dir(cfg, write=False)
-    with rundir.lock(run_dir):
-        return _train(cfg, run_dir, progress)
+    runs = cfg.seed_runs()
+    run_dirs = [prepare_run_dir(c, write=False) for c in runs]
+    with contextlib.ExitStack() as stack:
+        for d in run_dirs:
+            stack.enter_context(rundir.lock(d))
+        results = _train(runs, run_dirs, progress)
+    if not cfg.seeds:
+        return results[0]
+    return seeds_summary(cfg, results)
 
 
-def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict[str, Any]:
+def _train(
+    cfgs: tuple[ExperimentConfig, ...], run_dirs: list[pathlib.Path], progress: bool
+) -> list[dict[str, Any]]:
+    """Trains the runs ``cfgs`` (one, or the seeds of one experiment, stacked on a
+    leading axis and trained by one ``vmap``-ed chunk), then evaluates each."""
+    cfg = cfgs[0]
     env = make_env(cfg)
     agent_cfg = agent_config(cfg)
     abstract = abstract_run_state(env, cfg)
     keep_buffer = keeps_buffer(cfg, abstract)
-    prepare_run_dir(cfg)  # the inputs built: record the config
-    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
-    if ckpt.latest_step is not None:
-        run, _, step = restore_run(ckpt, abstract, keep_buffer)
-        ckpt.set_aside(ckpt.skipped)
-        print(f"resuming {run_dir} from env step {step}")
+    init = None
+    runs, ckpts = [], []
+    for c, run_dir in zip(cfgs, run_dirs):
+        prepare_run_dir(c)  # the inputs built: record the config
+        ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=c.train.keep)
+        if ckpt.latest_step is not None:
+            run, _, step = restore_run(ckpt, abstract, keep_buffer)
+            ckpt.set_aside(ckpt.skipped)
+            print(f"resuming {run_dir} from env step {step}")
+        else:
+            if init is None:
+                init = _compile(
+                    lambda k: rl.init_run_state(env, agent_cfg, k), cfg, jax.random.key(0)
+                )
+            run = strong_types(init(jax.random.key(c.seed)))
+        runs.append(run)
+        ckpts.append(ckpt)
+    steps = [int(r.env_steps) for r in runs]
+    if len(set(steps)) > 1:
+        raise ValueError(
+            "the seeds' runs stand at different env steps ("
+            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
+            + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
+        )
+    stacked = len(runs) > 1
+    chunk_fn = make_chunk(env, cfg)
+    if stacked:
+        run = jax.tree.map(lambda *xs: jnp.stack(xs), *runs)
+        chunk_fn = jax.vmap(chunk_fn)
     else:
-        init = _compile(lambda k: rl.init_run_state(env, agent_cfg, k), cfg, jax.random.key(0))
-        run = strong_types(init(jax.random.key(cfg.seed)))
-    chunk = _compile(make_chunk(env, cfg), cfg, run, donate_argnums=0)
-    run = run_loop(cfg, chunk, run, ckpt, keep_buffer, run_dir, progress)
-    ckpt.close()
-    steps = int(run.env_steps)
-    if cfg.eval.episodes == 0:
-        return {"env_steps": steps, "updates": int(run.agent.step)}
-    result = evaluate(cfg, env, run.agent, progress)
-    result.update(env_steps=steps, updates=int(run.agent.step), buffer_saved=keep_buffer)
-    write_report(run_dir, cfg, result)
-    return result
+        run = runs[0]
+    # XLA:CPU's backend at optimisation level 0 (``train.fast_compile``) miscompiles the
+    # vmapped chunk: one seed's parameters turn NaN after a few chunks (jaxlib 0.10.2,
+    # ``tests/test_train_rl.py``), so side-by-side seeds compile at the default level.
+    chunk = _compile(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
+    members = [Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs)]
+    run = run_loop(cfg, chunk, run, members, keep_buffer, stacked, progress)
+    results = []
+    for i, m in enumerate(members):
+        m.ckpt.close()
+        one = seed_slice(run, i) if stacked else run
+        steps = int(one.env_steps)
+        if m.cfg.eval.episodes == 0:
+            results.append({"env_steps": steps, "updates": int(one.agent.step)})
+            continue
+        result = evaluate(m.cfg, env, one.agent, progress)
+        result.update(env_steps=steps, updates=int(one.agent.step), buffer_saved=keep_buffer)
+        write_report(m.run_dir, m.cfg, result)
+        results.append(result)
+    return results
+
+
+@dataclasses.dataclass
+class Member:
+    """One run of a training loop: its config, checkpointer and run directory."""
+
+    cfg: ExperimentConfig
+    ckpt: Checkpointer
+    run_dir: pathlib.Path
+
+
+def seed_slice(tree: Any, i: int) -> Any:
+    """Seed ``i``'s part of a pytree stacked on a leading seed axis."""
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def seeds_summary(cfg: ExperimentConfig, results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each seed's result and, over the seeds, the mean and standard deviation of every
+    scalar they share; written to ``<run dir>-seeds.json`` beside the seeds' runs."""
+    per_seed = {str(k): r for k, r in zip(cfg.seeds, results)}
+    shared = set.intersection(*(set(r) for r in results))
+    stats = {}
+    for key in sorted(shared):
+        values = [r[key] for r in results]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            if all(v is not None and math.isfinite(v) for v in values):
+                stats[key] = {"mean": float(np.mean(values)), "std": float(np.std(values))}
+    base = cfg.resolved_run_dir
+    out = {"seeds": list(cfg.seeds), "run_dirs": [str(c.resolved_run_dir) for c in cfg.seed_runs()],
+           "over_seeds": stats, "per_seed": per_seed}  # fmt: skip
+    atomic_write_json(base.with_name(f"{base.name}-seeds.json"), out)
+    return out
 
 
 def _chunk_metrics(metrics: dict[str, Any], rate: float | None) -> dict[str, float]:
@@ -288,35 +368,50 @@ def _chunk_metrics(metrics: dict[str, Any], rate: float | None) -> dict[str, flo
     return m
 
 
-def run_loop(cfg, chunk, run, ckpt, keep_buffer: bool, run_dir: pathlib.Path, progress: bool):
+def run_loop(
+    cfg, chunk, run, members: list[Member], keep_buffer: bool, stacked: bool, progress: bool
+):
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` env steps, checkpoints every ``checkpoint_every`` and when the
-    ``max_minutes`` budget runs out (which ends the loop early)."""
-    total, step = cfg.train.env_steps, int(run.env_steps)
-    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
-    jsonl.rewind(step)  # rows after the checkpoint are logged again
-    tb = TensorBoardLogger(run_dir / "tb", purge_step=step + 1)
-    bar = ProgressBar(total, initial=step, desc=cfg.name, disable=not progress)
-    log_fn = make_progress_fn(jsonl, tb, guard=False)
+    ``max_minutes`` budget runs out (which ends the loop early). With ``stacked`` the run
+    holds every member's state on a leading seed axis; each member gets its own rows
+    and checkpoints, as if trained alone."""
+
+    def part(tree, i):
+        return seed_slice(tree, i) if stacked else tree
+
+    total = cfg.train.env_steps
+    step = int(part(run, 0).env_steps)
+    logs = []
+    for m in members:
+        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
+        jsonl.rewind(step)  # rows after the checkpoint are logged again
+        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
+        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
+    desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
+    bar = ProgressBar(total, initial=step, desc=desc, disable=not progress)
     extra = {"buffer_saved": keep_buffer, "name": cfg.name}
     last_saved = last_logged = step
     t0, rate_from = time.perf_counter(), None
     deadline = t0 + 60.0 * cfg.train.max_minutes if cfg.train.max_minutes > 0 else float("inf")
     while step < total:
         run, metrics = chunk(run)
-        now, step = time.perf_counter(), int(run.env_steps)
+        now, step = time.perf_counter(), int(part(run, 0).env_steps)
         rate = None if rate_from is None else (step - rate_from[1]) / max(now - rate_from[0], 1e-9)
         rate_from = rate_from or (now, step)  # the first chunk includes the compile
-        metrics = _chunk_metrics(metrics, rate)
-        check_finite(step, metrics)  # before any checkpoint: the last good one is kept
-        bar(step, metrics)
+        rows = [_chunk_metrics(part(metrics, i), rate) for i in range(len(members))]
+        for row in rows:
+            check_finite(step, row)  # before any checkpoint: the last good one is kept
+        bar(step, rows[0])
         out_of_time = time.perf_counter() >= deadline
         done = step >= total or out_of_time
         if step - last_logged >= cfg.train.log_every or done:
-            log_fn(step, metrics)
+            for (_, log_fn), row in zip(logs, rows):
+                log_fn(step, row)
             last_logged = step
         if step - last_saved >= cfg.train.checkpoint_every or done:
-            ckpt.save(step, saved_state(run, keep_buffer), extra)
+            for i, m in enumerate(members):
+                m.ckpt.save(step, saved_state(part(run, i), keep_buffer), extra)
             last_saved = step
         if out_of_time and step < total:
             print(
@@ -324,7 +419,8 @@ def run_loop(cfg, chunk, run, ckpt, keep_buffer: bool, run_dir: pathlib.Path, pr
             )
             break
     bar.close()
-    tb.close()
+    for tb, _ in logs:
+        tb.close()
     return run
 
 
@@ -555,7 +651,7 @@ def main() -> None:
     except (ValueError, FloatingPointError) as err:
         raise SystemExit(f"error: {err}") from None
     except KeyboardInterrupt:
-        rundir.exit_interrupted(cfg.resolved_run_dir, "env step")
+        rundir.exit_interrupted(cfg.seed_runs()[0].resolved_run_dir, "env step")
     print(json.dumps(result, indent=2))
 
 

@@ -116,6 +116,11 @@ class ExperimentConfig:
       run_dir: run directory; re-running with the same one resumes.
       seed: drives initialisation, collection, updates and evaluation (replaces
         ``agent.seed``).
+      seeds: train these seeds side by side in one compiled program (``vmap`` over a
+        seed axis; ``seed`` is then unused). Seed ``k`` has its own run directory
+        ``<run dir>-seed<k>`` with the config, checkpoints, metrics and report of a run
+        of ``--seed k`` alone, so evaluation, robustness suites and resuming treat it as
+        one; it ends where training it alone ends.
       env: the insertion task (part, layout, block, cameras); its ``start_height`` is
         the evaluation height, training follows ``curriculum``.
       agent: the SAC-family agent.
@@ -127,6 +132,7 @@ class ExperimentConfig:
     name: str = "insertion-mvdeepmdp-gpoe"
     run_dir: pathlib.Path | None = None
     seed: int = 0
+    seeds: tuple[int, ...] = ()
     env: InsertionConfig = InsertionConfig()
     agent: SACConfig = dataclasses.field(default_factory=lambda: default_config("mvdeepmdp"))
     curriculum: CurriculumConfig = CurriculumConfig()
@@ -137,11 +143,26 @@ class ExperimentConfig:
     def resolved_run_dir(self) -> pathlib.Path:
         return self.run_dir or pathlib.Path("runs") / self.name
 
+    def seed_runs(self) -> tuple[ExperimentConfig, ...]:
+        """The runs of ``--seeds``, one config per seed as ``--seed k`` alone with run
+        directory ``<run dir>-seed<k>``; ``(self,)`` without ``--seeds``."""
+        if not self.seeds:
+            return (self,)
+        base = self.resolved_run_dir
+        return tuple(
+            dataclasses.replace(
+                self, seed=k, seeds=(), run_dir=base.with_name(f"{base.name}-seed{k}")
+            )
+            for k in self.seeds
+        )
+
     def validate(self) -> ExperimentConfig:
         """Checks the combination; ValueError naming the fields to change."""
         self.agent.validate()
         self.env.validate()
         problems = []
+        if len(set(self.seeds)) != len(self.seeds):
+            problems.append(f"--seeds repeats a seed: {list(self.seeds)}")
         if self.agent.uses_images and not self.env.render:
             problems.append("agent.image_keys needs camera frames: set --env.render True")
         if self.train.env_steps < self.agent.num_envs:
