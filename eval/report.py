@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from envs import registry
+from eval import outside
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
 from mjxrobust.fileio import atomic_write_text
@@ -75,19 +76,20 @@ def results_dict(
         "split": "eval",
         "steps": steps,
         "conditions": [c.describe() for c in suite.conditions],
-        "runs": [
-            {
-                "name": r.name,
-                "run_dir": str(r.run_dir),
-                "experiment": r.config.name,
-                "policy": r.policy.kind,
-                "obs_mode": r.config.obs_mode,
-                "checkpoint_step": r.step,
-                "results": per_run[r.name],
-            }
-            for r in loaded
-        ],
+        "runs": [{**run_entry(r), "results": per_run[r.name]} for r in loaded],
     }
+
+
+def run_entry(r) -> dict[str, Any]:
+    """What ``results.json`` says of one evaluated policy: a run directory's name, path,
+    experiment, policy kind, observation mode and checkpoint step; an outside policy's
+    (``eval.outside.LoadedOutside.describe``) its ``module:factory`` source, framework,
+    env config and horizons, with ``run_dir`` and ``checkpoint_step`` None."""
+    if isinstance(r, outside.LoadedOutside):
+        return r.describe()
+    return {"name": r.name, "run_dir": str(r.run_dir), "experiment": r.config.name,
+            "policy": r.policy.kind, "obs_mode": r.config.obs_mode,
+            "checkpoint_step": r.step}  # fmt: skip
 
 
 def _json_safe(x: Any) -> Any:
@@ -308,6 +310,11 @@ def read_outputs(dirs: list[pathlib.Path]) -> tuple[list[dict], dict[str, Any]]:
     return parts, timings
 
 
+def _where(r: dict) -> str:
+    """A results.json run entry's run directory, or an outside policy's source."""
+    return str(r.get("run_dir") or r.get("source") or r.get("name"))
+
+
 def merge_results(
     parts: list[dict], same: tuple[str, ...], order: list[str] | None = None
 ) -> dict[str, Any]:
@@ -349,7 +356,7 @@ def merge_results(
             if key in runs:
                 twice = sorted(set(runs[key]["results"]) & set(r["results"]))
                 if twice:
-                    raise ValueError(f"run {r['run_dir']} has condition(s) {twice} in two "
+                    raise ValueError(f"run {_where(r)} has condition(s) {twice} in two "
                                      "outputs; merge one of them")  # fmt: skip
                 runs[key]["results"].update(r["results"])
             else:
@@ -357,7 +364,7 @@ def merge_results(
     for r in runs.values():
         missing = [n for n in names if n not in r["results"]]
         if missing:
-            raise ValueError(f"run {r['run_dir']} lacks condition(s) {missing}")
+            raise ValueError(f"run {_where(r)} lacks condition(s) {missing}")
         r["results"] = {n: r["results"][n] for n in names}
     out_runs = list(runs.values())
     seen = [r.get("name") for r in out_runs]

@@ -5,6 +5,14 @@ Example::
     python -m eval.robustness runs/beso1 --suite pusht-ood --episodes 100 --seeds 3
     python -m eval.robustness runs/a runs/b --suite pusht-camera-mask --out reports/mask
     python -m eval.robustness runs/beso1 --suite pusht-camera-noise --video 4
+    python -m eval.robustness --policy mypkg.policies:make_policy --env pusht \
+        --env-config obs_mode=state render=false --suite pusht-ood --out reports/mine
+
+A policy trained elsewhere is given as ``--policy package.module:factory`` (beside run
+directories or alone) and runs on ``--env`` (its config fields set by ``--env-config``);
+``eval.outside`` states the protocol. A JAX policy is traced into the same one jitted
+rollout as a run's; a PyTorch policy is called on the host between compiled env
+chunks of ``Ta`` steps (``HostLoopEval``), its observations handed over by DLPack.
 
 For every run, all episodes of a condition (``--episodes`` per seed times
 ``--seeds`` eval seeds), and of as many conditions as fit in one call
@@ -55,6 +63,7 @@ episodes and computed coverage alike (it refuses outputs of the old grid coverag
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import pathlib
 import time
@@ -70,10 +79,15 @@ from tqdm import tqdm
 
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
-from eval import report, runs, suites
+from eval import outside, report, runs, suites
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
-from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
+from mjxrobust.policy_rollout import (
+    ChunkSpec,
+    host_chunk_rollout,
+    make_chunk_rollout,
+    make_chunk_stepper,
+)
 from mjxrobust.rollout import episode_keys
 
 # fold_in stream of an episode key that draws its perturbation (the env's own
@@ -93,6 +107,8 @@ METRICS = (
 )
 
 SampleFn = Callable[[jax.Array, Any], tuple[Any, jax.Array, jax.Array]]
+# What is evaluated: a run directory of ours, or a policy trained elsewhere.
+Evaluated = runs.LoadedRun | outside.LoadedOutside
 # Default cap on the episodes of one jitted call when conditions are batched
 # (``condition_batch`` 0): it bounds the rendered frames and policy activations a
 # call holds at once.
@@ -130,6 +146,14 @@ class RobustnessConfig:
         runs evaluated apart: other processes, machines or days, same episodes, seeds
         and steps) into one report in ``--out``; no run directories then. Conditions
         keep the order of their first appearance over the outputs.
+      policy: policies trained elsewhere, each ``package.module:factory`` (protocol in
+        ``eval.outside``, ``docs/outside_policies.md``), evaluated beside the run
+        directories (or alone, with ``--out``).
+      env: the registered env the ``--policy`` policies run on.
+      env_config: its config fields for them, ``field=value`` each (e.g.
+        ``obs_mode=state``); the factory sees the contract of the env so configured.
+      action_horizon: actions of a chunk executed per call of a ``--policy`` policy; 0
+        keeps the policy's own.
     """
 
     run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional] = ()
@@ -147,27 +171,36 @@ class RobustnessConfig:
     plots: bool = True
     tasks: tuple[str, ...] = ()
     merge: tuple[pathlib.Path, ...] = ()
+    policy: tuple[str, ...] = ()
+    env: str = "pusht"
+    env_config: tuple[str, ...] = ()
+    action_horizon: int = 0
 
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
         if self.merge:
-            if self.run_dirs or self.out is None:
+            if self.run_dirs or self.policy or self.out is None:
                 raise ValueError(
                     "--merge joins earlier outputs: pass --out DIR and no run directories"
                 )
             return
-        if not self.run_dirs:
-            raise ValueError("give at least one run directory")
+        if not self.run_dirs and not self.policy:
+            raise ValueError("give at least one run directory or --policy package.module:factory")
         if self.suite not in suites.SUITES:
             raise ValueError(f"unknown suite {self.suite!r}; suites: {', '.join(suites.names())}")
         for name in ("episodes", "seeds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("steps", "video", "batch_size", "condition_batch"):
+        for name in ("steps", "video", "batch_size", "condition_batch", "action_horizon"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
-        if len(self.run_dirs) > 1 and self.out is None:
+        if len(self.run_dirs) + len(self.policy) > 1 and self.out is None:
             raise ValueError("several runs are compared in one report: pass --out DIR")
+        if self.policy and self.out is None:
+            raise ValueError("a --policy has no run directory to write into: pass --out DIR")
+        if self.policy and self.tasks:
+            raise ValueError("--tasks selects tasks of multi-task runs; a --policy runs on "
+                             "one env (--env)")  # fmt: skip
         if self.video > self.episodes or (self.batch_size and self.video > self.batch_size):
             raise ValueError(f"--video {self.video} exceeds --episodes or --batch-size")
 
@@ -265,8 +298,60 @@ def episode_metrics(task: str, records: dict, final: State) -> dict[str, jax.Arr
     return out
 
 
+def env_of(run: Evaluated) -> Env:
+    """The env a run (its task, cameras, observation and action modes) or an outside
+    policy (``--env``, ``--env-config``) is evaluated on."""
+    return run.env if isinstance(run, outside.LoadedOutside) else runs.make_run_env(run)
+
+
+def task_of(run: Evaluated) -> str:
+    """The registered task a run or an outside policy is evaluated on."""
+    return run.env_name if isinstance(run, outside.LoadedOutside) else run.config.data.env
+
+
+def chunk_spec(run: Evaluated) -> ChunkSpec:
+    """The receding-horizon schedule (To, H, Ta) of a run's or an outside policy."""
+    if isinstance(run, outside.LoadedOutside):
+        return run.spec
+    p = run.policy
+    return ChunkSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
+
+
+def params_of(run: Evaluated) -> Any:
+    """The params passed to the compiled evaluation (None for a torch policy)."""
+    if isinstance(run, outside.LoadedOutside):
+        return run.policy.params if isinstance(run.policy, outside.JaxPolicy) else None
+    return run.params
+
+
+def is_host_policy(run: Evaluated) -> bool:
+    """Whether the policy runs on the host between compiled env chunks (a torch policy)."""
+    return isinstance(run, outside.LoadedOutside) and isinstance(run.policy, outside.TorchPolicy)
+
+
+def _check_cameras(run: Evaluated, env: Env, suite: suites.Suite, num_video: int) -> None:
+    if (suite.has_masks or num_video) and "rgb" not in env.observation_size:
+        raise ValueError(f"run {run.name} sees no cameras: no camera faults or videos")
+
+
+def results_and_replay(task: str, init: State, final: State, records: Any, num_video: int):
+    """One condition's ``episode_metrics`` and, for ``num_video`` > 0, what its first
+    episodes need to be shown (``make_eval_fn``'s ``replay``), from a rollout's
+    initial and final states and records [T, E, ...]."""
+    results = episode_metrics(task, records, final)
+    if not num_video:
+        return results, None
+    first = jax.tree.map(lambda x: x[:num_video], init.info)
+    replay = {
+        "qpos": jnp.swapaxes(records["qpos"][:, :num_video], 0, 1),
+        "variation": first["variation"],
+        "faults": first[FAULTS],
+    }
+    return results, replay
+
+
 def make_eval_fn(
-    run: runs.LoadedRun, env: Env, suite: suites.Suite, steps: int, num_video: int = 0
+    run: Evaluated, env: Env, suite: suites.Suite, steps: int, num_video: int = 0
 ) -> Callable:
     """``fn(params, keys [E], conds [G]) -> (results, replay)``, one jit for every condition.
 
@@ -276,30 +361,28 @@ def make_eval_fn(
     ``num_video`` episodes of each condition need to be shown as the policy saw
     them (None when 0): their generalised positions ``qpos`` [G, K, T, nq] before
     every action, and their ``variation`` and ``faults`` (see ``make_frames_fn``),
-    leaves [G, K, ...].
+    leaves [G, K, ...]. ``run`` is a run directory's policy or an outside JAX policy
+    (traced in like a run's; a torch policy takes ``HostLoopEval``).
     """
-    p = run.policy
-    spec = ChunkSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
+    spec = chunk_spec(run)
     num_cams = len(getattr(env, "camera_names", ()))
-    if (suite.has_masks or num_video) and "rgb" not in env.observation_size:
-        raise ValueError(f"run {run.name} sees no cameras: no camera faults or videos")
+    _check_cameras(run, env, suite, num_video)
     obs_fn = perturbed_obs if suite.has_masks else None
+    jax_outside = isinstance(run, outside.LoadedOutside)
+    if jax_outside and not isinstance(run.policy, outside.JaxPolicy):
+        raise TypeError(f"{run.name} is a {run.policy.framework} policy: use HostLoopEval")
 
     def eval_condition(params, keys, cond):
         wrapped = PerturbationWrapper(env, make_suite_sample_fn(suite, num_cams, cond))
-        act_fn = runs.make_run_act_fn(run, params)
-        rollout = make_chunk_rollout(wrapped, act_fn, spec, steps, metrics_record, obs_fn)
+        if jax_outside:  # (params, obs [E, To, ...], keys [E]) -> [E, H, Da]
+            act_fn = functools.partial(run.policy.apply, params)
+        else:
+            act_fn = runs.make_run_act_fn(run, params)
+        rollout = make_chunk_rollout(
+            wrapped, act_fn, spec, steps, metrics_record, obs_fn, batched=jax_outside
+        )
         init, final, records = rollout(keys)
-        results = episode_metrics(run.config.data.env, records, final)
-        if not num_video:
-            return results, None
-        first = jax.tree.map(lambda x: x[:num_video], init.info)
-        replay = {
-            "qpos": jnp.swapaxes(records["qpos"][:, :num_video], 0, 1),
-            "variation": first["variation"],
-            "faults": first[FAULTS],
-        }
-        return results, replay
+        return results_and_replay(task_of(run), init, final, records, num_video)
 
     def eval_fn(params, keys, conds):
         # Under the vmap the condition index is batched: lax.switch becomes a select
@@ -308,6 +391,96 @@ def make_eval_fn(
         return jax.vmap(eval_condition, in_axes=(None, None, 0))(params, keys, conds)
 
     return jax.jit(eval_fn)
+
+
+class HostLoopEval:
+    """``make_eval_fn``'s ``fn(params, keys [E], conds [G]) -> (results, replay)`` for a
+    torch policy, which cannot be traced: compiled env chunks with the policy called
+    on the host between them.
+
+    Three compiled programs, each ``vmap``-ed over the ``G`` conditions as
+    ``make_eval_fn``'s one: ``start`` (reset under each condition's perturbation, first
+    histories), ``execute`` (``Ta`` env steps of all ``G * E`` envs under one chunk,
+    a ``lax.scan``; a twin for a last partial chunk) and ``finish`` (the episode
+    metrics and the video replay). The loop between them is
+    ``mjxrobust.policy_rollout.host_chunk_rollout``; each policy call gets the
+    histories of all ``G * E`` envs as one batch (``eval.outside.torch_call``).
+    ``compile`` builds the programs ahead of the first call; ``params`` is unused.
+    """
+
+    def __init__(
+        self, run: outside.LoadedOutside, env: Env, suite: suites.Suite, steps: int,
+        num_video: int = 0,
+    ):  # fmt: skip
+        _check_cameras(run, env, suite, num_video)
+        self.spec, self.steps, self.action_size = run.spec, steps, env.action_size
+        self.policy_call = outside.torch_call(run.policy, batch_dims=2)
+        num_cams = len(getattr(env, "camera_names", ()))
+        obs_fn = perturbed_obs if suite.has_masks else None
+        task = task_of(run)
+
+        def stepper(cond):
+            wrapped = PerturbationWrapper(env, make_suite_sample_fn(suite, num_cams, cond))
+            return make_chunk_stepper(wrapped, self.spec, metrics_record, obs_fn)
+
+        def start(keys, conds):
+            return jax.vmap(lambda c: stepper(c)[0](keys))(conds)
+
+        def execute(carry, chunk, conds, num_steps):
+            return jax.vmap(lambda ca, ch, c: stepper(c)[1](ca, ch, num_steps))(carry, chunk, conds)
+
+        def finish(init, final, parts):
+            records = jax.tree.map(lambda *r: jnp.concatenate(r, axis=1), *parts)
+            return jax.vmap(lambda i, f, r: results_and_replay(task, i, f, r, num_video))(
+                init, final, records
+            )
+
+        self._fns = {"start": start, "execute": execute, "finish": finish}
+        self._compiled: dict[Any, Any] = {}
+
+    def chunk_lengths(self) -> list[int]:
+        """Env steps executed per policy call: ``Ta``, and a shorter last one if any."""
+        ta = self.spec.action_horizon
+        return [min(ta, self.steps - first) for first in range(0, self.steps, ta)]
+
+    def compile(self, keys: jax.Array, conds: jax.Array) -> HostLoopEval:
+        """Compiles the three programs for ``keys`` and ``conds`` of these shapes."""
+        f = self._fns
+        self._compiled["start"] = jax.jit(f["start"]).lower(keys, conds).compile()
+        _, carry = jax.eval_shape(f["start"], keys, conds)
+        lead = (conds.shape[0], keys.shape[0])
+        chunk_shape = (*lead, self.spec.pred_horizon, self.action_size)
+        chunk = jax.ShapeDtypeStruct(chunk_shape, jnp.float32)
+        parts = []
+        for n in self.chunk_lengths():
+            if n not in self._compiled:
+                fn = jax.jit(functools.partial(f["execute"], num_steps=n))
+                self._compiled[n] = fn.lower(carry, chunk, conds).compile()
+            parts.append(jax.eval_shape(functools.partial(f["execute"], num_steps=n),
+                                        carry, chunk, conds)[1])  # fmt: skip
+        init = jax.eval_shape(f["start"], keys, conds)[0]
+        self._compiled["finish"] = jax.jit(f["finish"]).lower(init, carry.state, parts).compile()
+        return self
+
+    @property
+    def execute_program(self) -> Any:
+        """The compiled env chunk of ``Ta`` steps (the loop's body), for its memory."""
+        return self._compiled[self.spec.action_horizon]
+
+    def __call__(self, params: Any, keys: jax.Array, conds: jax.Array):
+        del params  # the torch module holds its own weights
+        if not self._compiled:
+            self.compile(keys, conds)
+        c = self._compiled
+        init, final, parts = host_chunk_rollout(
+            lambda k: c["start"](k, conds),
+            lambda carry, chunk, n: c[n](carry, chunk, conds),
+            self.policy_call,
+            keys,
+            self.spec,
+            self.steps,
+        )
+        return c["finish"](init, final, parts)
 
 
 def make_frames_fn(env: Env, masked: bool) -> Callable:
@@ -345,11 +518,14 @@ def condition_keys(cfg: RobustnessConfig) -> jax.Array:
 def compile_eval_fn(
     eval_fn, params, keys: jax.Array, batch: int, per_call: int, mesh
 ) -> tuple[Any, float]:
-    """Compiles ``eval_fn`` for batches of ``batch`` sharded keys under ``per_call``
-    conditions; returns it and the seconds."""
+    """Compiles ``eval_fn`` (a jitted ``make_eval_fn`` or a ``HostLoopEval``) for batches
+    of ``batch`` sharded keys under ``per_call`` conditions; returns it and the seconds."""
     t0 = time.perf_counter()
     example = sharding.shard_batch(sharding.pad_batch(keys[:batch], batch), mesh)
-    compiled = eval_fn.lower(params, example, jnp.zeros((per_call,), jnp.int32)).compile()
+    conds = jnp.zeros((per_call,), jnp.int32)
+    if isinstance(eval_fn, HostLoopEval):
+        return eval_fn.compile(example, conds), time.perf_counter() - t0
+    compiled = eval_fn.lower(params, example, conds).compile()
     return compiled, time.perf_counter() - t0
 
 
@@ -427,12 +603,17 @@ def _batch_size(cfg: RobustnessConfig, total: int, mesh) -> int:
 def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -> tuple:
     """Results and timings of one run over every condition of the suite; with
     ``--video``, GIFs of the chosen conditions under ``video_dir``."""
-    env = runs.make_run_env(run)
+    env = env_of(run)
     steps = cfg.steps or env.config.episode_steps
     filmed = set(suite.select(cfg.video_conditions).condition_names) if cfg.video else set()
-    eval_fn = make_eval_fn(run, env, suite, steps, cfg.video)
+    host = is_host_policy(run)
+    if host:  # DLPack hands over one device's buffers: a torch policy runs on one device
+        mesh = sharding.make_mesh(jax.devices()[:1])
+        eval_fn = HostLoopEval(run, env, suite, steps, cfg.video)
+    else:
+        eval_fn = make_eval_fn(run, env, suite, steps, cfg.video)
     frames_fn = make_frames_fn(env, suite.has_masks) if cfg.video else None
-    params = sharding.replicate(run.params, mesh)
+    params = sharding.replicate(params_of(run), mesh)
     keys = condition_keys(cfg)
     batch = _batch_size(cfg, keys.shape[0], mesh)
     # Conditions share a call only when a call holds all of a condition's episodes.
@@ -442,9 +623,13 @@ def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -
     bar.set_postfix_str(f"{run.name}: compiling")
     eval_fn, compile_seconds = compile_eval_fn(eval_fn, params, keys, batch, per_call, mesh)
     results = {}
+    program = eval_fn.execute_program if host else eval_fn
     timing = {"compile_seconds": compile_seconds, "conditions_per_call": per_call,
-              "program_memory": memory.program_memory(eval_fn),
+              "program_memory": memory.program_memory(program),
               "conditions": {}, "calls": []}  # fmt: skip
+    if host:  # the memory above is of one env chunk, between two policy calls
+        timing["host_loop"] = {"policy_calls_per_batch": len(eval_fn.chunk_lengths()),
+                               "envs_per_policy_call": per_call * batch}  # fmt: skip
     for group in condition_groups(len(suite.conditions), per_call):
         names = [suite.conditions[i].name for i in group]
         more = f" + {len(names) - 1} more" if len(names) > 1 else ""
@@ -475,22 +660,38 @@ def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -
 
 
 def _unique_names(loaded: list) -> list:
-    """Runs with distinct names (a repeated directory name gets its parent's prefixed)."""
+    """Runs with distinct names (a repeated directory name gets its parent's prefixed; a
+    repeated outside policy name its position among the ``--policy`` flags)."""
     names = [r.name for r in loaded]
     out = []
-    for r in loaded:
+    for i, r in enumerate(loaded):
         if names.count(r.name) > 1:
-            r = dataclasses.replace(r, name=f"{r.run_dir.resolve().parent.name}/{r.name}")
+            if isinstance(r, outside.LoadedOutside):
+                r = dataclasses.replace(r, name=f"{r.name}#{i}")
+            else:
+                r = dataclasses.replace(r, name=f"{r.run_dir.resolve().parent.name}/{r.name}")
         out.append(r)
     return out
+
+
+def load_outside(cfg: RobustnessConfig) -> list[outside.LoadedOutside]:
+    """The ``--policy`` policies on ``--env``, each probed against its contract."""
+    env_config = outside.parse_env_config(cfg.env, cfg.env_config)
+    horizon = cfg.action_horizon or None
+    return [outside.load(source, cfg.env, env_config, horizon) for source in cfg.policy]
 
 
 def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """Evaluates every run on the suite and writes the reports; returns ``results.json``'s
     dict (of a multi-task run: per task and their mean, ``report.multitask_results``)."""
     cfg.validate()
-    loaded = _unique_names([runs.load_run(d) for d in cfg.run_dirs])
+    loaded = [runs.load_run(d) for d in cfg.run_dirs]
     task_lists = {runs.run_tasks(r) for r in loaded}
+    if cfg.policy:
+        if task_lists - {()}:
+            raise ValueError("a --policy runs on one env: evaluate multi-task runs apart")
+        return _evaluate_suite(cfg, _unique_names(loaded + load_outside(cfg)), cfg.out, progress)
+    loaded = _unique_names(loaded)
     if len(task_lists) != 1:
         raise ValueError(
             "the runs were trained on different task lists "
@@ -556,13 +757,15 @@ def finished_result(cfg: RobustnessConfig, loaded: list, out_dir: pathlib.Path) 
 def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool) -> dict:
     """The suite over single-task runs (or runs narrowed to one task); reports in
     ``out_dir`` (default ``RUN_DIR/robustness/<suite>``)."""
-    envs = [runs.make_run_env(r) for r in loaded]
+    envs = [env_of(r) for r in loaded]
     suite = suites.make_suite(cfg.suite, envs[0]).select(cfg.conditions)
     suite.select(cfg.video_conditions)  # unknown names fail before anything runs
     for r in loaded:
-        if r.config.data.env != suite.task:
-            raise ValueError(f"suite {suite.name} is for {suite.task}; {r.run_dir} is a "
-                             f"{r.config.data.env} run")  # fmt: skip
+        if task_of(r) != suite.task:
+            what = (f"--policy {r.source} runs on {task_of(r)} (--env)"
+                    if isinstance(r, outside.LoadedOutside)
+                    else f"{r.run_dir} is a {task_of(r)} run")  # fmt: skip
+            raise ValueError(f"suite {suite.name} is for {suite.task}; {what}")
     out_dir = out_dir or loaded[0].run_dir / "robustness" / suite.name
     mesh = sharding.make_mesh()
     bar = tqdm(total=len(loaded) * len(suite.conditions), unit="cond",

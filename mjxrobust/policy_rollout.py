@@ -24,6 +24,13 @@ Keys: each episode key is split into a reset key and a policy key, as in
 :func:`mjxrobust.rollout.make_rollout`; policy call ``c`` of that episode uses
 ``fold_in(policy_key, c)``, so calls get distinct keys and equal episode keys
 give identical rollouts.
+
+A policy that cannot be traced (a PyTorch module) runs between compiled env chunks
+instead: ``make_chunk_stepper`` gives the two jit-able pieces, ``start(keys)`` (reset
+and first history) and ``execute(carry, chunk)`` (``Ta`` env steps under one chunk,
+a ``lax.scan``), and ``host_chunk_rollout`` is the loop between them, one host call
+of the policy per chunk. The schedule, the chunk alignment and the records are the
+ones above, so both give the same episodes for the same actions.
 """
 
 from __future__ import annotations
@@ -39,6 +46,8 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 ActFn = Callable[[Any, jax.Array], jax.Array]
+# A policy called on the host between compiled chunks: (histories [E, To, ...], call) -> [E, H, Da].
+HostPolicy = Callable[[Any, int], jax.Array]
 ObsFn = Callable[[State], Any]
 RecordFn = Callable[[State, jax.Array], Any]
 
@@ -108,7 +117,7 @@ def _state_obs(state: State) -> Any:
 
 def _chunk_shape(act_fn: ActFn, history: Any, keys: jax.Array, spec: ChunkSpec):
     """Shape and dtype of the batched chunks [E, H, ...]; ValueError if H is wrong."""
-    out = jax.eval_shape(jax.vmap(act_fn), history, keys)
+    out = jax.eval_shape(act_fn, history, keys)
     if not hasattr(out, "shape") or len(out.shape) < 2 or out.shape[1] != spec.pred_horizon:
         got = getattr(out, "shape", type(out).__name__)
         raise ValueError(
@@ -125,6 +134,7 @@ def make_chunk_rollout(
     num_steps: int,
     record_fn: RecordFn | None = None,
     obs_fn: ObsFn | None = None,
+    batched: bool = False,
 ) -> Callable[[jax.Array], tuple[State, State, Any]]:
     """Builds ``rollout(keys [E]) -> (initial states, final states, records [num_steps, E, ...])``.
 
@@ -144,6 +154,9 @@ def make_chunk_rollout(
       record_fn: what to keep of each step (default: metrics and info).
       obs_fn: ``state -> observation pytree`` the policy sees (default
         ``state.obs``), e.g. to select streams or apply a perturbation.
+      batched: ``act_fn`` takes the whole batch, ``(histories [E, To, ...], keys [E])
+        -> [E, H, Da]`` (a policy written for batches, e.g. one from elsewhere),
+        instead of one env's history and key.
     """
     if not isinstance(spec, ChunkSpec):
         raise TypeError(f"spec must be a ChunkSpec, got {type(spec).__name__}")
@@ -162,11 +175,13 @@ def make_chunk_rollout(
         states = jax.vmap(env.reset)(reset_keys)
         history = jax.vmap(lambda o: init_obs_history(o, to))(observe(states))
 
+        batch_act = act_fn if batched else jax.vmap(act_fn)
+
         def call_policy(hist: Any, call: jax.Array) -> jax.Array:
             call_keys = jax.vmap(lambda k: jax.random.fold_in(k, call))(policy_keys)
-            return jax.vmap(act_fn)(hist, call_keys)
+            return batch_act(hist, call_keys)
 
-        shape = _chunk_shape(act_fn, history, policy_keys, spec)
+        shape = _chunk_shape(batch_act, history, policy_keys, spec)
         carry = ChunkCarry(state=states, history=history, chunk=jnp.zeros(shape.shape, shape.dtype))
 
         def step_body(carry: ChunkCarry, t: jax.Array) -> tuple[ChunkCarry, Any]:
@@ -185,3 +200,83 @@ def make_chunk_rollout(
         return states, final.state, records
 
     return rollout
+
+
+@flax.struct.dataclass
+class StepCarry:
+    """What a host-stepped rollout keeps between two policy calls; env axis E first."""
+
+    state: State  # env states [E, ...]
+    history: Any  # observation pytree, leaves [E, To, ...], oldest first
+    policy_keys: jax.Array  # each episode's policy key [E] (for policies that sample)
+
+
+def make_chunk_stepper(
+    env: Env,
+    spec: ChunkSpec,
+    record_fn: RecordFn | None = None,
+    obs_fn: ObsFn | None = None,
+) -> tuple[Callable[[jax.Array], tuple[State, StepCarry]], Callable[..., tuple[StepCarry, Any]]]:
+    """The jit-able pieces of a chunk rollout whose policy runs outside the jit.
+
+    ``start(keys [E]) -> (initial states, carry)`` resets the envs (keys split into
+    reset and policy keys as in ``make_chunk_rollout``) and fills the histories;
+    ``execute(carry, chunk [E, H, Da], num_steps) -> (carry, records [num_steps, E, ...])``
+    steps every env ``num_steps`` times (``Ta``, or fewer for a last partial chunk)
+    under ``chunk[:, To-1 : To-1+num_steps]`` in one ``lax.scan``. Wrap each in
+    ``jax.jit`` (``num_steps`` static): they are the two compiled programs of the loop
+    ``host_chunk_rollout`` runs. Arguments as for ``make_chunk_rollout``.
+    """
+    if not isinstance(spec, ChunkSpec):
+        raise TypeError(f"spec must be a ChunkSpec, got {type(spec).__name__}")
+    record_fn = default_chunk_record if record_fn is None else record_fn
+    obs_fn = _state_obs if obs_fn is None else obs_fn
+
+    def start(keys: jax.Array) -> tuple[State, StepCarry]:
+        pairs = jax.vmap(jax.random.split)(keys)
+        states = jax.vmap(env.reset)(pairs[:, 0])
+        history = jax.vmap(lambda o: init_obs_history(o, spec.obs_horizon))(
+            jax.vmap(obs_fn)(states)
+        )
+        return states, StepCarry(state=states, history=history, policy_keys=pairs[:, 1])
+
+    def execute(carry: StepCarry, chunk: jax.Array, num_steps: int) -> tuple[StepCarry, Any]:
+        if not 1 <= num_steps <= spec.action_horizon:
+            raise ValueError(f"num_steps must be in [1, Ta={spec.action_horizon}], got {num_steps}")
+        actions = jnp.swapaxes(chunk[:, spec.first_action : spec.first_action + num_steps], 0, 1)
+
+        def step_body(c: StepCarry, action: jax.Array) -> tuple[StepCarry, Any]:
+            record = jax.vmap(record_fn)(c.state, action)
+            state = jax.vmap(env.step)(c.state, action)
+            history = jax.vmap(push_obs)(c.history, jax.vmap(obs_fn)(state))
+            return c.replace(state=state, history=history), record
+
+        return jax.lax.scan(step_body, carry, actions)
+
+    return start, execute
+
+
+def host_chunk_rollout(
+    start: Callable[[jax.Array], tuple[State, StepCarry]],
+    execute: Callable[[StepCarry, jax.Array, int], tuple[StepCarry, Any]],
+    policy: HostPolicy,
+    keys: jax.Array,
+    spec: ChunkSpec,
+    num_steps: int,
+) -> tuple[State, State, list[Any]]:
+    """The host loop of an untraceable policy: compiled ``start``, then per call the
+    policy on the host and one compiled ``execute`` of ``Ta`` env steps.
+
+    ``start`` and ``execute`` are ``make_chunk_stepper``'s pieces, jitted (or their
+    ``vmap``-ed twins). ``policy(histories, call) -> chunks [E, H, Da]`` (a JAX array)
+    is called ``ceil(num_steps / Ta)`` times. Returns (initial states, final states,
+    the records of each call, [n_c, E, ...] each, in order: concatenated along the
+    first axis they are ``make_chunk_rollout``'s [num_steps, E, ...]).
+    """
+    init, carry = start(keys)
+    parts = []
+    for call, first in enumerate(range(0, num_steps, spec.action_horizon)):
+        chunk = policy(carry.history, call)  # on the host: not traced
+        carry, records = execute(carry, chunk, min(spec.action_horizon, num_steps - first))
+        parts.append(records)
+    return init, carry.state, parts
