@@ -9,6 +9,10 @@
 ``eval`` times robustness evaluation of a preset's policy over a suite, with the
 conditions one call each and side by side (``eval/bench_eval.py``).
 
+``outside`` times one call of a PyTorch policy (through DLPack, between compiled env
+chunks) against a JAX policy of the same size, alone and in Push-T rollouts
+(``eval/bench_outside.py``).
+
 ``profile`` records a preset's compiled training chunk with ``jax.profiler`` and breaks
 its device time down by stage, module, primitive and kernel (``eval/bench_profile.py``).
 
@@ -301,6 +305,7 @@ def run_params_bench(cfg: ParamsBench) -> dict[str, Any]:
 
 def main() -> None:
     from eval.bench_eval import EvalBench, run_eval_bench
+    from eval.bench_outside import OutsideBench, run_outside_bench
     from eval.bench_profile import ProfileBench, run_profile_bench
     from eval.bench_sac import SacBench, run_sac_bench
     from eval.bench_train import TrainBench, run_train_bench
@@ -309,6 +314,7 @@ def main() -> None:
         {
             "env": EnvBench,
             "eval": EvalBench,
+            "outside": OutsideBench,
             "params": ParamsBench,
             "profile": ProfileBench,
             "sac": SacBench,
@@ -317,7 +323,7 @@ def main() -> None:
     )
     run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
            SacBench: run_sac_bench, EnvBench: run_env_bench,
-           ProfileBench: run_profile_bench}[type(cfg)]  # fmt: skip
+           ProfileBench: run_profile_bench, OutsideBench: run_outside_bench}[type(cfg)]  # fmt: skip
     try:
         run(cfg)
     except ValueError as err:  # bad flags or names: say what to change, no traceback

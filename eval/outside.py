@@ -110,9 +110,9 @@ class TorchPolicy:
         float32 tensor ``[B, pred_horizon, action_dim]`` on the same device (or a dict
         holding it under ``"action"``). Called under ``torch.inference_mode()``.
       obs_horizon, pred_horizon, action_horizon: To, H, Ta as for ``JaxPolicy``.
-      seed: ``torch.manual_seed(seed + call)`` before policy call ``call`` of every
+      seed: ``torch.manual_seed(seed)`` before the first policy call of every rollout
         batch, so a sampling policy (a diffusion head) gives the same results for the
-        same arguments.
+        same arguments (later calls continue the stream: seeding costs ~0.1 ms a call).
       name: the name in the reports (default: the factory's ``module.factory``).
     """
 
@@ -415,7 +415,8 @@ def torch_forward(
     for k, v in obs.items():
         t = torch.from_dlpack(v)
         views[k] = t.reshape(-1, *t.shape[batch_dims:])
-    torch.manual_seed(policy.seed + call_index)
+    if call_index == 0:  # each rollout batch starts the stream anew
+        torch.manual_seed(policy.seed)
     with torch.inference_mode():
         out = policy.module(views)
     return out, views

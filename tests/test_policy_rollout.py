@@ -11,8 +11,10 @@ from brax.envs.base import Env, State
 from mjxrobust.policy_rollout import (
     ChunkSpec,
     default_chunk_record,
+    host_chunk_rollout,
     init_obs_history,
     make_chunk_rollout,
+    make_chunk_stepper,
     push_obs,
 )
 from mjxrobust.rollout import episode_keys
@@ -198,3 +200,30 @@ def test_bad_arguments():
     short = make_chunk_rollout(Clock(), lambda h, k: jnp.zeros((3, 1)), spec, 5)
     with pytest.raises(ValueError, match="H=4"):
         jax.jit(short)(episode_keys(0, "eval", 0, 1))
+
+
+def test_host_stepped_rollout_equals_the_one_jit_rollout():
+    """A policy called on the host between compiled chunks (make_chunk_stepper +
+    host_chunk_rollout) gives the one-jit rollout's episodes, a partial last chunk included."""
+    spec = ChunkSpec(obs_horizon=2, pred_horizon=6, action_horizon=3)
+    keys = episode_keys(0, "eval", 0, 2)
+    want_init, want_final, want = _run(spec, 8, keys)
+    start, execute = make_chunk_stepper(Clock(), spec, _record)
+    act = jax.jit(jax.vmap(_probe(spec)))
+    calls = []
+
+    def host_policy(history, call):  # on the host: sees concrete arrays
+        calls.append((call, float(np.asarray(history["t"])[0, -1])))
+        return act(history, jax.random.split(jax.random.key(0), 2))
+
+    init, final, parts = host_chunk_rollout(
+        jax.jit(start), jax.jit(execute, static_argnums=2), host_policy, keys, spec, 8
+    )
+    assert calls == [(0, 0.0), (1, 3.0), (2, 6.0)]  # one call per Ta = 3 steps
+    assert [p["t"].shape[0] for p in parts] == [3, 3, 2]
+    got = jax.tree.map(lambda *r: np.concatenate(r), *parts)
+    jax.tree.map(np.testing.assert_array_equal, got, want)
+    jax.tree.map(np.testing.assert_array_equal, final.obs, want_final.obs)
+    jax.tree.map(np.testing.assert_array_equal, init.obs, want_init.obs)
+    with pytest.raises(ValueError, match="num_steps must be in \\[1, Ta=3\\]"):
+        execute(start(keys)[1], jnp.zeros((2, 6, 1)), 4)
