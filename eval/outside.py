@@ -292,12 +292,12 @@ def load(
     if action_horizon is not None:
         policy = dataclasses.replace(policy, action_horizon=action_horizon)
     name = policy.name or default_name(source)
-    env = registry.make(env_name, **env_config)
-    loaded = LoadedOutside(source, name, env_name, env_config, env, contract, policy)
     try:
-        loaded.spec  # noqa: B018  (validates the horizons)
+        ChunkSpec(policy.obs_horizon, policy.pred_horizon, policy.action_horizon)
     except ValueError as err:
         raise ValueError(f"policy {name}: {err}") from None
+    env = registry.make(env_name, **env_config)
+    loaded = LoadedOutside(source, name, env_name, env_config, env, contract, policy)
     probe(loaded)
     return loaded
 

@@ -445,27 +445,25 @@ class HostLoopEval:
 
     def compile(self, keys: jax.Array, conds: jax.Array) -> HostLoopEval:
         """Compiles the three programs for ``keys`` and ``conds`` of these shapes."""
-        f = self._fns
-        self._compiled["start"] = jax.jit(f["start"]).lower(keys, conds).compile()
-        _, carry = jax.eval_shape(f["start"], keys, conds)
-        lead = (conds.shape[0], keys.shape[0])
-        chunk_shape = (*lead, self.spec.pred_horizon, self.action_size)
+        f, c = self._fns, self._compiled  # c: "start", "finish", and a chunk per length
+        c["start"] = jax.jit(f["start"]).lower(keys, conds).compile()
+        init, carry = c["start"].out_info
+        chunk_shape = (conds.shape[0], keys.shape[0], self.spec.pred_horizon, self.action_size)
         chunk = jax.ShapeDtypeStruct(chunk_shape, jnp.float32)
         parts = []
         for n in self.chunk_lengths():
-            if n not in self._compiled:
+            if n not in c:
                 fn = jax.jit(functools.partial(f["execute"], num_steps=n))
-                self._compiled[n] = fn.lower(carry, chunk, conds).compile()
-            parts.append(jax.eval_shape(functools.partial(f["execute"], num_steps=n),
-                                        carry, chunk, conds)[1])  # fmt: skip
-        init = jax.eval_shape(f["start"], keys, conds)[0]
-        self._compiled["finish"] = jax.jit(f["finish"]).lower(init, carry.state, parts).compile()
+                c[n] = fn.lower(carry, chunk, conds).compile()
+            parts.append(c[n].out_info[1])
+        c["finish"] = jax.jit(f["finish"]).lower(init, carry.state, parts).compile()
         return self
 
     @property
     def execute_program(self) -> Any:
-        """The compiled env chunk of ``Ta`` steps (the loop's body), for its memory."""
-        return self._compiled[self.spec.action_horizon]
+        """The compiled env chunk of the first call (``Ta`` steps, the loop's body), for
+        its memory."""
+        return self._compiled[self.chunk_lengths()[0]]
 
     def __call__(self, params: Any, keys: jax.Array, conds: jax.Array):
         del params  # the torch module holds its own weights

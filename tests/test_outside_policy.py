@@ -98,7 +98,7 @@ SEEN_RGB: list[np.ndarray] = []
 
 def make_torch_camera_policy(request: outside.PolicyRequest) -> outside.TorchPolicy:
     """Holds the tool still and keeps, per call, each camera's mean pixel per env."""
-    torch = pytest.importorskip("torch")
+    pytest.importorskip("torch")
 
     def module(obs):
         SEEN_RGB.append(obs["rgb"][:, -1].float().mean(dim=(2, 3, 4)).cpu().numpy())
