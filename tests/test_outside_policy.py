@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -314,7 +315,18 @@ def test_torch_policy_sees_the_conditions_camera_faults(tmp_path):
     assert (tmp_path / "out" / "videos" / "camera-probe" / "mask_scene.gif").stat().st_size > 0
 
 
-def test_flags_that_cannot_work_with_a_policy(tmp_path):
+def test_policy_flags_parse_and_those_that_cannot_work_are_refused(tmp_path):
+    import tyro
+
+    argv = ["runs/a", "--policy", "a.b:f", "c:g", "--env", "pusht", "--env-config",
+            "obs_mode=state", "render=false", "--action-horizon", "4", "--out", "rep"]  # fmt: skip
+    cli = tyro.cli(robustness.RobustnessConfig, args=argv)
+    assert (cli.run_dirs, cli.policy, cli.env_config, cli.action_horizon) == (
+        (pathlib.Path("runs/a"),),
+        ("a.b:f", "c:g"),
+        ("obs_mode=state", "render=false"),
+        4,
+    )
     cfg = _cfg(tmp_path, ["make_jax_mlp"], out=None)
     with pytest.raises(ValueError, match="no run directory to write into: pass --out"):
         cfg.validate()
