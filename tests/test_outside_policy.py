@@ -295,6 +295,18 @@ def test_torch_and_jax_mlps_give_the_same_evaluation(tmp_path):
                                               out=tmp_path / "again"), progress=False)  # fmt: skip
     again = json.loads((tmp_path / "again" / "results.json").read_text())
     assert again["runs"][0] == json.loads(first)["runs"][1]
+    # --merge puts outside policies side by side as it does runs: the second output
+    # posing as another policy.
+    again["runs"][0]["name"] = "mlp-torch-again"
+    (tmp_path / "again" / "results.json").write_text(json.dumps(again))
+    merged = robustness.merge(robustness.RobustnessConfig(
+        merge=(tmp_path / "out", tmp_path / "again"), out=tmp_path / "merged", plots=False
+    ), progress=False)  # fmt: skip
+    assert [r["name"] for r in merged["runs"]] == ["mlp-jax", "mlp-torch", "mlp-torch-again"]
+    assert merged["runs"][2]["results"] == merged["runs"][1]["results"]
+    assert "| Condition | mlp-jax | mlp-torch | mlp-torch-again |" in (
+        (tmp_path / "merged" / "table.md").read_text()
+    )
 
 
 def test_torch_policy_sees_the_conditions_camera_faults(tmp_path):
