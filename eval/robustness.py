@@ -198,6 +198,9 @@ class RobustnessConfig:
             raise ValueError("several runs are compared in one report: pass --out DIR")
         if self.policy and self.out is None:
             raise ValueError("a --policy has no run directory to write into: pass --out DIR")
+        if not self.policy and (self.env_config or self.action_horizon):
+            raise ValueError("--env-config and --action-horizon are for --policy policies; a "
+                             "run directory is evaluated on its own env and horizons")  # fmt: skip
         if self.policy and self.tasks:
             raise ValueError("--tasks selects tasks of multi-task runs; a --policy runs on "
                              "one env (--env)")  # fmt: skip

@@ -346,6 +346,8 @@ def test_policy_flags_parse_and_those_that_cannot_work_are_refused(tmp_path):
         _cfg(tmp_path, ["make_jax_mlp"], tasks=("close_box",)).validate()
     with pytest.raises(ValueError, match="--merge joins earlier outputs"):
         _cfg(tmp_path, ["make_jax_mlp"], merge=(tmp_path,)).validate()
+    with pytest.raises(ValueError, match="--env-config and --action-horizon are for --policy"):
+        robustness.RobustnessConfig(run_dirs=(tmp_path,), env_config=("height=16",)).validate()
     with pytest.raises(ValueError, match="give at least one run directory or --policy"):
         robustness.RobustnessConfig(out=tmp_path).validate()
     with pytest.raises(ValueError, match="suite .colosseum-mask. is for the tabletop tasks"):
