@@ -372,7 +372,8 @@ def _to_host(x: Any) -> Any:
 def probe(loaded: LoadedOutside) -> np.ndarray:
     """Calls the policy once on ``probe_obs`` of ``PROBE_BATCH`` envs, the way the rollout
     will call it, and checks its output (``check_actions``) and, for a torch policy, that
-    it left its inputs unchanged; returns the actions [B, H, Da]."""
+    it left its inputs unchanged and answered on their device; returns the actions
+    [B, H, Da]."""
     p = loaded.policy
     obs = probe_obs(loaded.contract, PROBE_BATCH, p.obs_horizon)
     who = f"policy {loaded.name} ({loaded.source})"
@@ -393,6 +394,12 @@ def probe(loaded: LoadedOutside) -> np.ndarray:
                 raise ValueError(f"{who} modified its input {k!r} in place; the observations "
                                  "are views of the rollout's buffers: copy before changing "
                                  "them")  # fmt: skip
+        action = out.get("action") if isinstance(out, Mapping) else out
+        want = torch_device()
+        device = str(getattr(action, "device", want))  # not a tensor: check_actions says so
+        if device != want:
+            raise ValueError(f"{who} returned its actions on {device}; the observations came "
+                             f"on {want} (PolicyRequest.device): put the module there")  # fmt: skip
     return check_actions(out, loaded, PROBE_BATCH)
 
 

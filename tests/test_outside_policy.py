@@ -134,6 +134,13 @@ def make_in_place(request: outside.PolicyRequest) -> outside.TorchPolicy:
     return outside.TorchPolicy(module)
 
 
+def make_elsewhere(request: outside.PolicyRequest) -> outside.TorchPolicy:
+    torch = pytest.importorskip("torch")  # "meta": a device that is not the observations'
+    return outside.TorchPolicy(
+        lambda obs: torch.zeros(obs["proprio"].shape[0], 1, 2, device="meta")
+    )
+
+
 def make_needs_pixels(request: outside.PolicyRequest) -> outside.TorchPolicy:
     return outside.TorchPolicy(lambda obs: obs["pixels"])
 
@@ -219,6 +226,9 @@ def test_torch_outputs_and_inputs_are_checked_too():
         _load("make_wrong_dtype")
     with pytest.raises(ValueError, match="modified its input 'proprio' in place"):
         _load("make_in_place")
+    with pytest.raises(ValueError, match="returned its actions on meta; the observations came "
+                                         "on cpu"):  # fmt: skip
+        _load("make_elsewhere")
     with pytest.raises(ValueError, match=r"failed on a contract-shaped batch \{'proprio': "
                                          r"'\(2, 1, 6\) float32'\}: KeyError: 'pixels'"):  # fmt: skip
         _load("make_needs_pixels")
