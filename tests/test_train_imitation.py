@@ -235,3 +235,42 @@ def test_method_presets_differ_from_their_kind_only_where_the_papers_say():
         assert f"pusht-{method}-state" not in PRESETS  # these need cameras
     for make in PRESETS.values():
         make().policy.validate()
+
+
+def test_seeds_side_by_side_end_where_each_ends_alone(demos, tmp_path):
+    """``seeds=(0, 5)`` trains both learners in one vmapped chunk on the same demos, each
+    in its own run directory; stopped at step 2 and resumed to 4, seed 5 ends where
+    seed 5 trained alone ends, and the two seeds end apart."""
+    group = dataclasses.replace(_cfg(demos, tmp_path / "g", 2), seeds=(0, 5))
+    imitation.train(group, progress=False)
+    summary = imitation.train(dataclasses.replace(group, train=_cfg(demos, None, 4).train),
+                              progress=False)  # fmt: skip
+    assert summary["seeds"] == [0, 5] and summary["over_seeds"]["step"]["mean"] == 4
+    alone = dataclasses.replace(_cfg(demos, tmp_path / "alone5", 4), seed=5)
+    imitation.train(alone, progress=False)
+    s5, _, step = _params(tmp_path / "g-seed5", alone)
+    s0, _, _ = _params(tmp_path / "g-seed0", alone)
+    ref, _, _ = _params(tmp_path / "alone5", alone)
+    assert step == 4
+    saved = json.loads((tmp_path / "g-seed5" / "config.json").read_text())
+    assert saved["seed"] == 5 and saved["seeds"] == []
+    # Equal up to what Adam makes of rounding: the vmapped convolutions round
+    # differently, and where a gradient is ~0 its sign (so Adam's step of about lr) can
+    # flip; the other seed, initialised elsewhere, differs by orders of magnitude more.
+    lr, far = alone.policy.lr, 0.0
+    for x, y, z in zip(jax.tree.leaves(s5.params), jax.tree.leaves(ref.params),
+                       jax.tree.leaves(s0.params), strict=True):  # fmt: skip
+        np.testing.assert_allclose(x, y, rtol=1e-3, atol=2 * 4 * lr)
+        far = max(far, float(np.max(np.abs(np.asarray(z) - np.asarray(y)))))
+    assert far > 100 * lr
+
+    def losses(run):
+        text = (tmp_path / run / "metrics.jsonl").read_text()
+        return [(r["step"], r["train/loss"]) for r in map(json.loads, text.splitlines())]
+
+    (a2, l_a2), (a4, l_a4) = losses("g-seed5")
+    (b2, l_b2), (b4, l_b4) = losses("alone5")
+    assert (a2, a4) == (b2, b4) == (2, 4)
+    np.testing.assert_allclose([l_a2, l_a4], [l_b2, l_b4], rtol=1e-3)
+    with pytest.raises(ValueError, match="--seeds repeats a seed"):
+        dataclasses.replace(group, seeds=(1, 1)).validate()

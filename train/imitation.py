@@ -31,6 +31,7 @@ task on its own env; ``eval.json`` and ``report.md`` give each task and the mean
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import pathlib
@@ -365,15 +366,24 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     check_schedule(cfg)
     if cfg.multitask:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
-    run_dir = prepare_run_dir(cfg, write=False)
-    with rundir.lock(run_dir):
-        return _train(cfg, run_dir, progress)
+    runs = cfg.seed_runs()
+    run_dirs = [prepare_run_dir(c, write=False) for c in runs]
+    with contextlib.ExitStack() as stack:
+        for d in run_dirs:
+            stack.enter_context(rundir.lock(d))
+        results = _train(runs, run_dirs, progress)
+    return rundir.seeds_summary(cfg, results) if cfg.seeds else results[0]
 
 
-def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict[str, Any]:
-    done = finished_run(run_dir, cfg)
-    if done is not None:
+def _train(
+    cfgs: tuple[ExperimentConfig, ...], run_dirs: list[pathlib.Path], progress: bool
+) -> list[dict[str, Any]]:
+    """Trains the runs ``cfgs`` (one, or the seeds of one experiment stacked on a leading
+    axis and trained by one ``vmap``-ed chunk on the same data), then evaluates each."""
+    done = [finished_run(d, c) for c, d in zip(cfgs, run_dirs)]
+    if all(r is not None for r in done):
         return done
+    cfg = cfgs[0]
     mesh = sharding.make_mesh()
     sharding.check_divisible(cfg.train.batch_size, mesh, "--train.batch-size")
     envs = [make_env(cfg, t) for t in cfg.task_names]
@@ -382,19 +392,46 @@ def _train(cfg: ExperimentConfig, run_dir: pathlib.Path, progress: bool) -> dict
         sampler, norms = build_multitask_data(cfg, stores, envs, mesh)
     else:
         sampler, norms = build_data(cfg, stores[0], envs[0], mesh)
-    policy = dataclasses.replace(cfg.policy, seed=cfg.seed)
-    state = learner.init(policy, jax.random.key(cfg.seed))
-    prepare_run_dir(cfg)  # the inputs loaded: record the config
-    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=cfg.train.keep)
-    if ckpt.latest_step is not None:
-        state, _, step = ckpt.restore(state)
-        ckpt.set_aside(ckpt.skipped)
-        print(f"resuming {run_dir} from step {step}")
+    states, members = [], []
+    for c, run_dir in zip(cfgs, run_dirs):
+        policy = dataclasses.replace(c.policy, seed=c.seed)
+        state = learner.init(policy, jax.random.key(c.seed))
+        prepare_run_dir(c)  # the inputs loaded: record the config
+        ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=c.train.keep)
+        if ckpt.latest_step is not None:
+            state, _, step = ckpt.restore(state)
+            ckpt.set_aside(ckpt.skipped)
+            print(f"resuming {run_dir} from step {step}")
+        states.append(state)
+        members.append(rundir.Member(c, ckpt, run_dir))
+    steps = [int(s.step) for s in states]
+    if len(set(steps)) > 1:
+        raise ValueError(
+            "the seeds' runs stand at different steps ("
+            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
+            + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
+        )
+    stacked = len(states) > 1
+    chunk_fn = learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk)
+    if stacked:
+        state, chunk_fn = rundir.stack_seeds(states), jax.vmap(chunk_fn, in_axes=(0, None))
+    else:
+        state = states[0]
     state = sharding.replicate(state, mesh)
-    chunk = jax.jit(learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk), donate_argnums=0)
+    chunk = jax.jit(chunk_fn, donate_argnums=0)
     data = sampler.data
-    state = run_loop(cfg, lambda s: chunk(s, data), state, ckpt, norms, run_dir, progress)
-    ckpt.close()
+    state = run_loop(cfg, lambda s: chunk(s, data), state, members, norms, stacked, progress)
+    results = []
+    for i, m in enumerate(members):
+        m.ckpt.close()
+        one = rundir.seed_slice(state, i) if stacked else state
+        results.append(_evaluate_run(m.cfg, m.run_dir, policy, envs, one, norms, mesh, progress))
+    return results
+
+
+def _evaluate_run(cfg, run_dir, policy, envs, state, norms, mesh, progress) -> dict[str, Any]:
+    """Evaluates one trained run and writes its report (nothing with ``eval.episodes`` 0)."""
+    policy = dataclasses.replace(policy, seed=cfg.seed)
     if cfg.eval.episodes == 0:
         return {"step": int(state.step)}
     # A run that was finished and evaluated with these settings returned above
@@ -454,44 +491,58 @@ def finished_evaluation(
     return result if same else None
 
 
-def run_loop(cfg, chunk, state, ckpt, norms, run_dir, progress: bool):
+def run_loop(cfg, chunk, state, members: list[rundir.Member], norms, stacked: bool, progress: bool):
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` steps, checkpoints every ``checkpoint_every`` and when the
-    ``max_minutes`` budget runs out (which ends the loop early)."""
-    step = int(state.step)
-    jsonl = JsonlLogger(run_dir / "metrics.jsonl")
-    jsonl.rewind(step)  # rows after the checkpoint are logged again
-    tb = TensorBoardLogger(run_dir / "tb", purge_step=step + 1)
-    bar = ProgressBar(cfg.train.steps, initial=step, desc=cfg.name, disable=not progress)
-    log_fn = make_progress_fn(jsonl, tb, guard=False)
+    ``max_minutes`` budget runs out (which ends the loop early). With ``stacked`` the
+    state holds every member's learner on a leading seed axis; each member gets its own
+    rows and checkpoints, as if trained alone."""
+
+    def part(tree, i):
+        return rundir.seed_slice(tree, i) if stacked else tree
+
+    step = int(part(state, 0).step)
+    logs = []
+    for m in members:
+        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
+        jsonl.rewind(step)  # rows after the checkpoint are logged again
+        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
+        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
+    desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
+    bar = ProgressBar(cfg.train.steps, initial=step, desc=desc, disable=not progress)
     extra = {"normalizers": norm_lib.to_dict(norms)}
     last_saved = last_logged = step
     t0, rate_from = time.perf_counter(), None
     deadline = t0 + 60.0 * cfg.train.max_minutes if cfg.train.max_minutes > 0 else float("inf")
     while step < cfg.train.steps:
         state, metrics = chunk(state)
-        step = int(state.step)
-        check_finite(step, metrics)  # before any checkpoint: the last good one is kept
+        step = int(part(state, 0).step)
+        rows = [part(metrics, i) for i in range(len(members))]
+        for row in rows:
+            check_finite(step, row)  # before any checkpoint: the last good one is kept
         now = time.perf_counter()
         if rate_from is None:  # the first chunk includes the compile: time from its end
             rate_from = (now, step)
         else:
             rate = (step - rate_from[1]) * cfg.train.batch_size / max(now - rate_from[0], 1e-9)
-            metrics = dict(metrics, **{"train/samples_per_s": rate})
-        bar(step, metrics)
+            rows = [dict(row, **{"train/samples_per_s": rate}) for row in rows]
+        bar(step, rows[0])
         out_of_time = time.perf_counter() >= deadline
         done = step >= cfg.train.steps or out_of_time
         if step - last_logged >= cfg.train.log_every or done:
-            log_fn(step, metrics)
+            for (_, log_fn), row in zip(logs, rows):
+                log_fn(step, row)
             last_logged = step
         if step - last_saved >= cfg.train.checkpoint_every or done:
-            ckpt.save(step, state, extra)
+            for i, m in enumerate(members):
+                m.ckpt.save(step, part(state, i), extra)
             last_saved = step
         if out_of_time and step < cfg.train.steps:
             print(f"\n{cfg.name}: the {cfg.train.max_minutes} min budget ran out at step {step}")
             break
     bar.close()
-    tb.close()
+    for tb, _ in logs:
+        tb.close()
     return state
 
 
@@ -702,7 +753,7 @@ def main() -> None:
     except (ValueError, FloatingPointError) as err:
         raise SystemExit(f"error: {err}") from None
     except KeyboardInterrupt:
-        rundir.exit_interrupted(cfg.resolved_run_dir, "step")
+        rundir.exit_interrupted(cfg.seed_runs()[0].resolved_run_dir, "step")
     print(json.dumps(result, indent=2))
 
 

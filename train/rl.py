@@ -257,7 +257,7 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         results = _train(runs, run_dirs, progress)
     if not cfg.seeds:
         return results[0]
-    return seeds_summary(cfg, results)
+    return rundir.seeds_summary(cfg, results)
 
 
 def _train(
@@ -297,7 +297,7 @@ def _train(
     stacked = len(runs) > 1
     chunk_fn = make_chunk(env, cfg)
     if stacked:
-        run = jax.tree.map(lambda *xs: jnp.stack(xs), *runs)
+        run = rundir.stack_seeds(runs)
         chunk_fn = jax.vmap(chunk_fn)
     else:
         run = runs[0]
@@ -305,12 +305,12 @@ def _train(
     # vmapped chunk: one seed's parameters turn NaN after a few chunks (jaxlib 0.10.2,
     # ``tests/test_train_rl.py``), so side-by-side seeds compile at the default level.
     chunk = _compile(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
-    members = [Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs)]
+    members = [rundir.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs)]
     run = run_loop(cfg, chunk, run, members, keep_buffer, stacked, progress)
     results = []
     for i, m in enumerate(members):
         m.ckpt.close()
-        one = seed_slice(run, i) if stacked else run
+        one = rundir.seed_slice(run, i) if stacked else run
         steps = int(one.env_steps)
         if m.cfg.eval.episodes == 0:
             results.append({"env_steps": steps, "updates": int(one.agent.step)})
@@ -320,38 +320,6 @@ def _train(
         write_report(m.run_dir, m.cfg, result)
         results.append(result)
     return results
-
-
-@dataclasses.dataclass
-class Member:
-    """One run of a training loop: its config, checkpointer and run directory."""
-
-    cfg: ExperimentConfig
-    ckpt: Checkpointer
-    run_dir: pathlib.Path
-
-
-def seed_slice(tree: Any, i: int) -> Any:
-    """Seed ``i``'s part of a pytree stacked on a leading seed axis."""
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def seeds_summary(cfg: ExperimentConfig, results: list[dict[str, Any]]) -> dict[str, Any]:
-    """Each seed's result and, over the seeds, the mean and standard deviation of every
-    scalar they share; written to ``<run dir>-seeds.json`` beside the seeds' runs."""
-    per_seed = {str(k): r for k, r in zip(cfg.seeds, results)}
-    shared = set.intersection(*(set(r) for r in results))
-    stats = {}
-    for key in sorted(shared):
-        values = [r[key] for r in results]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            if all(v is not None and math.isfinite(v) for v in values):
-                stats[key] = {"mean": float(np.mean(values)), "std": float(np.std(values))}
-    base = cfg.resolved_run_dir
-    out = {"seeds": list(cfg.seeds), "run_dirs": [str(c.resolved_run_dir) for c in cfg.seed_runs()],
-           "over_seeds": stats, "per_seed": per_seed}  # fmt: skip
-    atomic_write_json(base.with_name(f"{base.name}-seeds.json"), out)
-    return out
 
 
 def _chunk_metrics(metrics: dict[str, Any], rate: float | None) -> dict[str, float]:
@@ -369,7 +337,7 @@ def _chunk_metrics(metrics: dict[str, Any], rate: float | None) -> dict[str, flo
 
 
 def run_loop(
-    cfg, chunk, run, members: list[Member], keep_buffer: bool, stacked: bool, progress: bool
+    cfg, chunk, run, members: list[rundir.Member], keep_buffer: bool, stacked: bool, progress: bool
 ):
     """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
     ``log_every`` env steps, checkpoints every ``checkpoint_every`` and when the
@@ -378,7 +346,7 @@ def run_loop(
     and checkpoints, as if trained alone."""
 
     def part(tree, i):
-        return seed_slice(tree, i) if stacked else tree
+        return rundir.seed_slice(tree, i) if stacked else tree
 
     total = cfg.train.env_steps
     step = int(part(run, 0).env_steps)

@@ -18,11 +18,16 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import os
 import pathlib
 import sys
 from collections.abc import Iterable
 from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
 
 from mjxrobust.fileio import FileLock, atomic_write_json, read_json
 
@@ -172,3 +177,59 @@ def exit_interrupted(run_dir: pathlib.Path, unit: str) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(130)
+
+
+# -- seeds side by side ------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Member:
+    """One run of a training loop: its config, checkpointer and run directory."""
+
+    cfg: Any
+    ckpt: Any
+    run_dir: pathlib.Path
+
+
+def seed_runs(cfg: Any) -> tuple[Any, ...]:
+    """The runs of an experiment config's ``seeds``: one config per seed, as ``--seed k``
+    alone with run directory ``<run dir>-seed<k>``; ``(cfg,)`` without ``seeds``."""
+    if not cfg.seeds:
+        return (cfg,)
+    base = cfg.resolved_run_dir
+    return tuple(
+        dataclasses.replace(cfg, seed=k, seeds=(), run_dir=base.with_name(f"{base.name}-seed{k}"))
+        for k in cfg.seeds
+    )
+
+
+def check_seeds(seeds: tuple[int, ...]) -> list[str]:
+    """Problems with ``--seeds`` (a repeated seed), for a config's ``validate``."""
+    return [f"--seeds repeats a seed: {list(seeds)}"] if len(set(seeds)) != len(seeds) else []
+
+
+def stack_seeds(trees: list[Any]) -> Any:
+    """Pytrees of identical structure stacked on a new leading seed axis."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def seed_slice(tree: Any, i: int) -> Any:
+    """Seed ``i``'s part of a pytree stacked on a leading seed axis."""
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def seeds_summary(cfg: Any, results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each seed's result and, over the seeds, the mean and standard deviation of every
+    finite scalar they share; written to ``<run dir>-seeds.json`` beside the seeds' runs."""
+    per_seed = {str(k): r for k, r in zip(cfg.seeds, results)}
+    stats = {}
+    for key in sorted(set.intersection(*(set(r) for r in results))):
+        values = [r[key] for r in results]
+        numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        if numbers and all(math.isfinite(v) for v in values):
+            stats[key] = {"mean": float(np.mean(values)), "std": float(np.std(values))}
+    base = cfg.resolved_run_dir
+    out = {"seeds": list(cfg.seeds), "run_dirs": [str(c.resolved_run_dir) for c in seed_runs(cfg)],
+           "over_seeds": stats, "per_seed": per_seed}  # fmt: skip
+    atomic_write_json(base.with_name(f"{base.name}-seeds.json"), out)
+    return out

@@ -21,6 +21,7 @@ from typing import Literal
 from envs import registry
 from envs.tabletop import libero as tabletop_libero
 from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
+from train import rundir
 
 ObsMode = Literal["image", "hybrid", "state"]
 ActionMode = Literal["absolute", "delta"]
@@ -121,6 +122,10 @@ class ExperimentConfig:
       name: the preset's name (the default run directory is ``runs/<name>``).
       run_dir: run directory; re-running with the same one resumes.
       seed: drives initialisation, batches and evaluation.
+      seeds: train these seeds side by side in one compiled program (``vmap`` over a
+        seed axis, the demonstrations shared; ``seed`` is then unused). Seed ``k`` has
+        its own run directory ``<run dir>-seed<k>`` holding what a run of ``--seed k``
+        alone holds, so evaluation, suites and resuming treat it as one.
       obs_mode: "image" (cameras only), "hybrid" (cameras + TCP position) or "state"
         (no cameras; TCP position and block pose, Diffusion Policy's low-dim Push-T).
       action_mode: the env's action space the policy predicts in: "delta" (offsets of the
@@ -135,6 +140,7 @@ class ExperimentConfig:
     name: str = "pusht-beso-image"
     run_dir: pathlib.Path | None = None
     seed: int = 0
+    seeds: tuple[int, ...] = ()
     obs_mode: ObsMode = "image"
     action_mode: ActionMode = "delta"
     policy: PolicyConfig = dataclasses.field(default_factory=lambda: default_config("beso"))
@@ -145,6 +151,10 @@ class ExperimentConfig:
     @property
     def resolved_run_dir(self) -> pathlib.Path:
         return self.run_dir or pathlib.Path("runs") / self.name
+
+    def seed_runs(self) -> tuple[ExperimentConfig, ...]:
+        """The runs of ``--seeds`` (``train.rundir.seed_runs``); ``(self,)`` without."""
+        return rundir.seed_runs(self)
 
     @property
     def task_names(self) -> tuple[str, ...]:
@@ -163,6 +173,8 @@ class ExperimentConfig:
           ValueError: naming the fields to change.
         """
         self.policy.validate()
+        if rundir.check_seeds(self.seeds):
+            raise ValueError(rundir.check_seeds(self.seeds)[0])
         tasks, n = self.data.tasks, self.policy.num_tasks
         unknown = [t for t in self.task_names if t not in registry.TASKS]
         if unknown:

@@ -29,6 +29,7 @@ from typing import Literal
 
 from envs.insertion.env import InsertionConfig
 from mjxrobust.agents.rl.config import SACConfig, default_config, tiny_config
+from train import rundir
 
 STATE_KEYS = ("proprio", "twist", "force")
 SaveBuffer = Literal["auto", "always", "never"]
@@ -144,25 +145,15 @@ class ExperimentConfig:
         return self.run_dir or pathlib.Path("runs") / self.name
 
     def seed_runs(self) -> tuple[ExperimentConfig, ...]:
-        """The runs of ``--seeds``, one config per seed as ``--seed k`` alone with run
-        directory ``<run dir>-seed<k>``; ``(self,)`` without ``--seeds``."""
-        if not self.seeds:
-            return (self,)
-        base = self.resolved_run_dir
-        return tuple(
-            dataclasses.replace(
-                self, seed=k, seeds=(), run_dir=base.with_name(f"{base.name}-seed{k}")
-            )
-            for k in self.seeds
-        )
+        """The runs of ``--seeds`` (``train.rundir.seed_runs``); ``(self,)`` without."""
+        return rundir.seed_runs(self)
 
     def validate(self) -> ExperimentConfig:
         """Checks the combination; ValueError naming the fields to change."""
         self.agent.validate()
         self.env.validate()
         problems = []
-        if len(set(self.seeds)) != len(self.seeds):
-            problems.append(f"--seeds repeats a seed: {list(self.seeds)}")
+        problems += rundir.check_seeds(self.seeds)
         if self.agent.uses_images and not self.env.render:
             problems.append("agent.image_keys needs camera frames: set --env.render True")
         if self.train.env_steps < self.agent.num_envs:
