@@ -23,6 +23,7 @@ from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero as tabletop_libero
+from envs.tabletop import libero_scene as tabletop_libero_scene
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scoop as tabletop_scoop
 
@@ -91,6 +92,8 @@ def _tabletop(task: Any, expert: Any) -> TaskSpec:
     )
 
 
+LIBERO_CONFIG = tabletop_libero_scene.make_config_cls()
+
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(
         config_cls=insertion_env.InsertionConfig,
@@ -127,6 +130,14 @@ TASKS: dict[str, TaskSpec] = {
     "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
     "scoop_with_spatula": _tabletop(tabletop_scoop.ScoopWithSpatula, tabletop_scoop),
     **{name: _tabletop(task, tabletop_libero) for name, task in tabletop_libero.TASKS.items()},
+    # LIBERO's own tasks from its files (``libero-object-00`` ..), on LIBERO's defaults:
+    # 128 x 128 agent view and eye-in-hand, 20 Hz, DisDP's 260 steps.
+    **{
+        name: dataclasses.replace(
+            _tabletop(task, tabletop_libero_scene), config_cls=LIBERO_CONFIG
+        )
+        for name, task in tabletop_libero_scene.TASKS.items()
+    },
 }
 
 

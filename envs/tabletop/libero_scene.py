@@ -1,0 +1,479 @@
+"""LIBERO's tasks built from their own files: a task's MJX scene, placement and goal.
+
+A ``LiberoTask`` is one of LIBERO's tasks read from its BDDL file
+(``envs.tabletop.bddl``) and made into a task of the tabletop env
+(``envs.tabletop.tasks.Task``): its objects as primitives at LIBERO's sizes, placed
+each episode by LIBERO's initial-state sampler (``libero_placement.sample``), its
+success LIBERO's goal (``libero_predicates.compile_goal``) evaluated on the scene's
+body poses. Built so far: LIBERO-Object (``SUITES["libero_object"]``, ten tasks,
+"pick up the X and place it in the basket"); the fixtures of LIBERO-Spatial and
+LIBERO-Goal (cabinet, stove, wine rack, ...) are not, and ``LiberoTask`` refuses a
+file that names them.
+
+Objects. Every movable object is an upright box with a square footprint whose half
+diagonal is robosuite's ``horizontal_radius`` of the category and whose height is
+``top - bottom`` (``libero_predicates.EXTENTS``, read from LIBERO's asset sites), its
+root at its centre. The basket (``basket.xml``) is a floor and four walls around its
+``contain_region`` site (half side 0.06108 m, ``libero_predicates.SITES``), its root
+at its bottom, where that site's box starts (its z range over the root, floor lowered
+by 0.01 m as ``In`` reads it, is -0.0076 .. 0.141 m); it rides two heavily damped
+slides (as the stand-ins' receptacles do) so that it is in ``qpos``. Collision as the
+stand-ins' (``envs.tabletop.libero``): objects touch the floor, the gripper and the
+basket's hidden floor, not each other; the walls are visual.
+
+Frames. LIBERO's numbers are in its workspace frame (``libero_predicates``): for
+LIBERO-Object's floor, LIBERO's world less (0, 0, -0.035), the floor at workspace
+``z = 0.035``. Our table top (``z = 0``) stands for that floor, and the workspace's
+origin sits at ``WORKSPACE_ORIGIN`` of our world, 5 cm beyond our workspace centre's
+x = 0 so that LIBERO's regions (x in [-0.225, 0.175] m) lie in our arm's reach.
+``scene_state`` maps our bodies back into LIBERO's frame before its predicates read
+them.
+
+Placement. The sampler's x and y (LIBERO's regions, radius margins and overlap
+test) are used as drawn; z is each primitive's resting height on the floor (LIBERO
+drops its meshes from ``0.01 - bottom`` and lets them fall); the orientation is a
+yaw, that of the x axis of LIBERO's quaternion of the category
+(``libero_placement.LIBERO_QUAT``: 90 or 180 deg for most, the turn of the mesh's
+own axes for six groceries, whose frames we do not have).
+
+Contact. LIBERO-Object's goals are ``In`` atoms, which read no contact (a site's
+contact check is always true in LIBERO); the ``SceneState``'s contact matrix is
+``libero_predicates.resting_contact`` on our primitives' heights, for ``On`` atoms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import State
+
+from envs.tabletop import bddl, robot
+from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import libero_placement as lpl
+from envs.tabletop import libero_predicates as lp
+from envs.tabletop.geometry import yaw_of_quat, yaw_quat
+
+AGENT_VIEW = "front"  # LIBERO's agentview: across the table, facing the robot
+EYE_IN_HAND = robot.WRIST_CAMERA  # LIBERO's robot0_eye_in_hand
+CAMERAS = (AGENT_VIEW, EYE_IN_HAND)
+IMAGE_SIZE = 128  # LIBERO's camera_heights / camera_widths (128 x 128, its benchmark's)
+CONTROL_DT = 0.05  # LIBERO's control_freq 20 Hz (robosuite's default, LIBERO's envs keep it)
+EPISODE_STEPS = 260  # DisDP's time limit on LIBERO (its Sec. 4 setup)
+FIXTURE_BIT = 4  # collision bit of the basket's hidden floor: only objects' conaffinity has it
+# LIBERO's workspace frame's origin in our world, per workspace category (module doc).
+WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035), "table": (0.05, 0.0, 0.0)}
+CONTAINERS = ("basket",)  # categories built as containers on damped slides
+BASKET_SITE = lp.SITES[("basket", "contain_region")]
+BASKET_INNER = BASKET_SITE.size[0]  # 0.06108 m, the contain_region's half side
+BASKET_WALL = 0.006  # m, wall thickness (ours)
+BASKET_HEIGHT = 0.07  # m, wall height (ours; the site's box reaches 0.141 m)
+BASKET_FLOOR = 0.008  # m, floor thickness (ours)
+# Colours of the primitives, per category (ours, after LIBERO's textures).
+RGB: dict[str, tuple[float, float, float]] = {
+    "alphabet_soup": (0.8, 0.15, 0.12),
+    "cream_cheese": (0.25, 0.4, 0.8),
+    "salad_dressing": (0.85, 0.75, 0.45),
+    "bbq_sauce": (0.35, 0.12, 0.06),
+    "ketchup": (0.85, 0.1, 0.1),
+    "tomato_sauce": (0.9, 0.35, 0.15),
+    "butter": (0.95, 0.85, 0.35),
+    "milk": (0.95, 0.95, 0.93),
+    "chocolate_pudding": (0.4, 0.22, 0.1),
+    "orange_juice": (1.0, 0.6, 0.1),
+    "basket": (0.65, 0.45, 0.25),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Shape:
+    """A movable object's primitive: a box, root at its centre.
+
+    Attributes:
+      half: half extents (x, y, z), metres.
+      rgb: colour.
+    """
+
+    half: tuple[float, float, float]
+    rgb: tuple[float, float, float]
+
+
+def object_shape(category: str) -> Shape:
+    """The box of a movable object's category: square footprint of half diagonal
+    ``horizontal_radius``, height ``top - bottom`` (``libero_predicates.EXTENTS``)."""
+    e = lp.EXTENTS[category]
+    h = e.horizontal_radius / np.sqrt(2.0)
+    return Shape((float(h), float(h), float((e.top - e.bottom) / 2)), RGB.get(category, (0.6,) * 3))
+
+
+def category_yaw(category: str) -> float:
+    """Our yaw of a category: the heading of the x axis that LIBERO's quaternion of it
+    turns (``libero_placement.LIBERO_QUAT``), radians."""
+    w, x, y, z = lpl.LIBERO_QUAT[category]
+    # The first column of the quaternion's rotation matrix: where it turns the x axis.
+    return float(np.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z)))
+
+
+@dataclasses.dataclass(frozen=True)
+class LiberoTask:
+    """One LIBERO task from its file, as a tabletop task (``envs.tabletop.tasks.Task``).
+
+    Attributes:
+      suite: LIBERO's suite (``bddl.SUITES``).
+      index: LIBERO's task index in it (``bddl.SUITE_TASKS``).
+      object_mass, object_friction, object_solref, object_solimp: the boxes' mass (kg),
+        sliding friction and contact softness (the stand-ins' items').
+      basket_damping: damping of the basket's slides, N s / m.
+    """
+
+    suite: str
+    index: int
+    object_mass: float = 0.1
+    object_friction: float = 1.0
+    object_solref: tuple[float, float] = (0.01, 1.0)
+    object_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    basket_damping: float = 1000.0
+
+    cameras = CAMERAS
+
+    # -- what the file says ---------------------------------------------------------
+
+    @functools.cached_property
+    def problem(self) -> bddl.Problem:
+        return bddl.load(self.suite, bddl.SUITE_TASKS[self.suite][self.index])
+
+    @property
+    def name(self) -> str:
+        """Registered name: ``libero-object-07`` (never one of the stand-ins')."""
+        return f"{self.suite.replace('_', '-')}-{self.index:02d}"
+
+    @property
+    def instruction(self) -> str:
+        """LIBERO's benchmark instruction (the file name with spaces)."""
+        return self.problem.benchmark_language
+
+    @functools.cached_property
+    def entities(self) -> tuple[str, ...]:
+        return lp.task_entities(self.problem)
+
+    @functools.cached_property
+    def categories(self) -> tuple[str, ...]:
+        return tuple(self.problem.category(n) for n in self.entities)
+
+    @functools.cached_property
+    def goal(self) -> lp.Compiled:
+        # Compiled outside any trace: it holds constants that a jitted caller must not
+        # capture as tracers (the first call may come inside ``jit``).
+        with jax.ensure_compile_time_eval():
+            return lp.compile_goal(self.problem)
+
+    @functools.cached_property
+    def plan(self) -> lpl.Plan:
+        return lpl.make_plan(self.problem)
+
+    @functools.cached_property
+    def _goal_parts(self) -> tuple[int, int]:
+        """(index of the object moved, index of the container) of an ``In`` goal."""
+        (atom,) = self.problem.goal.atoms()
+        if atom.predicate != "In":
+            raise NotImplementedError(f"{self.name}: goal {atom} is not In(object, container)")
+        region = self.problem.region(atom.args[1])
+        return self.entities.index(atom.args[0]), self.entities.index(region.target)
+
+    @property
+    def target(self) -> int:
+        return self._goal_parts[0]
+
+    @property
+    def container(self) -> int:
+        return self._goal_parts[1]
+
+    @property
+    def workspace(self) -> str:
+        return self.problem.category(self.problem.workspace)
+
+    def validate(self) -> None:
+        """Raises on a file whose scene this builder does not make yet."""
+        fixtures = [f.category for f in self.problem.fixtures if f.name != self.problem.workspace]
+        if fixtures or self.workspace != "floor":
+            raise NotImplementedError(
+                f"{self.name}: fixtures {fixtures} on {self.workspace!r}: only LIBERO-Object's "
+                "floor scenes are built"
+            )
+        for c in self.categories:
+            if c not in CONTAINERS and c not in lp.EXTENTS:
+                raise NotImplementedError(f"{self.name}: no primitive for {c!r}")
+        robot.check_solref("object_solref", self.object_solref)
+        assert self.categories[self.container] in CONTAINERS
+        assert self.target != self.container
+
+    # -- coordinates ----------------------------------------------------------------
+
+    def is_container(self, i: int) -> bool:
+        return self.categories[i] in CONTAINERS
+
+    @functools.cached_property
+    def q_index(self) -> tuple[int, ...]:
+        """Start of each entity's coordinates in ``q``: a free joint [7] per object, two
+        slides per container."""
+        out, a = [], 0
+        for i in range(len(self.entities)):
+            out.append(a)
+            a += 2 if self.is_container(i) else 7
+        return tuple(out)
+
+    @property
+    def nq(self) -> int:
+        return sum(2 if self.is_container(i) else 7 for i in range(len(self.entities)))
+
+    @functools.cached_property
+    def shapes(self) -> tuple[Shape | None, ...]:
+        """Each entity's box (None for a container)."""
+        return tuple(
+            None if self.is_container(i) else object_shape(c) for i, c in enumerate(self.categories)
+        )
+
+    def origin(self) -> np.ndarray:
+        return np.asarray(WORKSPACE_ORIGIN[self.workspace], np.float32)
+
+    def heights(self) -> np.ndarray:
+        """[N] tallest point of each entity above the floor, metres."""
+        return np.asarray(
+            [BASKET_HEIGHT if s is None else 2 * s.half[2] for s in self.shapes], np.float32
+        )
+
+    def clearance_height(self) -> float:
+        """The tallest thing on the floor, metres."""
+        return float(self.heights().max())
+
+    # -- MJCF -----------------------------------------------------------------------
+
+    def asset_xml(self) -> str:
+        return ""
+
+    def _basket_xml(self, name: str) -> str:
+        r, t, h, f = BASKET_INNER + BASKET_WALL, BASKET_WALL, BASKET_HEIGHT, BASKET_FLOOR
+        vis = f'contype="0" conaffinity="0" mass="0.1" rgba="{robot.fmt(*RGB["basket"])} 1"'
+        geoms = [
+            f'<geom name="{name}_floor" type="box" size="{robot.fmt(r, r, f / 2)}" '
+            f'pos="{robot.fmt(0, 0, f / 2)}" {vis}/>'
+        ]
+        for i, (x, y, hx, hy) in enumerate(
+            ((r - t / 2, 0, t / 2, r), (-r + t / 2, 0, t / 2, r), (0, r - t / 2, r, t / 2),
+             (0, -r + t / 2, r, t / 2))
+        ):  # fmt: skip
+            geoms.append(
+                f'<geom name="{name}_wall{i}" type="box" size="{robot.fmt(hx, hy, h / 2)}" '
+                f'pos="{robot.fmt(x, y, h / 2)}" {vis}/>'
+            )
+        c = 0.005
+        geoms.append(
+            f'<geom name="{name}_top" type="box" size="{robot.fmt(r, r, c)}" '
+            f'pos="{robot.fmt(0, 0, f - c)}" mass="0.2" contype="{FIXTURE_BIT}" conaffinity="0" '
+            f'group="3" condim="3" friction="0.8 0.005 0.0001" rgba="0 0 0 0"/>'
+        )
+        d = self.basket_damping
+        return f"""
+<body name="{name}" pos="0 0 0">
+  <joint name="{name}_x" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>
+  <joint name="{name}_y" type="slide" axis="0 1 0" limited="false" damping="{d:.6g}"/>
+  {chr(10).join('  ' + g for g in geoms).strip()}
+</body>"""
+
+    def body_xml(self) -> str:
+        """The entities in ``entities`` order: boxes on free joints, containers on slides."""
+        out = []
+        sr, si = robot.fmt(*self.object_solref), robot.fmt(*self.object_solimp)
+        for name, shape in zip(self.entities, self.shapes, strict=True):
+            if shape is None:
+                out.append(self._basket_xml(name))
+                continue
+            out.append(f"""
+<body name="{name}" pos="0 0 {shape.half[2]:.6g}">
+  <joint name="{name}" type="free"/>
+  <geom name="{name}" type="box" size="{robot.fmt(*shape.half)}" mass="{self.object_mass:.6g}"
+        contype="1" conaffinity="{FIXTURE_BIT}" group="0" condim="3"
+        friction="{self.object_friction:.6g} 0.005 0.0001" solref="{sr}" solimp="{si}" solmix="10"
+        rgba="{robot.fmt(*shape.rgb)} 1"/>
+</body>""")
+        return "".join(out)
+
+    def object_geoms(self) -> tuple[str, ...]:
+        """The object moved and the container's visible geoms."""
+        b = self.entities[self.container]
+        return (self.entities[self.target], f"{b}_floor") + tuple(f"{b}_wall{i}" for i in range(4))
+
+    # -- layout ---------------------------------------------------------------------
+
+    def sample_layout(self, key: jax.Array) -> lpl.Placement:
+        """LIBERO's initial-state sampler (``libero_placement.sample``)."""
+        return lpl.sample(self.plan, key)
+
+    def layout_qpos(self, layout: lpl.Placement) -> jax.Array:
+        """The task's ``q`` of a placement: x, y as drawn (moved into our world), z each
+        primitive's resting height, the category's yaw (module doc)."""
+        o = jnp.asarray(self.origin())
+        parts = []
+        for i, shape in enumerate(self.shapes):
+            xy = layout.pos[i, :2] + o[:2]
+            if shape is None:
+                parts.append(xy)
+            else:
+                yaw = jnp.asarray(category_yaw(self.categories[i]), jnp.float32)
+                z = jnp.full((1,), shape.half[2], jnp.float32)
+                parts.append(jnp.concatenate([xy, z, yaw_quat(yaw)]))
+        return jnp.concatenate(parts)
+
+    # -- reading q ------------------------------------------------------------------
+
+    def entity_pos(self, q: jax.Array) -> jax.Array:
+        """[N, 3] root positions in our world."""
+        rows = []
+        for i, a in enumerate(self.q_index):
+            if self.is_container(i):
+                rows.append(jnp.concatenate([q[a : a + 2], jnp.zeros((1,), q.dtype)]))
+            else:
+                rows.append(q[a : a + 3])
+        return jnp.stack(rows)
+
+    def entity_quat(self, q: jax.Array) -> jax.Array:
+        """[N, 4] orientations (containers: LIBERO's fixed one of the category)."""
+        rows = []
+        for i, a in enumerate(self.q_index):
+            if self.is_container(i):
+                rows.append(jnp.asarray(lpl.LIBERO_QUAT[self.categories[i]], q.dtype))
+            else:
+                rows.append(q[a + 3 : a + 7])
+        return jnp.stack(rows)
+
+    def scene_state(self, q: jax.Array) -> lp.SceneState:
+        """What LIBERO's predicates read, in LIBERO's workspace frame."""
+        pos = self.entity_pos(q)
+        bottom = np.asarray([0.0 if s is None else -s.half[2] for s in self.shapes], np.float32)
+        top = self.heights() + bottom
+        radius = np.asarray(
+            [BASKET_INNER + BASKET_WALL if s is None else np.hypot(*s.half[:2]) for s in self.shapes],
+            np.float32,
+        )
+        contact = lp.resting_contact(pos, jnp.asarray(bottom), jnp.asarray(top), jnp.asarray(radius))
+        return lp.SceneState(
+            pos=pos - jnp.asarray(self.origin()),
+            quat=self.entity_quat(q),
+            joints=jnp.zeros((len(self.goal.joints),), q.dtype),
+            contact=contact,
+        )
+
+    def container_floor(self, q: jax.Array) -> jax.Array:
+        """World position [3] of the centre of the container's floor top."""
+        xy = self.entity_pos(q)[self.container, :2]
+        return jnp.concatenate([xy, jnp.full((1,), BASKET_FLOOR, q.dtype)])
+
+    def object_pose(self, q: jax.Array) -> jax.Array:
+        """The object moved: centre (x, y, z) and yaw [4]."""
+        a = self.q_index[self.target]
+        return jnp.concatenate([q[a : a + 3], yaw_of_quat(q[a + 3 : a + 7])[None]])
+
+    def target_pose(self, q: jax.Array) -> jax.Array:
+        """The object resting at the container's centre, yaw 0 [4]."""
+        c = self.container_floor(q)
+        z = c[2:] + self.shapes[self.target].half[2]
+        return jnp.concatenate([c[:2], z, jnp.zeros((1,), q.dtype)])
+
+    def goal_met(self, q: jax.Array) -> jax.Array:
+        """LIBERO's goal on this state (bool [])."""
+        return self.goal.fn(self.scene_state(q))
+
+    def success(self, q: jax.Array) -> jax.Array:
+        """1.0 where LIBERO's goal holds, else 0.0."""
+        return self.goal_met(q).astype(jnp.float32)
+
+    def reward(self, success: jax.Array) -> jax.Array:
+        return success
+
+
+SUITES: dict[str, tuple[LiberoTask, ...]] = {
+    "libero_object": tuple(LiberoTask("libero_object", i) for i in range(10)),
+}
+TASKS: dict[str, LiberoTask] = {t.name: t for suite in SUITES.values() for t in suite}
+
+
+# -- the expert --------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig(tabletop_expert.PlaceConfig):
+    """The pick-and-place law's settings (``tabletop_expert.PlaceConfig``).
+
+    Attributes:
+      grasp_offset: TCP height above a flat object's centre at the grasp ...
+      grip_depth: ... and for a tall one the TCP this far below its top, whichever is
+        higher, metres (the stand-ins' rule, ``envs.tabletop.libero``).
+      carry_clearance: the object's bottom this far above the tallest thing on the
+        floor while carried, metres.
+    """
+
+    grasp_offset: float = 0.003
+    grip_depth: float = 0.025
+    carry_clearance: float = 0.03
+
+
+def pick_place_in_waypoint(
+    task: LiberoTask,
+    tcp: jax.Array,
+    yaw: jax.Array,
+    width: jax.Array,
+    q: jax.Array,
+    cfg: ExpertConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """TCP waypoint [3], gripper command [] and hand yaw [] of a pick-and-place into the
+    container: ``tabletop_expert.place_waypoint`` with the goal's object (a square box, so
+    the hand turns to the nearest quarter turn of its yaw), carried ``carry_clearance``
+    above the tallest thing on the floor to above the container's centre and let go
+    ``place_clearance`` above its floor; the goal met and the object not held counts as
+    placed."""
+    half = task.shapes[task.target].half
+    cfg = dataclasses.replace(cfg, grasp_offset=max(cfg.grasp_offset, half[2] - cfg.grip_depth))
+    pose = task.object_pose(q)
+    quarter = jnp.pi / 2
+    obj_yaw = yaw + (jnp.mod(pose[3] - yaw + quarter / 2, quarter) - quarter / 2)
+    centre = task.container_floor(q)
+    above_bottom = half[2] + cfg.grasp_offset
+    carry_z = task.clearance_height() + cfg.carry_clearance + above_bottom
+    place_z = centre[2] + cfg.place_clearance + above_bottom
+    dropped = task.goal_met(q)
+    return tabletop_expert.place_waypoint(
+        tcp, yaw, width, pose[:3], obj_yaw, half[1], centre, carry_z, place_z, dropped, cfg
+    )
+
+
+def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
+    """The expert ``(state, key) -> action [7]`` of a LIBERO-Object env (key unused)."""
+    cfg = config or ExpertConfig()
+    return tabletop_expert.make_turning_expert(
+        env,
+        lambda tcp, yaw, width, q: pick_place_in_waypoint(env.task, tcp, yaw, width, q, cfg),
+        cfg.gain,
+    )
+
+
+def make_config_cls():
+    """``LiberoConfig``: the tabletop env's config with LIBERO's defaults (built lazily:
+    ``envs.tabletop.env`` imports ``tasks``, which imports this module)."""
+    from envs.tabletop.env import TabletopConfig
+
+    @dataclasses.dataclass(frozen=True)
+    class LiberoConfig(TabletopConfig):
+        """The tabletop config with LIBERO's observation setup and DisDP's time limit:
+        agent view and eye-in-hand at 128 x 128, 20 Hz control, 260 steps."""
+
+        task: str = SUITES["libero_object"][0].name
+        height: int = IMAGE_SIZE
+        width: int = IMAGE_SIZE
+        control_dt: float = CONTROL_DT
+        episode_steps: int = EPISODE_STEPS
+
+    return LiberoConfig
