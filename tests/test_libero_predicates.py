@@ -323,5 +323,5 @@ def test_task_kinds_and_the_table_in_docs():
     assert lp.goal_fixtures(goal[6]) == ("akita_black_bowl_1",)
     table = lp.tasks_markdown()
     assert table.count("\n") == 32
-    doc = (bddl.BDDL_DIR.parents[2] / "docs" / "libero.md").read_text()
-    assert table in doc  # regenerate with: python -m envs.tabletop.libero_predicates
+    # docs/libero.md holds this table with the experts' column:
+    # tests/test_libero_scene.py checks it (regenerate: python -m envs.tabletop.libero_scene --table).

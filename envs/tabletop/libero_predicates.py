@@ -48,7 +48,7 @@ asset XMLs, which the hf-libero wheel does not ship; ``SITES``, ``ARTICULATIONS`
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -526,20 +526,26 @@ def goal_fixtures(problem: bddl.Problem) -> tuple[str, ...]:
     return tuple(out)
 
 
-def tasks_markdown() -> str:
-    """The table of the 30 tasks of ``docs/libero.md``, from their BDDL files."""
-    lines = [
-        "| suite | # | LIBERO's instruction (benchmark) | file's `:language` | kind | goal | goal involves | scene fixtures |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
+def tasks_markdown(expert: Mapping[tuple[str, int], str] | None = None) -> str:
+    """The table of the 30 tasks of ``docs/libero.md``, from their BDDL files; with
+    ``expert`` ((suite, index) -> text, e.g. ``libero_scene.expert_table``) a last column of
+    the experts' measured success ("not built" where it has no entry)."""
+    head = "| suite | # | LIBERO's instruction (benchmark) | file's `:language` | kind | goal | goal involves | scene fixtures |"
+    rule = "| --- | --- | --- | --- | --- | --- | --- | --- |"
+    if expert is not None:
+        head, rule = head + " expert success (episodes) |", rule + " --- |"
+    lines = [head, rule]
     for suite in bddl.SUITES:
         for i, p in enumerate(bddl.load_suite(suite)):
             fixtures = [f"{f.name} ({f.category})" for f in p.fixtures]
             goal = " ".join(str(a) for a in p.goal.atoms())
-            lines.append(
+            row = (
                 f"| {suite} | {i} | {p.benchmark_language} | {p.language} | {task_kind(p)} | "
                 f"`{goal}` | {', '.join(goal_fixtures(p))} | {', '.join(fixtures)} |"
             )
+            if expert is not None:
+                row += f" {expert.get((suite, i), 'not built')} |"
+            lines.append(row)
     return "\n".join(lines) + "\n"
 
 

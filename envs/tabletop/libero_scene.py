@@ -477,3 +477,101 @@ def make_config_cls():
         episode_steps: int = EPISODE_STEPS
 
     return LiberoConfig
+
+
+# -- measuring the experts ------------------------------------------------------------------
+
+
+def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> dict:
+    """The expert's success on task ``name`` over ``episodes`` episodes of LIBERO's 260-step
+    limit (no rendering), from ``PRNGKey(seed)``, ``batch`` at a time: one jitted batched
+    step and expert called from a host loop that ends a batch once every episode in it is
+    done (``done`` latches on success, so the rest of a finished batch changes nothing).
+
+    Returns {task, episodes, successes, success_rate, mean_steps_to_success,
+    placement_ok (scenes whose sampler found a free place for every object)}.
+    """
+    from envs.tabletop.env import Tabletop
+
+    env = Tabletop(make_config_cls()(task=name, render=False))
+    expert = jax.jit(jax.vmap(make_expert(env)))
+    step = jax.jit(jax.vmap(env.step))
+    reset = jax.jit(jax.vmap(env.reset))
+    layouts = jax.jit(jax.vmap(env.task.sample_layout))
+    successes, steps_to, placed = 0, [], 0
+    for first in range(0, episodes, batch):
+        n = min(batch, episodes - first)
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), first), batch)
+        state = reset(keys)
+        # Env.reset splits its key into (layout, variation): the same layout key here.
+        placed += int(np.asarray(layouts(jax.vmap(lambda k: jax.random.split(k)[0])(keys)).ok)[:n].sum())
+        first_success = np.full(batch, -1)
+        for t in range(env.config.episode_steps):
+            state = step(state, expert(state, keys))
+            s = np.asarray(state.metrics["success"]) > 0
+            first_success = np.where((first_success < 0) & s, t + 1, first_success)
+            if bool(np.asarray(state.done).all()):
+                break
+        ok = first_success[:n] > 0
+        successes += int(ok.sum())
+        steps_to.extend(first_success[:n][ok].tolist())
+    return {
+        "task": name,
+        "instruction": env.instruction,
+        "episodes": episodes,
+        "successes": successes,
+        "success_rate": successes / episodes,
+        "mean_steps_to_success": float(np.mean(steps_to)) if steps_to else float("nan"),
+        "placement_ok": placed,
+    }
+
+
+def expert_table(rows: list[dict]) -> dict[tuple[str, int], str]:
+    """(suite, index) -> "rate (episodes)" of ``measure_expert`` results, for
+    ``libero_predicates.tasks_markdown``."""
+    out = {}
+    for r in rows:
+        t = TASKS[r["task"]]
+        out[(t.suite, t.index)] = f"{r['success_rate']:.3f} ({r['episodes']:,}, `{t.name}`)"
+    return out
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+    import time
+
+    p = argparse.ArgumentParser(description="LIBERO experts' success (measure_expert)")
+    p.add_argument("--suite", default="libero_object")
+    p.add_argument("--tasks", default="", help="comma-separated task indices; all by default")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--batch", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="", help="append one JSON line per task here")
+    p.add_argument("--table", default="", help="print docs/libero.md's table with this file's results")
+    p.add_argument("--picture", default="", help="save both cameras of --tasks' first task here")
+    args = p.parse_args()
+    if args.picture:
+        from PIL import Image
+
+        from envs.tabletop.env import Tabletop
+
+        t = SUITES[args.suite][int(args.tasks.split(",")[0]) if args.tasks else 0]
+        env = Tabletop(make_config_cls()(task=t.name))
+        rgb = np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(args.seed)).obs["rgb"])
+        Image.fromarray(np.concatenate(list(rgb), axis=1)).save(args.picture)
+        raise SystemExit(0)
+    if args.table:
+        with open(args.table) as f:
+            print(lp.tasks_markdown(expert_table([json.loads(x) for x in f])), end="")
+        raise SystemExit(0)
+    chosen = [int(i) for i in args.tasks.split(",")] if args.tasks else range(len(SUITES[args.suite]))
+    for i in chosen:
+        start = time.perf_counter()
+        r = measure_expert(SUITES[args.suite][i].name, args.episodes, args.seed, args.batch)
+        r["seconds"] = time.perf_counter() - start
+        r["backend"] = jax.default_backend()
+        print(json.dumps(r), flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(r) + "\n")
