@@ -133,9 +133,7 @@ TASKS: dict[str, TaskSpec] = {
     # LIBERO's own tasks from its files (``libero-object-00`` ..), on LIBERO's defaults:
     # 128 x 128 agent view and eye-in-hand, 20 Hz, DisDP's 260 steps.
     **{
-        name: dataclasses.replace(
-            _tabletop(task, tabletop_libero_scene), config_cls=LIBERO_CONFIG
-        )
+        name: dataclasses.replace(_tabletop(task, tabletop_libero_scene), config_cls=LIBERO_CONFIG)
         for name, task in tabletop_libero_scene.TASKS.items()
     },
 }

@@ -136,7 +136,9 @@ def test_goal_false_at_reset_true_on_a_hand_placed_solved_state(milk):
     half = task.shapes[task.target].half
     # The milk standing on the basket's floor, 2 cm off its centre: then settled in MJX.
     solved = jax.vmap(lambda qq, f: _solved_q(task, qq, f[:2] + 0.02, f[2] + half[2]))(q, floor)
-    data = state.pipeline_state.replace(qpos=state.pipeline_state.qpos.at[:, robot.NQ :].set(solved))
+    data = state.pipeline_state.replace(
+        qpos=state.pipeline_state.qpos.at[:, robot.NQ :].set(solved)
+    )
     placed = state.replace(pipeline_state=data, done=jnp.zeros_like(state.done))
     for _ in range(5):
         placed = step(placed, _hold(env, len(keys)))
@@ -147,9 +149,9 @@ def test_goal_false_at_reset_true_on_a_hand_placed_solved_state(milk):
     # Just outside the contain_region's side, or 20 cm above the basket: not in it.
     out_x = ls.BASKET_INNER + 0.003
     for dxy, z in (((out_x, 0.0), half[2]), ((0.0, out_x), half[2]), ((0.0, 0.0), 0.2)):
-        bad = jax.vmap(lambda qq, f: _solved_q(task, qq, f[:2] + jnp.asarray(dxy), f[2] + z))(
-            q, floor
-        )
+        bad = jax.vmap(
+            lambda qq, f, d=dxy, z=z: _solved_q(task, qq, f[:2] + jnp.asarray(d), f[2] + z)
+        )(q, floor)
         assert float(jnp.max(jax.vmap(task.success)(bad))) == 0.0, (dxy, z)
     # LIBERO's own check on the same states (LIBERO's frame): In(milk_1, basket's region).
     state_l = jax.vmap(task.scene_state)(solved)

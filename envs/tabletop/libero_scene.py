@@ -208,8 +208,8 @@ class LiberoTask:
             if c not in CONTAINERS and c not in lp.EXTENTS:
                 raise NotImplementedError(f"{self.name}: no primitive for {c!r}")
         robot.check_solref("object_solref", self.object_solref)
-        assert self.categories[self.container] in CONTAINERS
-        assert self.target != self.container
+        if self.categories[self.container] not in CONTAINERS or self.target == self.container:
+            raise NotImplementedError(f"{self.name}: the goal must put an object in a container")
 
     # -- coordinates ----------------------------------------------------------------
 
@@ -281,7 +281,7 @@ class LiberoTask:
 <body name="{name}" pos="0 0 0">
   <joint name="{name}_x" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>
   <joint name="{name}_y" type="slide" axis="0 1 0" limited="false" damping="{d:.6g}"/>
-  {chr(10).join('  ' + g for g in geoms).strip()}
+  {chr(10).join("  " + g for g in geoms).strip()}
 </body>"""
 
     def body_xml(self) -> str:
@@ -356,10 +356,15 @@ class LiberoTask:
         bottom = np.asarray([0.0 if s is None else -s.half[2] for s in self.shapes], np.float32)
         top = self.heights() + bottom
         radius = np.asarray(
-            [BASKET_INNER + BASKET_WALL if s is None else np.hypot(*s.half[:2]) for s in self.shapes],
+            [
+                BASKET_INNER + BASKET_WALL if s is None else np.hypot(*s.half[:2])
+                for s in self.shapes
+            ],
             np.float32,
         )
-        contact = lp.resting_contact(pos, jnp.asarray(bottom), jnp.asarray(top), jnp.asarray(radius))
+        contact = lp.resting_contact(
+            pos, jnp.asarray(bottom), jnp.asarray(top), jnp.asarray(radius)
+        )
         return lp.SceneState(
             pos=pos - jnp.asarray(self.origin()),
             quat=self.entity_quat(q),
@@ -504,7 +509,9 @@ def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> 
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), first), batch)
         state = reset(keys)
         # Env.reset splits its key into (layout, variation): the same layout key here.
-        placed += int(np.asarray(layouts(jax.vmap(lambda k: jax.random.split(k)[0])(keys)).ok)[:n].sum())
+        placed += int(
+            np.asarray(layouts(jax.vmap(lambda k: jax.random.split(k)[0])(keys)).ok)[:n].sum()
+        )
         first_success = np.full(batch, -1)
         for t in range(env.config.episode_steps):
             state = step(state, expert(state, keys))
@@ -548,7 +555,9 @@ if __name__ == "__main__":
     p.add_argument("--batch", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="", help="append one JSON line per task here")
-    p.add_argument("--table", default="", help="print docs/libero.md's table with this file's results")
+    p.add_argument(
+        "--table", default="", help="print docs/libero.md's table with this file's results"
+    )
     p.add_argument("--picture", default="", help="save both cameras of --tasks' first task here")
     args = p.parse_args()
     if args.picture:
@@ -565,7 +574,9 @@ if __name__ == "__main__":
         with open(args.table) as f:
             print(lp.tasks_markdown(expert_table([json.loads(x) for x in f])), end="")
         raise SystemExit(0)
-    chosen = [int(i) for i in args.tasks.split(",")] if args.tasks else range(len(SUITES[args.suite]))
+    chosen = (
+        [int(i) for i in args.tasks.split(",")] if args.tasks else range(len(SUITES[args.suite]))
+    )
     for i in chosen:
         start = time.perf_counter()
         r = measure_expert(SUITES[args.suite][i].name, args.episodes, args.seed, args.batch)
