@@ -67,6 +67,7 @@ from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero as tabletop_libero
+from envs.tabletop import libero_scene as tabletop_libero_scene
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
 from envs.tabletop import scoop as tabletop_scoop
@@ -125,6 +126,10 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
 TASK_GEOMS.update(
     {name: _tabletop_roles(t.object_geoms()) for name, t in tabletop_libero.TASKS.items()}
 )
+# LIBERO's own tasks (``envs.tabletop.libero_scene``): the object to move and the basket.
+TASK_GEOMS.update(
+    {name: _tabletop_roles(t.object_geoms()) for name, t in tabletop_libero_scene.TASKS.items()}
+)
 
 # Per task: ((x_min, y_min), (x_max, y_max)) of the table, world frame, metres, that
 # distractors are placed on. Push-T: a rectangle of the table that the scene camera
@@ -146,6 +151,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "hockey": tabletop_scene.DISTRACTOR_REGION,
     "scoop_with_spatula": tabletop_scene.DISTRACTOR_REGION,
     **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero.TASKS},
+    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero_scene.TASKS},
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light

@@ -192,3 +192,14 @@ def test_measured_success_is_recorded_for_every_object_task():
     table = lp.tasks_markdown(ls.expert_table(rows))
     doc = (pathlib.Path(__file__).parents[1] / "docs" / "libero.md").read_text()
     assert table in doc
+
+
+def test_libero_mask_suite_runs_on_libero_object():
+    """``eval.suites``' LIBERO dropout suite (nominal, agent view dropped, eye-in-hand
+    dropped) builds on a LIBERO-Object env: the same two cameras as the stand-ins."""
+    from eval import suites
+
+    env = Tabletop(ls.make_config_cls()(task=MILK, height=8, width=8))
+    suite = suites.libero_mask(env)
+    assert suite.task == MILK
+    assert [c.name for c in suite.conditions] == ["nominal", "mask:front", "mask:wrist"]
