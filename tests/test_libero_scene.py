@@ -185,7 +185,11 @@ def test_measured_success_is_recorded_for_every_object_task():
     """The figures in docs/libero.md come from ``python -m envs.tabletop.libero_scene``'s
     output, kept under docs/results/libero-experts/ (one JSON line per task)."""
     rows = [json.loads(x) for x in (RESULTS / "libero_object.jsonl").read_text().splitlines()]
-    assert sorted(r["task"] for r in rows) == sorted(ls.TASKS)
+    assert {r["task"] for r in rows} == set(ls.TASKS)
+    for name in ls.TASKS:  # a task's rows: disjoint episode ranges of one seed
+        mine = sorted((r["start"], r["episodes"], r["seed"]) for r in rows if r["task"] == name)
+        assert len({s for _, _, s in mine}) == 1
+        assert all(a + n <= b for (a, n, _), (b, _, _) in zip(mine, mine[1:], strict=False))
     for r in rows:
         assert 0 <= r["successes"] <= r["episodes"] and r["episodes"] >= 50
         assert r["success_rate"] == pytest.approx(r["successes"] / r["episodes"])

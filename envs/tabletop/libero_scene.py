@@ -487,14 +487,19 @@ def make_config_cls():
 # -- measuring the experts ------------------------------------------------------------------
 
 
-def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> dict:
+def measure_expert(
+    name: str, episodes: int, seed: int = 0, batch: int = 50, start: int = 0
+) -> dict:
     """The expert's success on task ``name`` over ``episodes`` episodes of LIBERO's 260-step
-    limit (no rendering), from ``PRNGKey(seed)``, ``batch`` at a time: one jitted batched
+    limit (no rendering), ``batch`` at a time, the batch of episodes ``first ..`` drawn
+    from ``fold_in(PRNGKey(seed), first)``, ``first`` counted from ``start`` (so runs of
+    disjoint ranges add up to one larger measurement): one jitted batched
     step and expert called from a host loop that ends a batch once every episode in it is
     done (``done`` latches on success, so the rest of a finished batch changes nothing).
 
-    Returns {task, episodes, successes, success_rate, mean_steps_to_success,
-    placement_ok (scenes whose sampler found a free place for every object)}.
+    Returns {task, instruction, seed, start, episodes, successes, success_rate,
+    mean_steps_to_success, placement_ok (scenes whose sampler found a free place for every
+    object)}.
     """
     from envs.tabletop.env import Tabletop
 
@@ -504,8 +509,8 @@ def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> 
     reset = jax.jit(jax.vmap(env.reset))
     layouts = jax.jit(jax.vmap(env.task.sample_layout))
     successes, steps_to, placed = 0, [], 0
-    for first in range(0, episodes, batch):
-        n = min(batch, episodes - first)
+    for first in range(start, start + episodes, batch):
+        n = min(batch, start + episodes - first)
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), first), batch)
         state = reset(keys)
         # Env.reset splits its key into (layout, variation): the same layout key here.
@@ -525,6 +530,8 @@ def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> 
     return {
         "task": name,
         "instruction": env.instruction,
+        "seed": seed,
+        "start": start,
         "episodes": episodes,
         "successes": successes,
         "success_rate": successes / episodes,
@@ -534,12 +541,17 @@ def measure_expert(name: str, episodes: int, seed: int = 0, batch: int = 50) -> 
 
 
 def expert_table(rows: list[dict]) -> dict[tuple[str, int], str]:
-    """(suite, index) -> "rate (episodes)" of ``measure_expert`` results, for
-    ``libero_predicates.tasks_markdown``."""
-    out = {}
+    """(suite, index) -> "rate (episodes, name)" of ``measure_expert`` results, the rows of
+    one task (disjoint episode ranges) added up, for ``libero_predicates.tasks_markdown``."""
+    total: dict[str, list[int]] = {}
     for r in rows:
-        t = TASKS[r["task"]]
-        out[(t.suite, t.index)] = f"{r['success_rate']:.3f} ({r['episodes']:,}, `{t.name}`)"
+        acc = total.setdefault(r["task"], [0, 0])
+        acc[0] += r["successes"]
+        acc[1] += r["episodes"]
+    out = {}
+    for name, (wins, n) in total.items():
+        t = TASKS[name]
+        out[(t.suite, t.index)] = f"{wins / n:.3f} ({n:,}, `{t.name}`)"
     return out
 
 
@@ -554,6 +566,7 @@ if __name__ == "__main__":
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--batch", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", type=int, default=0, help="index of the first episode")
     p.add_argument("--out", default="", help="append one JSON line per task here")
     p.add_argument(
         "--table", default="", help="print docs/libero.md's table with this file's results"
@@ -579,7 +592,9 @@ if __name__ == "__main__":
     )
     for i in chosen:
         start = time.perf_counter()
-        r = measure_expert(SUITES[args.suite][i].name, args.episodes, args.seed, args.batch)
+        r = measure_expert(
+            SUITES[args.suite][i].name, args.episodes, args.seed, args.batch, args.start
+        )
         r["seconds"] = time.perf_counter() - start
         r["backend"] = jax.default_backend()
         print(json.dumps(r), flush=True)
