@@ -61,12 +61,14 @@ from envs.tabletop.geometry import yaw_of_quat, yaw_quat
 AGENT_VIEW = "front"  # LIBERO's agentview: across the table, facing the robot
 EYE_IN_HAND = robot.WRIST_CAMERA  # LIBERO's robot0_eye_in_hand
 CAMERAS = (AGENT_VIEW, EYE_IN_HAND)
-IMAGE_SIZE = 128  # LIBERO's camera_heights / camera_widths (128 x 128, its benchmark's)
-CONTROL_DT = 0.05  # LIBERO's control_freq 20 Hz (robosuite's default, LIBERO's envs keep it)
-EPISODE_STEPS = 260  # DisDP's time limit on LIBERO (its Sec. 4 setup)
+# LIBERO's benchmark images, 128 x 128 (libero/configs/data/default.yaml: img_h, img_w).
+IMAGE_SIZE = 128
+# LIBERO's control rate, 20 Hz (envs/bddl_base_domain.py: control_freq=20).
+CONTROL_DT = 0.05
+EPISODE_STEPS = 260  # the step limit of DisDP's LIBERO evaluation
 FIXTURE_BIT = 4  # collision bit of the basket's hidden floor: only objects' conaffinity has it
 # LIBERO's workspace frame's origin in our world, per workspace category (module doc).
-WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035), "table": (0.05, 0.0, 0.0)}
+WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035)}
 CONTAINERS = ("basket",)  # categories built as containers on damped slides
 BASKET_SITE = lp.SITES[("basket", "contain_region")]
 BASKET_INNER = BASKET_SITE.size[0]  # 0.06108 m, the contain_region's half side
