@@ -467,8 +467,9 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
     )
 
 
-def make_config_cls():
-    """``LiberoConfig``: the tabletop env's config with LIBERO's defaults (built lazily:
+@functools.cache
+def make_config_cls() -> type:
+    """``LiberoConfig`` (one class, built once): the tabletop env's config with LIBERO's defaults (built lazily:
     ``envs.tabletop.env`` imports ``tasks``, which imports this module)."""
     from envs.tabletop.env import TabletopConfig
 
