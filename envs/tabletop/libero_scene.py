@@ -469,8 +469,9 @@ def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax
 
 @functools.cache
 def make_config_cls() -> type:
-    """``LiberoConfig`` (one class, built once): the tabletop env's config with LIBERO's defaults (built lazily:
-    ``envs.tabletop.env`` imports ``tasks``, which imports this module)."""
+    """``LiberoConfig``, the tabletop env's config with LIBERO's defaults; one class,
+    built on first use (``envs.tabletop.env`` imports ``tasks``, which imports this
+    module, so it cannot subclass ``TabletopConfig`` at import)."""
     from envs.tabletop.env import TabletopConfig
 
     @dataclasses.dataclass(frozen=True)
