@@ -404,13 +404,7 @@ def _train(
             print(f"resuming {run_dir} from step {step}")
         states.append(state)
         members.append(rundir.Member(c, ckpt, run_dir))
-    steps = [int(s.step) for s in states]
-    if len(set(steps)) > 1:
-        raise ValueError(
-            "the seeds' runs stand at different steps ("
-            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
-            + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
-        )
+    rundir.check_same_step(run_dirs, [int(x.step) for x in states], "steps")
     stacked = len(states) > 1
     chunk_fn = learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk)
     if stacked:

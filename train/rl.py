@@ -287,13 +287,7 @@ def _train(
             run = strong_types(init(jax.random.key(c.seed)))
         runs.append(run)
         ckpts.append(ckpt)
-    steps = [int(r.env_steps) for r in runs]
-    if len(set(steps)) > 1:
-        raise ValueError(
-            "the seeds' runs stand at different env steps ("
-            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
-            + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
-        )
+    rundir.check_same_step(run_dirs, [int(x.env_steps) for x in runs], "env steps")
     stacked = len(runs) > 1
     chunk_fn = make_chunk(env, cfg)
     if stacked:

@@ -208,6 +208,17 @@ def check_seeds(seeds: tuple[int, ...]) -> list[str]:
     return [f"--seeds repeats a seed: {list(seeds)}"] if len(set(seeds)) != len(seeds) else []
 
 
+def check_same_step(run_dirs: list[pathlib.Path], steps: list[int], unit: str) -> None:
+    """ValueError when the seeds' runs, to be trained side by side, stand at different
+    ``unit`` counts (one resumed further than another), naming each run's count."""
+    if len(set(steps)) > 1:
+        raise ValueError(
+            f"the seeds' runs stand at different {unit} ("
+            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
+            + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
+        )
+
+
 def stack_seeds(trees: list[Any]) -> Any:
     """Pytrees of identical structure stacked on a new leading seed axis."""
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
