@@ -86,7 +86,7 @@ def test_every_object_task_builds_registered_on_libero_defaults():
 
 
 def test_builder_refuses_scenes_it_does_not_make():
-    with pytest.raises(NotImplementedError, match="only LIBERO-Object"):
+    with pytest.raises(ValueError, match="only LIBERO-Object"):
         ls.LiberoTask("libero_spatial", 0).validate()
 
 

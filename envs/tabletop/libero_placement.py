@@ -164,7 +164,7 @@ def make_plan(problem: bddl.Problem) -> Plan:
             region = regions[args[1]]
             if region.target == problem.workspace:
                 if pred != "On":
-                    raise NotImplementedError(f"{atom}: In on the workspace")
+                    raise ValueError(f"{atom}: In on the workspace")
                 if problem.is_fixture(args[0]):
                     first.append(
                         Step(
@@ -204,7 +204,7 @@ def make_plan(problem: bddl.Problem) -> Plan:
             }[pred]
             joint_ranges.extend((jdx[j], lo, hi) for j in sel)
         else:
-            raise NotImplementedError(f"init atom {atom}")
+            raise ValueError(f"init atom {atom}")
     steps = tuple(first + on_sites + in_sites + on_objects)
     placed = sorted(s.entity for s in steps)
     if placed != list(range(len(entities))):

@@ -392,7 +392,7 @@ def _region_parts(problem: bddl.Problem, region: bddl.Region):
         return None, zone, None
     key = (problem.category(region.target), region.local_name)
     if key not in SITES:
-        raise NotImplementedError(f"no site geometry for {key}")
+        raise ValueError(f"no site geometry for {key}")
     site = SITES[key]
     joint = f"{region.target}/{site.joint}" if site.joint else None
     return region.target, site, joint
@@ -437,7 +437,7 @@ def _compile_atom(
         if pred == "On":
             b = idx[args[1]]
             return lambda s: on_object(s.pos[b], s.pos[a], s.contact[a, b])
-        raise NotImplementedError("In(object, object): in none of the three suites")
+        raise ValueError("In(object, object): in none of the three suites")
 
     # Unary: a drawer region (its own joint) or a whole articulated instance.
     (name,) = args

@@ -182,7 +182,7 @@ class LiberoTask:
         """(index of the object moved, index of the container) of an ``In`` goal."""
         (atom,) = self.problem.goal.atoms()
         if atom.predicate != "In":
-            raise NotImplementedError(f"{self.name}: goal {atom} is not In(object, container)")
+            raise ValueError(f"{self.name}: goal {atom} is not In(object, container)")
         region = self.problem.region(atom.args[1])
         return self.entities.index(atom.args[0]), self.entities.index(region.target)
 
@@ -202,16 +202,16 @@ class LiberoTask:
         """Raises on a file whose scene this builder does not make yet."""
         fixtures = [f.category for f in self.problem.fixtures if f.name != self.problem.workspace]
         if fixtures or self.workspace != "floor":
-            raise NotImplementedError(
+            raise ValueError(
                 f"{self.name}: fixtures {fixtures} on {self.workspace!r}: only LIBERO-Object's "
                 "floor scenes are built"
             )
         for c in self.categories:
             if c not in CONTAINERS and c not in lp.EXTENTS:
-                raise NotImplementedError(f"{self.name}: no primitive for {c!r}")
+                raise ValueError(f"{self.name}: no primitive for {c!r}")
         robot.check_solref("object_solref", self.object_solref)
         if self.categories[self.container] not in CONTAINERS or self.target == self.container:
-            raise NotImplementedError(f"{self.name}: the goal must put an object in a container")
+            raise ValueError(f"{self.name}: the goal must put an object in a container")
 
     # -- coordinates ----------------------------------------------------------------
 
