@@ -231,8 +231,13 @@ def test_batched_camera_encoders_equal_separate_encoders(encoder):
     from mjxrobust.agents.imitation.networks import ObservationEncoder
 
     base = im.tiny_config("beso")
-    kw = {"encoder": encoder, "num_cams": 3, "image_size": 16, "compute_dtype": "float32",
-          "proprio_dim": 0}
+    kw = {
+        "encoder": encoder,
+        "num_cams": 3,
+        "image_size": 16,
+        "compute_dtype": "float32",
+        "proprio_dim": 0,
+    }
     if encoder == "cnn":
         kw.update(encoder_pool="spatial_softmax", cnn_filters=(8, 16), cnn_strides=(2, 1))
     sep = dataclasses.replace(base, camera_batching="separate", **kw).validate()
@@ -246,7 +251,7 @@ def test_batched_camera_encoders_equal_separate_encoders(encoder):
     leaves, tree = jax.tree.flatten(params)
     keys = jax.random.split(jax.random.key(2), len(leaves))
     params = jax.tree.unflatten(
-        tree, [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
+        tree, [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
     )
 
     def features(cfg, p):
@@ -267,5 +272,5 @@ def test_batched_camera_encoders_equal_separate_encoders(encoder):
         return lambda p: jnp.sum(jnp.sin(features(cfg, p)))
 
     g_sep, g_bat = jax.grad(loss(sep))(params), jax.grad(loss(bat))(params)
-    for a, b in zip(jax.tree.leaves(g_sep), jax.tree.leaves(g_bat)):
+    for a, b in zip(jax.tree.leaves(g_sep), jax.tree.leaves(g_bat), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)

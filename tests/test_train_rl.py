@@ -306,7 +306,7 @@ def test_seeds_side_by_side_end_where_each_ends_alone(smoke, tmp_path, capsys):
 
     jax.tree.map(close, straight.params, alone0.params)
     far = [np.max(np.abs(np.asarray(a) - np.asarray(b)))
-           for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(alone3.params))]  # fmt: skip
+           for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(alone3.params), strict=True)]  # fmt: skip
     assert max(far) > 1e-2
     # A seed without the others' checkpoints cannot join them.
     code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--run-dir", base,

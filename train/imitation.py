@@ -63,9 +63,7 @@ from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
-    TensorBoardLogger,
     check_finite,
-    make_progress_fn,
 )
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
@@ -380,7 +378,7 @@ def _train(
 ) -> list[dict[str, Any]]:
     """Trains the runs ``cfgs`` (one, or the seeds of one experiment stacked on a leading
     axis and trained by one ``vmap``-ed chunk on the same data), then evaluates each."""
-    done = [finished_run(d, c) for c, d in zip(cfgs, run_dirs)]
+    done = [finished_run(d, c) for c, d in zip(cfgs, run_dirs, strict=True)]
     if all(r is not None for r in done):
         return done
     cfg = cfgs[0]
@@ -393,7 +391,7 @@ def _train(
     else:
         sampler, norms = build_data(cfg, stores[0], envs[0], mesh)
     states, members = [], []
-    for c, run_dir in zip(cfgs, run_dirs):
+    for c, run_dir in zip(cfgs, run_dirs, strict=True):
         policy = dataclasses.replace(c.policy, seed=c.seed)
         state = learner.init(policy, jax.random.key(c.seed))
         prepare_run_dir(c)  # the inputs loaded: record the config
@@ -496,12 +494,7 @@ def run_loop(cfg, chunk, state, members: list[rundir.Member], norms, stacked: bo
         return rundir.seed_slice(tree, i) if stacked else tree
 
     step = int(part(state, 0).step)
-    logs = []
-    for m in members:
-        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
-        jsonl.rewind(step)  # rows after the checkpoint are logged again
-        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
-        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
+    logs = rundir.member_logs(members, step)
     desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
     bar = ProgressBar(cfg.train.steps, initial=step, desc=desc, disable=not progress)
     extra = {"normalizers": norm_lib.to_dict(norms)}
@@ -524,7 +517,7 @@ def run_loop(cfg, chunk, state, members: list[rundir.Member], norms, stacked: bo
         out_of_time = time.perf_counter() >= deadline
         done = step >= cfg.train.steps or out_of_time
         if step - last_logged >= cfg.train.log_every or done:
-            for (_, log_fn), row in zip(logs, rows):
+            for (_, log_fn), row in zip(logs, rows, strict=True):
                 log_fn(step, row)
             last_logged = step
         if step - last_saved >= cfg.train.checkpoint_every or done:

@@ -51,9 +51,7 @@ from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
-    TensorBoardLogger,
     check_finite,
-    make_progress_fn,
 )
 from mjxrobust.rollout import episode_keys
 from train import rundir
@@ -272,7 +270,7 @@ def _train(
     keep_buffer = keeps_buffer(cfg, abstract)
     init = None
     runs, ckpts = [], []
-    for c, run_dir in zip(cfgs, run_dirs):
+    for c, run_dir in zip(cfgs, run_dirs, strict=True):
         prepare_run_dir(c)  # the inputs built: record the config
         ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=c.train.keep)
         if ckpt.latest_step is not None:
@@ -299,7 +297,7 @@ def _train(
     # vmapped chunk: one seed's parameters turn NaN after a few chunks (jaxlib 0.10.2,
     # ``tests/test_train_rl.py``), so side-by-side seeds compile at the default level.
     chunk = _compile(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
-    members = [rundir.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs)]
+    members = [rundir.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs, strict=True)]
     run = run_loop(cfg, chunk, run, members, keep_buffer, stacked, progress)
     results = []
     for i, m in enumerate(members):
@@ -344,12 +342,7 @@ def run_loop(
 
     total = cfg.train.env_steps
     step = int(part(run, 0).env_steps)
-    logs = []
-    for m in members:
-        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
-        jsonl.rewind(step)  # rows after the checkpoint are logged again
-        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
-        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
+    logs = rundir.member_logs(members, step)
     desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
     bar = ProgressBar(total, initial=step, desc=desc, disable=not progress)
     extra = {"buffer_saved": keep_buffer, "name": cfg.name}
@@ -368,7 +361,7 @@ def run_loop(
         out_of_time = time.perf_counter() >= deadline
         done = step >= total or out_of_time
         if step - last_logged >= cfg.train.log_every or done:
-            for (_, log_fn), row in zip(logs, rows):
+            for (_, log_fn), row in zip(logs, rows, strict=True):
                 log_fn(step, row)
             last_logged = step
         if step - last_saved >= cfg.train.checkpoint_every or done:

@@ -191,6 +191,21 @@ class Member:
     run_dir: pathlib.Path
 
 
+def member_logs(members: list[Member], step: int) -> list[tuple[Any, Any]]:
+    """Per member, ``(tensorboard logger, log_fn(step, metrics))`` writing its
+    ``metrics.jsonl`` and ``tb/``, both rewound to ``step`` (rows after the checkpoint
+    are logged again)."""
+    from mjxrobust.logging import JsonlLogger, TensorBoardLogger, make_progress_fn
+
+    logs = []
+    for m in members:
+        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
+        jsonl.rewind(step)
+        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
+        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
+    return logs
+
+
 def seed_runs(cfg: Any) -> tuple[Any, ...]:
     """The runs of an experiment config's ``seeds``: one config per seed, as ``--seed k``
     alone with run directory ``<run dir>-seed<k>``; ``(cfg,)`` without ``seeds``."""
@@ -214,7 +229,7 @@ def check_same_step(run_dirs: list[pathlib.Path], steps: list[int], unit: str) -
     if len(set(steps)) > 1:
         raise ValueError(
             f"the seeds' runs stand at different {unit} ("
-            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps))
+            + ", ".join(f"{d}: {s}" for d, s in zip(run_dirs, steps, strict=True))
             + "); resume each alone with --seed k --run-dir DIR, or start them afresh"
         )
 
@@ -232,7 +247,7 @@ def seed_slice(tree: Any, i: int) -> Any:
 def seeds_summary(cfg: Any, results: list[dict[str, Any]]) -> dict[str, Any]:
     """Each seed's result and, over the seeds, the mean and standard deviation of every
     finite scalar they share; written to ``<run dir>-seeds.json`` beside the seeds' runs."""
-    per_seed = {str(k): r for k, r in zip(cfg.seeds, results)}
+    per_seed = {str(k): r for k, r in zip(cfg.seeds, results, strict=True)}
     stats = {}
     for key in sorted(set.intersection(*(set(r) for r in results))):
         values = [r[key] for r in results]

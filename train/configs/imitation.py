@@ -190,7 +190,9 @@ class ExperimentConfig:
             )
         if self.data.mechanics:
             config_cls = registry.spec(self.data.env).config_cls
-            if self.multitask or "mechanics" not in {f.name for f in dataclasses.fields(config_cls)}:
+            if self.multitask or "mechanics" not in {
+                f.name for f in dataclasses.fields(config_cls)
+            }:
                 raise ValueError(
                     f"--data.mechanics is for single-task Push-T runs; {list(self.task_names)} "
                     "have no mechanics to choose"

@@ -146,10 +146,7 @@ class ObservationEncoder(nn.Module):
                 image_features = self._batched_cameras(rgb)
             else:
                 image_features = jnp.stack(
-                    [
-                        make_image_encoder(cfg, f"cam{c}")(rgb[:, :, c])
-                        for c in range(cfg.num_cams)
-                    ],
+                    [make_image_encoder(cfg, f"cam{c}")(rgb[:, :, c]) for c in range(cfg.num_cams)],
                     axis=2,
                 )
         if cfg.proprio_dim > 0:
