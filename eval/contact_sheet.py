@@ -88,6 +88,7 @@ def render_rows(env: tabletop_env.Tabletop, seed: int) -> tuple[list[str], np.nd
     """Row labels [N] and images [N, C, H, W, 3] uint8 of one task's sheet."""
     k_layout, k_variation = jax.random.split(jax.random.key(seed))
     labels, variations = variation_rows(env, k_variation)
+    env = suites.env_for(suites.colosseum_variations(env, suites.task_of(env)), env)
     render_fn = jax.jit(jax.vmap(lambda q, v: env.render_qpos(q, v).rgb, in_axes=(None, 0)))
     return labels, np.asarray(render_fn(reset_qpos(env, k_layout), variations))
 

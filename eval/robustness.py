@@ -335,6 +335,7 @@ def is_host_policy(run: Evaluated) -> bool:
 def _check_cameras(run: Evaluated, env: Env, suite: suites.Suite, num_video: int) -> None:
     if (suite.has_masks or num_video) and "rgb" not in env.observation_size:
         raise ValueError(f"run {run.name} sees no cameras: no camera faults or videos")
+    suites.check_env_shows(suite, env)
 
 
 def results_and_replay(task: str, init: State, final: State, records: Any, num_video: int):
@@ -604,7 +605,7 @@ def _batch_size(cfg: RobustnessConfig, total: int, mesh) -> int:
 def evaluate_run(cfg: RobustnessConfig, run, suite, mesh, bar, video_dir=None) -> tuple:
     """Results and timings of one run over every condition of the suite; with
     ``--video``, GIFs of the chosen conditions under ``video_dir``."""
-    env = env_of(run)
+    env = suites.env_for(suite, env_of(run))
     steps = cfg.steps or env.config.episode_steps
     filmed = set(suite.select(cfg.video_conditions).condition_names) if cfg.video else set()
     host = is_host_policy(run)

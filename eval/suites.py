@@ -48,6 +48,7 @@ These three need DisDP's four cameras; the LIBERO-style tasks
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 from collections.abc import Callable, Sequence
@@ -74,6 +75,7 @@ from envs.tabletop import scoop as tabletop_scoop
 from envs.tabletop import tasks as tabletop_tasks
 from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
+from mjxrobust import render as render_lib
 from mjxrobust.render import RenderVariation
 
 
@@ -258,6 +260,50 @@ class Suite:
             )
         keep = tuple(c for c in self.conditions if c.name in names)
         return dataclasses.replace(self, conditions=keep)
+
+
+def revealed_groups(conditions: Sequence[Condition], mj_model: mujoco.MjModel) -> tuple[int, ...]:
+    """Geom groups of the spare geoms that the conditions' factors put in view
+    (``perturb.Distractors``), sorted."""
+    return tuple(sorted({
+        int(mj_model.geom_group[i]) for c in conditions for f in c.factors
+        if isinstance(f, perturb.Distractors) for i in f.geom_ids
+    }))  # fmt: skip
+
+
+def hidden_groups(conditions: Sequence[Condition], env: Any) -> tuple[int, ...]:
+    """``revealed_groups`` that ``env``'s cameras do not see."""
+    cams = getattr(env, "cameras", None)
+    if cams is None:
+        return ()
+    return tuple(g for g in revealed_groups(conditions, env.mj_model) if not cams.geomgroup[g])
+
+
+def env_for(conditions: Suite | Sequence[Condition], env: Any) -> Any:
+    """``env``, or a shallow copy of it whose cameras also see the spare geoms that the
+    conditions (a suite's, or a list) put in view.
+
+    Spare geoms sit in ``render.SPARE_GROUP``, which an env's cameras hide so that
+    nominal renders cast no rays at them (``mjx.ray`` filters groups statically);
+    evaluating conditions that place them needs this env. ``env`` itself is unchanged.
+    """
+    conditions = conditions.conditions if isinstance(conditions, Suite) else conditions
+    hidden = hidden_groups(conditions, env)
+    if not hidden:
+        return env
+    shown = copy.copy(env)
+    shown.cameras = render_lib.show_groups(env.cameras, hidden)
+    return shown
+
+
+def check_env_shows(suite: Suite, env: Any) -> None:
+    """ValueError when ``env``'s cameras hide geoms that the suite's conditions show."""
+    hidden = hidden_groups(suite.conditions, env)
+    if hidden:
+        raise ValueError(
+            f"suite {suite.name!r} places spare geoms of group(s) {list(hidden)}, which the "
+            "env's cameras hide: evaluate it on suites.env_for(suite, env)"
+        )
 
 
 def grid(variations: Sequence[Condition], masks: Sequence[Condition]) -> tuple[Condition, ...]:

@@ -49,6 +49,10 @@ from flax import struct
 from mujoco import mjx
 
 _NGROUP = mujoco.mjNGROUP  # number of geom groups (6)
+# Geom group of spare rendering-only geoms (e.g. distractor objects parked out of sight)
+# that a variation brings into view. `make_cameras`' default mask hides it, so nominal
+# renders cast no rays at them; `show_groups` reveals it where a variation needs it.
+SPARE_GROUP = 4
 _TEX_FLAT, _TEX_CHECKER, _TEX_STRIPES, _TEX_NOISE = 0, 1, 2, 3
 # Texture lookups are displaced outwards along the surface normal by this
 # fraction of the texture period, so that a face lying exactly on a texture
@@ -194,7 +198,8 @@ def make_cameras(
         height: image height H in pixels, >= 1.
         width: image width W in pixels, >= 1.
         geomgroup: visibility per geom group (6 entries, 1 visible, 0 hidden);
-            by default groups 0-2 are visible and 3-5 (collision-only) hidden.
+            by default groups 0-2 are visible and 3-5 hidden: 3 holds collision-only
+            geoms, `SPARE_GROUP` (4) spare geoms that only some variations show.
 
     Returns:
         The `Cameras`, with rays of shape [C, H, W, 3].
@@ -233,6 +238,24 @@ def make_cameras(
         geomgroup=geomgroup,
         names=tuple(names),
     )
+
+
+def show_groups(cameras: Cameras, groups: Sequence[int]) -> Cameras:
+    """`cameras` that also see the geom groups `groups` (e.g. `SPARE_GROUP`).
+
+    `mjx.ray` filters geoms by group statically, so each hidden group costs the
+    renderer nothing; showing one adds its geoms to every ray's tests.
+
+    Raises:
+        ValueError: on a group outside 0-5.
+    """
+    bad = [g for g in groups if not 0 <= int(g) < _NGROUP]
+    if bad:
+        raise ValueError(f"geom groups must lie in 0-{_NGROUP - 1}, got {bad}")
+    mask = list(cameras.geomgroup)
+    for g in groups:
+        mask[int(g)] = 1
+    return cameras.replace(geomgroup=tuple(mask))
 
 
 def default_variation(mj_model: mujoco.MjModel, num_cams: int) -> RenderVariation:

@@ -257,8 +257,45 @@ def test_parked_distractors_leave_nominal_frames_pixel_identical(scene):
     assert not np.isin(frames.seg, spares).any()
 
 
-def test_distractors_appear_on_the_table_and_change_only_their_pixels(scene):
-    env, render, base, frames = scene
+@pytest.fixture(scope="module")
+def shown_scene(scene):
+    """The scene's env as the pusht-colosseum suite evaluates it (``suites.env_for``:
+    cameras that also see the spare geoms) and the same state's jitted render."""
+    env = suites.env_for(suites.make_suite("pusht-colosseum", scene[0]), scene[0])
+    qpos = env.qpos_from(jnp.array([0.0, 0.15, 0.3]), jnp.array([0.0, 0.2]))
+    return env, jax.jit(lambda variation: env.render_qpos(qpos, variation))
+
+
+@pytest.mark.parametrize("task", ["pusht", "close_box"])
+def test_spare_geoms_are_hidden_unless_a_suite_shows_them(task):
+    env = registry.make(task, height=8, width=8)
+    spares = suites.geom_ids(env, task, "distractors")
+    assert set(env.mj_model.geom_group[list(spares)]) == {render_lib.SPARE_GROUP}
+    assert env.cameras.geomgroup[render_lib.SPARE_GROUP] == 0  # nominal rays skip them
+    suite = suites.make_suite("pusht-colosseum" if task == "pusht" else "colosseum-variations", env)
+    shown = suites.env_for(suite, env)
+    assert shown is not env and env.cameras.geomgroup[render_lib.SPARE_GROUP] == 0
+    assert shown.cameras.geomgroup[render_lib.SPARE_GROUP] == 1
+    assert shown.cameras.geomgroup[:3] == env.cameras.geomgroup[:3]
+    with pytest.raises(ValueError, match=r"group\(s\) \[4\].*env_for"):
+        suites.check_env_shows(suite, env)
+    suites.check_env_shows(suite, shown)
+    # A suite that places no spare geoms evaluates on the env as it is.
+    plain = suite.select(["no-variation"])
+    assert suites.env_for(plain, env) is env
+    suites.check_env_shows(plain, env)
+
+
+def test_shown_spares_leave_nominal_frames_pixel_identical(scene, shown_scene):
+    _, _, base, frames = scene
+    got = jax.tree.map(np.asarray, shown_scene[1](base))  # parked under the table
+    np.testing.assert_array_equal(got.rgb, frames.rgb)
+    np.testing.assert_array_equal(got.seg, frames.seg)
+
+
+def test_distractors_appear_on_the_table_and_change_only_their_pixels(scene, shown_scene):
+    _, _, base, frames = scene
+    env, render = shown_scene
     spares, factor = suites.geom_ids(env, "pusht", "distractors"), _distractor_factor(env)
     parked = env.mj_model.geom_pos[list(spares)]  # the distractor body sits at the origin
     (x0, y0), (x1, y1) = suites.TABLE_REGIONS["pusht"]

@@ -195,7 +195,11 @@ def test_parked_distractors_leave_nominal_frames_pixel_identical(block):
 
 
 def test_distractors_appear_on_the_table_and_change_only_their_pixels(block):
-    env = block.env
+    # The suite's env: cameras that also see the spare geoms (suites.env_for).
+    env = suites.env_for(suites.make_suite("colosseum-variations", block.env), block.env)
+    assert env.cameras.geomgroup[render_lib.SPARE_GROUP] == 1
+    render = jax.jit(lambda variation: env.render_qpos(block.qpos, variation))
+    np.testing.assert_array_equal(np.asarray(render(block.base).rgb), block.frames.rgb)
     spares = list(suites.geom_ids(env, env.task.name, "distractors"))
     factor = _factor(env, "distractors")
     parked = env.mj_model.geom_pos[spares]  # the distractors' body sits at the origin
@@ -213,7 +217,7 @@ def test_distractors_appear_on_the_table_and_change_only_their_pixels(block):
         assert np.all((x0 <= placed[:, 0]) & (placed[:, 0] <= x1))
         assert np.all((y0 <= placed[:, 1]) & (placed[:, 1] <= y1))
         np.testing.assert_allclose(placed[:, 2], rest, atol=1e-6)
-        new = jax.tree.map(np.asarray, block.render(variation))
+        new = jax.tree.map(np.asarray, render(variation))
         on_distractor = np.isin(new.seg, spares)
         changed = np.any(new.rgb != block.frames.rgb, axis=-1)
         assert not (changed & ~on_distractor).any()  # no pixel changes elsewhere

@@ -9,8 +9,9 @@ parameters (timestep, friction, damping, actuators) are those of the
 "mjx-friction" mechanics only; under the default "gym-pusht" mechanics the env
 steps the model's qpos/qvel with envs/pusht/mechanics.py at 100 Hz and uses the
 model for its geometry, cameras and rendering.
-Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 2 the spare
-distractor objects (visible only, parked out of sight), 3 hidden.
+Groups: 0 visible and colliding, 1 visible only (goal, bar, decor), 3 hidden, 4 the
+spare distractor objects (rendering only, parked out of sight; the cameras cast rays
+at them only where a variation shows them, render.SPARE_GROUP).
 -->
 <mujoco model="pusht">
   <compiler angle="radian" autolimits="true"/>
@@ -72,11 +73,11 @@ distractor objects (visible only, parked out of sight), 3 hidden.
          cylinder, which mjx.ray cannot hit. -->
     <body name="distractors">
       <geom name="distractor_0" type="box" pos="-0.06 0 -0.1" size="0.02 0.015 0.015"
-            group="2" material="distractor"/>
+            group="4" material="distractor"/>
       <geom name="distractor_1" type="capsule" pos="0 0 -0.1" size="0.012 0.015"
-            group="2" material="distractor"/>
+            group="4" material="distractor"/>
       <geom name="distractor_2" type="sphere" pos="0.06 0 -0.1" size="0.015"
-            group="2" material="distractor"/>
+            group="4" material="distractor"/>
     </body>
   </worldbody>
 

@@ -31,7 +31,9 @@ primitive types it can rest on the table (box, capsule, sphere, ellipsoid), on
 a last static body, so their geom ids come after all others. They are parked
 ``PARKED_DEPTH`` under the table centre: the table plane hides them from every
 camera above it, and a ray that passes the table's edge heads away from the
-centre (or, from the front camera, reaches that depth only far from it).
+centre (or, from the front camera, reaches that depth only far from it). They are in
+geom group ``SPARE_GROUP`` (4), which the cameras hide unless a suite that places
+them shows it (``eval.suites.env_for``), so nominal renders cast no rays at them.
 
 Collision: the table (a plane) and task objects use ``contype = conaffinity =
 1``; the robot's hand box and finger pads ``contype`` 2, ``conaffinity`` 1
@@ -47,6 +49,7 @@ from __future__ import annotations
 import numpy as np
 
 from envs.tabletop import robot
+from mjxrobust.render import SPARE_GROUP
 
 ROBOT_BASE = (-0.45, 0.0, 0.0)
 TABLE_HALF = (0.6, 0.8)  # m, half extents of the table plane (x, y)
@@ -157,7 +160,7 @@ def distractors_xml() -> str:
         x = 0.1 * (i - (len(DISTRACTOR_SHAPES) - 1) / 2)  # side by side, 10 cm apart
         geoms.append(
             f'<geom name="{name}" type="{gtype}" size="{robot.fmt(*size)}" '
-            f'pos="{robot.fmt(x, 0.0, -PARKED_DEPTH)}" group="2" material="distractor"/>'
+            f'pos="{robot.fmt(x, 0.0, -PARKED_DEPTH)}" group="{SPARE_GROUP}" material="distractor"/>'
         )
     return f'<body name="{DISTRACTORS}">\n  ' + "\n  ".join(geoms) + "\n</body>"
 
