@@ -142,7 +142,7 @@ def _sunk_into_table(task: scoop.ScoopWithSpatula) -> float:
 
 
 def test_the_cube_box_barely_sinks_into_the_table():
-    """The cube's harder table contact (``cube_solref``, module doc) keeps its box within
+    """The cube's harder table contact (``cube_solref``, docs/tabletop.md) keeps its box within
     0.03 mm of the table top; MuJoCo's default softness lets it sink over 0.05 mm."""
     assert _sunk_into_table(scoop.ScoopWithSpatula()) < 3e-5
     soft = scoop.ScoopWithSpatula(cube_solref=(0.02, 1.0), cube_solimp=(0.9, 0.95, 0.001))
@@ -205,7 +205,7 @@ def test_layouts_in_range_and_unsolved(sim):
 def test_expert_pushes_the_cube_onto_the_spatula_then_lifts_it(sim):
     """The expert pushes the cube onto the blade of the spatula lying on the table, then
     grasps the handle and lifts the loaded spatula: in 7 of these 8 episodes within 130
-    steps (the module doc and ``docs/results.md`` give the rates over 32 and 1,000; the
+    steps (``docs/results.md`` gives the rates over 32 and 1,000; the
     eighth cube starts 14 cm aside of the spatula's axis, passes beside the blade and is
     pushed on past it)."""
     task, q = sim.env.task, sim.qpos

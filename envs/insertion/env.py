@@ -51,13 +51,10 @@ one by an error drawn once per episode (``info["pose_error"]`` = (dx, dy, dyaw))
 each of dx, dy ~ N(0, sigma_xy^2) and dyaw ~ N(0, sigma_yaw^2), truncated at two
 sigma. Reward, success and failure stay defined on the true pose, and the scripted
 expert reads the true pose (``info["rel_pose"]``). Defaults: sigma_xy = 0.5 mm and
-sigma_yaw = 0.5 deg for PCBs (marker-based pose estimates at arm's length are good to
-about a millimetre and a degree at worst), 1 mm and 1 deg for blocks (a hand
-measurement). Either is several times the hole clearance (0.08-0.5 mm,
-``variants``) and comparable with the 1 mm success tolerance, so an agent that
-drives the pose stream to zero lands beside the hole about as often as in it, and has
-to find the hole with its cameras and its force/torque sensor. Set both to 0 for the
-exact pose (the behaviour before the error model).
+sigma_yaw = 0.5 deg for PCBs, 1 mm and 1 deg for blocks, several times the hole
+clearance, so the agent has to find the hole with its cameras and its force/torque
+sensor (why these values: ``docs/insertion.md``, "The estimated insertion pose").
+Set both to 0 for the exact pose.
 """
 
 from __future__ import annotations

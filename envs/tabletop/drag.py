@@ -27,7 +27,7 @@ gripper-table pairs of every scene: 9 pairs in all.
 Grasping: as ``BasketballInHoop``'s ball, the stick has a stiffer, harder contact
 than MuJoCo's default (``stick_solref``, ``stick_solimp``, weighted by ``solmix``
 10 to 1), so it does not slide between the closed pads while it drags the cube
-(``ReachAndDrag``'s attribute doc has the numbers); the cube's contacts keep
+(``docs/tabletop.md`` has the numbers); the cube's contacts keep
 MuJoCo's default softness (``CUBE_SOLMIX``). RLBench grasps its stick by one end;
 here the gripper holds it at its middle, so gravity puts no torque on the grasp
 (a capsule held between two pads pivots about the pads' common normal against
@@ -108,13 +108,10 @@ class ReachAndDrag:
       stick_friction: sliding friction of the stick (the pads' 1 holds it).
       stick_solref, stick_solimp: the stick's contact softness (MuJoCo's solref
         (timeconst, dampratio) and solimp (dmin, dmax, width)), weighted ``solmix`` 10
-        to 1 against the other geom's. With MuJoCo's defaults (0.02, 1) and (0.9,
-        0.95, 0.001) the held stick slid up to 8.6 cm along its axis between the pads
-        over 16 expert episodes; with these, under 1 cm. Basketball's stiffer
-        timeconst 0.004 holds it as well, but over the same 16 episodes the cube
-        jumped off the table twice (1.5 cm at the moment of the grasp, 25 cm from
-        the stick and touching nothing, as the 4-iteration solver spread the grasp's
-        forces; 5 cm during a drag); at 0.008 its largest lift was 8 mm.
+        to 1 against the other geom's. Stiffer than MuJoCo's defaults, which let the
+        held stick slide along its axis between the pads; softer than the basketball's,
+        which threw the cube off the table (the trials: ``docs/tabletop.md``, "Grasping
+        in MJX").
       stick_damping: viscous damping of the stick's free joint (N s / m, N m s / rad),
         so a stick knocked on the table comes to rest (condim 3 has no rolling
         resistance).

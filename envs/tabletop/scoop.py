@@ -4,12 +4,12 @@ RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
 spatula and a small cube on the table; "scoop up the cube and lift it with the
 spatula" succeeds once the cube sits on the spatula's head (a proximity sensor
 there detects it) and has been lifted above a height. Here everything is
-primitives: the spatula is a box handle (a crossbar across the spatula, which the
-pads clamp front and back), a narrow visual shaft, a flat box blade with a low lip
-across its back edge, and a bevel: a thin box across the blade's front edge,
-turned nose down, whose top face slopes from the blade's top to ``bevel_depth``
-below the table. The cube is a box with four rounded bottom edges (capsules). The
-spatula lies nearest the robot, its blade pointing away from it, the cube beyond.
+primitives: the spatula is a box handle (a crossbar the pads clamp front and back),
+a narrow visual shaft, a flat box blade with a low lip across its back edge, and a
+bevel, a thin box across the blade's front edge whose top face slopes from the
+blade's top to ``bevel_depth`` below the table. The cube is a box with four rounded
+bottom edges (capsules). The spatula lies nearest the robot, its blade pointing away
+from it, the cube beyond.
 
 Success: the cube centre lies over the spatula's head (the blade's rectangle and
 the bevel in front of it, in the blade's frame), at the height of a cube resting
@@ -21,82 +21,14 @@ Coordinates (``q``, the task's part of ``qpos``): the cube's free joint [7]
 handle's centre, its x axis points from the handle to the blade), so the whole
 scene is in ``qpos``.
 
-Collision: the handle touches the table and the gripper (hand box and pads) only
-(``contype`` ``HANDLE_BIT``, ``conaffinity`` 1 | ``robot.GRIPPER_BIT``); the blade the
-table and the cube's rounded edges; the bevel the edges only (``BLADE_BIT``); the lip
-the cube's box only (``LIP_BIT``); the cube's box the table, the gripper and the lip,
-its edges the blade and the bevel (never the handle); the shaft is visual. The task adds 4
-handle pairs, 1 + 4 blade pairs, 4 bevel pairs, the lip's pair, the cube's table pair
-and its 3 gripper pairs to the gripper-table pairs of every scene: 21 pairs in all.
-The gripper passes through the blade, the bevel and the lip.
-
-Contacts: the cube's rounded edges meet the spatula instead of its box (box-on-thin-box
-contacts at the bevel threw the cube off the table); the spatula's geoms carry
-``priority`` 1, so their ``blade_friction`` (0.3) is the cube's on the spatula while
-the cube's own ``cube_friction`` (1.0) is its friction on the table. The cube's box
-meets the table with a harder contact than MuJoCo's default (``cube_solref``), so a
-cube tipped on the bevel does not sink its front edge into the table. The handle's
-contact is harder too (``handle_solref`` 0.005 s against MuJoCo's 0.02 s): with the
-default softness the handle crept between the pads under the loaded blade's moment,
-the spatula pitched nose down and dropped the lifted cube (in 32 trial episodes, 13 of
-32 successes were lost by the end of 150 steps, 1 with 0.01 s and none with 0.005 s).
-``condim`` 4 adds torsional friction (``handle_torsion``) against the spatula's yaw in
-the hand. The scene's constraint
-solver runs ``solver_iterations`` 10 instead of 4: with 4, an unconverged solve threw
-the cube off the bevel (more than 20 cm up in 243 of 1,000 episodes of an earlier
-expert, none since).
-
-The expert (``make_expert``, ``scoop_waypoint``) is a memoryless waypoint law that
-pushes the cube onto the spatula lying on the table and then lifts it:
-
-1. The closed fingers push the cube with the push law of ``envs.tabletop.expert``
-   (slide block to target's) over the bevel onto the blade, towards the blade's
-   centre moved ``inset`` towards the handle. The push aims at a pure-pursuit point on
-   the spatula's axis (``push_target``), so the cube closes on the axis as it comes
-   and meets the bevel head on. It goes on until the cube's whole footprint is on the
-   blade (``cube_on_blade``); pushed on at the blade's edge, the cube slid off as the
-   spatula rose.
-2. The hand rises straight up, the fingers still closed (opening them beside the
-   cube kicked it off the blade), and grasps the handle (``grasp_waypoint``'s phases),
-   turned a quarter turn from the spatula so the pads close across the handle's
-   thickness. It holds that yaw from the first step, so the turn is done by then.
-3. Held, the loaded spatula rises straight up, level, at ``lift_speed`` a step. The
-   hand's pitch follows the spatula's (``pitched_action``, ``pitch_gain``), so a
-   spatula turned in the hand is still brought level. Should the cube slide off, the
-   spatula is lowered back onto the table and let go, and the push starts again.
-
-Grasping: the pads close along the spatula, on the handle's front and back faces, so
-the spatula's pitch in the hand is a turn about an axis in the pads' plane, which
-their normal forces resist (a handle along the spatula, clamped on its sides, pitched
-about the pads' common normal against friction alone).
-
-Measured in 32-episode CPU trials of 150 steps (seed 0): the push without the axis
-pursuit got 27 cubes onto the blade and lifted all 27 (0.84 at any step); aimed straight
-at the goal, cubes that met the bevel at a corner passed beside the blade. Stopping the
-push as soon as the cube counted as on the blade, at its front or side edge, lifted 15
-(0.47). With the pursuit's ``lookahead`` 4, 7 and 10 cm: 31, 32 and 32 (first successes
-by steps 148, 135 and 125); a lookahead that shrank to 2 cm near the bevel, and a target
-held in front of the bevel until the cube was on the axis, lifted 19 and 8 (not traced;
-likely the pusher re-aiming). A handle friction of 2 instead of 1 lifted none. Over 1,000
-episodes (``docs/results.md``) the expert succeeds in 0.977 at the end and 0.993 at any
-step.
-
-An earlier expert scooped as RLBench's demonstrations do: it grasped the handle first,
-lowered the spatula flat onto the table behind the cube and slid it forwards, so the
-bevel wedged under the cube. Over 200 episodes it succeeded in 0.565 at the end and
-0.580 at any step. The cube stalled on the spatula's front edge: it climbed the bevel
-while its front edge dragged on the table, and once the blade's front edge was within
-about 1 cm of its centre the table's friction no longer held it back, so the spatula
-carried it straddling that edge. By a static force balance, the bevel's push on the
-tipped cube is about (sin 0.24 + 0.3 cos 0.24) of its normal force, and the table can
-hold the cube back only while the bevel carries at most about 70% of its weight. What
-ended the stall was the grasp giving way: the handle crept up between the pads and
-squeezed out, and the released spatula shot forwards under the cube. None of friction
-(cube 2.0, spatula 0.2 or 0.6, MuJoCo's ``impratio`` 2-10), bevel length or depth,
-stiffer fingers, a weld grasp, scoop speed or tilting the blade lifted it past 0.6 in
-32-episode trials. Pushing the cube onto the spatula with the fingers avoids the stall:
-the spatula lies still while the cube climbs, and the grasp carries the load only once
-the cube rests on the blade.
+The expert (``make_expert``, ``scoop_waypoint``) is a memoryless waypoint law: the
+closed fingers push the cube over the bevel onto the blade of the lying spatula,
+aiming at a pure-pursuit point on its axis (``push_target``), then the hand rises,
+grasps the handle and lifts the loaded spatula level (its pitch following the
+spatula's). The collision bits (21 pairs), the contact settings and why they are
+what they are, and the expert's phases: ``docs/tabletop.md``, "Scoop with spatula";
+the trials behind them and the earlier scooping expert: ``docs/results.md``, "the
+scoop-with-spatula expert".
 """
 
 from __future__ import annotations
@@ -175,7 +107,7 @@ class ScoopWithSpatula:
       cube_solref, cube_solimp: the contact softness of the cube's box (on the table),
         weighted ``solmix`` 10 to 1 against the table's: harder than MuJoCo's default,
         so the box's front edge does not sink into the table below the bevel's front
-        edge (module doc).
+        edge (docs/tabletop.md).
       handle_half: half extents of the handle box (thickness along the spatula, width
         across it, height), metres; the pads close across its thickness (the gripper
         opens 8 cm).
@@ -183,7 +115,7 @@ class ScoopWithSpatula:
       handle_friction: sliding friction of the handle (the pads' 1 holds it).
       handle_torsion: torsional friction of the handle (``condim`` 4), metres.
       handle_solref, handle_solimp: the handle's contact softness (MuJoCo's solref
-        and solimp; module doc), weighted ``solmix`` 10 to 1 against the other geom's.
+        and solimp; docs/tabletop.md), weighted ``solmix`` 10 to 1 against the other geom's.
       neck_length: the shaft, from the handle's front face to the blade's back edge,
         metres.
       blade_half: half extents of the blade box (length, width, thickness), metres.
@@ -197,7 +129,7 @@ class ScoopWithSpatula:
       bevel_length: the bevel (a wedge across the blade's front edge, sloping from
         the blade's top down to ``bevel_depth`` below the table) reaches this far
         beyond the blade, metres.
-      bevel_depth: metres (module doc).
+      bevel_depth: metres (docs/tabletop.md).
       lip_height: the lip's height above the blade's top, metres.
       lip_half_thickness: metres.
       spatula_damping: viscous damping of the spatula's free joint (N s / m,
@@ -214,7 +146,7 @@ class ScoopWithSpatula:
       cube_rgb, handle_rgb, blade_rgb: colours.
       solver_iterations: the constraint solver's iterations (and line-search
         iterations) in this task's scene (``env.build_mj_model``); the scene's default
-        4 threw the cube off the bevel (module doc).
+        4 threw the cube off the bevel (docs/tabletop.md).
     """
 
     cube_half: float = 0.018
@@ -607,7 +539,7 @@ def push_target(task: ScoopWithSpatula, q: jax.Array, cfg: ExpertConfig) -> jax.
     it, the target is ``g + max(a - lookahead, 0) d``: the cube closes on the axis as it
     comes, so it meets the bevel head on, square to the blade's front edge, rather than
     at a corner (aimed straight at ``g`` from up to 12 cm aside, 5 of 32 cubes missed
-    the blade's side; module doc)."""
+    the blade's side; docs/results.md)."""
     rot = quat_to_3x3(q[10:14])
     goal_local = jnp.asarray(task.blade_centre(), q.dtype) - jnp.asarray([cfg.inset, 0.0, 0.0])
     goal = (q[7:10] + rot @ goal_local)[:2]

@@ -214,16 +214,11 @@ class ExperimentConfig:
 def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
     """The papers' policy on Push-T, executing Ta = 4 of the H = 16 predicted actions.
 
-    Diffusion Policy executes Ta = 8 of human demonstrations; the scripted expert
-    moves the tool up to 4 cm per step, so 8 open-loop steps carry it a third of
-    the workspace. Imitating it with an MLP regressing the chunk from the state
-    (H = Ta, 200 DART demos, 20k steps) succeeded in 73% of 100 episodes at Ta = 4, 17% at
-    Ta = 8 and 60% at Ta = 1.
-
-    Camera presets train on images randomly shifted by up to 4 px (``image_shift``),
-    as Diffusion Policy trains Push-T on random crops: BESO-ACT from both cameras with
-    it reached 94.2% success over 1,000 episodes after 18 minutes on one GPU
-    (``docs/results.md``).
+    Fewer than Diffusion Policy's Ta = 8: the scripted expert moves the tool up to 4 cm
+    per step, so 8 open-loop steps carry it a third of the workspace. Camera presets
+    train on images randomly shifted by up to 4 px (``image_shift``), as Diffusion
+    Policy trains Push-T on random crops. The measurements behind both:
+    ``docs/pusht.md``, "Action chunks and image shifts".
     """
     policy = default_config(kind)
     policy = dataclasses.replace(
@@ -349,7 +344,7 @@ LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
 
 # Registered tasks left out of the presets while their expert fails too often for its
 # demos to teach the task (none now: every expert of docs/results.md succeeds at the end
-# of at least 0.97 of 1,000 episodes; scoop with spatula's was left out at 0.565 over 200).
+# of at least 0.97 of 1,000 episodes).
 EXPERT_PENDING: tuple[str, ...] = ()
 
 
