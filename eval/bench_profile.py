@@ -56,6 +56,7 @@ class ProfileBench:
       frame_cache: render the frames once before training (imitation).
       cnn_strides: RL image encoders' conv strides (empty: the preset's).
       camera_batching: imitation ``PolicyConfig.camera_batching`` (empty: the preset's).
+      head_dtype: imitation ``PolicyConfig.head_dtype`` (empty: the preset's).
       seeds: training seeds side by side in one compiled program (``vmap`` over the
         seed axis); samples/s and updates/s then count every seed's.
       chunk: updates (imitation) or train steps (RL) per call.
@@ -74,6 +75,7 @@ class ProfileBench:
     frame_cache: bool = False
     cnn_strides: tuple[int, ...] = ()
     camera_batching: str = ""
+    head_dtype: str = ""
     seeds: int = 1
     chunk: int = 20
     chunks: int = 3
@@ -286,6 +288,7 @@ def _imitation_chunk(cfg: ProfileBench):
         tasks=cfg.tasks,
         image_size=cfg.image_size,
         camera_batching=cfg.camera_batching,
+        head_dtype=cfg.head_dtype,
     )
     built = bench_train.build_chunk(tb, cfg.compute_dtype or exp.policy.compute_dtype,
                                     cfg.frame_cache, 1, seeds=cfg.seeds)  # fmt: skip
@@ -365,6 +368,7 @@ def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
                 ("frame_cache", cfg.frame_cache),
                 ("cnn_strides", cfg.cnn_strides or "preset"),
                 ("camera_batching", cfg.camera_batching or "preset"),
+                ("head_dtype", cfg.head_dtype or "preset"),
                 ("seeds", cfg.seeds),
                 ("image_size", cfg.image_size or "preset"),
                 ("batch", cfg.batch_size or "preset"),

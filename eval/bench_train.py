@@ -50,6 +50,7 @@ class TrainBench:
         ``batch_size`` rows), so a measurement needs only their demos.
       image_size: camera resolution (0: the preset's).
       camera_batching: ``PolicyConfig.camera_batching`` ("": the preset's).
+      head_dtype: ``PolicyConfig.head_dtype`` of the action head ("": the preset's).
       seeds: learners trained side by side in one program (``vmap`` over a seed axis,
         the data shared); samples/s counts every seed's samples.
     """
@@ -67,6 +68,7 @@ class TrainBench:
     tasks: tuple[str, ...] = ()
     image_size: int = 0
     camera_batching: str = ""
+    head_dtype: str = ""
     seeds: int = 1
     mechanics: str = ""
 
@@ -88,6 +90,8 @@ def experiment(
         overrides["image_size"] = cfg.image_size
     if cfg.camera_batching:
         overrides["camera_batching"] = cfg.camera_batching
+    if cfg.head_dtype:
+        overrides["head_dtype"] = cfg.head_dtype
     if cfg.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {cfg.seeds}")
     data = dataclasses.replace(
@@ -180,6 +184,7 @@ def bench_one(
         "compute_dtype": compute_dtype,
         "frame_cache": frame_cache,
         "camera_batching": exp.policy.camera_batching,
+        "head_dtype": exp.policy.head_dtype,
         "seeds": cfg.seeds,
         "num_devices": num_devices,
         "batch_size": exp.train.batch_size,

@@ -471,3 +471,52 @@ def test_same_key_same_params_other_key_different(name):
     assert all(jax.tree.leaves(same))
     differ = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), _init(name), other)
     assert not all(jax.tree.leaves(differ))
+
+
+# ---------------------------------------------------------------- mixed-precision heads
+
+
+@pytest.mark.parametrize("head", ["transformer", "unet"])
+def test_bfloat16_heads_track_float32_with_float32_params_and_output(head):
+    """The BESO-ACT transformer and the DP UNet in bfloat16, from the same float32
+    parameters: float32 outputs within bf16's ~3 digits of float32's, an MSE loss within
+    2%, finite float32 gradients that point the same way (cosine > 0.99)."""
+    if head == "transformer":
+        f32, bf16 = (
+            _tiny_transformer(dropout=0.0),
+            _tiny_transformer(dropout=0.0, dtype=jnp.bfloat16),
+        )
+        args, kw, target = (_OBS, _ACT, _SIGMA), {"train": False}, jnp.zeros_like(_ACT)
+    else:
+        f32 = _tiny_unet()
+        bf16 = ConditionalUnet1D(
+            down_dims=(16, 32), kernel_size=3, n_groups=4, diffusion_step_embed_dim=8,
+            dtype=jnp.bfloat16,
+        )  # fmt: skip
+        args, kw, target = (_TRAJ, jnp.array([3, 40]), _COND), {}, jnp.zeros_like(_TRAJ)
+    params = jax.jit(functools.partial(f32.init, **kw))(jax.random.key(0), *args)
+    assert jax.tree.structure(
+        jax.eval_shape(functools.partial(bf16.init, **kw), jax.random.key(0), *args)
+    ) == jax.tree.structure(params)
+
+    def loss(model, p):
+        out = model.apply(p, *args, **kw)
+        return jnp.mean((out - target) ** 2), out
+
+    # One compile per dtype: the loss, its gradient and the output together.
+    (l32, ref), g32 = jax.jit(jax.value_and_grad(functools.partial(loss, f32), has_aux=True))(
+        params
+    )
+    (l16, out), g16 = jax.jit(jax.value_and_grad(functools.partial(loss, bf16), has_aux=True))(
+        params
+    )
+    assert out.dtype == jnp.float32 and out.shape == ref.shape
+    scale = float(jnp.max(jnp.abs(ref)))
+    assert float(jnp.max(jnp.abs(out - ref))) < 0.05 * scale
+    assert not np.array_equal(np.asarray(out), np.asarray(ref))  # bfloat16 really ran
+    np.testing.assert_allclose(float(l16), float(l32), rtol=0.02)
+    flat32 = jnp.concatenate([g.ravel() for g in jax.tree.leaves(g32)])
+    flat16 = jnp.concatenate([g.ravel() for g in jax.tree.leaves(g16)])
+    assert flat16.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(flat16)))
+    cos = float(flat16 @ flat32 / (jnp.linalg.norm(flat16) * jnp.linalg.norm(flat32)))
+    assert cos > 0.99, cos

@@ -79,6 +79,33 @@ def test_bfloat16_trunks_track_float32_losses():
     assert not np.array_equal(bf16, f32)  # the bf16 path really ran in bf16
 
 
+@pytest.mark.parametrize("kind", ["beso", "dp_unet"])
+def test_head_dtype_reaches_the_action_head(kind):
+    """``head_dtype="bfloat16"`` puts the head's matrix products in bfloat16 (traced,
+    not compiled: cheap) and leaves every parameter float32; float32 has none."""
+    from mjxrobust.agents.imitation import networks
+
+    def dot_dtypes(head_dtype):
+        config = im.tiny_config(kind, head_dtype=head_dtype, encoder="cnn").validate()
+        net = networks.PolicyNet(config)
+        inputs = networks.dummy_inputs(config, 2)
+        params = jax.eval_shape(lambda k: net.init(k, *inputs, False), jax.random.key(0))
+        leaves = jax.tree.leaves(params)
+        assert {p.dtype for p in leaves} == {jnp.dtype(jnp.float32)}
+        jaxpr = jax.make_jaxpr(lambda p: net.apply(p, *inputs, False))(params)
+        return {str(e.outvars[0].aval.dtype) for e in jaxpr.jaxpr.eqns
+                if e.primitive.name in ("dot_general", "conv_general_dilated")}  # fmt: skip
+
+    assert "bfloat16" not in dot_dtypes("float32")
+    assert "bfloat16" in dot_dtypes("bfloat16")
+
+
+def test_head_dtype_is_checked_and_float32_by_default():
+    assert im.tiny_config("beso").validate().head_dtype == "float32"
+    with pytest.raises(ValueError, match="head_dtype must be"):
+        im.tiny_config("beso", head_dtype="half").validate()
+
+
 def test_conv_encoder_in_bfloat16_keeps_float32_params_and_output():
     enc = ConvEncoder(filters=(8, 16), strides=(2, 1), dtype=jnp.bfloat16)
     x = jax.random.randint(jax.random.key(0), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)

@@ -9,9 +9,13 @@ self-attention, cross-attention to the encoder output and an MLP.
 none it is the deterministic chunk decoder of the BC / DisBC baselines.
 
 Dropout is active only with ``train=True``, which then needs a ``"dropout"`` rng.
+
+Mixed precision (``dtype=jnp.bfloat16``): the Dense layers and attention run in
+``dtype`` with float32 parameters, attention softmax in float32; the residual stream,
+LayerNorms, the noise embedding and the output projection stay float32.
 """
 
-from typing import Literal
+from typing import Any, Literal
 
 import flax.linen as nn
 import jax
@@ -28,8 +32,13 @@ def _dropout(rate: float, x: jax.Array, train: bool) -> jax.Array:
     return nn.Dropout(rate)(x, deterministic=not train)
 
 
-def _attention(num_heads: int, dropout: float, name: str) -> nn.MultiHeadDotProductAttention:
-    return nn.MultiHeadDotProductAttention(num_heads=num_heads, dropout_rate=dropout, name=name)
+def _attention(
+    num_heads: int, dropout: float, name: str, dtype: Any
+) -> nn.MultiHeadDotProductAttention:
+    return nn.MultiHeadDotProductAttention(
+        num_heads=num_heads, dropout_rate=dropout, dtype=dtype, force_fp32_for_softmax=True,
+        name=name,
+    )  # fmt: skip
 
 
 class Mlp(nn.Module):
@@ -42,12 +51,13 @@ class Mlp(nn.Module):
 
     ratio: int = 4
     dropout: float = 0.0
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
         """[..., D] -> [..., D]."""
-        h = nn.gelu(nn.Dense(self.ratio * x.shape[-1])(x))
-        return nn.Dense(x.shape[-1])(_dropout(self.dropout, h, train))
+        h = nn.gelu(nn.Dense(self.ratio * x.shape[-1], dtype=self.dtype)(x))
+        return nn.Dense(x.shape[-1], dtype=self.dtype)(_dropout(self.dropout, h, train))
 
 
 class EncoderBlock(nn.Module):
@@ -57,19 +67,25 @@ class EncoderBlock(nn.Module):
       num_heads: attention heads (must divide the embed dim).
       dropout: attention, MLP and residual dropout rate.
       mlp_ratio: MLP hidden width multiple.
+      dtype: compute dtype of attention and MLP (parameters stay float32).
     """
 
     num_heads: int
     dropout: float = 0.0
     mlp_ratio: int = 4
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool) -> jax.Array:
         """[B, L, D] -> [B, L, D]."""
         h = nn.LayerNorm(name="norm1")(x)
-        h = _attention(self.num_heads, self.dropout, "self_attn")(h, h, deterministic=not train)
+        h = _attention(self.num_heads, self.dropout, "self_attn", self.dtype)(
+            h, h, deterministic=not train
+        )
         x = x + _dropout(self.dropout, h, train)
-        h = Mlp(self.mlp_ratio, self.dropout, name="mlp")(nn.LayerNorm(name="norm2")(x), train)
+        h = Mlp(self.mlp_ratio, self.dropout, self.dtype, name="mlp")(
+            nn.LayerNorm(name="norm2")(x), train
+        )
         return x + _dropout(self.dropout, h, train)
 
 
@@ -80,11 +96,13 @@ class DecoderBlock(nn.Module):
       num_heads: attention heads (must divide the embed dim).
       dropout: attention, MLP and residual dropout rate.
       mlp_ratio: MLP hidden width multiple.
+      dtype: compute dtype of attention and MLP (parameters stay float32).
     """
 
     num_heads: int
     dropout: float = 0.0
     mlp_ratio: int = 4
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(
@@ -102,16 +120,18 @@ class DecoderBlock(nn.Module):
           [B, L, D] tokens.
         """
         h = nn.LayerNorm(name="norm1")(x)
-        h = _attention(self.num_heads, self.dropout, "self_attn")(
+        h = _attention(self.num_heads, self.dropout, "self_attn", self.dtype)(
             h, h, mask=mask, deterministic=not train
         )
         x = x + _dropout(self.dropout, h, train)
         h = nn.LayerNorm(name="norm2")(x)
-        h = _attention(self.num_heads, self.dropout, "cross_attn")(
+        h = _attention(self.num_heads, self.dropout, "cross_attn", self.dtype)(
             h, context, deterministic=not train
         )
         x = x + _dropout(self.dropout, h, train)
-        h = Mlp(self.mlp_ratio, self.dropout, name="mlp")(nn.LayerNorm(name="norm3")(x), train)
+        h = Mlp(self.mlp_ratio, self.dropout, self.dtype, name="mlp")(
+            nn.LayerNorm(name="norm3")(x), train
+        )
         return x + _dropout(self.dropout, h, train)
 
 
@@ -144,6 +164,7 @@ class ObsEncoder(nn.Module):
       max_tokens: number of learned positional embeddings (N <= max_tokens).
       dropout: dropout rate (embedding, attention, MLP, residual).
       mlp_ratio: MLP hidden width multiple.
+      dtype: compute dtype of the blocks' attention and MLPs.
     """
 
     embed_dim: int = 256
@@ -152,6 +173,7 @@ class ObsEncoder(nn.Module):
     max_tokens: int = 16
     dropout: float = 0.1
     mlp_ratio: int = 4
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs_tokens: jax.Array, train: bool) -> jax.Array:
@@ -171,9 +193,9 @@ class ObsEncoder(nn.Module):
         x = nn.Dense(self.embed_dim, name="in_proj")(obs_tokens.astype(jnp.float32)) + pos[:n]
         x = _dropout(self.dropout, x, train)
         for i in range(self.num_layers):
-            x = EncoderBlock(self.num_heads, self.dropout, self.mlp_ratio, name=f"block{i}")(
-                x, train
-            )
+            x = EncoderBlock(
+                self.num_heads, self.dropout, self.mlp_ratio, self.dtype, name=f"block{i}"
+            )(x, train)
         return nn.LayerNorm(name="out_norm")(x)
 
 
@@ -197,6 +219,7 @@ class ActionDecoder(nn.Module):
       mlp_ratio: MLP hidden width multiple.
       causal: causal self-attention over the chunk.
       noise_cond: "add" or "token", how the noise embedding enters.
+      dtype: compute dtype of the blocks' attention and MLPs.
     """
 
     action_dim: int
@@ -208,6 +231,7 @@ class ActionDecoder(nn.Module):
     mlp_ratio: int = 4
     causal: bool = False
     noise_cond: NoiseCond = "add"
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(
@@ -245,9 +269,9 @@ class ActionDecoder(nn.Module):
         x = _dropout(self.dropout, x, train)
         mask = nn.make_causal_mask(jnp.ones(x.shape[:2])) if self.causal else None
         for i in range(self.num_layers):
-            x = DecoderBlock(self.num_heads, self.dropout, self.mlp_ratio, name=f"block{i}")(
-                x, context, train, mask
-            )
+            x = DecoderBlock(
+                self.num_heads, self.dropout, self.mlp_ratio, self.dtype, name=f"block{i}"
+            )(x, context, train, mask)
         x = nn.LayerNorm(name="out_norm")(x[:, num_prefix:])
         return nn.Dense(self.action_dim, name="out_proj")(x)
 
@@ -287,6 +311,7 @@ class EncoderDecoder(nn.Module):
       mlp_ratio: MLP hidden width multiple.
       causal: causal self-attention in the decoder.
       noise_cond: "add" or "token", how the noise embedding enters the decoder.
+      dtype: compute dtype of the attention and MLPs (``PolicyConfig.head_dtype``).
     """
 
     action_dim: int
@@ -300,6 +325,7 @@ class EncoderDecoder(nn.Module):
     mlp_ratio: int = 4
     causal: bool = False
     noise_cond: NoiseCond = "add"
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(
@@ -327,6 +353,7 @@ class EncoderDecoder(nn.Module):
             self.max_obs_tokens,
             self.dropout,
             self.mlp_ratio,
+            self.dtype,
             name="encoder",
         )(obs_tokens, train)
         return ActionDecoder(
@@ -339,5 +366,6 @@ class EncoderDecoder(nn.Module):
             self.mlp_ratio,
             self.causal,
             self.noise_cond,
+            self.dtype,
             name="decoder",
         )(context, noisy_actions, noise_level, train)

@@ -6,10 +6,15 @@ MLP, is concatenated with the global condition (e.g. the flattened observation
 features), and modulates every residual block by FiLM (per-channel scale and
 bias). The temporal axis is halved ``len(down_dims) - 1`` times and restored
 with skip connections.
+
+Mixed precision (``dtype=jnp.bfloat16``): convolutions, GroupNorms (statistics in
+float32) and FiLM run in ``dtype`` with float32 parameters; the step embedding and the
+final 1x1 convolution stay float32, so the output is float32.
 """
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -46,18 +51,20 @@ class Conv1dBlock(nn.Module):
       features: output channels.
       kernel_size: temporal kernel size (odd).
       n_groups: GroupNorm groups (must divide ``features``).
+      dtype: compute dtype (parameters stay float32).
     """
 
     features: int
     kernel_size: int = 5
     n_groups: int = 8
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         """[B, T, C_in] -> [B, T, features]."""
         pad = self.kernel_size // 2
-        x = nn.Conv(self.features, (self.kernel_size,), padding=((pad, pad),))(x)
-        x = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5)(x)
+        x = nn.Conv(self.features, (self.kernel_size,), padding=((pad, pad),), dtype=self.dtype)(x)
+        x = nn.GroupNorm(num_groups=self.n_groups, epsilon=1e-5, dtype=self.dtype)(x)
         return jax.nn.mish(x)
 
 
@@ -72,11 +79,13 @@ class ConditionalResidualBlock1D(nn.Module):
       features: output channels.
       kernel_size: temporal kernel size.
       n_groups: GroupNorm groups.
+      dtype: compute dtype (parameters stay float32).
     """
 
     features: int
     kernel_size: int = 5
     n_groups: int = 8
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array, cond: jax.Array) -> jax.Array:
@@ -89,13 +98,18 @@ class ConditionalResidualBlock1D(nn.Module):
         Returns:
           [B, T, features] features.
         """
-        h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="block1")(x)
-        film = nn.Dense(2 * self.features, name="film")(jax.nn.mish(cond))
+        block = Conv1dBlock(
+            self.features, self.kernel_size, self.n_groups, self.dtype, name="block1"
+        )
+        h = block(x)
+        film = nn.Dense(2 * self.features, dtype=self.dtype, name="film")(jax.nn.mish(cond))
         scale, bias = jnp.split(film[:, None, :], 2, axis=-1)
         h = scale * h + bias
-        h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, name="block2")(h)
+        h = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block2")(
+            h
+        )
         if x.shape[-1] != self.features:
-            x = nn.Conv(self.features, (1,), name="residual")(x)
+            x = nn.Conv(self.features, (1,), dtype=self.dtype, name="residual")(x)
         return h + x
 
 
@@ -108,12 +122,14 @@ class ConditionalUnet1D(nn.Module):
       kernel_size: temporal kernel size (Diffusion Policy: 5).
       n_groups: GroupNorm groups in every Conv1dBlock (Diffusion Policy: 8).
       diffusion_step_embed_dim: size of the step embedding (Diffusion Policy: 256).
+      dtype: compute dtype of the blocks and resampling convs (``PolicyConfig.head_dtype``).
     """
 
     down_dims: Sequence[int] = (256, 512, 1024)
     kernel_size: int = 5
     n_groups: int = 8
     diffusion_step_embed_dim: int = 256
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(
@@ -141,7 +157,14 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"down{i}_res2")(x, cond)
             skips.append(x)
             if i < levels - 1:
-                x = nn.Conv(dim, (3,), strides=2, padding=((1, 1),), name=f"down{i}_sample")(x)
+                x = nn.Conv(
+                    dim,
+                    (3,),
+                    strides=2,
+                    padding=((1, 1),),
+                    dtype=self.dtype,
+                    name=f"down{i}_sample",
+                )(x)
         x = block(self.down_dims[-1], "mid_res1")(x, cond)
         x = block(self.down_dims[-1], "mid_res2")(x, cond)
         # As in Diffusion Policy, level i of the up path takes the skip of down level
@@ -151,14 +174,18 @@ class ConditionalUnet1D(nn.Module):
             x = block(dim, f"up{i}_res1")(x, cond)
             x = block(dim, f"up{i}_res2")(x, cond)
             # ConvTranspose1d(k=4, s=2, p=1) in torch == flax padding k - 1 - p = 2: T -> 2T.
-            x = nn.ConvTranspose(dim, (4,), strides=(2,), padding=((2, 2),), name=f"up{i}_sample")(
-                x
-            )
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, name="final_block")(x)
-        return nn.Conv(sample.shape[-1], (1,), name="final_conv")(x)
+            x = nn.ConvTranspose(
+                dim, (4,), strides=(2,), padding=((2, 2),), dtype=self.dtype, name=f"up{i}_sample"
+            )(x)
+        x = Conv1dBlock(
+            self.down_dims[0], self.kernel_size, self.n_groups, self.dtype, name="final_block"
+        )(x)
+        return nn.Conv(sample.shape[-1], (1,), name="final_conv")(x.astype(jnp.float32))
 
     def _res_block(self, features: int, name: str) -> ConditionalResidualBlock1D:
-        return ConditionalResidualBlock1D(features, self.kernel_size, self.n_groups, name=name)
+        return ConditionalResidualBlock1D(
+            features, self.kernel_size, self.n_groups, self.dtype, name=name
+        )
 
     def _check_length(self, length: int) -> None:
         factor = 2 ** (len(self.down_dims) - 1)

@@ -183,6 +183,12 @@ class PolicyConfig:
     float32), which the accelerators' tensor cores run faster; "auto" is bfloat16 on an
     accelerator and float32 on a CPU (``mjxrobust.precision``). Other encoders stay
     float32 under "auto"; "bfloat16" is for ResNet-18 only."""
+    head_dtype: ComputeDtype = "float32"
+    """Compute dtype of the action head (the BESO/BC transformer's attention and MLPs, or
+    the DP UNet's convolutions, norms and FiLM): "bfloat16" or "auto" (bfloat16 on an
+    accelerator) run them in mixed precision, with float32 parameters, residual stream,
+    LayerNorms, attention softmax and output; float32 until a GPU run shows that the
+    policies' success holds with it."""
     camera_batching: CameraBatching = "separate"
     """How the per-camera encoders run: "separate" calls each camera's encoder on its own
     images (C graphs); "batched" runs all C as one computation over a stacked camera
@@ -402,6 +408,8 @@ def _check_representation(c: PolicyConfig) -> list[str]:
         )
     elif c.compute_dtype == "bfloat16" and c.encoder != "resnet18":
         out.append(f"compute_dtype={c.compute_dtype!r} applies to the resnet18 encoder only")
+    if c.head_dtype not in ("auto", "float32", "bfloat16"):
+        out.append(f"head_dtype must be 'auto', 'float32' or 'bfloat16'; got {c.head_dtype!r}")
     if c.camera_batching not in ("separate", "batched"):
         out.append(f"camera_batching must be 'separate' or 'batched'; got {c.camera_batching!r}")
     if c.image_shift < 0 or (c.image_shift and 2 * c.image_shift >= c.image_size):

@@ -321,6 +321,7 @@ class PolicyNet(nn.Module):
                 dropout=cfg.dropout,
                 causal=cfg.causal,
                 noise_cond=cfg.noise_cond,
+                dtype=precision.compute_dtype(cfg.head_dtype),
             )
         elif cfg.kind == "dp_unet":
             self.head = nets.ConditionalUnet1D(
@@ -328,6 +329,7 @@ class PolicyNet(nn.Module):
                 kernel_size=cfg.kernel_size,
                 n_groups=cfg.n_groups,
                 diffusion_step_embed_dim=cfg.step_embed_dim,
+                dtype=precision.compute_dtype(cfg.head_dtype),
             )
         else:
             raise ValueError(f"kind must be 'bc', 'beso' or 'dp_unet'; got {cfg.kind!r}")
