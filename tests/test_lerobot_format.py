@@ -148,6 +148,21 @@ def test_bad_inputs_are_named(store, exported, tmp_path):
         lr.export_store(store, tmp_path / "d", fps=FPS, camera_names=CAMS[:1], task=TASK)
     with pytest.raises(lr.LeRobotFormatError, match="not --env 'insertion'"):
         lr.import_dataset(exported, tmp_path / "s", env_name="insertion")
+    # episodes of different lengths: a store cannot hold them
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    ragged = shutil.copytree(exported, tmp_path / "ragged")
+    file = ragged / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(file)
+    lengths = pa.array([T - 1] + [T] * (E - 1), pa.int64())
+    pq.write_table(
+        table.set_column(table.schema.get_field_index("length"), "length", lengths), file
+    )
+    with pytest.raises(lr.LeRobotFormatError, match=rf"episodes of lengths \[{T - 1}, {T}\]"):
+        lr.import_dataset(ragged, tmp_path / "s")
     old = tmp_path / "old"
     (old / "meta").mkdir(parents=True)
     (old / "meta/info.json").write_text(json.dumps({"codebase_version": "v2.1"}))

@@ -442,8 +442,10 @@ def import_dataset(
     An export of ours comes back whole (its ``meta/mjxrobust.json`` names every array);
     another dataset maps ``observation.state`` to ``obs/proprio``, ``action`` to
     ``action``, its videos (in ``info.json``'s order) to ``obs/rgb`` [E, T, C, H, W, 3]
-    and its other numeric features to ``lerobot/<name>``. A store holds episodes of one
-    length, so episodes of different lengths are refused.
+    and its other numeric features to ``lerobot/<name>`` (features of dtype "image",
+    PNG frames inside the tables, and strings are not read: the store's config lists
+    them). A store holds episodes of one length, so episodes of different lengths are
+    refused.
 
     Args:
       path: the dataset's root (``meta/info.json`` under it).
@@ -472,11 +474,14 @@ def import_dataset(
     env_name = env_name or sidecar["env_name"]
     fps = int(info["fps"])
     features = info["features"]
-    eps = pq.read_table(sorted((path / "meta" / "episodes").glob("*/*.parquet"))).to_pylist()
+    episode_files = sorted((path / "meta" / "episodes").glob("*/*.parquet"))
+    if not episode_files:
+        raise LeRobotFormatError(f"{path}/meta/episodes holds no parquet file: no episodes")
+    eps = pa.concat_tables([pq.read_table(f) for f in episode_files]).to_pylist()
     eps.sort(key=lambda r: r["episode_index"])
-    lengths = sorted({r["length"] for r in eps})
     if not eps:
         raise LeRobotFormatError(f"{path} has no episodes")
+    lengths = sorted({r["length"] for r in eps})
     if len(lengths) > 1:
         raise LeRobotFormatError(
             f"{path} has episodes of lengths {lengths[:5]}...: a store holds episodes of one "
@@ -513,7 +518,13 @@ def import_dataset(
             if file not in cache:
                 cache = {file: decode_video(file, fps)}
             first = round(row[f"videos/{key}/from_timestamp"] * fps)
-            out_frames.append(cache[file][first : first + num_steps])
+            frames = cache[file][first : first + num_steps]
+            if len(frames) != num_steps:
+                raise LeRobotFormatError(
+                    f"{file} has {len(frames)} frames of episode {row['episode_index']} from "
+                    f"t = {first / fps} s, the episode {num_steps}"
+                )
+            out_frames.append(frames)
         return np.stack(out_frames)
 
     steps: dict[str, np.ndarray] = {}
@@ -534,6 +545,7 @@ def import_dataset(
                 episodes[rest] = values.reshape(num_eps, *shape)
         config = dict(sidecar["config"])
     else:
+        skipped = [n for n, f in features.items() if f["dtype"] in ("image", "string")]
         for name, ft in features.items():
             if ft["dtype"] in ("video", "image", "string") or name in DEFAULT_FEATURES:
                 continue
@@ -544,7 +556,9 @@ def import_dataset(
         if video_keys:
             steps[IMAGE_KEY] = np.stack([frames_of(k) for k in video_keys], axis=2)
         episodes["index"] = np.asarray([r["episode_index"] for r in eps], np.int64)
-        config = {"lerobot": {"source": str(path), "fps": fps, "cameras": video_keys}}
+        # Images kept in the tables (dtype "image", PNG bytes) and strings are not read.
+        config = {"lerobot": {"source": str(path), "fps": fps, "cameras": video_keys,
+                              "skipped_features": skipped}}  # fmt: skip
     if progress:
         progress(num_eps)
     nested = {
