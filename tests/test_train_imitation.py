@@ -146,6 +146,21 @@ def test_too_few_demos_is_reported(demos, tmp_path):
         imitation.load_demos(cfg)
 
 
+def test_demos_without_states_are_refused_by_name(tmp_path):
+    """A store without ``qpos`` (e.g. a LeRobot dataset made elsewhere, imported): the
+    frames are rendered from the stored states, so training says what is missing."""
+    from mjxrobust.data import load_store, save_store
+
+    steps = {"action": np.zeros((2, 8, 2), np.float32),
+             "obs": {"proprio": np.zeros((2, 8, 2), np.float32)}}  # fmt: skip
+    path = save_store(tmp_path / "s", "pusht", steps, {"index": np.arange(2)},
+                      config={"env_config": {"mechanics": "gym-pusht"}})  # fmt: skip
+    cfg = PRESETS["smoke"]()
+    env = imitation.make_env(cfg)
+    with pytest.raises(ValueError, match="has no steps/qpos"):
+        imitation.task_arrays(cfg, load_store(path), env)
+
+
 def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     """The ``smoke`` CLI run of the session (collect, train, evaluate, report); the same
     command again resumes and, the run being finished, repeats no evaluation."""

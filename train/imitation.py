@@ -199,6 +199,13 @@ def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
     """One task's device arrays ``[E, T, ...]``: ``qpos``, ``action`` in the policy's
     action space and (unless image-only) ``obs/proprio``."""
     check_mechanics(store, env)
+    for key in ("qpos", "action"):
+        if key not in store.steps:
+            raise ValueError(
+                f"{store.path} has no steps/{key}: training renders the frames from the "
+                "stored states and fits the stored actions (a dataset imported from elsewhere "
+                "without them cannot train here); collect demos with `python -m train.collect`"
+            )
     arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
     if hasattr(env, "action_from_target"):
         stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
