@@ -1,7 +1,8 @@
 """LIBERO's initial-state sampler in JAX (``envs.tabletop.libero_placement``): placements lie
 where LIBERO's samplers put them, cover LIBERO's own initial states, never overlap by
 LIBERO's test, fixtures turn within their yaw ranges, and init atoms set the joints.
-Four of the 30 tasks and two made-up ones, 1,024 scenes each, 16 tries: CPU seconds."""
+The ten tasks of LIBERO-Spatial, two more of the 30 and two made-up ones, 1,024 scenes
+each, 16 tries: CPU seconds."""
 
 from __future__ import annotations
 
@@ -49,6 +50,63 @@ LIBERO_BOXES = {
         "wine_bottle_1": ((-0.2148, -0.0638, 0.07), (-0.185, -0.0352, 0.07)),
         "plate_1": ((0.0352, -0.0344, 0.07), (0.0623, -0.005, 0.07)),
     },
+    # The rest of LIBERO-Spatial (after the four above, whose seeds are 0 .. 3).
+    ("libero_spatial", 0): {
+        "akita_black_bowl_1": ((-0.0644, 0.1855, 0.07), (-0.0354, 0.2148, 0.07)),
+        "akita_black_bowl_2": ((-0.193, 0.306, 0.07), (-0.1659, 0.3349, 0.07)),
+        "cookies_1": ((0.055, 0.0157, 0.07), (0.0849, 0.0416, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2147, 0.185, 0.07), (-0.1855, 0.2129, 0.07)),
+        "plate_1": ((0.0461, 0.185, 0.07), (0.0749, 0.2131, 0.07)),
+    },
+    ("libero_spatial", 1): {
+        "akita_black_bowl_1": ((-0.1949, 0.3062, 0.07), (-0.1651, 0.3349, 0.07)),
+        "akita_black_bowl_2": ((0.116, -0.085, 0.07), (0.1446, -0.0552, 0.07)),
+        "cookies_1": ((0.0558, 0.0159, 0.07), (0.0849, 0.0445, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2146, 0.1854, 0.07), (-0.1856, 0.215, 0.07)),
+        "plate_1": ((0.045, 0.1851, 0.07), (0.0748, 0.2131, 0.07)),
+    },
+    ("libero_spatial", 2): {
+        "akita_black_bowl_1": ((-0.075, -0.0149, 0.07), (-0.075, 0.015, 0.07)),
+        "akita_black_bowl_2": ((-0.0032, 0.295, 0.07), (0.0241, 0.3247, 0.07)),
+        "cookies_1": ((0.0554, 0.0152, 0.07), (0.0842, 0.0448, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.213, 0.186, 0.07), (-0.1854, 0.2145, 0.07)),
+        "plate_1": ((0.0454, 0.1869, 0.07), (0.0743, 0.2125, 0.07)),
+    },
+    ("libero_spatial", 5): {
+        "akita_black_bowl_1": ((-0.2149, 0.1852, 0.18), (-0.1855, 0.2147, 0.18)),
+        "akita_black_bowl_2": ((0.0568, 0.0151, 0.18), (0.0843, 0.0446, 0.18)),
+        "cookies_1": ((0.0568, 0.0151, 0.07), (0.0843, 0.0446, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2149, 0.1852, 0.07), (-0.1855, 0.2147, 0.07)),
+        "plate_1": ((0.0452, 0.185, 0.07), (0.0741, 0.2148, 0.07)),
+    },
+    ("libero_spatial", 6): {
+        "akita_black_bowl_1": ((0.1153, -0.0843, 0.07), (0.1436, -0.0553, 0.07)),
+        "akita_black_bowl_2": ((-0.2805, -0.1593, 0.11), (-0.2396, -0.1213, 0.11)),
+        "cookies_1": ((0.0552, 0.015, 0.07), (0.0834, 0.0448, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2146, 0.1858, 0.07), (-0.1852, 0.2145, 0.07)),
+        "plate_1": ((0.0457, 0.1852, 0.07), (0.0747, 0.2147, 0.07)),
+    },
+    ("libero_spatial", 7): {
+        "akita_black_bowl_1": ((-0.2781, -0.1586, 0.11), (-0.2394, -0.119, 0.11)),
+        "akita_black_bowl_2": ((-0.0235, -0.3109, 0.3315), (0.0554, -0.2542, 0.3315)),
+        "cookies_1": ((0.0563, 0.0155, 0.07), (0.0849, 0.0441, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2149, 0.1863, 0.07), (-0.1853, 0.215, 0.07)),
+        "plate_1": ((0.0451, 0.1853, 0.07), (0.0748, 0.2148, 0.07)),
+    },
+    ("libero_spatial", 8): {
+        "akita_black_bowl_1": ((-0.0049, 0.2961, 0.07), (0.0242, 0.3236, 0.07)),
+        "akita_black_bowl_2": ((-0.1939, 0.305, 0.07), (-0.1655, 0.3349, 0.07)),
+        "cookies_1": ((0.055, 0.0154, 0.07), (0.0845, 0.0448, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2143, 0.1851, 0.07), (-0.1852, 0.2146, 0.07)),
+        "plate_1": ((0.0452, 0.1854, 0.07), (0.0749, 0.2138, 0.07)),
+    },
+    ("libero_spatial", 9): {
+        "akita_black_bowl_1": ((-0.0249, -0.3081, 0.3315), (0.0614, -0.2566, 0.3315)),
+        "akita_black_bowl_2": ((-0.2758, -0.1579, 0.11), (-0.2386, -0.1246, 0.11)),
+        "cookies_1": ((0.0559, 0.0153, 0.07), (0.085, 0.0449, 0.07)),
+        "glazed_rim_porcelain_ramekin_1": ((-0.2148, 0.1855, 0.07), (-0.1852, 0.2147, 0.07)),
+        "plate_1": ((0.0453, 0.1854, 0.07), (0.075, 0.2147, 0.07)),
+    },
 }
 # The same files' first state's orientations (w, x, y, z).
 LIBERO_QUATS = {"milk_1": (0.5, 0.5, 0.5, 0.5), "basket_1": (0.7071, 0.0, 0.0, 0.7071)}
@@ -80,11 +138,14 @@ def test_placements_cover_libero_s_initial_states_and_no_more(drawn):
             # LIBERO's 50 within ours (1 mm: a body on a fixture's site sums four uniform draws,
             # whose corners 1,024 scenes rarely reach) ...
             assert (p.min(0) <= lo + 1e-3).all() and (p.max(0) >= hi - 1e-3).all(), (key, name)
-            # ... and ours no wider than LIBERO's by more than 3 mm a side (its 50 draws
-            # leave about 1/51 of a range's width unseen at each end), 8 mm for a body on
-            # a fixture's site (the corners of a sum of draws, which 50 rarely reach).
+            # ... and ours no wider than LIBERO's by more than 3 mm or 15% of our range a
+            # side (its 50 draws leave about 1/51 of a range's width unseen at each end,
+            # and more than 15% with odds 0.85^50 = 3e-4, over the ~400 sides checked
+            # here), 8 mm for a body on a fixture's site (the corners of a sum of draws,
+            # which 50 rarely reach).
             (kind,) = [s.kind for s in plan.steps if plan.entities[s.entity] == name]
-            tol = 8e-3 if kind in ("on_site", "in_site") else 3e-3
+            base = 8e-3 if kind in ("on_site", "in_site") else 3e-3
+            tol = np.maximum(base, 0.15 * np.ptp(p, 0))
             assert (p.min(0) >= lo - tol).all() and (p.max(0) <= hi + tol).all(), (key, name)
     plan, out = drawn[("libero_object", 7)]
     for name, q in LIBERO_QUATS.items():

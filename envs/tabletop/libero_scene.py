@@ -68,8 +68,26 @@ CONTROL_DT = 0.05
 EPISODE_STEPS = 260  # the step limit of DisDP's LIBERO evaluation
 FIXTURE_BIT = 4  # collision bit of the basket's hidden floor: only objects' conaffinity has it
 # LIBERO's workspace frame's origin in our world, per workspace category (module doc).
-WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035)}
+WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035), "table": (0.05, 0.0, 0.0)}
 CONTAINERS = ("basket",)  # categories built as containers on damped slides
+# Objects that others rest on, built as one box on damped slides (as the basket): the
+# bowls of LIBERO-Spatial are placed on them and touch them; nothing else does.
+SUPPORTS = ("plate", "cookies", "glazed_rim_porcelain_ramekin")
+FIXTURES = ("wooden_cabinet", "flat_stove")  # on damped slides and a yaw hinge
+# Our primitives of these, half extents (x, y, z) in the object's own frame, metres: the
+# bounding boxes of LIBERO's collision boxes (the asset XMLs' group-0 geoms, commit
+# 8f1084e: akita_black_bowl.xml rim radius 0.054, height 0.0016 .. 0.052; plate.xml
+# radius 0.073, -0.0025 .. 0.0164; glazed_rim_porcelain_ramekin.xml radius 0.045,
+# 0.0007 .. 0.043; cookies.xml 0.062 x 0.083 x 0.019 about its root). The bowl is a
+# square box of LIBERO's height whose 6 cm side the gripper's 8 cm spans (LIBERO's 11 cm
+# rim is grasped by its edge, which a box cannot offer); the others' half diagonals are
+# LIBERO's radii.
+PRIMITIVES: dict[str, tuple[float, float, float]] = {
+    "akita_black_bowl": (0.03, 0.03, 0.025),
+    "plate": (0.05, 0.05, 0.0095),
+    "glazed_rim_porcelain_ramekin": (0.032, 0.032, 0.021),
+    "cookies": (0.031, 0.0413, 0.0094),
+}
 BASKET_SITE = lp.SITES[("basket", "contain_region")]
 BASKET_INNER = BASKET_SITE.size[0]  # 0.06108 m, the contain_region's half side
 BASKET_WALL = 0.006  # m, wall thickness (ours)
@@ -88,6 +106,12 @@ RGB: dict[str, tuple[float, float, float]] = {
     "chocolate_pudding": (0.4, 0.22, 0.1),
     "orange_juice": (1.0, 0.6, 0.1),
     "basket": (0.65, 0.45, 0.25),
+    "akita_black_bowl": (0.08, 0.08, 0.08),
+    "plate": (0.92, 0.92, 0.9),
+    "cookies": (0.85, 0.55, 0.2),
+    "glazed_rim_porcelain_ramekin": (0.93, 0.9, 0.82),
+    "wooden_cabinet": (0.45, 0.28, 0.15),
+    "flat_stove": (0.55, 0.55, 0.58),
 }
 
 
@@ -105,8 +129,11 @@ class Shape:
 
 
 def object_shape(category: str) -> Shape:
-    """The box of a movable object's category: square footprint of half diagonal
-    ``horizontal_radius``, height ``top - bottom`` (``libero_predicates.EXTENTS``)."""
+    """The box of a movable object's category: ``PRIMITIVES``' where it has one, else a
+    square footprint of half diagonal ``horizontal_radius`` and height ``top - bottom``
+    (``libero_predicates.EXTENTS``)."""
+    if category in PRIMITIVES:
+        return Shape(PRIMITIVES[category], RGB.get(category, (0.6,) * 3))
     e = lp.EXTENTS[category]
     h = e.horizontal_radius / np.sqrt(2.0)
     return Shape((float(h), float(h), float((e.top - e.bottom) / 2)), RGB.get(category, (0.6,) * 3))
@@ -121,6 +148,65 @@ def category_yaw(category: str) -> float:
 
 
 @dataclasses.dataclass(frozen=True)
+class Part:
+    """One box of a fixture, in the fixture's root frame (LIBERO's asset frame).
+
+    Attributes:
+      name: the geom's name after the instance's (``wooden_cabinet_1_top``).
+      centre, half: centre and half extents, metres.
+      surface: a surface the bowls rest on (it collides with them; other parts are
+        visual).
+      drawer: on the top drawer's slide.
+    """
+
+    name: str
+    centre: tuple[float, float, float]
+    half: tuple[float, float, float]
+    surface: bool = False
+    drawer: bool = False
+
+
+# The fixtures as boxes: the axis-aligned bounds of LIBERO's collision boxes
+# (wooden_cabinet.xml: base and cabinet_top bodies; flat_stove.xml: the burner's base,
+# 0.19 x 0.19 x 0.04 at (0.15, 0, 0), and the knob at the root), metres. The cabinet's
+# two lower drawers are one closed block; only the top drawer slides (its joint
+# ``top_level``, axis y, LIBERO's range and damping).
+FIXTURE_PARTS: dict[str, tuple[Part, ...]] = {
+    "wooden_cabinet": (
+        Part("back", (0.003, 0.1095, 0.1135), (0.115, 0.0023, 0.106)),
+        Part("left", (-0.1122, 0.0162, 0.1143), (0.0052, 0.0954, 0.1058)),
+        Part("right", (0.119, 0.0162, 0.1143), (0.0052, 0.0954, 0.1058)),
+        Part("top", (0.0039, 0.0158, 0.2216), (0.1273, 0.0941, 0.0014), surface=True),
+        Part("lower", (0.0035, 0.008, 0.0765), (0.107, 0.083, 0.0715)),
+        Part("drawer_floor", (0.0035, 0.0105, 0.1551), (0.107, 0.0809, 0.004), True, True),
+        Part("drawer_front", (0.0033, -0.0752, 0.1831), (0.1093, 0.0027, 0.0343), drawer=True),
+        Part("drawer_back", (0.0033, 0.0908, 0.1836), (0.1068, 0.0036, 0.0321), drawer=True),
+        Part("drawer_left", (-0.1019, 0.0111, 0.1836), (0.0027, 0.0815, 0.0316), drawer=True),
+        Part("drawer_right", (0.1089, 0.0111, 0.1836), (0.0027, 0.0815, 0.0316), drawer=True),
+        Part("handle", (-0.0028, -0.1016, 0.1839), (0.0445, 0.0077, 0.0082), drawer=True),
+    ),
+    "flat_stove": (
+        Part("burner", (0.15, 0.0, 0.0), (0.095, 0.095, 0.02), surface=True),
+        Part("knob", (0.0, 0.0, 0.0066), (0.034, 0.034, 0.012)),
+    ),
+}
+DRAWER_JOINT = "top_level"  # the cabinet's one sliding drawer (LIBERO's joint name)
+DRAWER_DAMPING = 50.0  # N s / m, LIBERO's (wooden_cabinet.xml)
+# The top of the part each fixture site's objects rest on, root frame, metres.
+SITE_SURFACE: dict[tuple[str, str], float] = {
+    ("wooden_cabinet", "top_side"): 0.2216 + 0.0014,
+    ("wooden_cabinet", "top_region"): 0.1551 + 0.004,
+    ("flat_stove", "cook_region"): 0.02,
+}
+
+
+def fixture_z(category: str) -> float:
+    """Height of a fixture's root over the table: LIBERO's, ``z_offset - bottom``
+    (``libero_placement``: 0.01 - 0.05 + 0.045 = 0.005 m), so its sites are LIBERO's."""
+    return lpl.FIXTURE_Z_OFFSET["table"] - lp.EXTENTS[category].bottom
+
+
+@dataclasses.dataclass(frozen=True)
 class LiberoTask:
     """One LIBERO task from its file, as a tabletop task (``envs.tabletop.tasks.Task``).
 
@@ -129,7 +215,8 @@ class LiberoTask:
       index: LIBERO's task index in it (``bddl.SUITE_TASKS``).
       object_mass, object_friction, object_solref, object_solimp: the boxes' mass (kg),
         sliding friction and contact softness (the stand-ins' items').
-      basket_damping: damping of the basket's slides, N s / m.
+      basket_damping: damping of the slides (and the fixtures' yaw hinge) of the basket,
+        the supports and the fixtures, N s / m (N m s / rad).
     """
 
     suite: str
@@ -179,12 +266,16 @@ class LiberoTask:
 
     @functools.cached_property
     def _goal_parts(self) -> tuple[int, int]:
-        """(index of the object moved, index of the container) of an ``In`` goal."""
+        """(index of the object moved, index of where it goes) of an ``In(object,
+        container region)`` or ``On(object, support)`` goal."""
         (atom,) = self.problem.goal.atoms()
-        if atom.predicate != "In":
-            raise ValueError(f"{self.name}: goal {atom} is not In(object, container)")
-        region = self.problem.region(atom.args[1])
-        return self.entities.index(atom.args[0]), self.entities.index(region.target)
+        a, b = atom.args
+        if atom.predicate == "In":
+            b = self.problem.region(b).target
+        elif atom.predicate != "On" or b not in self.entities:
+            raise ValueError(f"{self.name}: goal {atom} is not In(object, container region)"
+                             " or On(object, object)")
+        return self.entities.index(a), self.entities.index(b)
 
     @property
     def target(self) -> int:
@@ -192,6 +283,7 @@ class LiberoTask:
 
     @property
     def container(self) -> int:
+        """Where the object goes: the basket or the plate."""
         return self._goal_parts[1]
 
     @property
@@ -201,61 +293,109 @@ class LiberoTask:
     def validate(self) -> None:
         """Raises on a file whose scene this builder does not make yet."""
         fixtures = [f.category for f in self.problem.fixtures if f.name != self.problem.workspace]
-        if fixtures or self.workspace != "floor":
+        unknown = [c for c in fixtures if c not in FIXTURES]
+        if unknown or self.workspace not in WORKSPACE_ORIGIN:
             raise ValueError(
-                f"{self.name}: fixtures {fixtures} on {self.workspace!r}: only LIBERO-Object's "
-                "floor scenes are built"
+                f"{self.name}: fixtures {unknown} on {self.workspace!r}: only LIBERO-Object's "
+                f"and LIBERO-Spatial's scenes are built (fixtures {FIXTURES})"
             )
         for c in self.categories:
-            if c not in CONTAINERS and c not in lp.EXTENTS:
+            if c not in CONTAINERS + SUPPORTS + FIXTURES and c not in lp.EXTENTS:
                 raise ValueError(f"{self.name}: no primitive for {c!r}")
         robot.check_solref("object_solref", self.object_solref)
-        if self.categories[self.container] not in CONTAINERS or self.target == self.container:
-            raise ValueError(f"{self.name}: the goal must put an object in a container")
+        kind = self.kind(self.container)
+        if kind not in ("container", "support") or self.kind(self.target) != "object":
+            raise ValueError(f"{self.name}: the goal must put an object in a container or on a support")
 
     # -- coordinates ----------------------------------------------------------------
 
+    def kind(self, i: int) -> str:
+        """How entity ``i`` is built: "object" (a box on a free joint), "container" (the
+        basket), "support" (a box on slides) or "fixture" (slides, yaw hinge, drawer)."""
+        c = self.categories[i]
+        if c in CONTAINERS:
+            return "container"
+        if c in SUPPORTS:
+            return "support"
+        return "fixture" if c in FIXTURES else "object"
+
     def is_container(self, i: int) -> bool:
-        return self.categories[i] in CONTAINERS
+        """Entity ``i`` rides slides (a container, support or fixture), not a free joint."""
+        return self.kind(i) != "object"
+
+    def _nq(self, i: int) -> int:
+        kind = self.kind(i)
+        if kind == "object":
+            return 7
+        if kind == "fixture":
+            return 3 + (self.categories[i] == "wooden_cabinet")
+        return 2
 
     @functools.cached_property
     def q_index(self) -> tuple[int, ...]:
         """Start of each entity's coordinates in ``q``: a free joint [7] per object, two
-        slides per container."""
+        slides per container or support, slides x, y and a yaw hinge per fixture and the
+        cabinet's top drawer's slide after them."""
         out, a = [], 0
         for i in range(len(self.entities)):
             out.append(a)
-            a += 2 if self.is_container(i) else 7
+            a += self._nq(i)
         return tuple(out)
 
     @property
     def nq(self) -> int:
-        return sum(2 if self.is_container(i) else 7 for i in range(len(self.entities)))
+        return sum(self._nq(i) for i in range(len(self.entities)))
 
     @functools.cached_property
     def shapes(self) -> tuple[Shape | None, ...]:
-        """Each entity's box (None for a container)."""
+        """Each entity's box (None for a container or fixture)."""
         return tuple(
-            None if self.is_container(i) else object_shape(c) for i, c in enumerate(self.categories)
+            object_shape(c) if self.kind(i) in ("object", "support") else None
+            for i, c in enumerate(self.categories)
         )
 
     def origin(self) -> np.ndarray:
         return np.asarray(WORKSPACE_ORIGIN[self.workspace], np.float32)
 
+    def _extent(self, i: int) -> tuple[float, float, float]:
+        """(bottom, top, horizontal radius) of entity ``i`` about its root, metres."""
+        kind, s = self.kind(i), self.shapes[i]
+        if kind == "object":
+            return -s.half[2], s.half[2], float(np.hypot(*s.half[:2]))
+        if kind == "support":
+            return 0.0, 2 * s.half[2], float(np.hypot(*s.half[:2]))
+        if kind == "container":
+            return 0.0, BASKET_HEIGHT, BASKET_INNER + BASKET_WALL
+        parts = FIXTURE_PARTS[self.categories[i]]
+        lo = min(p.centre[2] - p.half[2] for p in parts)
+        hi = max(p.centre[2] + p.half[2] for p in parts)
+        r = max(np.hypot(abs(p.centre[0]) + p.half[0], abs(p.centre[1]) + p.half[1]) for p in parts)
+        return lo, hi, float(r)
+
     def heights(self) -> np.ndarray:
-        """[N] tallest point of each entity above the floor, metres."""
-        return np.asarray(
-            [BASKET_HEIGHT if s is None else 2 * s.half[2] for s in self.shapes], np.float32
-        )
+        """[N] tallest point of each entity above the table, metres."""
+        out = []
+        for i in range(len(self.entities)):
+            bottom, top, _ = self._extent(i)
+            rest = fixture_z(self.categories[i]) if self.kind(i) == "fixture" else 0.0
+            out.append(top - bottom if self.kind(i) != "fixture" else rest + top)
+        return np.asarray(out, np.float32)
 
     def clearance_height(self) -> float:
-        """The tallest thing on the floor, metres."""
+        """The tallest thing on the table, metres."""
         return float(self.heights().max())
 
     # -- MJCF -----------------------------------------------------------------------
 
     def asset_xml(self) -> str:
         return ""
+
+    def _slides(self, name: str) -> str:
+        d = self.basket_damping
+        return (
+            f'<joint name="{name}_x" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>\n'
+            f'  <joint name="{name}_y" type="slide" axis="0 1 0" limited="false" damping="{d:.6g}"/>'
+        )
 
     def _basket_xml(self, name: str) -> str:
         r, t, h, f = BASKET_INNER + BASKET_WALL, BASKET_WALL, BASKET_HEIGHT, BASKET_FLOOR
@@ -278,21 +418,75 @@ class LiberoTask:
             f'pos="{robot.fmt(0, 0, f - c)}" mass="0.2" contype="{FIXTURE_BIT}" conaffinity="0" '
             f'group="3" condim="3" friction="0.8 0.005 0.0001" rgba="0 0 0 0"/>'
         )
-        d = self.basket_damping
         return f"""
 <body name="{name}" pos="0 0 0">
-  <joint name="{name}_x" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>
-  <joint name="{name}_y" type="slide" axis="0 1 0" limited="false" damping="{d:.6g}"/>
+  {self._slides(name)}
   {chr(10).join("  " + g for g in geoms).strip()}
 </body>"""
 
+    def _surface_attrs(self) -> str:
+        """A surface the bowls rest on: collides with the objects' conaffinity only."""
+        return (
+            f'contype="{FIXTURE_BIT}" conaffinity="0" condim="3" '
+            f'friction="{self.object_friction:.6g} 0.005 0.0001"'
+        )
+
+    def _support_xml(self, name: str, shape: Shape, category: str) -> str:
+        """A support: its box on two damped slides, root at its bottom, turned by
+        LIBERO's yaw of the category."""
+        yaw = category_yaw(category)
+        return f"""
+<body name="{name}" pos="0 0 0" quat="{robot.fmt(np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))}">
+  {self._slides(name)}
+  <geom name="{name}" type="box" size="{robot.fmt(*shape.half)}" pos="0 0 {shape.half[2]:.6g}"
+        mass="0.2" {self._surface_attrs()} group="0" rgba="{robot.fmt(*shape.rgb)} 1"/>
+</body>"""
+
+    def _fixture_xml(self, name: str, category: str) -> str:
+        """A fixture: slides x, y and a yaw hinge, root at LIBERO's height; its parts."""
+        d, rgb = self.basket_damping, robot.fmt(*RGB[category])
+
+        def geom(p: Part) -> str:
+            attrs = self._surface_attrs() if p.surface else 'contype="0" conaffinity="0"'
+            return (
+                f'<geom name="{name}_{p.name}" type="box" size="{robot.fmt(*p.half)}" '
+                f'pos="{robot.fmt(*p.centre)}" {attrs} group="0" rgba="{rgb} 1"/>'
+            )
+
+        parts = FIXTURE_PARTS[category]
+        body = "\n  ".join(geom(p) for p in parts if not p.drawer)
+        drawer = "\n    ".join(geom(p) for p in parts if p.drawer)
+        if drawer:
+            lo, hi = lp.ARTICULATIONS[category].limits
+            drawer = f"""
+  <body name="{name}_{DRAWER_JOINT}" pos="0 0 0">
+    <inertial pos="0 0 0.18" mass="1" diaginertia="0.01 0.01 0.01"/>
+    <joint name="{name}_{DRAWER_JOINT}" type="slide" axis="0 1 0" limited="true"
+           range="{lo:.6g} {hi:.6g}" damping="{DRAWER_DAMPING:.6g}"/>
+    {drawer}
+  </body>"""
+        return f"""
+<body name="{name}" pos="0 0 {fixture_z(category):.6g}">
+  <inertial pos="0 0 0.05" mass="5" diaginertia="0.1 0.1 0.1"/>
+  {self._slides(name)}
+  <joint name="{name}_yaw" type="hinge" axis="0 0 1" limited="false" damping="{d:.6g}"/>
+  {body}{drawer}
+</body>"""
+
     def body_xml(self) -> str:
-        """The entities in ``entities`` order: boxes on free joints, containers on slides."""
+        """The entities in ``entities`` order: boxes on free joints, the rest on slides."""
         out = []
         sr, si = robot.fmt(*self.object_solref), robot.fmt(*self.object_solimp)
-        for name, shape in zip(self.entities, self.shapes, strict=True):
-            if shape is None:
+        for i, (name, shape) in enumerate(zip(self.entities, self.shapes, strict=True)):
+            kind = self.kind(i)
+            if kind == "container":
                 out.append(self._basket_xml(name))
+                continue
+            if kind == "support":
+                out.append(self._support_xml(name, shape, self.categories[i]))
+                continue
+            if kind == "fixture":
+                out.append(self._fixture_xml(name, self.categories[i]))
                 continue
             out.append(f"""
 <body name="{name}" pos="0 0 {shape.half[2]:.6g}">
@@ -305,8 +499,10 @@ class LiberoTask:
         return "".join(out)
 
     def object_geoms(self) -> tuple[str, ...]:
-        """The object moved and the container's visible geoms."""
+        """The object moved and where it goes: the basket's visible geoms, or the plate."""
         b = self.entities[self.container]
+        if self.kind(self.container) == "support":
+            return (self.entities[self.target], b)
         return (self.entities[self.target], f"{b}_floor") + tuple(f"{b}_wall{i}" for i in range(4))
 
     # -- layout ---------------------------------------------------------------------
@@ -315,20 +511,59 @@ class LiberoTask:
         """LIBERO's initial-state sampler (``libero_placement.sample``)."""
         return lpl.sample(self.plan, key)
 
+    @functools.cached_property
+    def _rest_on(self) -> tuple[tuple[str, int, float], ...]:
+        """Per entity, what its init atom puts it on: ("table", -1, 0), ("object",
+        parent, 0) or ("site", parent, the site's surface over the parent's root)."""
+        out: list = [None] * len(self.entities)
+        for step in self.plan.steps:
+            if step.kind in ("fixture", "table"):
+                out[step.entity] = ("table", -1, 0.0)
+            elif step.kind == "on_object":
+                out[step.entity] = ("object", step.parent, 0.0)
+            else:
+                region = next(
+                    r for r in self.problem.regions
+                    if r.target == self.entities[step.parent]
+                    and lp.SITES.get((self.categories[step.parent], r.local_name)) == step.site
+                )  # fmt: skip
+                key = (self.categories[step.parent], region.local_name)
+                if key not in SITE_SURFACE:
+                    raise ValueError(f"{self.name}: no surface for site {key}")
+                out[step.entity] = ("site", step.parent, SITE_SURFACE[key])
+        return tuple(out)
+
+    def _bottom_z(self, i: int) -> float:
+        """Our world height of entity ``i``'s bottom at rest where its init atom puts it."""
+        how, parent, surface = self._rest_on[i]
+        if how == "table":
+            return 0.0
+        if how == "site":
+            return fixture_z(self.categories[parent]) + surface
+        bottom, top, _ = self._extent(parent)
+        return self._bottom_z(parent) + top - bottom
+
     def layout_qpos(self, layout: lpl.Placement) -> jax.Array:
-        """The task's ``q`` of a placement: x, y as drawn (moved into our world), z each
-        primitive's resting height, the category's yaw (module doc)."""
+        """The task's ``q`` of a placement: x, y as drawn (moved into our world); an
+        object's z its box's resting height on what its init atom puts it on and its
+        category's yaw; a fixture's sampled yaw and drawer (module doc)."""
         o = jnp.asarray(self.origin())
         parts = []
         for i, shape in enumerate(self.shapes):
             xy = layout.pos[i, :2] + o[:2]
-            if shape is None:
+            kind = self.kind(i)
+            if kind in ("container", "support"):
                 parts.append(xy)
+            elif kind == "fixture":
+                parts.append(jnp.concatenate([xy, layout.yaw[i : i + 1]]))
+                if self.categories[i] == "wooden_cabinet":
+                    j = self.goal.joints.index(f"{self.entities[i]}/{DRAWER_JOINT}")
+                    parts.append(layout.joints[j : j + 1])
             else:
                 yaw = jnp.asarray(category_yaw(self.categories[i]), jnp.float32)
-                z = jnp.full((1,), shape.half[2], jnp.float32)
+                z = jnp.full((1,), self._bottom_z(i) + shape.half[2], jnp.float32)
                 parts.append(jnp.concatenate([xy, z, yaw_quat(yaw)]))
-        return jnp.concatenate(parts)
+        return jnp.concatenate(parts).astype(jnp.float32)
 
     # -- reading q ------------------------------------------------------------------
 
@@ -336,48 +571,60 @@ class LiberoTask:
         """[N, 3] root positions in our world."""
         rows = []
         for i, a in enumerate(self.q_index):
-            if self.is_container(i):
-                rows.append(jnp.concatenate([q[a : a + 2], jnp.zeros((1,), q.dtype)]))
-            else:
+            kind = self.kind(i)
+            if kind == "object":
                 rows.append(q[a : a + 3])
+            else:
+                z = fixture_z(self.categories[i]) if kind == "fixture" else 0.0
+                rows.append(jnp.concatenate([q[a : a + 2], jnp.full((1,), z, q.dtype)]))
         return jnp.stack(rows)
 
     def entity_quat(self, q: jax.Array) -> jax.Array:
-        """[N, 4] orientations (containers: LIBERO's fixed one of the category)."""
+        """[N, 4] orientations (containers and supports: LIBERO's fixed one of the
+        category; fixtures: their yaw)."""
         rows = []
         for i, a in enumerate(self.q_index):
-            if self.is_container(i):
-                rows.append(jnp.asarray(lpl.LIBERO_QUAT[self.categories[i]], q.dtype))
-            else:
+            kind = self.kind(i)
+            if kind == "object":
                 rows.append(q[a + 3 : a + 7])
+            elif kind == "fixture":
+                rows.append(yaw_quat(q[a + 2]).astype(q.dtype))
+            else:
+                rows.append(jnp.asarray(lpl.LIBERO_QUAT[self.categories[i]], q.dtype))
         return jnp.stack(rows)
+
+    def joints(self, q: jax.Array) -> jax.Array:
+        """[J] LIBERO's articulated joints (``goal.joints`` order): the cabinet's top
+        drawer from ``q``; its other drawers and the stove's knob, which we do not build,
+        at 0 (closed, off)."""
+        out = jnp.zeros((len(self.goal.joints),), q.dtype)
+        for i, a in enumerate(self.q_index):
+            if self.categories[i] == "wooden_cabinet":
+                j = self.goal.joints.index(f"{self.entities[i]}/{DRAWER_JOINT}")
+                out = out.at[j].set(q[a + 3])
+        return out
 
     def scene_state(self, q: jax.Array) -> lp.SceneState:
         """What LIBERO's predicates read, in LIBERO's workspace frame."""
         pos = self.entity_pos(q)
-        bottom = np.asarray([0.0 if s is None else -s.half[2] for s in self.shapes], np.float32)
-        top = self.heights() + bottom
-        radius = np.asarray(
-            [
-                BASKET_INNER + BASKET_WALL if s is None else np.hypot(*s.half[:2])
-                for s in self.shapes
-            ],
-            np.float32,
-        )
+        ext = np.asarray([self._extent(i) for i in range(len(self.entities))], np.float32)
         contact = lp.resting_contact(
-            pos, jnp.asarray(bottom), jnp.asarray(top), jnp.asarray(radius)
+            pos, jnp.asarray(ext[:, 0]), jnp.asarray(ext[:, 1]), jnp.asarray(ext[:, 2])
         )
         return lp.SceneState(
             pos=pos - jnp.asarray(self.origin()),
             quat=self.entity_quat(q),
-            joints=jnp.zeros((len(self.goal.joints),), q.dtype),
+            joints=self.joints(q),
             contact=contact,
         )
 
     def container_floor(self, q: jax.Array) -> jax.Array:
-        """World position [3] of the centre of the container's floor top."""
-        xy = self.entity_pos(q)[self.container, :2]
-        return jnp.concatenate([xy, jnp.full((1,), BASKET_FLOOR, q.dtype)])
+        """World position [3] of the centre of where the object goes: the basket's
+        floor top, or the plate's top."""
+        i = self.container
+        xy = self.entity_pos(q)[i, :2]
+        z = BASKET_FLOOR if self.kind(i) == "container" else self._extent(i)[1]
+        return jnp.concatenate([xy, jnp.full((1,), z, q.dtype)])
 
     def object_pose(self, q: jax.Array) -> jax.Array:
         """The object moved: centre (x, y, z) and yaw [4]."""
@@ -403,7 +650,8 @@ class LiberoTask:
 
 
 SUITES: dict[str, tuple[LiberoTask, ...]] = {
-    "libero_object": tuple(LiberoTask("libero_object", i) for i in range(10)),
+    suite: tuple(LiberoTask(suite, i) for i in range(10))
+    for suite in ("libero_object", "libero_spatial")
 }
 TASKS: dict[str, LiberoTask] = {t.name: t for suite in SUITES.values() for t in suite}
 
