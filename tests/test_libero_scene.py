@@ -86,8 +86,9 @@ def test_every_object_task_builds_registered_on_libero_defaults():
 
 
 def test_builder_refuses_scenes_it_does_not_make():
-    with pytest.raises(ValueError, match="only LIBERO-Object"):
-        ls.LiberoTask("libero_spatial", 0).validate()
+    for i in range(10):  # LIBERO-Goal's scenes hold the wine rack, not built yet
+        with pytest.raises(ValueError, match="only LIBERO-Object's and LIBERO-Spatial's"):
+            ls.LiberoTask("libero_goal", i).validate()
 
 
 def test_category_yaw_is_the_heading_libero_s_quaternion_gives_the_x_axis():

@@ -6,11 +6,12 @@ A ``LiberoTask`` is one of LIBERO's tasks read from its BDDL file
 each episode by LIBERO's initial-state sampler (``libero_placement.sample``), its
 success LIBERO's goal (``libero_predicates.compile_goal``) evaluated on the scene's
 body poses. Built so far: LIBERO-Object (``SUITES["libero_object"]``, ten tasks,
-"pick up the X and place it in the basket"); the fixtures of LIBERO-Spatial and
-LIBERO-Goal (cabinet, stove, wine rack, ...) are not, and ``LiberoTask`` refuses a
-file that names them.
+"pick up the X and place it in the basket") and LIBERO-Spatial
+(``SUITES["libero_spatial"]``, ten tasks, "pick up the black bowl <somewhere> and place
+it on the plate"); LIBERO-Goal's wine rack is not, and ``LiberoTask`` refuses a file
+that names it.
 
-Objects. Every movable object is an upright box with a square footprint whose half
+Objects (LIBERO-Object). Every movable object is an upright box with a square footprint whose half
 diagonal is robosuite's ``horizontal_radius`` of the category and whose height is
 ``top - bottom`` (``libero_predicates.EXTENTS``, read from LIBERO's asset sites), its
 root at its centre. The basket (``basket.xml``) is a floor and four walls around its
@@ -36,9 +37,21 @@ yaw, that of the x axis of LIBERO's quaternion of the category
 (``libero_placement.LIBERO_QUAT``: 90 or 180 deg for most, the turn of the mesh's
 own axes for six groceries, whose frames we do not have).
 
+LIBERO-Spatial (the table workspace: LIBERO's table top is our table top, its origin
+at ``WORKSPACE_ORIGIN["table"]``). The bowls are boxes on free joints, the plate, cookie
+box and ramekin boxes on damped slides (``SUPPORTS``), the cabinet and the stove boxes
+(``FIXTURE_PARTS``, LIBERO's collision boxes' bounds in the asset's own frame, roots at
+LIBERO's height) on damped slides and a yaw hinge, the cabinet's top drawer on its own
+slide with LIBERO's range; sizes in ``PRIMITIVES``. Collision: a bowl touches the table,
+the gripper and the surfaces it may rest on (the supports, the cabinet's top and top
+drawer's floor, the stove's burner), not the other bowl; the rest of the fixtures is
+visual. A bowl starts resting on what its init atom names (``_rest_on``: the table, an
+object's top, a fixture site's surface, ``SITE_SURFACE``), at the sampler's x and y.
+
 Contact. LIBERO-Object's goals are ``In`` atoms, which read no contact (a site's
 contact check is always true in LIBERO); the ``SceneState``'s contact matrix is
-``libero_predicates.resting_contact`` on our primitives' heights, for ``On`` atoms.
+``libero_predicates.resting_contact`` on our primitives' heights (``CONTACT_TOL``), for
+``On`` atoms (LIBERO-Spatial's ``On(akita_black_bowl_1, plate_1)``).
 """
 
 from __future__ import annotations
@@ -68,7 +81,11 @@ CONTROL_DT = 0.05
 EPISODE_STEPS = 260  # the step limit of DisDP's LIBERO evaluation
 FIXTURE_BIT = 4  # collision bit of the basket's hidden floor: only objects' conaffinity has it
 # LIBERO's workspace frame's origin in our world, per workspace category (module doc).
-WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035), "table": (0.05, 0.0, 0.0)}
+WORKSPACE_ORIGIN = {"floor": (0.05, 0.0, -0.035), "table": (0.12, 0.0, 0.0)}
+# Two bodies touch (for ``On``) when one's bottom is within this of the other's top
+# (``libero_predicates.resting_contact``): a bowl resting on the plate sinks into it by
+# under a millimetre, one held 1.5 cm above it to be let go does not touch it.
+CONTACT_TOL = 0.004
 CONTAINERS = ("basket",)  # categories built as containers on damped slides
 # Objects that others rest on, built as one box on damped slides (as the basket): the
 # bowls of LIBERO-Spatial are placed on them and touch them; nothing else does.
@@ -434,11 +451,12 @@ class LiberoTask:
     def _support_xml(self, name: str, shape: Shape, category: str) -> str:
         """A support: its box on two damped slides, root at its bottom, turned by
         LIBERO's yaw of the category."""
-        yaw = category_yaw(category)
+        yaw = category_yaw(category)  # the geom's: the slides' axes are the world's
         return f"""
-<body name="{name}" pos="0 0 0" quat="{robot.fmt(np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))}">
+<body name="{name}" pos="0 0 0">
   {self._slides(name)}
   <geom name="{name}" type="box" size="{robot.fmt(*shape.half)}" pos="0 0 {shape.half[2]:.6g}"
+        quat="{robot.fmt(np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))}"
         mass="0.2" {self._surface_attrs()} group="0" rgba="{robot.fmt(*shape.rgb)} 1"/>
 </body>"""
 
@@ -609,7 +627,11 @@ class LiberoTask:
         pos = self.entity_pos(q)
         ext = np.asarray([self._extent(i) for i in range(len(self.entities))], np.float32)
         contact = lp.resting_contact(
-            pos, jnp.asarray(ext[:, 0]), jnp.asarray(ext[:, 1]), jnp.asarray(ext[:, 2])
+            pos,
+            jnp.asarray(ext[:, 0]),
+            jnp.asarray(ext[:, 1]),
+            jnp.asarray(ext[:, 2]),
+            tol=CONTACT_TOL,
         )
         return lp.SceneState(
             pos=pos - jnp.asarray(self.origin()),
@@ -685,7 +707,7 @@ def pick_place_in_waypoint(
     cfg: ExpertConfig,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """TCP waypoint [3], gripper command [] and hand yaw [] of a pick-and-place into the
-    container: ``tabletop_expert.place_waypoint`` with the goal's object (a square box, so
+    container (or onto the plate): ``tabletop_expert.place_waypoint`` with the goal's object (a square box, so
     the hand turns to the nearest quarter turn of its yaw), carried ``carry_clearance``
     above the tallest thing on the floor to above the container's centre and let go
     ``place_clearance`` above its floor; the goal met and the object not held counts as
@@ -706,7 +728,8 @@ def pick_place_in_waypoint(
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
-    """The expert ``(state, key) -> action [7]`` of a LIBERO-Object env (key unused)."""
+    """The expert ``(state, key) -> action [7]`` of a LIBERO-Object or LIBERO-Spatial env
+    (key unused): the goal's object into the basket, or the named bowl onto the plate."""
     cfg = config or ExpertConfig()
     return tabletop_expert.make_turning_expert(
         env,
