@@ -182,10 +182,14 @@ def test_expert_puts_the_object_in_the_basket(name):
     assert sim.success.max(1).tolist() == [1.0] * 4
 
 
-def test_measured_success_is_recorded_for_every_object_task():
+def test_measured_success_is_recorded_for_every_built_task():
     """The figures in docs/libero.md come from ``python -m envs.tabletop.libero_scene``'s
-    output, kept under docs/results/libero-experts/ (one JSON line per task)."""
-    rows = [json.loads(x) for x in (RESULTS / "libero_object.jsonl").read_text().splitlines()]
+    output, kept under docs/results/libero-experts/ (one JSON line per task and range,
+    one file per suite)."""
+    rows = []
+    for suite in ls.SUITES:
+        lines = (RESULTS / f"{suite}.jsonl").read_text().splitlines()
+        rows.extend(json.loads(x) for x in lines)
     assert {r["task"] for r in rows} == set(ls.TASKS)
     for name in ls.TASKS:  # a task's rows: disjoint episode ranges of one seed
         mine = sorted((r["start"], r["episodes"], r["seed"]) for r in rows if r["task"] == name)

@@ -228,3 +228,22 @@ def test_expert_puts_the_named_bowl_on_the_plate(name):
     """From the open drawer and from the stove."""
     r = ls.measure_expert(name, episodes=4, seed=3, batch=4)
     assert r["successes"] == 4
+
+
+def test_expert_grasps_across_the_line_to_the_other_bowl():
+    """Of the square bowl's two grasp axes the expert turns the hand so that its fingers
+    (which close along the hand's y axis) lie across the line to the other bowl: bowl 2
+    beside bowl 1 along y, the hand's yaw a quarter turn (fingers along x); along x, no
+    turn (fingers along y). LIBERO-Object's expert keeps the nearest quarter turn."""
+    t = ls.TASKS["libero-spatial-00"]
+    q = t.layout_qpos(t.sample_layout(jax.random.PRNGKey(0)))
+    a1, a2 = (t.q_index[t.entities.index(b)] for b in BOWLS)
+    q = q.at[a1 : a1 + 3].set(jnp.asarray([0.1, 0.0, 0.025]))
+    q = q.at[a1 + 3 : a1 + 7].set(jnp.asarray([1.0, 0.0, 0.0, 0.0]))  # bowl 1 at yaw 0
+    cfg = ls.ExpertConfig()
+    tcp, width = jnp.asarray([0.1, 0.0, 0.3]), jnp.asarray(0.08)
+    for other, want in (((0.1, 0.1), np.pi / 2), ((0.2, 0.0), 0.0)):
+        qq = q.at[a2 : a2 + 2].set(jnp.asarray(other))
+        _, _, yaw = ls.pick_place_in_waypoint(t, tcp, jnp.asarray(0.0), width, qq, cfg)
+        assert abs(np.sin(float(yaw) - want)) < 1e-5, (other, float(yaw))
+    assert ls.TASKS["libero-object-07"].neighbours == ()

@@ -659,6 +659,17 @@ class LiberoTask:
         z = c[2:] + self.shapes[self.target].half[2]
         return jnp.concatenate([c[:2], z, jnp.zeros((1,), q.dtype)])
 
+    @property
+    def neighbours(self) -> tuple[int, ...]:
+        """The loose objects besides the one moved, where it goes onto a support (the
+        other bowl of LIBERO-Spatial); none for LIBERO-Object (the expert's grasp axis
+        keeps clear of them)."""
+        if self.kind(self.container) != "support":
+            return ()
+        return tuple(
+            i for i in range(len(self.entities)) if self.kind(i) == "object" and i != self.target
+        )
+
     def goal_met(self, q: jax.Array) -> jax.Array:
         """LIBERO's goal on this state (bool [])."""
         return self.goal.fn(self.scene_state(q))
@@ -717,6 +728,20 @@ def pick_place_in_waypoint(
     pose = task.object_pose(q)
     quarter = jnp.pi / 2
     obj_yaw = yaw + (jnp.mod(pose[3] - yaw + quarter / 2, quarter) - quarter / 2)
+    others = task.neighbours
+    if others:
+        # Onto a support (LIBERO-Spatial): of the box's two grasp axes, the fingers (which
+        # close along the hand's y) go across the line to the nearest other loose object,
+        # so that an open finger does not land on the other bowl beside it.
+        pos = task.entity_pos(q)
+        d = pos[np.asarray(others), :2] - pose[None, :2]
+        near = d[jnp.argmin(jnp.linalg.norm(d, axis=-1))]
+        near = near / (jnp.linalg.norm(near) + 1e-9)
+
+        def along(psi):
+            return jnp.abs(-jnp.sin(psi) * near[0] + jnp.cos(psi) * near[1])
+
+        obj_yaw = jnp.where(along(obj_yaw + quarter) < along(obj_yaw), obj_yaw + quarter, obj_yaw)
     centre = task.container_floor(q)
     above_bottom = half[2] + cfg.grasp_offset
     carry_z = task.clearance_height() + cfg.carry_clearance + above_bottom
@@ -844,7 +869,9 @@ if __name__ == "__main__":
     p.add_argument("--start", type=int, default=0, help="index of the first episode")
     p.add_argument("--out", default="", help="append one JSON line per task here")
     p.add_argument(
-        "--table", default="", help="print docs/libero.md's table with this file's results"
+        "--table",
+        default="",
+        help="print docs/libero.md's table with these files' results (comma-separated)",
     )
     p.add_argument("--picture", default="", help="save both cameras of --tasks' first task here")
     args = p.parse_args()
@@ -859,8 +886,11 @@ if __name__ == "__main__":
         Image.fromarray(np.concatenate(list(rgb), axis=1)).save(args.picture)
         raise SystemExit(0)
     if args.table:
-        with open(args.table) as f:
-            print(lp.tasks_markdown(expert_table([json.loads(x) for x in f])), end="")
+        rows = []
+        for path in args.table.split(","):
+            with open(path) as f:
+                rows.extend(json.loads(x) for x in f)
+        print(lp.tasks_markdown(expert_table(rows)), end="")
         raise SystemExit(0)
     chosen = (
         [int(i) for i in args.tasks.split(",")] if args.tasks else range(len(SUITES[args.suite]))
