@@ -76,7 +76,7 @@ def test_every_spatial_task_builds_registered_and_collides_as_documented():
         np.testing.assert_allclose(m.jnt_range[j], (-0.16, 0.01))
         pairs = colliding_pairs(m)
 
-        def touch(a, b):
+        def touch(a, b, pairs=pairs):
             return (a, b) in pairs or (b, a) in pairs
 
         assert all(touch(b, s) for b in BOWLS for s in SURFACES)

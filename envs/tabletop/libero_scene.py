@@ -290,8 +290,10 @@ class LiberoTask:
         if atom.predicate == "In":
             b = self.problem.region(b).target
         elif atom.predicate != "On" or b not in self.entities:
-            raise ValueError(f"{self.name}: goal {atom} is not In(object, container region)"
-                             " or On(object, object)")
+            raise ValueError(
+                f"{self.name}: goal {atom} is not In(object, container region)"
+                " or On(object, object)"
+            )
         return self.entities.index(a), self.entities.index(b)
 
     @property
@@ -322,7 +324,9 @@ class LiberoTask:
         robot.check_solref("object_solref", self.object_solref)
         kind = self.kind(self.container)
         if kind not in ("container", "support") or self.kind(self.target) != "object":
-            raise ValueError(f"{self.name}: the goal must put an object in a container or on a support")
+            raise ValueError(
+                f"{self.name}: the goal must put an object in a container or on a support"
+            )
 
     # -- coordinates ----------------------------------------------------------------
 
