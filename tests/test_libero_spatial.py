@@ -226,7 +226,7 @@ def test_collect_makes_demos_of_a_spatial_task(tmp_path):
 @pytest.mark.parametrize("name", ["libero-spatial-04", "libero-spatial-07"])
 def test_expert_puts_the_named_bowl_on_the_plate(name):
     """From the open drawer and from the stove: at least 3 of 4 episodes (seed 3; the
-    measured rate, docs/libero.md, is 0.998 over 500 episodes of seed 0, and one of
+    measured rate, docs/libero.md, is 648 of 650 episodes of seed 0, and one of
     these four stove episodes fails, not yet traced)."""
     r = ls.measure_expert(name, episodes=4, seed=3, batch=4)
     assert r["successes"] >= 3
