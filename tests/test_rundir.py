@@ -9,6 +9,7 @@ import shutil
 
 import pytest
 
+from mjxrobust.fileio import LockedError
 from train import rundir
 
 
@@ -96,3 +97,19 @@ def test_drop_fields_leaves_its_input_alone():
     d = {"a": {"b": 1, "c": 2}, "d": 3}
     assert rundir.drop_fields(d, ("a.b", "d", "missing", "a.missing")) == {"a": {"c": 2}}
     assert d == {"a": {"b": 1, "c": 2}, "d": 3}
+
+
+def test_lock_all_holds_every_run_directory_of_a_group_and_releases_them(tmp_path):
+    dirs = [tmp_path / f"run-seed{k}" for k in range(3)]
+    with rundir.lock_all(dirs):
+        for d in dirs:  # each is held: a second lock on any of them is refused
+            with pytest.raises(LockedError, match=f"run directory {d}"):
+                rundir.lock(d).acquire()
+    for d in dirs:  # released on leaving the block
+        with rundir.lock(d):
+            pass
+    with rundir.lock(dirs[1]), pytest.raises(LockedError):  # one held elsewhere:
+        with rundir.lock_all(dirs):  # the group is refused and frees what it took
+            pass
+    with rundir.lock(dirs[0]):
+        pass

@@ -31,7 +31,6 @@ task on its own env; ``eval.json`` and ``report.md`` give each task and the mean
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import pathlib
@@ -373,9 +372,7 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
     runs = cfg.seed_runs()
     run_dirs = [prepare_run_dir(c, write=False) for c in runs]
-    with contextlib.ExitStack() as stack:
-        for d in run_dirs:
-            stack.enter_context(rundir.lock(d))
+    with rundir.lock_all(run_dirs):
         results = _train(runs, run_dirs, progress)
     return rundir.seeds_summary(cfg, results) if cfg.seeds else results[0]
 

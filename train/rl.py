@@ -23,7 +23,6 @@ successful episodes, seconds) and return.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
 import functools
@@ -249,9 +248,7 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     check_counts(cfg)
     runs = cfg.seed_runs()
     run_dirs = [prepare_run_dir(c, write=False) for c in runs]
-    with contextlib.ExitStack() as stack:
-        for d in run_dirs:
-            stack.enter_context(rundir.lock(d))
+    with rundir.lock_all(run_dirs):
         results = _train(runs, run_dirs, progress)
     if not cfg.seeds:
         return results[0]

@@ -15,6 +15,7 @@ the corrected command. ``lock`` keeps a second process out of a directory in use
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import json
@@ -22,7 +23,7 @@ import math
 import os
 import pathlib
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import jax
@@ -149,6 +150,16 @@ def lock(run_dir: pathlib.Path) -> FileLock:
     ``with rundir.lock(d): ...`` (LockedError naming the process that holds it)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     return FileLock(run_dir / ".lock", f"run directory {run_dir}")
+
+
+@contextlib.contextmanager
+def lock_all(run_dirs: Iterable[pathlib.Path]) -> Iterator[None]:
+    """Holds the lock of every run directory of a group (``lock``), e.g. the seeds
+    trained side by side, for the ``with`` block."""
+    with contextlib.ExitStack() as stack:
+        for d in run_dirs:
+            stack.enter_context(lock(d))
+        yield
 
 
 def check_counts(counts: dict[str, tuple[float, float]]) -> None:
