@@ -1,5 +1,6 @@
 """The expert rollout that the tabletop task test modules share as their module fixture,
-and the colliding geom pairs their collision tests read.
+the colliding geom pairs their collision tests read, and the jitted LIBERO scenes and
+hold actions of the LIBERO test modules.
 
 One jitted vmapped env step and one jitted vmapped expert, called from a host loop:
 a ``lax.scan`` over vmapped MJX steps compiles far slower on XLA:CPU, and a test
@@ -12,10 +13,25 @@ from collections.abc import Callable
 from types import SimpleNamespace
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from envs.tabletop import libero_scene
 from envs.tabletop.env import Tabletop, TabletopConfig
+
+
+def libero_sim(task: str, seed: int, num_envs: int = 3) -> tuple:
+    """``(env, reset, step, keys)``: the non-rendering LIBERO ``task`` env, its jitted
+    batched reset and step, and ``num_envs`` episode keys from ``PRNGKey(seed)``."""
+    env = Tabletop(libero_scene.make_config_cls()(task=task, render=False))
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), keys
+
+
+def hold_actions(n: int) -> jax.Array:
+    """[n, 7] actions that keep the arm still, gripper closed."""
+    return jnp.tile(jnp.asarray([0.0] * 6 + [-1.0]), (n, 1))
 
 
 def expert_rollout(

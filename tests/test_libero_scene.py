@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout, hold_actions, libero_sim
 
 from envs import registry
 from envs.tabletop import bddl, libero, robot, tasks
@@ -33,16 +33,7 @@ RESULTS = pathlib.Path(__file__).parents[1] / "docs" / "results" / "libero-exper
 
 @pytest.fixture(scope="module")
 def milk():
-    env = Tabletop(ls.make_config_cls()(task=MILK, render=False))
-    reset = jax.jit(jax.vmap(env.reset))
-    step = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(11), 3)
-    return env, reset, step, keys
-
-
-def _hold(env, n):
-    """[n, 7] actions that keep the arm still, gripper closed (the rest pose's)."""
-    return jnp.tile(jnp.asarray([0.0] * 6 + [-1.0]), (n, 1))
+    return libero_sim(MILK, seed=11)
 
 
 # -- the scenes -------------------------------------------------------------------------
@@ -115,7 +106,7 @@ def test_placement_lands_where_the_sampler_says_and_rests(milk):
     rest = np.asarray([0.0 if s is None else s.half[2] for s in task.shapes])
     np.testing.assert_allclose(pos0[..., 2], np.broadcast_to(rest, pos0[..., 2].shape))
     for _ in range(10):  # half a second with the arm held
-        state = step(state, _hold(env, len(keys)))
+        state = step(state, hold_actions(len(keys)))
     pos1 = np.asarray(jax.vmap(task.entity_pos)(state.pipeline_state.qpos[:, robot.NQ :]))
     assert np.abs(pos1 - pos0).max() < 2e-3
     assert float(np.asarray(state.metrics["success"]).max()) == 0.0
@@ -142,7 +133,7 @@ def test_goal_false_at_reset_true_on_a_hand_placed_solved_state(milk):
     )
     placed = state.replace(pipeline_state=data, done=jnp.zeros_like(state.done))
     for _ in range(5):
-        placed = step(placed, _hold(env, len(keys)))
+        placed = step(placed, hold_actions(len(keys)))
     assert np.asarray(placed.metrics["success"]).tolist() == [1.0] * len(keys)
     qs = placed.pipeline_state.qpos[:, robot.NQ :]
     inside = np.asarray(jax.vmap(task.object_pose)(qs))[:, :2] - np.asarray(floor)[:, :2]

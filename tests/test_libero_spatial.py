@@ -16,13 +16,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs
+from tabletop_sim import colliding_pairs, hold_actions, libero_sim
 
 from envs import registry
 from envs.tabletop import bddl, libero, robot, tasks
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
-from envs.tabletop.env import Tabletop, build_mj_model
+from envs.tabletop.env import build_mj_model
 
 SUITE = ls.SUITES["libero_spatial"]
 DRAWER = "libero-spatial-04"  # the bowl in the top drawer (LIBERO's task order)
@@ -39,16 +39,7 @@ BOWLS = ("akita_black_bowl_1", "akita_black_bowl_2")
 
 @pytest.fixture(scope="module")
 def drawer():
-    env = Tabletop(ls.make_config_cls()(task=DRAWER, render=False))
-    reset = jax.jit(jax.vmap(env.reset))
-    step = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(5), 3)
-    return env, reset, step, keys
-
-
-def _hold(n):
-    """[n, 7] actions that keep the arm still, gripper closed."""
-    return jnp.tile(jnp.asarray([0.0] * 6 + [-1.0]), (n, 1))
+    return libero_sim(DRAWER, seed=5)
 
 
 def _geom(m, name):
@@ -186,7 +177,7 @@ def test_drawer_scene_rests_and_a_bowl_put_on_the_plate_succeeds(drawer):
     pos0 = np.asarray(jax.vmap(task.entity_pos)(q0))
     held = state
     for _ in range(10):  # half a second with the arm held
-        held = step(held, _hold(len(keys)))
+        held = step(held, hold_actions(len(keys)))
     q1 = held.pipeline_state.qpos[:, robot.NQ :]
     pos1 = np.asarray(jax.vmap(task.entity_pos)(q1))
     assert np.abs(pos1 - pos0).max() < 3e-3  # the bowls stay in the drawer and on top
@@ -200,7 +191,7 @@ def test_drawer_scene_rests_and_a_bowl_put_on_the_plate_succeeds(drawer):
     )
     placed = state.replace(pipeline_state=data, done=jnp.zeros_like(state.done))
     for _ in range(5):
-        placed = step(placed, _hold(len(keys)))
+        placed = step(placed, hold_actions(len(keys)))
     assert np.asarray(placed.metrics["success"]).tolist() == [1.0] * len(keys)
 
 
