@@ -42,7 +42,7 @@ import json
 import pathlib
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -68,6 +68,8 @@ class EnvBench:
       repeats: timed calls per measurement (the best is kept).
       out: JSON file to write.
       skip_render: measure physics only.
+      show_groups: geom groups the cameras also see (e.g. 4, ``render.SPARE_GROUP``):
+        the renderer's cost when a variation puts the spare geoms in view.
     """
 
     env: str = "pusht"
@@ -77,6 +79,15 @@ class EnvBench:
     repeats: int = 3
     out: pathlib.Path = pathlib.Path("bench_results/env.json")
     skip_render: bool = False
+    show_groups: tuple[int, ...] = ()
+
+
+def _make(name: str, res: int, show_groups: Sequence[int]) -> Any:
+    """The rendering env ``name`` at ``res`` px whose cameras also see ``show_groups``."""
+    env = registry.make(name, render=True, height=res, width=res)
+    if show_groups:
+        env.cameras = render_lib.show_groups(env.cameras, show_groups)
+    return env
 
 
 def _time(fn: Callable[[], Any], repeats: int) -> tuple[float, float]:
@@ -128,9 +139,11 @@ def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[st
     }
 
 
-def bench_env_render(name: str, num_envs: int, res: int, steps: int, repeats: int) -> dict:
+def bench_env_render(
+    name: str, num_envs: int, res: int, steps: int, repeats: int, show_groups: Sequence[int] = ()
+) -> dict:
     """Env steps/s with every camera rendered into each observation."""
-    env = registry.make(name, render=True, height=res, width=res)
+    env = _make(name, res, show_groups)
     compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
     env_steps = num_envs * steps / best
     cams = len(env.camera_names)
@@ -146,9 +159,11 @@ def _reset_states(env: Any, num_envs: int) -> Any:
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
 
 
-def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
+def bench_render_only(
+    name: str, num_envs: int, res: int, repeats: int, show_groups: Sequence[int] = ()
+) -> dict:
     """Camera frames/s of the renderer alone, on fixed states."""
-    env = registry.make(name, render=True, height=res, width=res)
+    env = _make(name, res, show_groups)
     states = _reset_states(env, num_envs)
     data, var = states.pipeline_state, states.info["variation"]
 
@@ -164,13 +179,15 @@ def bench_render_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
             "scratch_mb": scratch / 1e6}  # fmt: skip
 
 
-def bench_ray_only(name: str, num_envs: int, res: int, repeats: int) -> dict:
+def bench_ray_only(
+    name: str, num_envs: int, res: int, repeats: int, show_groups: Sequence[int] = ()
+) -> dict:
     """Camera frames/s of the bare ``mjx.ray`` casts (no normals, textures, shading).
 
     Set beside ``render_only`` it splits the renderer's time between ray casting
     and the rest.
     """
-    env = registry.make(name, render=True, height=res, width=res)
+    env = _make(name, res, show_groups)
     states = _reset_states(env, num_envs)
     data = states.pipeline_state
     cams = env.cameras
@@ -213,9 +230,12 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
             run = {
                 "num_envs": n,
                 "resolution": res,
-                "env_with_render": bench_env_render(cfg.env, n, res, cfg.steps, cfg.repeats),
-                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats),
-                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats),
+                "show_groups": list(cfg.show_groups),
+                "env_with_render": bench_env_render(
+                    cfg.env, n, res, cfg.steps, cfg.repeats, cfg.show_groups
+                ),
+                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
+                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
             }
             _record(cfg.out, results, run)
     return results
