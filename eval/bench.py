@@ -70,6 +70,8 @@ class EnvBench:
       skip_render: measure physics only.
       show_groups: geom groups the cameras also see (e.g. 4, ``render.SPARE_GROUP``):
         the renderer's cost when a variation puts the spare geoms in view.
+      textures: cameras that draw procedural textures (``render.Cameras.textures``),
+        the renderer's cost when a variation textures geoms; by default they draw flat.
     """
 
     env: str = "pusht"
@@ -80,13 +82,17 @@ class EnvBench:
     out: pathlib.Path = pathlib.Path("bench_results/env.json")
     skip_render: bool = False
     show_groups: tuple[int, ...] = ()
+    textures: bool = False
 
 
-def _make(name: str, res: int, show_groups: Sequence[int]) -> Any:
-    """The rendering env ``name`` at ``res`` px whose cameras also see ``show_groups``."""
+def _make(name: str, res: int, show_groups: Sequence[int], textures: bool = False) -> Any:
+    """The rendering env ``name`` at ``res`` px whose cameras also see ``show_groups``
+    and, with ``textures``, draw procedural textures."""
     env = registry.make(name, render=True, height=res, width=res)
     if show_groups:
         env.cameras = render_lib.show_groups(env.cameras, show_groups)
+    if textures:
+        env.cameras = render_lib.show_textures(env.cameras)
     return env
 
 
@@ -140,10 +146,16 @@ def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[st
 
 
 def bench_env_render(
-    name: str, num_envs: int, res: int, steps: int, repeats: int, show_groups: Sequence[int] = ()
+    name: str,
+    num_envs: int,
+    res: int,
+    steps: int,
+    repeats: int,
+    show_groups: Sequence[int] = (),
+    textures: bool = False,
 ) -> dict:
     """Env steps/s with every camera rendered into each observation."""
-    env = _make(name, res, show_groups)
+    env = _make(name, res, show_groups, textures)
     compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
     env_steps = num_envs * steps / best
     cams = len(env.camera_names)
@@ -160,10 +172,15 @@ def _reset_states(env: Any, num_envs: int) -> Any:
 
 
 def bench_render_only(
-    name: str, num_envs: int, res: int, repeats: int, show_groups: Sequence[int] = ()
+    name: str,
+    num_envs: int,
+    res: int,
+    repeats: int,
+    show_groups: Sequence[int] = (),
+    textures: bool = False,
 ) -> dict:
     """Camera frames/s of the renderer alone, on fixed states."""
-    env = _make(name, res, show_groups)
+    env = _make(name, res, show_groups, textures)
     states = _reset_states(env, num_envs)
     data, var = states.pipeline_state, states.info["variation"]
 
@@ -180,14 +197,19 @@ def bench_render_only(
 
 
 def bench_ray_only(
-    name: str, num_envs: int, res: int, repeats: int, show_groups: Sequence[int] = ()
+    name: str,
+    num_envs: int,
+    res: int,
+    repeats: int,
+    show_groups: Sequence[int] = (),
+    textures: bool = False,
 ) -> dict:
     """Camera frames/s of the bare ``mjx.ray`` casts (no normals, textures, shading).
 
     Set beside ``render_only`` it splits the renderer's time between ray casting
     and the rest.
     """
-    env = _make(name, res, show_groups)
+    env = _make(name, res, show_groups, textures)
     states = _reset_states(env, num_envs)
     data = states.pipeline_state
     cams = env.cameras
@@ -226,16 +248,16 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
         _record(cfg.out, results, run)
         if cfg.skip_render:
             continue
+        look = (cfg.show_groups, cfg.textures)
         for res in cfg.resolution:
             run = {
                 "num_envs": n,
                 "resolution": res,
                 "show_groups": list(cfg.show_groups),
-                "env_with_render": bench_env_render(
-                    cfg.env, n, res, cfg.steps, cfg.repeats, cfg.show_groups
-                ),
-                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
-                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
+                "textures": cfg.textures,
+                "env_with_render": bench_env_render(cfg.env, n, res, cfg.steps, cfg.repeats, *look),
+                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, *look),
+                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, *look),
             }
             _record(cfg.out, results, run)
     return results

@@ -266,9 +266,19 @@ def revealed_groups(conditions: Sequence[Condition], mj_model: mujoco.MjModel) -
     """Geom groups of the spare geoms that the conditions' factors put in view
     (``perturb.Distractors``), sorted."""
     return tuple(sorted({
-        int(mj_model.geom_group[i]) for c in conditions for f in c.factors
-        if isinstance(f, perturb.Distractors) for i in f.geom_ids
+        int(mj_model.geom_group[i]) for c in conditions for top in c.factors
+        for f in perturb.leaf_factors(top) if isinstance(f, perturb.Distractors)
+        for i in f.geom_ids
     }))  # fmt: skip
+
+
+def textures_hidden(conditions: Sequence[Condition], env: Any) -> bool:
+    """Whether the conditions texture geoms (``perturb.draws_textures``) that ``env``'s
+    cameras draw flat."""
+    cams = getattr(env, "cameras", None)
+    if cams is None or cams.textures:
+        return False
+    return any(perturb.draws_textures(f) for c in conditions for f in c.factors)
 
 
 def hidden_groups(conditions: Sequence[Condition], env: Any) -> tuple[int, ...]:
@@ -280,29 +290,39 @@ def hidden_groups(conditions: Sequence[Condition], env: Any) -> tuple[int, ...]:
 
 
 def env_for(conditions: Suite | Sequence[Condition], env: Any) -> Any:
-    """``env``, or a shallow copy of it whose cameras also see the spare geoms that the
-    conditions (a suite's, or a list) put in view.
+    """``env``, or a shallow copy of it whose cameras also see the spare geoms and draw
+    the textures that the conditions (a suite's, or a list) put in view.
 
     Spare geoms sit in ``render.SPARE_GROUP``, which an env's cameras hide so that
-    nominal renders cast no rays at them (``mjx.ray`` filters groups statically);
-    evaluating conditions that place them needs this env. ``env`` itself is unchanged.
+    nominal renders cast no rays at them (``mjx.ray`` filters groups statically), and
+    the cameras draw every geom flat so that nominal renders skip the texture maths
+    (``render.Cameras.textures``); evaluating conditions that place spares or texture
+    geoms needs this env. ``env`` itself is unchanged.
     """
     conditions = conditions.conditions if isinstance(conditions, Suite) else conditions
     hidden = hidden_groups(conditions, env)
-    if not hidden:
+    flat = textures_hidden(conditions, env)
+    if not hidden and not flat:
         return env
     shown = copy.copy(env)
-    shown.cameras = render_lib.show_groups(env.cameras, hidden)
+    cameras = render_lib.show_groups(env.cameras, hidden) if hidden else env.cameras
+    shown.cameras = render_lib.show_textures(cameras) if flat else cameras
     return shown
 
 
 def check_env_shows(suite: Suite, env: Any) -> None:
-    """ValueError when ``env``'s cameras hide geoms that the suite's conditions show."""
+    """ValueError when ``env``'s cameras hide geoms, or draw flat the textures, that the
+    suite's conditions show."""
     hidden = hidden_groups(suite.conditions, env)
     if hidden:
         raise ValueError(
             f"suite {suite.name!r} places spare geoms of group(s) {list(hidden)}, which the "
             "env's cameras hide: evaluate it on suites.env_for(suite, env)"
+        )
+    if textures_hidden(suite.conditions, env):
+        raise ValueError(
+            f"suite {suite.name!r} textures geoms, which the env's cameras draw flat: "
+            "evaluate it on suites.env_for(suite, env)"
         )
 
 

@@ -595,6 +595,23 @@ class Compose:
         return base
 
 
+def leaf_factors(factor: Any) -> tuple[Any, ...]:
+    """The factors a factor applies, with ``Compose`` unpacked (recursively)."""
+    if isinstance(factor, Compose):
+        return tuple(f for sub in factor.factors for f in leaf_factors(sub))
+    return (factor,)
+
+
+def draws_textures(factor: Any) -> bool:
+    """Whether ``factor`` can give geoms a procedural texture, so that its renders need
+    cameras that draw textures (``render.Cameras.textures``)."""
+    return any(
+        isinstance(f, (ProceduralTexture, Distractors))
+        or (isinstance(f, BackgroundTexture) and bool(f.geom_ids))
+        for f in leaf_factors(factor)
+    )
+
+
 # -- camera offsets from physical descriptions ------------------------------------------
 
 

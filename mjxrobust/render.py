@@ -88,6 +88,11 @@ class Cameras:
         geomgroup: per-group visibility mask of length 6 passed to `mjx.ray`
             (static); groups with 0 are not seen by the cameras.
         names: [C] camera names, in the order of `cam_ids` (static).
+        textures: whether the variation's procedural textures are drawn (static).
+            Off, every hit takes its geom's flat colour and the renderer skips the
+            texture maths (value noise alone is eight hashed lattice points per
+            pixel); an env's cameras keep them off until a variation that textures
+            geoms needs them (`show_textures`).
     """
 
     cam_ids: tuple[int, ...] = struct.field(pytree_node=False)
@@ -96,6 +101,7 @@ class Cameras:
     rays_cam: jax.Array  # [C, H, W, 3] float32
     geomgroup: tuple[int, ...] = struct.field(pytree_node=False, default=(1, 1, 1, 0, 0, 0))
     names: tuple[str, ...] = struct.field(pytree_node=False, default=())
+    textures: bool = struct.field(pytree_node=False, default=True)
 
     @property
     def num_cams(self) -> int:
@@ -189,6 +195,7 @@ def make_cameras(
     height: int,
     width: int,
     geomgroup: Sequence[int] = (1, 1, 1, 0, 0, 0),
+    textures: bool = True,
 ) -> Cameras:
     """Builds the static camera description for `render`.
 
@@ -200,6 +207,7 @@ def make_cameras(
         geomgroup: visibility per geom group (6 entries, 1 visible, 0 hidden);
             by default groups 0-2 are visible and 3-5 hidden: 3 holds collision-only
             geoms, `SPARE_GROUP` (4) spare geoms that only some variations show.
+        textures: draw the variation's procedural textures (`Cameras.textures`).
 
     Returns:
         The `Cameras`, with rays of shape [C, H, W, 3].
@@ -237,6 +245,7 @@ def make_cameras(
         rays_cam=jnp.asarray(rays),
         geomgroup=geomgroup,
         names=tuple(names),
+        textures=bool(textures),
     )
 
 
@@ -256,6 +265,11 @@ def show_groups(cameras: Cameras, groups: Sequence[int]) -> Cameras:
     for g in groups:
         mask[int(g)] = 1
     return cameras.replace(geomgroup=tuple(mask))
+
+
+def show_textures(cameras: Cameras) -> Cameras:
+    """`cameras` that also draw the variation's procedural textures (`Cameras.textures`)."""
+    return cameras.replace(textures=True)
 
 
 def default_variation(mj_model: mujoco.MjModel, num_cams: int) -> RenderVariation:
@@ -482,13 +496,16 @@ def _shade(
     p_local: jax.Array,
     n_local: jax.Array,
     n_world: jax.Array,
+    textures: bool = True,
 ) -> jax.Array:
-    """Textured Lambert + ambient colour of hits, [P, 3] float32 in [0, 1]."""
-    inv_period = 1.0 / jnp.maximum(variation.geom_tex_scale, 1e-6)  # [G], per geom
-    q = p_local * inv_period[gid][:, None] + _TEX_NUDGE * n_local
-    w = texture_weight(variation.geom_texture[gid], q)[:, None]
-    rgb, rgb2 = variation.geom_rgb[gid], variation.geom_rgb2[gid]
-    albedo = rgb + w * (rgb2 - rgb)
+    """Textured (or, with ``textures`` off, flat) Lambert + ambient colour of hits,
+    [P, 3] float32 in [0, 1]."""
+    albedo = variation.geom_rgb[gid]
+    if textures:
+        inv_period = 1.0 / jnp.maximum(variation.geom_tex_scale, 1e-6)  # [G], per geom
+        q = p_local * inv_period[gid][:, None] + _TEX_NUDGE * n_local
+        w = texture_weight(variation.geom_texture[gid], q)[:, None]
+        albedo = albedo + w * (variation.geom_rgb2[gid] - albedo)
     lambert = jnp.maximum(n_world @ -_normalize(variation.light_dir), 0.0)[:, None]
     return jnp.clip(albedo * (variation.ambient + variation.light_rgb * lambert), 0.0, 1.0)
 
@@ -497,6 +514,7 @@ def _render_camera(
     model: mjx.Model,
     data: mjx.Data,
     geomgroup: tuple[int, ...],
+    textures: bool,
     variation: RenderVariation,
     pos: jax.Array,
     rot: jax.Array,
@@ -521,7 +539,7 @@ def _render_camera(
     # faces instead of going black. Texture lookups keep the outward normal.
     facing_away = jnp.sum(n_world * vec, axis=-1, keepdims=True) > 0
     n_world = jnp.where(facing_away, -n_world, n_world)
-    colour = _shade(variation, g, p_local, n_local, n_world)
+    colour = _shade(variation, g, p_local, n_local, n_world, textures)
     colour = jnp.where(hit[:, None], colour, variation.background_rgb)
     rgb = jnp.round(colour * 255.0).astype(jnp.uint8)
     depth = jnp.where(hit, dist, jnp.inf).astype(jnp.float32)
@@ -589,7 +607,9 @@ def render(
         )
     pos, rot = _camera_poses(data, cameras, variation)
     data = data.replace(geom_xpos=data.geom_xpos + variation.geom_pos_offset)  # rendering only
-    cam_fn = functools.partial(_render_camera, model, data, cameras.geomgroup, variation)
+    cam_fn = functools.partial(
+        _render_camera, model, data, cameras.geomgroup, cameras.textures, variation
+    )
     if camera_loop() == "side-by-side":
         rgb, depth, seg = jax.vmap(cam_fn)(pos, rot, cameras.rays_cam)
     else:

@@ -286,6 +286,29 @@ def test_spare_geoms_are_hidden_unless_a_suite_shows_them(task):
     suites.check_env_shows(plain, env)
 
 
+def test_textures_are_drawn_flat_unless_a_suite_textures_geoms():
+    env = registry.make("pusht", height=8, width=8)
+    assert not env.cameras.textures  # nominal renders skip the texture maths
+    table = suites.geom_ids(env, "pusht", "table")
+    textured = [suites.Condition("t", "T", (perturb.ProceduralTexture(table),))]
+    nested = [
+        suites.Condition(
+            "n", "N", (perturb.Compose((perturb.Nominal(), perturb.ProceduralTexture(table))),)
+        )
+    ]
+    colour = [suites.Condition("c", "C", (perturb.FixedColour(table, (1.0, 0.0, 0.0)),))]
+    for conditions in (textured, nested):
+        shown = suites.env_for(conditions, env)
+        assert shown.cameras.textures and not env.cameras.textures
+        assert shown.cameras.geomgroup == env.cameras.geomgroup  # no spares placed
+        with pytest.raises(ValueError, match="draw flat.*env_for"):
+            suites.check_env_shows(suites.Suite("s", "pusht", "", tuple(conditions)), env)
+        suites.check_env_shows(suites.Suite("s", "pusht", "", tuple(conditions)), shown)
+    assert suites.env_for(colour, env) is env
+    assert perturb.draws_textures(perturb.BackgroundTexture(table))
+    assert not perturb.draws_textures(perturb.BackgroundTexture(()))  # colour only
+
+
 def test_shown_spares_leave_nominal_frames_pixel_identical(scene, shown_scene):
     _, _, base, frames = scene
     got = jax.tree.map(np.asarray, shown_scene[1](base))  # parked under the table

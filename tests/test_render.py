@@ -289,6 +289,35 @@ def test_noise_texture_blends_between_colours(scene):
     assert np.all(floor[:, 2] == _u8(0.5))
 
 
+def test_flat_cameras_draw_flat_colours_and_the_same_untextured_frames(scene):
+    """Cameras with textures off draw each hit in its geom's flat colour (the floor's
+    checker becomes its first colour, exactly) and, for a variation without textures,
+    the very frames of cameras that draw them."""
+    data = scene["pose_fn"](jnp.asarray(_qpos(scene["mj_model"])))
+    flat_cams = render.make_cameras(scene["mj_model"], CAM_NAMES, H, W, textures=False)
+    assert not flat_cams.textures and render.show_textures(flat_cams).textures
+    plain = jax.tree.map(
+        np.asarray, scene["render_fn"](scene["model"], data, flat_cams, scene["var"])
+    )
+    want = _frames(scene)
+    for got, ref in zip(jax.tree.leaves(plain), jax.tree.leaves(want), strict=True):
+        np.testing.assert_array_equal(got, ref)
+    rgb, rgb2 = (0.8, 0.2, 0.2), (0.2, 0.2, 0.8)
+    textured = _floor_texture(scene, 1, TEX_S, rgb, rgb2)  # drawn by cameras that texture
+    var = _flat_light(
+        scene["var"],
+        geom_texture=scene["var"].geom_texture.at[0].set(1),
+        geom_rgb=scene["var"].geom_rgb.at[0].set(jnp.array(rgb)),
+        geom_rgb2=scene["var"].geom_rgb2.at[0].set(jnp.array(rgb2)),
+    )
+    flat = jax.tree.map(np.asarray, scene["render_fn"](scene["model"], data, flat_cams, var))
+    top = _cid("top")
+    floor = flat.seg[top] == 0
+    assert floor.sum() > 40
+    np.testing.assert_array_equal(flat.rgb[top][floor], np.broadcast_to(_u8(rgb), (floor.sum(), 3)))
+    assert len(np.unique(textured.rgb[top][floor], axis=0)) == 2  # the checker, both colours
+
+
 def test_value_noise_is_smooth_and_hits_lattice_values():
     key = jax.random.key(0)
     q = jax.random.uniform(key, (256, 3), minval=-5.0, maxval=5.0)

@@ -247,7 +247,7 @@ class Insertion(Env):
         self._torque_adr = int(self.mj_model.sensor_adr[s("ft_torque").id])
         self.camera_names = CAMERA_NAMES
         self.cameras = (
-            render_lib.make_cameras(self.mj_model, CAMERA_NAMES, c.height, c.width)
+            render_lib.make_cameras(self.mj_model, CAMERA_NAMES, c.height, c.width, textures=False)
             if c.render
             else None
         )

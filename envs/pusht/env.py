@@ -140,7 +140,11 @@ class PushT(Env):
         self.camera_names = CAMERA_NAMES
         self.cameras = (
             render_lib.make_cameras(
-                self.mj_model, CAMERA_NAMES, self.config.height, self.config.width
+                self.mj_model,
+                CAMERA_NAMES,
+                self.config.height,
+                self.config.width,
+                textures=False,
             )
             if self.config.render
             else None

@@ -151,7 +151,9 @@ class Tabletop(Env):
         base = tuple(c.cameras) or tuple(getattr(self.task, "cameras", scene.CAMERA_ORDER))
         self.camera_names = base + ((scene.OVERHEAD,) if c.overhead else ())
         self.cameras = (
-            render_lib.make_cameras(self.mj_model, self.camera_names, c.height, c.width)
+            render_lib.make_cameras(
+                self.mj_model, self.camera_names, c.height, c.width, textures=False
+            )
             if c.render
             else None
         )
