@@ -17,6 +17,12 @@ looks down ahead of the tip, so the block stays in view while it is pushed.
 
 Success follows that paper's margin: block within 2 cm and 10 deg of the goal.
 The benchmark's coverage (overlap of block and goal areas) is reported too.
+
+``PushTConfig.look="gym-pusht"`` replaces both cameras with gym-pusht's own frame
+(its 2-D pygame drawing resized to H x W, drawn by ``envs.pusht.look``), and
+``interface="gym-pusht"`` gives gym-pusht's ``pixels_agent_pos`` observation and
+takes its actions (absolute targets in its 512-pixel frame), so a policy made for
+gym-pusht steps this env unchanged.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs.pusht import geometry, mechanics
+from envs.pusht import geometry, look, mechanics
 from mjxrobust import render as render_lib
 from mjxrobust.metrics import wrap_angle
 
@@ -44,6 +50,8 @@ OBS_MODES = ("image", "hybrid", "state")
 ACTION_MODES = ("absolute", "delta")
 PROPRIO_DIM = {"image": 0, "hybrid": 2, "state": 6}
 MECHANICS = ("gym-pusht", "mjx-friction")
+LOOKS = ("mjx", "gym-pusht")
+INTERFACES = ("native", "gym-pusht")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +84,15 @@ class PushTConfig:
         compliant tool, tool-block friction 0.6 and table friction), kept as a physics
         variation. Under "gym-pusht" the block's qvel holds the pending velocity of its
         centre of gravity (vx, vy, w) and the tool's qvel its PD velocity.
+      look: "mjx" (the ``scene`` and ``tool`` cameras ray-cast by ``mjxrobust.render``)
+        or "gym-pusht" (one camera, ``scene``, drawn as gym-pusht draws its frames:
+        ``envs.pusht.look``). Render variations (colours, lights, camera poses) apply to
+        the "mjx" look only.
+      interface: "native" (``rgb`` and ``proprio`` in metres, actions in metres) or
+        "gym-pusht" (gym-pusht's ``obs_type="pixels_agent_pos"``: ``pixels`` [H, W, 3]
+        uint8 and ``agent_pos`` [2] in its pixel frame; an action is the absolute
+        target in that frame, [0, 512]^2). Needs ``look="gym-pusht"`` and
+        ``action_mode="absolute"``.
     """
 
     obs_mode: Literal["image", "hybrid", "state"] = "hybrid"
@@ -91,6 +108,8 @@ class PushTConfig:
     tool_range: float = 0.20
     min_init_error: float = 2.0
     mechanics: Literal["gym-pusht", "mjx-friction"] = "gym-pusht"
+    look: Literal["mjx", "gym-pusht"] = "mjx"
+    interface: Literal["native", "gym-pusht"] = "native"
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -106,6 +125,18 @@ class PushTConfig:
             raise ValueError(f"mechanics must be one of {MECHANICS}, got {self.mechanics!r}")
         if self.obs_mode == "image" and not self.render:
             raise ValueError("obs_mode='image' needs render=True: the observation would be empty")
+        if self.look not in LOOKS:
+            raise ValueError(f"look must be one of {LOOKS}, got {self.look!r}")
+        if self.interface not in INTERFACES:
+            raise ValueError(f"interface must be one of {INTERFACES}, got {self.interface!r}")
+        if self.interface == "gym-pusht" and (
+            self.look != "gym-pusht" or not self.render or self.action_mode != "absolute"
+        ):
+            raise ValueError(
+                "interface='gym-pusht' needs look='gym-pusht', render=True and "
+                f"action_mode='absolute' (got look={self.look!r}, render={self.render}, "
+                f"action_mode={self.action_mode!r})"
+            )
 
 
 def default_config() -> PushTConfig:
@@ -137,12 +168,13 @@ class PushT(Env):
         self._dofadr = {
             name: int(self.mj_model.jnt_dofadr[self.mj_model.joint(name).id]) for name in self._qadr
         }
-        self.camera_names = CAMERA_NAMES
+        self.gym_look = self.config.look == "gym-pusht"
+        self.camera_names = ("scene",) if self.gym_look else CAMERA_NAMES
         self.cameras = (
             render_lib.make_cameras(
                 self.mj_model, CAMERA_NAMES, self.config.height, self.config.width
             )
-            if self.config.render
+            if self.config.render and not self.gym_look
             else None
         )
         self.goal_pose = jnp.asarray(GOAL_POSE, jnp.float32)
@@ -152,8 +184,10 @@ class PushT(Env):
     @property
     def observation_size(self) -> dict[str, tuple[int, ...]]:
         sizes: dict[str, tuple[int, ...]] = {}
+        if self.config.interface == "gym-pusht":
+            return {"pixels": (self.config.height, self.config.width, 3), "agent_pos": (2,)}
         if self.config.render:
-            sizes["rgb"] = (len(CAMERA_NAMES), self.config.height, self.config.width, 3)
+            sizes["rgb"] = (len(self.camera_names), self.config.height, self.config.width, 3)
         if PROPRIO_DIM[self.config.obs_mode]:
             sizes["proprio"] = (PROPRIO_DIM[self.config.obs_mode],)
         return sizes
@@ -170,6 +204,17 @@ class PushT(Env):
         """Draws block and tool poses (distributions in ``sample_init``) and renders."""
         key_init, key_var = jax.random.split(rng)
         block_pose, tool_pos = self.sample_init(key_init)
+        return self._start(key_var, block_pose, tool_pos)
+
+    def reset_to_state(self, rng: jax.Array, block_pose: jax.Array, tool_pos: jax.Array) -> State:
+        """An episode's start at a given block pose [3] (any yaw) and tool position [2]
+        (m), at rest: e.g. the initial states of another simulator's episodes. ``rng``
+        draws the render variation."""
+        block_pose = jnp.asarray(block_pose, jnp.float32)
+        block_pose = block_pose.at[2].set(wrap_angle(block_pose[2]))
+        return self._start(rng, block_pose, jnp.asarray(tool_pos, jnp.float32))
+
+    def _start(self, key_var: jax.Array, block_pose: jax.Array, tool_pos: jax.Array) -> State:
         qpos = self.qpos_from(block_pose, tool_pos)
         data = mjx.make_data(self.model).replace(qpos=qpos, ctrl=tool_pos)
         data = mjx.forward(self.model, data)
@@ -245,6 +290,8 @@ class PushT(Env):
 
     def target_from_action(self, qpos: jax.Array, action: jax.Array) -> jax.Array:
         """The tool's absolute position target [2] that ``action`` commands at ``qpos``."""
+        if self.config.interface == "gym-pusht":
+            return look.from_pixels(action)
         if self.config.action_mode == "delta":
             return self.tool_pos(qpos) + action
         return action
@@ -252,6 +299,8 @@ class PushT(Env):
     def action_from_target(self, qpos: jax.Array, target: jax.Array) -> jax.Array:
         """The action [2] commanding absolute position target ``target`` at ``qpos``
         (the inverse of ``target_from_action``)."""
+        if self.config.interface == "gym-pusht":
+            return look.to_pixels(target)
         if self.config.action_mode == "delta":
             return target - self.tool_pos(qpos)
         return target
@@ -285,15 +334,36 @@ class PushT(Env):
 
     def render_qpos(self, qpos: jax.Array, variation: Any) -> render_lib.Frames:
         """Renders the cameras at generalised positions ``qpos`` (e.g. stored demo states)."""
-        if self.cameras is None:
+        if not self.config.render:
             raise ValueError("this env was built with render=False; build it with render=True")
+        if self.gym_look:
+            rgb = self.gym_pusht_frame(qpos)[None]
+            c, h, w = rgb.shape[:3]
+            return render_lib.Frames(
+                rgb=rgb,
+                depth=jnp.full((c, h, w), jnp.inf, jnp.float32),
+                seg=jnp.full((c, h, w), -1, jnp.int32),
+            )
         data = self._refresh_poses(mjx.make_data(self.model).replace(qpos=qpos))
         return render_lib.render(self.model, data, self.cameras, variation)
 
+    def gym_pusht_frame(self, qpos: jax.Array) -> jax.Array:
+        """gym-pusht's observation frame [H, W, 3] uint8 of the state at ``qpos``."""
+        c = self.config
+        return look.draw(self.block_pose(qpos), self.tool_pos(qpos), c.height, c.width)
+
     def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
-        """Observation dict of the design: ``rgb`` [C, H, W, 3] uint8 and ``proprio`` [2]."""
+        """Observation dict of the design: ``rgb`` [C, H, W, 3] uint8 and ``proprio`` [2];
+        under ``interface="gym-pusht"`` gym-pusht's ``pixels`` [H, W, 3] uint8 and
+        ``agent_pos`` [2] (its pixel frame)."""
         obs: dict[str, jax.Array] = {}
-        if self.config.render:
+        if self.config.interface == "gym-pusht":
+            obs["pixels"] = self.gym_pusht_frame(data.qpos)
+            obs["agent_pos"] = look.to_pixels(self.tool_pos(data.qpos))
+            return obs
+        if self.config.render and self.gym_look:
+            obs["rgb"] = self.gym_pusht_frame(data.qpos)[None]
+        elif self.config.render:
             frames = render_lib.render(self.model, data, self.cameras, info["variation"])
             obs["rgb"] = frames.rgb
         if self.config.obs_mode != "image":
@@ -316,7 +386,7 @@ class PushT(Env):
     def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
         # mjx.step leaves geom/camera poses at the pre-integration qpos: refresh
         # them so the rendered frames match the reported poses.
-        data = self._refresh_poses(data) if self.config.render else data
+        data = self._refresh_poses(data) if self.cameras is not None else data
         err = self.normalised_error(info["block_pose"], info["target_pose"])
         cov = geometry.coverage(info["block_pose"], info["target_pose"])
         success = (err < 1.0).astype(jnp.float32)
