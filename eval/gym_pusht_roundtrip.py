@@ -227,9 +227,8 @@ def run_ours(act: Callable, cfg: RoundTripConfig, blocks: np.ndarray, tools: np.
         final, coverage = jax.lax.scan(body, state, None, length=cfg.steps)
         return coverage.max(0), final.metrics["success"]
 
-    run = jax.jit(rollout)
     args = (jnp.asarray(blocks), jnp.asarray(tools))
-    jax.block_until_ready(run(*args))  # compile
+    run = jax.jit(rollout).lower(*args).compile()  # compiled first, not timed
     t0 = time.perf_counter()
     peak, success = jax.block_until_ready(run(*args))
     seconds = time.perf_counter() - t0
