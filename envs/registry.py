@@ -112,6 +112,16 @@ TASKS: dict[str, TaskSpec] = {
         stl_inputs=_pusht_stl_inputs,
         success_rule="2 cm / 10 deg",
     ),
+    # Push-T drawn as gym-pusht draws it (one 2-D frame, ``envs/pusht/look.py``).
+    "pusht-gym-look": TaskSpec(
+        config_cls=pusht_env.GymLookConfig,
+        env_cls=pusht_env.PushT,
+        expert_config_cls=pusht_expert.ExpertConfig,
+        make_expert=_pusht_expert,
+        stl_interval=10,
+        stl_inputs=_pusht_stl_inputs,
+        success_rule="2 cm / 10 deg",
+    ),
     "slide_block_to_target": TaskSpec(
         config_cls=tabletop_env.TabletopConfig,
         env_cls=tabletop_env.Tabletop,

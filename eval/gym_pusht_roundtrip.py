@@ -18,12 +18,18 @@ block within 2 cm and 10 deg of the goal at the end), the mean maximum coverage 
 episodes per second. Episode ``i`` is the same start in both, so the two successes
 are compared as paired outcomes: the episodes that succeed in one and not the other.
 
-The policy, ``perception-expert``, is an image policy needing no training: it reads
-the block's pose off the frame (the slate-grey pixels' centroid, principal axis and
-skew: the T's stem is its long, thin side) and hands it, with ``agent_pos``, to the
-scripted expert (``envs.pusht.expert``). Its actions depend on the pixels only
-through that estimate, so a frame drawn differently moves its actions, and it is the
-same jitted function in both loops.
+Two policies, each the same jitted function in both loops:
+
+* ``--run-dir RUN``: an imitation run of ``python -m train.imitation`` trained on the
+  ``pusht-gym-look`` task (frames drawn as gym-pusht draws them, one camera),
+  wrapped to gym-pusht's interface: ``pixels`` is its camera, ``agent_pos`` (pixels)
+  its TCP, its action chunks are executed Ta steps at a time and turned into pixel
+  targets;
+* without it, ``perception-expert``, an image policy needing no training: it reads
+  the block's pose off the frame (the slate-grey pixels' centroid, principal axis and
+  skew: the T's stem is its long, thin side) and hands it, with ``agent_pos``, to the
+  scripted expert (``envs.pusht.expert``). Its actions depend on the pixels only
+  through that estimate, so a frame drawn differently moves its actions.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from envs.pusht import expert as expert_lib
 from envs.pusht import geometry, look
 from envs.pusht.env import GOAL_POSE, PushT, PushTConfig
 from mjxrobust.metrics import COVERAGE_SUCCESS
+from mjxrobust.policy_rollout import ChunkSpec
 
 # Palette of gym-pusht's frame (the walls' grey left out: they lie on the border,
 # which is not read, and a white-slate blend is nearer grey than either).
@@ -60,13 +67,16 @@ class RoundTripConfig:
     """The round trip.
 
     Attributes:
+      run_dir: an imitation run trained on ``pusht-gym-look`` to evaluate; none: the
+        perception expert.
       episodes: episodes in each simulator (the same initial states).
       steps: steps per episode (gym-pusht's 300).
       seed: episode ``i`` starts from gym-pusht's ``reset(seed=seed + i)``.
-      size: frame height and width (gym-pusht's 96).
+      size: frame height and width (gym-pusht's 96); a run's own image size wins.
       out: write the results here as JSON (none when unset).
     """
 
+    run_dir: pathlib.Path | None = None
     episodes: int = 100
     steps: int = 300
     seed: int = 100_000
@@ -130,9 +140,27 @@ def pose_from_pixels(pixels: jax.Array) -> jax.Array:
     return jnp.concatenate([origin, yaw[None]])
 
 
-def perception_expert(cfg: expert_lib.ExpertConfig | None = None) -> Callable:
-    """``act(pixels [B, H, W, 3] uint8, agent_pos [B, 2] px) -> target [B, 2] px``: the
-    scripted expert acting on the block pose read off the frame."""
+@dataclasses.dataclass(frozen=True)
+class GymPolicy:
+    """A batched policy on gym-pusht's interface, with a carry between steps.
+
+    Attributes:
+      name: a label for reports.
+      init: ``(pixels [B, H, W, 3] uint8, agent_pos [B, 2] px) -> carry`` at an
+        episode's first observation (all B episodes start together).
+      act: ``(carry, pixels, agent_pos, key) -> (carry, target [B, 2] px)`` once per
+        step, the first call on the observation ``init`` saw.
+      size: the frame size it needs (a trained run's image size); None: any.
+    """
+
+    name: str
+    init: Callable
+    act: Callable
+    size: int | None = None
+
+
+def perception_expert(cfg: expert_lib.ExpertConfig | None = None) -> GymPolicy:
+    """The scripted expert acting on the block pose read off the frame (no carry)."""
     cfg = cfg or expert_lib.ExpertConfig()
     goal = jnp.asarray(GOAL_POSE, jnp.float32)
 
@@ -141,7 +169,74 @@ def perception_expert(cfg: expert_lib.ExpertConfig | None = None) -> Callable:
         tool = look.from_pixels(agent_pos.astype(jnp.float32))
         return look.to_pixels(expert_lib.expert_target(block, tool, goal, cfg))
 
-    return jax.vmap(one)
+    def act(carry, pixels, agent_pos, key):
+        del key
+        return carry, jax.vmap(one)(pixels, agent_pos)
+
+    return GymPolicy("perception-expert", lambda pixels, agent_pos: (), act)
+
+
+def run_policy(run_dir: pathlib.Path) -> GymPolicy:
+    """An imitation run trained on ``pusht-gym-look``, on gym-pusht's interface
+    (``chunk_policy`` of its ``act_fn``)."""
+    from eval import runs
+    from train import imitation
+
+    run = runs.load_run(run_dir)
+    cfg, p = run.config, run.policy
+    if cfg.data.env != "pusht-gym-look" or cfg.multitask:
+        raise ValueError(
+            f"--run-dir {run_dir} was trained on {list(cfg.task_names)}; the round trip "
+            "needs a single-task run on pusht-gym-look (frames drawn as gym-pusht draws them)"
+        )
+    act_fn = imitation.make_act_fn(p, run.params, run.normalizers, cfg.obs_mode)
+    spec = ChunkSpec(p.obs_horizon, p.pred_horizon, p.action_horizon)
+    return chunk_policy(
+        act_fn, spec, p.action_dim, cfg.obs_mode, cfg.action_mode,
+        name=f"{run.name} (step {run.step})", size=p.image_size,
+    )  # fmt: skip
+
+
+def chunk_policy(
+    act_fn: Callable, spec: ChunkSpec, action_dim: int, obs_mode: str, action_mode: str,
+    name: str, size: int | None = None,
+) -> GymPolicy:  # fmt: skip
+    """Our chunk policy ``act_fn(history, key) -> actions [H, Da]`` (one env, our units)
+    on gym-pusht's interface: ``pixels`` is its one camera, ``agent_pos`` its TCP in
+    metres; every Ta steps it predicts a chunk from the last To observations and the
+    steps execute ``actions[To-1 : To-1+Ta]`` (``mjxrobust.policy_rollout``'s schedule),
+    each turned into a pixel target (a delta from the tool's position at that step, or
+    an absolute target, as the run acts)."""
+    first, ta = spec.first_action, spec.action_horizon
+
+    def observe(pixels, agent_pos):
+        obs = {"rgb": pixels[:, None]}
+        if obs_mode != "image":
+            obs["proprio"] = look.from_pixels(agent_pos.astype(jnp.float32))
+        return obs
+
+    def init(pixels, agent_pos):
+        obs = observe(pixels, agent_pos)
+        history = jax.tree.map(lambda x: jnp.repeat(x[:, None], spec.obs_horizon, 1), obs)
+        chunk = jnp.zeros((pixels.shape[0], spec.pred_horizon, action_dim), jnp.float32)
+        return history, chunk, jnp.zeros((), jnp.int32)
+
+    def act(carry, pixels, agent_pos, key):
+        history, chunk, t = carry
+        obs = observe(pixels, agent_pos)
+        pushed = jax.tree.map(lambda h, x: jnp.concatenate([h[:, 1:], x[:, None]], 1), history, obs)
+        history = jax.tree.map(lambda a, b: jnp.where(t > 0, a, b), pushed, history)
+        keys = jax.random.split(key, pixels.shape[0])
+        chunk = jax.lax.cond(
+            t % ta == 0, lambda: jax.vmap(act_fn)(history, keys).astype(jnp.float32),
+            lambda: chunk,
+        )  # fmt: skip
+        action = chunk[:, first + t % ta]
+        if action_mode == "delta":
+            action = look.from_pixels(agent_pos.astype(jnp.float32)) + action
+        return (history, chunk, t + 1), look.to_pixels(action)
+
+    return GymPolicy(name, init, act, size=size)
 
 
 def gym_pusht_initial_states(episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +270,7 @@ def _summary(cov95: np.ndarray, tol: np.ndarray, max_cov: np.ndarray, seconds: f
     }
 
 
-def run_gym_pusht(act: Callable, cfg: RoundTripConfig, progress: bool = True) -> dict:
+def run_gym_pusht(policy: GymPolicy, cfg: RoundTripConfig, progress: bool = True) -> dict:
     """The policy in gym-pusht's own loop: its reset, its frames, its step."""
     import gym_pusht  # noqa: F401
     import gymnasium as gym
@@ -186,16 +281,26 @@ def run_gym_pusht(act: Callable, cfg: RoundTripConfig, progress: bool = True) ->
         observation_width=cfg.size, observation_height=cfg.size,
     ).unwrapped  # fmt: skip
     ours = PushT(PushTConfig(render=False, obs_mode="state"))  # the 2 cm / 10 deg rule
-    act_one = jax.jit(lambda p, a: act(p[None], a[None])[0])
-    act_one(jnp.zeros((cfg.size, cfg.size, 3), jnp.uint8), jnp.zeros(2)).block_until_ready()
+    init = jax.jit(lambda p, a: policy.init(p[None], a[None]))
+
+    @jax.jit
+    def act_one(carry, p, a, key):
+        carry, action = policy.act(carry, p[None], a[None], key)
+        return carry, action[0]
+
+    blank = (jnp.zeros((cfg.size, cfg.size, 3), jnp.uint8), jnp.zeros(2, jnp.float32))
+    jax.block_until_ready(act_one(init(*blank), *blank, jax.random.key(0)))  # compile
     cov95, tol, max_cov = [], [], []
     t0 = time.perf_counter()
     for i in tqdm(range(cfg.episodes), desc="gym-pusht", unit="episode", disable=not progress):
         obs, _ = env.reset(seed=cfg.seed + i)
+        pixels, agent_pos = obs["pixels"], obs["agent_pos"].astype(np.float32)
+        carry, key = init(pixels, agent_pos), jax.random.key(cfg.seed + i)
         peak = 0.0
-        for _ in range(cfg.steps):
-            action = np.asarray(act_one(obs["pixels"], obs["agent_pos"]), np.float64)
-            obs, _, _, _, info = env.step(action)
+        for t in range(cfg.steps):
+            carry, action = act_one(carry, pixels, agent_pos, jax.random.fold_in(key, t))
+            obs, _, _, _, info = env.step(np.asarray(action, np.float64))
+            pixels, agent_pos = obs["pixels"], obs["agent_pos"].astype(np.float32)
             peak = max(peak, info["coverage"])
         block = np.array([*look.from_pixels(np.asarray(env.block.position)), env.block.angle])
         err = float(ours.normalised_error(jnp.asarray(block), ours.goal_pose))
@@ -206,7 +311,9 @@ def run_gym_pusht(act: Callable, cfg: RoundTripConfig, progress: bool = True) ->
     return _summary(np.asarray(cov95), np.asarray(tol), np.asarray(max_cov), seconds)
 
 
-def run_ours(act: Callable, cfg: RoundTripConfig, blocks: np.ndarray, tools: np.ndarray) -> dict:
+def run_ours(
+    policy: GymPolicy, cfg: RoundTripConfig, blocks: np.ndarray, tools: np.ndarray
+) -> dict:
     """The policy in our env with gym-pusht's look and interface, every episode at once
     in one jitted rollout from the given initial states."""
     env = PushT(
@@ -219,12 +326,18 @@ def run_ours(act: Callable, cfg: RoundTripConfig, blocks: np.ndarray, tools: np.
     def rollout(blocks, tools):
         keys = jax.random.split(jax.random.key(0), blocks.shape[0])
         state = jax.vmap(env.reset_to_state)(keys, blocks, tools)
+        carry = policy.init(state.obs["pixels"], state.obs["agent_pos"])
 
-        def body(s, _):
-            s = jax.vmap(env.step)(s, act(s.obs["pixels"], s.obs["agent_pos"]))
-            return s, s.metrics["coverage"]
+        def body(c, t):
+            s, carry = c
+            # One key per step for the batch (a stochastic policy draws other noise here
+            # than in the gym-pusht loop; the same in distribution).
+            key = jax.random.fold_in(jax.random.key(cfg.seed), t)
+            carry, action = policy.act(carry, s.obs["pixels"], s.obs["agent_pos"], key)
+            s = jax.vmap(env.step)(s, action)
+            return (s, carry), s.metrics["coverage"]
 
-        final, coverage = jax.lax.scan(body, state, None, length=cfg.steps)
+        (final, _), coverage = jax.lax.scan(body, (state, carry), jnp.arange(cfg.steps))
         return coverage.max(0), final.metrics["success"]
 
     args = (jnp.asarray(blocks), jnp.asarray(tools))
@@ -261,12 +374,13 @@ def roundtrip(cfg: RoundTripConfig, progress: bool = True) -> dict:
             f"--episodes and --steps must be >= 1 and --size >= 8, got {cfg.episodes}, "
             f"{cfg.steps}, {cfg.size}"
         )
-    act = perception_expert()
+    policy = perception_expert() if cfg.run_dir is None else run_policy(cfg.run_dir)
+    cfg = dataclasses.replace(cfg, size=policy.size or cfg.size)
     blocks, tools = gym_pusht_initial_states(cfg.episodes, cfg.seed)
-    ref = run_gym_pusht(act, cfg, progress)
-    ours = run_ours(act, cfg, blocks, tools)
+    ref = run_gym_pusht(policy, cfg, progress)
+    ours = run_ours(policy, cfg, blocks, tools)
     out = {
-        "policy": "perception-expert",
+        "policy": policy.name,
         "episodes": cfg.episodes,
         "steps": cfg.steps,
         "seed": cfg.seed,

@@ -121,6 +121,25 @@ def test_canvas_matches_gym_pusht(gym_env):
         assert {tuple(c) for c in ours.reshape(-1, 3)} <= {tuple(c) for c in ref.reshape(-1, 3)}
 
 
+def test_windowed_draw_is_the_whole_canvas():
+    """``draw`` paints the block and the agent only in windows around them: the frame is
+    the resize of ``paint`` over the whole canvas, to the bit, also where the windows
+    meet the canvas' edges."""
+    blocks, tools = states(6, seed=5)
+    blocks[0], tools[0] = (0.2, -0.25, 1.0), (-0.255, 0.255)  # at the corners
+    yy, xx = np.mgrid[0:512, 0:512]
+    grid = jnp.asarray(np.stack([xx, yy], -1), jnp.float32)
+
+    @jax.jit
+    def both(b, t):
+        whole = look.resize_like_cv2(look.paint(grid, b, t).astype(jnp.uint8), 96, 96)
+        return look.draw(b, t, 96, 96), whole
+
+    for b, t in zip(blocks, tools, strict=True):
+        ours, whole = both(jnp.asarray(b), jnp.asarray(t))
+        np.testing.assert_array_equal(ours, whole)
+
+
 def test_gym_pusht_interface(gym_env):
     """``interface="gym-pusht"``: gym-pusht's reset seen through our reset_to_state gives
     its ``agent_pos`` and (within the frame tolerance) its pixels; an action is a target
@@ -185,3 +204,33 @@ def test_roundtrip_short():
     )
     assert diff.max() < 0.05, out
     assert set(out["paired"]) == {"success_cov95", "success_2cm_10deg"}
+
+
+def test_chunk_policy_schedule():
+    """A trained chunk policy on gym-pusht's interface, with a fake ``act_fn`` whose
+    chunk says what it saw: action h = (h mm, oldest proprio x of the window). Every
+    Ta = 2 steps it is called on the last To = 2 observations (the first repeated), the
+    steps execute actions To-1 .. To-1+Ta-1, and a delta becomes a pixel target from
+    the agent's position at that step."""
+
+    def act_fn(history, key):
+        del key
+        h = jnp.arange(5, dtype=jnp.float32)
+        return jnp.stack([h / 1000, jnp.full(5, history["proprio"][0, 0])], -1)
+
+    spec = rt.ChunkSpec(obs_horizon=2, pred_horizon=5, action_horizon=2)
+    policy = rt.chunk_policy(act_fn, spec, 2, "hybrid", "delta", name="fake")
+    pixels = jnp.zeros((1, 8, 8, 3), jnp.uint8)
+    positions = [jnp.asarray([[100.0 + 10 * t, 256.0]]) for t in range(5)]
+    carry = policy.init(pixels, positions[0])
+    got = []
+    for t in range(5):
+        carry, target = policy.act(carry, pixels, positions[t], jax.random.key(t))
+        got.append(np.asarray(target[0]))
+    # Calls at t = 0 (window: obs 0, obs 0), 2 (obs 1, 2) and 4 (obs 3, 4); step t runs
+    # action 1 + t % 2 of the last call: x += 1 or 2 mm, y += 1000 * oldest x (m).
+    oldest = {0: 0, 1: 0, 2: 1, 3: 1, 4: 3}
+    for t in range(5):
+        x_m = (positions[oldest[t]][0, 0] - 256.0) / 1000
+        want = [positions[t][0, 0] + 1 + t % 2, 256.0 + 1000 * x_m]
+        np.testing.assert_allclose(got[t], want, atol=1e-3, err_msg=f"step {t}")

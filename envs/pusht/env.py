@@ -139,6 +139,15 @@ class PushTConfig:
             )
 
 
+@dataclasses.dataclass(frozen=True)
+class GymLookConfig(PushTConfig):
+    """Push-T seen as gym-pusht draws it (the ``pusht-gym-look`` task): ``PushTConfig``
+    whose ``look`` defaults to "gym-pusht", so collection, training and evaluation
+    CLIs that name the task render its frames."""
+
+    look: Literal["mjx", "gym-pusht"] = "gym-pusht"
+
+
 def default_config() -> PushTConfig:
     """The benchmark's settings with 96x96 cameras and hybrid observations."""
     return PushTConfig()

@@ -153,35 +153,94 @@ def paint(px: jax.Array, block_pose: jax.Array, tool_pos: jax.Array) -> jax.Arra
     """gym-pusht's 512-px canvas at pixel centres ``px`` [..., 2] (integer pygame
     coordinates, x then y) for our block pose [3] and tool position [2] (m): int32 RGB
     [..., 3], painted in gym-pusht's order (goal, block, agent, walls)."""
-    colour = jnp.broadcast_to(jnp.asarray(WHITE, jnp.int32), px.shape[:-1] + (3,))
+    goal_mask, wall_mask = _static_masks(px)
+    colour = _ground(goal_mask)
+    colour = _paint_agent(_paint_block(colour, px, block_pose), px, tool_pos)
+    return _over(colour, wall_mask, LIGHT_GRAY)
 
-    def over(mask, rgb):
-        return jnp.where(mask[..., None], jnp.asarray(rgb, jnp.int32), colour)
 
-    goal = block_corners_px(jnp.asarray((0.0, 0.0, np.pi / 4), jnp.float32))
-    colour = over(_inside_convex(px, goal[0]) | _inside_convex(px, goal[1]), LIGHT_GREEN)
-    block = block_corners_px(block_pose)
-    for quad in block:  # pymunk_override.draw_polygon: light fill, then a 2 px outline
-        colour = over(_inside_convex(px, quad), SLATE_LIGHT)
-        colour = over(_fat_segment(px, quad, jnp.roll(quad, -1, axis=0)), SLATE)
+def _over(colour: jax.Array, mask: jax.Array, rgb: tuple[int, int, int]) -> jax.Array:
+    return jnp.where(mask[..., None], jnp.asarray(rgb, jnp.int32), colour)
+
+
+def _ground(goal_mask: jax.Array) -> jax.Array:
+    """White, with the goal T in LightGreen."""
+    white = jnp.broadcast_to(jnp.asarray(WHITE, jnp.int32), goal_mask.shape + (3,))
+    return _over(white, goal_mask, LIGHT_GREEN)
+
+
+def _paint_block(colour: jax.Array, px: jax.Array, block_pose: jax.Array) -> jax.Array:
+    """pymunk_override.draw_polygon for each rectangle: light fill, then a 2 px outline."""
+    for quad in block_corners_px(block_pose):
+        colour = _over(colour, _inside_convex(px, quad), SLATE_LIGHT)
+        colour = _over(colour, _fat_segment(px, quad, jnp.roll(quad, -1, axis=0)), SLATE)
+    return colour
+
+
+def _paint_agent(colour: jax.Array, px: jax.Array, tool_pos: jax.Array) -> jax.Array:
+    """pymunk_override.draw_circle: the RoyalBlue disc, then its lighter centre."""
     c = jnp.round(to_pixels(tool_pos))[None]
-    colour = over(_in_circle(px, c, AGENT_RADIUS)[..., 0], ROYAL_BLUE)
-    colour = over(_in_circle(px, c, AGENT_INNER)[..., 0], ROYAL_BLUE_LIGHT)
+    colour = _over(colour, _in_circle(px, c, AGENT_RADIUS)[..., 0], ROYAL_BLUE)
+    return _over(colour, _in_circle(px, c, AGENT_INNER)[..., 0], ROYAL_BLUE_LIGHT)
+
+
+def _static_masks(px: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Where the goal T and the walls are drawn at pixels ``px`` [..., 2]."""
+    goal = block_corners_px(jnp.asarray((0.0, 0.0, np.pi / 4), jnp.float32))
     walls = jnp.asarray(WALLS)
-    return over(_fat_segment(px, walls[:, 0], walls[:, 1]), LIGHT_GRAY)
+    return (
+        _inside_convex(px, goal[0]) | _inside_convex(px, goal[1]),
+        _fat_segment(px, walls[:, 0], walls[:, 1]),
+    )
+
+
+# Half sides (px) of the windows the moving shapes are painted in: every pixel the
+# block can touch lies within its reach of its centroid (79.3 px), the outline (2 px)
+# and the vertices' rounding (1 px); the agent's within its radius and the rounding.
+BLOCK_REACH = 1000 * geometry.RADIUS + OUTLINE + 2.0
+AGENT_REACH = AGENT_RADIUS + 2.0
+
+
+def _window_size(coords: np.ndarray, half: float) -> int:
+    """The most of the sorted ``coords`` any interval of length 2 * ``half`` holds."""
+    ends = np.searchsorted(coords, coords + 2 * half, side="right")
+    return int(np.max(ends - np.arange(len(coords))))
+
+
+def _paint_window(canvas, xs, ys, centre, half, paint_fn):
+    """Paints ``paint_fn(colour, px)`` into the window of ``canvas`` [len(ys), len(xs), 3]
+    that holds the pixels within ``half`` of ``centre`` (px), leaving the rest as is."""
+    nx, ny = _window_size(xs, half), _window_size(ys, half)
+    jx, jy = jnp.asarray(xs, jnp.float32), jnp.asarray(ys, jnp.float32)
+    sx = jnp.clip(jnp.searchsorted(jx, centre[0] - half), 0, len(xs) - nx)
+    sy = jnp.clip(jnp.searchsorted(jy, centre[1] - half), 0, len(ys) - ny)
+    wx, wy = jax.lax.dynamic_slice(jx, (sx,), (nx,)), jax.lax.dynamic_slice(jy, (sy,), (ny,))
+    px = jnp.stack(jnp.meshgrid(wx, wy, indexing="xy"), -1)
+    window = jax.lax.dynamic_slice(canvas, (sy, sx, 0), (ny, nx, 3))
+    return jax.lax.dynamic_update_slice(canvas, paint_fn(window, px), (sy, sx, 0))
 
 
 def draw(block_pose: jax.Array, tool_pos: jax.Array, height: int, width: int) -> jax.Array:
     """gym-pusht's observation frame [height, width, 3] uint8 for our block pose [3] and
     tool position [2] (m): the 512-px canvas as pygame paints it, resized as cv2 does,
-    evaluated only at the source pixels the resize reads."""
+    evaluated only at the source pixels the resize reads. The goal and walls are
+    constants of the program; the block and the agent are painted only in windows
+    around them (``paint`` over the whole canvas gives the same frame)."""
     y0, y1, wy = resize_taps(height)
     x0, x1, wx = resize_taps(width)
     ys, yinv = np.unique(np.concatenate([y0, y1]), return_inverse=True)
     xs, xinv = np.unique(np.concatenate([x0, x1]), return_inverse=True)
-    grid = jnp.stack(jnp.meshgrid(jnp.asarray(xs), jnp.asarray(ys), indexing="xy"), -1)
-    canvas = paint(grid.astype(jnp.float32), block_pose, tool_pos)  # [len(ys), len(xs), 3]
-    ny, nx = height, width
-    return _blend(
-        canvas, (yinv[:ny], yinv[ny:], wy), (xinv[:nx], xinv[nx:], wx)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="xy"), -1).astype(np.float32)
+    with jax.ensure_compile_time_eval():
+        goal_mask, wall_mask = _static_masks(jnp.asarray(grid))
+        canvas = _ground(goal_mask)
+    centroid = to_pixels(geometry.centroid(block_pose))
+    canvas = _paint_window(
+        canvas, xs, ys, centroid, BLOCK_REACH, lambda c, p: _paint_block(c, p, block_pose)
     )
+    canvas = _paint_window(
+        canvas, xs, ys, jnp.round(to_pixels(tool_pos)), AGENT_REACH,
+        lambda c, p: _paint_agent(c, p, tool_pos),
+    )  # fmt: skip
+    canvas = _over(canvas, wall_mask, LIGHT_GRAY)  # [len(ys), len(xs), 3]
+    return _blend(canvas, (yinv[:height], yinv[height:], wy), (xinv[:width], xinv[width:], wx))
