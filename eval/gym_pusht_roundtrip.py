@@ -299,6 +299,8 @@ def run_gym_pusht(policy: GymPolicy, cfg: RoundTripConfig, progress: bool = True
         peak = 0.0
         for t in range(cfg.steps):
             carry, action = act_one(carry, pixels, agent_pos, jax.random.fold_in(key, t))
+            if not np.all(np.isfinite(action)):
+                raise ValueError(f"{policy.name} returned {action} in episode {i}, step {t}")
             obs, _, _, _, info = env.step(np.asarray(action, np.float64))
             pixels, agent_pos = obs["pixels"], obs["agent_pos"].astype(np.float32)
             peak = max(peak, info["coverage"])

@@ -8,6 +8,9 @@ resize for the resampling, pygame's circle for the agent.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import cv2
 import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0; in the test extra)
 import gymnasium as gym
@@ -234,3 +237,42 @@ def test_chunk_policy_schedule():
         x_m = (positions[oldest[t]][0, 0] - 256.0) / 1000
         want = [positions[t][0, 0] + 1 + t % 2, 256.0 + 1000 * x_m]
         np.testing.assert_allclose(got[t], want, atol=1e-3, err_msg=f"step {t}")
+
+
+@pytest.mark.slow
+def test_roundtrip_of_a_trained_run(tmp_path):
+    """``train.imitation smoke`` on ``pusht-gym-look`` (one camera drawn as gym-pusht
+    draws it, 16 px), then that run through the round trip (``--run-dir``): its frames
+    are gym-pusht's at the run's size, and both simulators give nearly the same
+    coverage over a short episode."""
+    run_dir, demos = tmp_path / "run", tmp_path / "demos"
+    subprocess.run(
+        [sys.executable, "-m", "train.imitation", "smoke", "--data.env", "pusht-gym-look",
+         "--policy.num-cams", "1", "--data.demos", str(demos), "--run-dir", str(run_dir),
+         "--eval.episodes", "0"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    out = rt.roundtrip(rt.RoundTripConfig(run_dir=run_dir, episodes=1, steps=12), progress=False)
+    assert out["size"] == 16 and out["policy"].startswith("run")
+    gap = abs(
+        out["gym_pusht"]["per_episode"]["max_coverage"][0]
+        - out["ours"]["per_episode"]["max_coverage"][0]
+    )
+    assert gap < 0.05, out
+
+
+def test_expert_acts_from_inside_the_block():
+    """gym-pusht's reset can put the agent inside the block (seed 100006: 6.9 mm deep);
+    the signed distance's gradient there is the inward depth's, and the expert's
+    target is finite (it was NaN: the norm of a zero vector in the outside term)."""
+    from envs.pusht import expert as expert_lib
+    from envs.pusht.env import GOAL_POSE
+
+    inside = jnp.asarray([0.03, 0.001])  # in the bar, 1 mm above its outer edge
+    grad = jax.grad(lambda p: geometry.signed_distance(p[None])[0])(inside)
+    np.testing.assert_allclose(grad, [0.0, -1.0], atol=1e-6)
+    block = jnp.asarray([-0.17527877, 0.07932672, -1.84827022])
+    tool = look.from_pixels(jnp.asarray([168.0, 302.0]))
+    assert float(geometry.signed_distance(geometry.to_local(block, tool[None]))[0]) < -0.005
+    target = expert_lib.expert_target(block, tool, jnp.asarray(GOAL_POSE), expert_lib.ExpertConfig())
+    assert np.all(np.isfinite(np.asarray(target))), target

@@ -82,7 +82,10 @@ def signed_distance(local_pts: jax.Array) -> jax.Array:
     """
     r = jnp.asarray(RECTS)
     q = jnp.abs(local_pts[..., None, :] - r[:, :2]) - r[:, 2:]
-    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+    # The norm of the outside part, with a zero (not NaN) gradient where that part is
+    # zero, i.e. inside a box: the same values as jnp.linalg.norm.
+    sq = jnp.sum(jnp.maximum(q, 0.0) ** 2, -1)
+    outside = jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
     in_depth = jnp.minimum(jnp.max(q, -1), 0.0)
     per_box = outside + in_depth
     return jnp.min(per_box, -1)
