@@ -170,7 +170,9 @@ def test_gym_pusht_interface(gym_env):
     np.testing.assert_allclose(env.action_from_target(qpos, jnp.asarray([0.044, -0.056])),
                                action_px, rtol=1e-6)  # fmt: skip
     assert not np.allclose(nxt.info["tool_pos"], tool, atol=1e-3)  # the tool moved
-    np.testing.assert_allclose(nxt.obs["agent_pos"], look.to_pixels(nxt.info["tool_pos"]), atol=1e-3)
+    np.testing.assert_allclose(
+        nxt.obs["agent_pos"], look.to_pixels(nxt.info["tool_pos"]), atol=1e-3
+    )
     np.testing.assert_array_equal(nxt.obs["pixels"], env.gym_pusht_frame(nxt.pipeline_state.qpos))
 
 
@@ -274,5 +276,7 @@ def test_expert_acts_from_inside_the_block():
     block = jnp.asarray([-0.17527877, 0.07932672, -1.84827022])
     tool = look.from_pixels(jnp.asarray([168.0, 302.0]))
     assert float(geometry.signed_distance(geometry.to_local(block, tool[None]))[0]) < -0.005
-    target = expert_lib.expert_target(block, tool, jnp.asarray(GOAL_POSE), expert_lib.ExpertConfig())
+    target = expert_lib.expert_target(
+        block, tool, jnp.asarray(GOAL_POSE), expert_lib.ExpertConfig()
+    )
     assert np.all(np.isfinite(np.asarray(target))), target
