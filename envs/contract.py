@@ -36,11 +36,23 @@ FIELDS: dict[str, dict[str, Any]] = {
                 "(x, y, cos yaw, sin yaw)",
                 "range": [-0.256, 0.256],
             },
+            # interface="gym-pusht": gym-pusht's obs_type="pixels_agent_pos".
+            "pixels": {
+                "units": "8-bit colour",
+                "layout": "[height, width, 3] channels-last: gym-pusht's frame",
+                "range": [0, 255],
+            },
+            "agent_pos": {
+                "units": "pixels of gym-pusht's 512 x 512 frame, y down the image",
+                "layout": "tool tip (x, y)",
+                "range": [0, 512],
+            },
         },
         "action": {
-            "units": "metres",
+            "units": "metres (interface='gym-pusht': pixels of gym-pusht's frame)",
             "frame": "table frame; action_mode='absolute': the tip's (x, y) position "
-            "target (the benchmark's); 'delta': its offset from the tip",
+            "target (the benchmark's); 'delta': its offset from the tip; "
+            "interface='gym-pusht': the absolute target in gym-pusht's frame",
             "range": [-0.256, 0.256],
         },
         "reset": "block xy ~ U(-block_range, block_range)^2, yaw ~ U(-pi, pi), redrawn "

@@ -1,6 +1,7 @@
 """One image policy in gym-pusht and in our env with its look, over the same episodes.
 
-    python -m eval.gym_pusht_roundtrip --episodes 100 --out docs/results/gym-pusht-roundtrip.json
+    python -m eval.gym_pusht_roundtrip --episodes 100 --out roundtrip.json
+    python -m eval.gym_pusht_roundtrip --run-dir runs/RUN --episodes 100
 
 The policy sees gym-pusht's ``pixels_agent_pos`` observation (a 96 x 96 frame and the
 agent's position in pixels) and returns gym-pusht's action (an absolute target in

@@ -176,6 +176,16 @@ def test_gym_pusht_interface(gym_env):
     np.testing.assert_array_equal(nxt.obs["pixels"], env.gym_pusht_frame(nxt.pipeline_state.qpos))
 
 
+def test_contract_of_the_gym_pusht_interface():
+    from envs import contract
+
+    c = contract.contract("pusht-gym-look", interface="gym-pusht", obs_mode="image")
+    assert c["observation"]["pixels"]["shape"] == [96, 96, 3]
+    assert c["observation"]["pixels"]["dtype"] == "uint8"
+    assert c["observation"]["agent_pos"]["shape"] == [2]
+    assert contract.contract("pusht-gym-look")["observation"]["rgb"]["shape"] == [1, 96, 96, 3]
+
+
 def test_interface_needs_the_look():
     with pytest.raises(ValueError, match="look='gym-pusht'"):
         PushT(PushTConfig(interface="gym-pusht"))
