@@ -114,9 +114,9 @@ def test_layouts_in_range_and_unsolved(sim):
     assert pose[:, 0].min() >= task.region_x[0] and pose[:, 0].max() <= task.region_x[1]
     assert pose[:, 1].min() >= task.region_y[0] and pose[:, 1].max() <= task.region_y[1]
     assert np.abs(pose[:, 2]).max() <= task.max_yaw
-    assert lid.min() >= task.open_range[0] and lid.max() <= task.open_range[1]
+    # RLBench's lid starts at one angle (test_tabletop_success).
+    np.testing.assert_allclose(lid, task.open_angle)
     # Actually random: each coordinate spreads over most of its range.
-    assert np.ptp(lid) > 0.8 * np.diff(task.open_range)[0]
     assert np.ptp(pose[:, 2]) > 0.8 * 2 * task.max_yaw
     assert np.ptp(pose[:, 0]) > 0.8 * np.diff(task.region_x)[0]
     succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
@@ -125,10 +125,10 @@ def test_layouts_in_range_and_unsolved(sim):
 
 def test_expert_closes_the_lid_in_most_episodes(sim):
     task = sim.env.task
-    # The hinge friction holds the lid at its drawn angle (>= 100 deg), so an expert
-    # that never touches it, or pushes it open, scores 0.
+    # The lid starts on its open stop (155 deg), so an expert that never touches it, or
+    # pushes it open, scores 0.
     assert sim.success.max(axis=1).mean() >= 7 / NUM_EPISODES
-    shut = np.asarray(sim.final.pipeline_state.qpos[:, -1]) < task.success_angle
+    shut = task.open_angle - np.asarray(sim.final.pipeline_state.qpos[:, -1]) > task.travel
     assert shut.mean() >= 7 / NUM_EPISODES  # and it stays shut
     # The box stays (about) where the layout put it while the gripper leans on the lid.
     nq = robot.NQ
@@ -140,12 +140,10 @@ def test_expert_closes_the_lid_in_most_episodes(sim):
 
 
 def test_bad_task_settings_error():
-    with pytest.raises(ValueError, match="open_range"):
-        box.CloseBox(open_range=(2.0, 1.8)).validate()
-    with pytest.raises(ValueError, match="success_angle"):
-        box.CloseBox(success_angle=1.8).validate()
-    with pytest.raises(ValueError, match="open_range"):
-        box.CloseBox(open_range=(1.8, 2.7)).validate()  # past the 150 deg stop
+    with pytest.raises(ValueError, match="travel"):
+        box.CloseBox(open_angle=2.5).validate()  # less than the 2.6 rad travel
+    with pytest.raises(ValueError, match="open_angle"):
+        box.CloseBox(open_angle=3.0).validate()  # past the 165 deg largest stop
     with pytest.raises(ValueError, match="region_x"):
         box.CloseBox(region_x=(0.05, -0.05)).validate()
     with pytest.raises(ValueError, match="max_yaw"):

@@ -47,9 +47,15 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     # The success box about the goal's centre: x from -0.05 + 0.02 (a ball radius past
     # the mouth) to 0.05 (the back wall), y within 0.07 (the side walls).
     r = task.ball_radius
+
+    def in_goal(s):  # the ball's condition (RLBench's DetectedCondition) alone
+        return float(task.success(env.task_q(s.pipeline_state.qpos)))
+
     on = state([0.19 - 0.025, -0.02 + 0.065, r])  # near the mouth's left corner
-    assert float(on.metrics["success"]) == 1.0 and float(on.reward) == 1.0
-    assert float(on.done) == 1.0
+    assert in_goal(on) == 1.0
+    # The stick lies on the table, not held: RLBench's GraspedCondition fails, so the
+    # state is no success (test_tabletop_success has the held one).
+    assert float(on.metrics["success"]) == 0.0 and float(on.done) == 0.0
     # Straddling the mouth, outside the side wall's line, or lifted above the goal.
     for ball in (
         [0.19 - 0.035, -0.02, r],
@@ -58,7 +64,7 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
         [0.19 - 0.12, -0.02, r],  # in front of the goal
     ):
         s = state(ball)
-        assert float(s.metrics["success"]) == 0.0 and float(s.reward) == 0.0
+        assert in_goal(s) == 0.0 and float(s.reward) == 0.0
 
 
 def test_poses_by_hand():

@@ -72,8 +72,8 @@ def test_layouts_in_range_and_unsolved(sim):
     assert base[:, 0].min() >= task.region_x[0] and base[:, 0].max() <= task.region_x[1]
     assert base[:, 1].min() >= task.region_y[0] and base[:, 1].max() <= task.region_y[1]
     assert np.abs(base[:, 2]).max() <= task.max_yaw
-    assert lid.min() >= task.open_range[0] and lid.max() <= task.open_range[1]
-    assert np.ptp(lid) > 0.5 * np.diff(task.open_range)[0]  # actually random
+    # RLBench's lid starts at one angle (test_tabletop_success).
+    np.testing.assert_allclose(lid, task.open_angle)
     succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
     assert float(succ.max()) == 0.0
 
@@ -83,7 +83,7 @@ def test_expert_closes_the_lid_in_most_episodes(sim):
     # An expert that never touches the lid, or pushes it open, scores 0: the lid's
     # hinge friction holds it at its drawn opening angle.
     assert sim.success.max(axis=1).mean() >= 6 / NUM_EPISODES
-    closed = np.asarray(sim.final.pipeline_state.qpos[:, -1]) < task.success_angle
+    closed = task.open_angle - np.asarray(sim.final.pipeline_state.qpos[:, -1]) > task.travel
     assert closed.mean() >= 6 / NUM_EPISODES  # and it stays closed
     # The base stays (about) where the layout put it while the gripper leans on the lid.
     drift = np.asarray(
@@ -93,7 +93,7 @@ def test_expert_closes_the_lid_in_most_episodes(sim):
 
 
 def test_bad_task_settings_error():
-    with pytest.raises(ValueError, match="open_range"):
-        laptop.CloseLaptopLid(open_range=(2.0, 1.7)).validate()
-    with pytest.raises(ValueError, match="success_angle"):
-        laptop.CloseLaptopLid(success_angle=1.8).validate()
+    with pytest.raises(ValueError, match="open_angle"):
+        laptop.CloseLaptopLid(open_angle=2.5).validate()  # past the 135 deg stop
+    with pytest.raises(ValueError, match="travel"):
+        laptop.CloseLaptopLid(travel=1.95).validate()  # more than the lid can travel

@@ -6,10 +6,14 @@ by up to pi/8 about the vertical; the task succeeds once the lid is shut. Here
 the box is primitive boxes only: a floor and four walls (an open-topped
 container) and a lid plate on a damped hinge along the back wall's top edge
 (the edge away from the robot), with a lip along its free edge that hangs over
-the front wall when shut. RLBench scores the lid's travel from its start
-(``JointCondition(box_joint, 2.6)``); here success is the lid's angle from shut
-below ``success_angle``, as ``CloseLaptopLid`` does, so a stored state is scored
-without its episode's start.
+the front wall when shut. Success is RLBench's ``JointCondition(box_joint, 2.6)``
+(``rlbench/tasks/close_box.py``): the lid has travelled more than ``travel`` =
+2.6 rad (149 deg) from its start. RLBench's lid starts where its scene file puts
+it, the same every episode (The Colosseum's ``init_episode`` resets it there), and
+a travel of 2.6 rad needs a lid swung back far past upright; here it starts
+resting on its open stop at ``open_angle`` (2.7 rad, 155 deg) every episode, so the
+travel ``open_angle - theta`` is read off ``q`` alone and success needs the lid
+within 0.1 rad of shut.
 
 Coordinates (``q``, the task's part of ``qpos``): the box rides two slide joints
 (world x, y) and a hinge about world z (its yaw), declared on one body from the
@@ -88,17 +92,19 @@ class CloseBox:
       lip_height: how far the lip on the lid's free edge hangs below the plate, metres.
       lid_mass: lid mass, kg.
       hinge_damping: lid hinge viscous damping, N m s / rad.
-      hinge_friction: dry friction of the lid hinge, N m: above the lid's gravity
-        torque over ``open_range`` (``lid_mass g l/2 |cos theta|`` with ``l`` the lid's
-        length: 0.063 N m at 130 deg), so the lid stays at the opening angle the
-        layout drew, as a stiff box hinge holds it.
+      hinge_friction: dry friction of the lid hinge, N m (the lid's gravity torque
+        ``lid_mass g l/2 |cos theta|``, ``l`` the lid's length, is 0.09 N m at
+        ``open_angle``, where the open stop holds it).
       box_damping: damping of the box's slide (N s / m) and yaw (N m s / rad) joints.
       region_x: (min, max) world x of the box centre, metres.
       region_y: (min, max) world y of the box centre, metres.
       max_yaw: box yaw ~ U(-max_yaw, max_yaw), radians (RLBench's pi/8).
-      open_range: (min, max) initial lid angle from shut, radians (past upright,
-        leaning back over the hinge).
-      success_angle: success is a lid angle below this, radians.
+      open_angle: the lid's initial angle from shut, every episode, radians: leaning
+        back over the hinge onto the lid's open stop (the hinge's range ends there);
+        more than ``travel``.
+      travel: success is the lid's travel from ``open_angle`` above this, radians
+        (RLBench's ``JointCondition`` threshold, 2.6): a lid angle below
+        ``open_angle - travel``.
       box_rgb, lid_rgb: colours.
     """
 
@@ -113,14 +119,14 @@ class CloseBox:
     region_x: tuple[float, float] = (-0.05, 0.05)
     region_y: tuple[float, float] = (-0.1, 0.1)
     max_yaw: float = float(np.pi / 8)
-    open_range: tuple[float, float] = (float(np.deg2rad(100.0)), float(np.deg2rad(130.0)))
-    success_angle: float = float(np.deg2rad(10.0))
+    open_angle: float = 2.7
+    travel: float = 2.6
     box_rgb: tuple[float, float, float] = (0.16, 0.34, 0.62)
     lid_rgb: tuple[float, float, float] = (0.42, 0.62, 0.86)
 
     name: ClassVar[str] = "close_box"
     nq: ClassVar[int] = 4  # box x, y, yaw; lid angle
-    max_angle: ClassVar[float] = float(np.deg2rad(150.0))  # the lid hinge's open stop
+    max_angle: ClassVar[float] = float(np.deg2rad(165.0))  # largest open_angle (the stop)
 
     @property
     def lid_length(self) -> float:
@@ -129,21 +135,17 @@ class CloseBox:
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
-        for label, (lo, hi) in (
-            ("region_x", self.region_x),
-            ("region_y", self.region_y),
-            ("open_range", self.open_range),
-        ):
+        for label, (lo, hi) in (("region_x", self.region_x), ("region_y", self.region_y)):
             if not lo < hi:
                 raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
         if min(self.box_half) <= 0.0 or self.lid_thickness <= 0.0 or self.lip_height < 0.0:
             raise ValueError("box dimensions must be positive")
         if not 0.0 < self.wall < 0.5 * min(self.box_half):
             raise ValueError(f"wall must be in (0, {0.5 * min(self.box_half)}) m, got {self.wall}")
-        if not (self.success_angle < self.open_range[0] and self.open_range[1] < self.max_angle):
+        if not 0.0 < self.travel < self.open_angle <= self.max_angle:
             raise ValueError(
-                f"need success_angle < open_range < {self.max_angle:.3f} rad (no episode starts "
-                f"solved), got {self.success_angle}, {self.open_range}"
+                f"need 0 < travel < open_angle <= {self.max_angle:.3f} rad (the travel must be "
+                f"possible), got travel={self.travel}, open_angle={self.open_angle}"
             )
         if not 0.0 <= self.max_yaw <= np.pi / 4:
             raise ValueError(
@@ -208,7 +210,7 @@ class CloseBox:
   <body name="{LID}" pos="{hx:.6g} 0 {2 * hz:.6g}">
     <inertial pos="{robot.fmt(-L / 2, 0, t / 2)}" mass="{self.lid_mass:.6g}"
               diaginertia="{robot.fmt(*lid_inertia)}"/>
-    <joint name="{LID_JOINT}" type="hinge" axis="0 1 0" range="0 {self.max_angle:.6g}"
+    <joint name="{LID_JOINT}" type="hinge" axis="0 1 0" range="0 {self.open_angle:.6g}"
            limited="true" damping="{self.hinge_damping:.6g}" armature="0.001"
            frictionloss="{self.hinge_friction:.6g}"/>
     <geom name="{LID}" type="box" size="{robot.fmt(L / 2, hy, t / 2)}" pos="{robot.fmt(-L / 2, 0, t / 2)}"
@@ -219,13 +221,14 @@ class CloseBox:
 </body>"""
 
     def sample_layout(self, key: jax.Array) -> BoxLayout:
-        """A random layout: box xy ~ U(region), yaw ~ U(+-max_yaw), lid ~ U(open_range)."""
-        k_xy, k_yaw, k_lid = jax.random.split(key, 3)
+        """A random layout: box xy ~ U(region), yaw ~ U(+-max_yaw); the lid on its open
+        stop at ``open_angle``."""
+        k_xy, k_yaw = jax.random.split(key)
         lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
         hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
         xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)  # box centre ~ U(region)
         yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
-        lid = jax.random.uniform(k_lid, (), minval=self.open_range[0], maxval=self.open_range[1])
+        lid = jnp.float32(self.open_angle)  # RLBench's fixed start (module doc)
         return BoxLayout(box_pose=jnp.concatenate([xy, yaw]), lid_angle=lid)
 
     def layout_qpos(self, layout: BoxLayout) -> jax.Array:
@@ -257,8 +260,9 @@ class CloseBox:
         return self.object_pose(q.at[3].set(0.0))
 
     def success(self, q: jax.Array) -> jax.Array:
-        """1.0 when the lid is within ``success_angle`` of shut, else 0.0."""
-        return (q[3] < self.success_angle).astype(jnp.float32)
+        """1.0 when the lid has travelled more than ``travel`` from ``open_angle``
+        (RLBench's ``JointCondition``), else 0.0."""
+        return (self.open_angle - q[3] > self.travel).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
         """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
@@ -276,6 +280,7 @@ class ExpertConfig(laptop.ExpertConfig):
 
     reach: float = 0.1
     travel_height: float = 0.28
+    reach_back: float = 0.14
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:

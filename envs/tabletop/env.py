@@ -22,6 +22,11 @@ quaternion (w, x, y, z; w >= 0) and the opening between the fingers (m), as
 RLBench's ``gripper_pose`` + ``gripper_open``; ``joints`` [9] the 7 arm joint
 angles (rad) and 2 finger positions (m).
 
+Success: the task's condition on its part of ``qpos`` (``task.success``) and, for a
+task that names them, RLBench's grasp conditions on the gripper's contacts
+(``envs.tabletop.grasp``): ``must_hold`` bodies grasped (``GraspedCondition``),
+``must_release`` bodies not (``NothingGrasped``).
+
 Reward: the task's, success-based (1 on a success step). ``done`` latches on
 success; ``episode_steps`` is the time limit (``done`` at that step too, and
 ``metrics["truncated"]``). ``info`` carries the task's ``object_pose`` and
@@ -42,7 +47,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from envs.tabletop import robot, scene, tasks
+from envs.tabletop import grasp, robot, scene, tasks
 from mjxrobust import render as render_lib
 from mjxrobust import sim
 
@@ -156,6 +161,10 @@ class Tabletop(Env):
             else None
         )
         self.rest_qpos = np.asarray(robot.REST_Q + (0.0, 0.0), np.float32)  # fingers closed
+        hold = tuple(getattr(self.task, "must_hold", ()))
+        release = tuple(getattr(self.task, "must_release", ()))
+        self.hold_ids = grasp.grasp_ids(self.mj_model, hold) if hold else None
+        self.release_ids = grasp.grasp_ids(self.mj_model, release) if release else None
 
     @property
     def model(self) -> mjx.Model:
@@ -195,6 +204,11 @@ class Tabletop(Env):
         # mjx.step, and a reset compiles in seconds instead of tens of seconds. Poses
         # at qpos, as ``sim.advance`` leaves them after a step.
         data = mjx.kinematics(self.sys, data)
+        # No contact is known before the first step: every slot inactive, so a reset
+        # state holds nothing (``envs.tabletop.grasp``).
+        contact = data._impl.contact
+        contact = contact.replace(dist=jnp.ones_like(contact.dist))
+        data = data.replace(_impl=data._impl.replace(contact=contact))
         if self.config.render:
             data = mjx.camlight(self.sys, data)
         info = {"variation": variation, "step": jnp.zeros((), jnp.int32)}
@@ -233,6 +247,16 @@ class Tabletop(Env):
         width = data.qpos[np.asarray(self.ids.finger_qpos)].sum()
         return jnp.concatenate([pos, quat, width[None]])
 
+    def success(self, data: mjx.Data) -> jax.Array:
+        """1.0 on a success state, else 0.0: the task's condition on ``qpos`` and its
+        grasp conditions on ``data``'s contacts (module doc)."""
+        ok = self.task.success(self.task_q(data.qpos))
+        if self.hold_ids is not None:
+            ok = ok * grasp.grasped(data, self.hold_ids)
+        if self.release_ids is not None:
+            ok = ok * grasp.nothing_grasped(data, self.release_ids)
+        return ok
+
     def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:
         """The nominal look: the model's materials, default light, no camera offsets."""
         del key  # deterministic; perturbation suites sample their own
@@ -251,7 +275,7 @@ class Tabletop(Env):
         # ``data``'s poses are at its qpos (``state_at``, ``sim.advance``), so frames and
         # proprio match the reported state.
         q = self.task_q(data.qpos)
-        success = self.task.success(q)
+        success = self.success(data)
         truncated = (info["step"] >= self.config.episode_steps).astype(jnp.float32)
         done = jnp.maximum(done, jnp.maximum(success, truncated))
         info = dict(

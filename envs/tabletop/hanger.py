@@ -152,6 +152,8 @@ class MoveHanger:
     rack_rgb: tuple[float, float, float] = (0.6, 0.45, 0.3)
 
     name: ClassVar[str] = "move_hanger"
+    # RLBench's ``NothingGrasped``: the hanger is let go at success (``envs.tabletop.grasp``).
+    must_release: ClassVar[tuple[str, ...]] = (HANGER,)
     nq: ClassVar[int] = 10  # hanger free joint [7]; rack x, y, yaw
 
     def validate(self) -> None:

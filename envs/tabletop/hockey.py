@@ -161,6 +161,8 @@ class Hockey:
     goal_rgb: tuple[float, float, float] = (0.9, 0.9, 0.9)
 
     name: ClassVar[str] = "hockey"
+    # RLBench's ``GraspedCondition``: the stick is held at success (``envs.tabletop.grasp``).
+    must_hold: ClassVar[tuple[str, ...]] = (STICK,)
     nq: ClassVar[int] = 16  # ball free joint [7]; stick free joint [7]; goal x, y
 
     def validate(self) -> None:

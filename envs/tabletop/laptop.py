@@ -6,6 +6,13 @@ is (almost) closed. Here the laptop is two primitive boxes: a base on the table
 and a lid on a damped hinge at the base's back edge (the edge away from the
 robot), so the screen faces the robot as a laptop in use does.
 
+Success is RLBench's ``JointCondition(Joint('joint'), 1.79)``
+(``rlbench/tasks/close_laptop_lid.py``): the lid's hinge has travelled more than
+``travel`` = 1.79 rad from its start. RLBench's lid starts where its scene file puts
+it, the same every episode (The Colosseum's ``init_episode`` resets it there), so
+here the lid starts at ``open_angle`` every episode (past the 1.79 rad travel, as
+RLBench's must) and the travel ``open_angle - theta`` is read off ``q`` alone.
+
 Coordinates (``q``, the task's part of ``qpos``): the base rides two slide
 joints (world x, y) and a hinge about world z (its yaw), declared on one body
 from the table origin, so the randomly placed base is in ``qpos`` as the slide
@@ -83,9 +90,11 @@ class CloseLaptopLid:
       region_x: (min, max) world x of the base centre, metres.
       region_y: (min, max) world y of the base centre, metres.
       max_yaw: base yaw ~ U(-max_yaw, max_yaw), radians.
-      open_range: (min, max) initial lid angle from closed, radians (past upright,
-        so gravity holds the lid open).
-      success_angle: success is a lid angle below this, radians.
+      open_angle: the lid's initial angle from closed, every episode, radians (past
+        upright, so gravity holds the lid open; more than ``travel``).
+      travel: success is the lid's travel from ``open_angle`` above this, radians
+        (RLBench's ``JointCondition`` threshold, 1.79): a lid angle below
+        ``open_angle - travel`` (6.3 deg with the defaults).
       base_rgb, lid_rgb: colours.
     """
 
@@ -99,8 +108,8 @@ class CloseLaptopLid:
     region_x: tuple[float, float] = (-0.04, 0.04)
     region_y: tuple[float, float] = (-0.1, 0.1)
     max_yaw: float = float(np.deg2rad(20.0))
-    open_range: tuple[float, float] = (float(np.deg2rad(95.0)), float(np.deg2rad(115.0)))
-    success_angle: float = float(np.deg2rad(10.0))
+    open_angle: float = 1.9
+    travel: float = 1.79
     base_rgb: tuple[float, float, float] = (0.25, 0.25, 0.28)
     lid_rgb: tuple[float, float, float] = (0.6, 0.62, 0.66)
 
@@ -110,19 +119,15 @@ class CloseLaptopLid:
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
-        for label, (lo, hi) in (
-            ("region_x", self.region_x),
-            ("region_y", self.region_y),
-            ("open_range", self.open_range),
-        ):
+        for label, (lo, hi) in (("region_x", self.region_x), ("region_y", self.region_y)):
             if not lo < hi:
                 raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
         if min(self.base_half) <= 0.0 or self.lid_length <= 0.0 or self.lid_thickness <= 0.0:
             raise ValueError("laptop dimensions must be positive")
-        if not (self.success_angle < self.open_range[0] and self.open_range[1] < self.max_angle):
+        if not 0.0 < self.travel < self.open_angle < self.max_angle:
             raise ValueError(
-                f"need success_angle < open_range < {self.max_angle:.3f} rad (no episode starts "
-                f"solved), got {self.success_angle}, {self.open_range}"
+                f"need 0 < travel < open_angle < {self.max_angle:.3f} rad (the travel must be "
+                f"possible), got travel={self.travel}, open_angle={self.open_angle}"
             )
         if self.lid_mass <= 0.0 or self.hinge_damping < 0.0 or self.base_damping <= 0.0:
             raise ValueError("lid_mass and base_damping must be positive, hinge_damping >= 0")
@@ -164,13 +169,14 @@ class CloseLaptopLid:
 </body>"""
 
     def sample_layout(self, key: jax.Array) -> LaptopLayout:
-        """A random layout: base xy ~ U(region), yaw ~ U(+-max_yaw), lid ~ U(open_range)."""
-        k_xy, k_yaw, k_lid = jax.random.split(key, 3)
+        """A random layout: base xy ~ U(region), yaw ~ U(+-max_yaw); the lid at
+        ``open_angle``."""
+        k_xy, k_yaw = jax.random.split(key)
         lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
         hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
         xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)
         yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
-        lid = jax.random.uniform(k_lid, (), minval=self.open_range[0], maxval=self.open_range[1])
+        lid = jnp.float32(self.open_angle)  # RLBench's fixed start (module doc)
         return LaptopLayout(base_pose=jnp.concatenate([xy, yaw]), lid_angle=lid)
 
     def layout_qpos(self, layout: LaptopLayout) -> jax.Array:
@@ -204,8 +210,9 @@ class CloseLaptopLid:
         return self.object_pose(q.at[3].set(0.0))
 
     def success(self, q: jax.Array) -> jax.Array:
-        """1.0 when the lid is within ``success_angle`` of closed, else 0.0."""
-        return (q[3] < self.success_angle).astype(jnp.float32)
+        """1.0 when the lid has travelled more than ``travel`` from ``open_angle``
+        (RLBench's ``JointCondition``), else 0.0."""
+        return (self.open_angle - q[3] > self.travel).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
         """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
@@ -231,6 +238,14 @@ class ExpertConfig:
       lateral_tol: largest ``|l|`` that still counts as at the lid.
       xy_tol: TCP counts as above the approach point within this xy distance.
       gain: proportional gain on position and rotation errors.
+      reach_back: ``s`` of the pushing point for a lid leaning far back (0: ``reach`` at
+        every angle): past the free edge, so the hand comes down behind the lid's end
+        and pushes the end forward from below and behind, where at ``reach`` it would
+        come down onto the inner face.
+      back_angles: (start, end) lid angles, radians, over which the pushing point moves
+        linearly from ``reach`` to ``reach_back`` (and ``s_tol`` to ``s_tol_back``).
+      s_tol_back: ``s_tol`` for a lid leaning far back: tight, so the hand coming down
+        behind the lid's end counts as at the lid only once below its plane.
     """
 
     reach: float = 0.095
@@ -242,6 +257,19 @@ class ExpertConfig:
     lateral_tol: float = 0.06
     xy_tol: float = 0.015
     gain: float = 1.0
+    reach_back: float = 0.0
+    back_angles: tuple[float, float] = (2.2, 2.5)
+    s_tol_back: float = 0.012
+
+
+def reach_at(theta: jax.Array, cfg: ExpertConfig) -> tuple[jax.Array, jax.Array]:
+    """``s`` of the pushing point [] and ``s_tol`` [] at lid angle ``theta``
+    (``ExpertConfig.reach_back``)."""
+    if cfg.reach_back <= 0.0:
+        return jnp.asarray(cfg.reach), jnp.asarray(cfg.s_tol)
+    lo, hi = cfg.back_angles
+    w = jnp.clip((theta - lo) / (hi - lo), 0.0, 1.0)
+    return (1.0 - w) * cfg.reach + w * cfg.reach_back, (1.0 - w) * cfg.s_tol + w * cfg.s_tol_back
 
 
 class HingedLid(Protocol):
@@ -268,15 +296,16 @@ def lid_waypoint(task: HingedLid, tcp: jax.Array, q: jax.Array, cfg: ExpertConfi
     hinge, e, n, v = task.lid_frame(q)
     rel = tcp - hinge
     s, o, lat = rel @ e, rel @ n, rel @ v
-    at_lid = (jnp.abs(s - cfg.reach) < cfg.s_tol) & (jnp.abs(lat) < cfg.lateral_tol)
+    reach, s_tol = reach_at(q[3], cfg)
+    at_lid = (jnp.abs(s - reach) < s_tol) & (jnp.abs(lat) < cfg.lateral_tol)
     at_lid = at_lid & (o > 0.0) & (o < cfg.approach + 0.03)
     touching = o < cfg.contact + 0.01
     # Lead the lid only once touching; the lead stops a little past closed (press shut).
     theta = jnp.where(touching, jnp.maximum(q[3] - cfg.lead, -0.05), q[3])
     _, e_w, n_w, _ = task.lid_frame(q.at[3].set(theta))
     lateral = lat * v  # keep the TCP's place along the hinge axis
-    push = hinge + cfg.reach * e_w + cfg.contact * n_w + lateral
-    approach = hinge + cfg.reach * e + cfg.approach * n
+    push = hinge + reach * e_w + cfg.contact * n_w + lateral
+    approach = hinge + reach * e + cfg.approach * n
     above = jnp.linalg.norm(tcp[:2] - approach[:2]) < cfg.xy_tol
     high = tcp[2] > cfg.travel_height - 0.02
     lift = jnp.concatenate([tcp[:2], jnp.asarray([cfg.travel_height])])

@@ -148,6 +148,8 @@ class MeatOnGrill:
     grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
 
     name: ClassVar[str] = "meat_on_grill"
+    # RLBench's ``NothingGrasped``: the steak is let go at success (``envs.tabletop.grasp``).
+    must_release: ClassVar[tuple[str, ...]] = (MEAT,)
     nq: ClassVar[int] = 10  # meat free joint [7]; grill x, y, yaw
 
     def validate(self) -> None:

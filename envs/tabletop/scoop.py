@@ -187,6 +187,8 @@ class ScoopWithSpatula:
     solver_iterations: int = 10
 
     name: ClassVar[str] = "scoop_with_spatula"
+    # RLBench's ``GraspedCondition``: the spatula is held at success (``envs.tabletop.grasp``).
+    must_hold: ClassVar[tuple[str, ...]] = (SPATULA,)
     nq: ClassVar[int] = 14  # cube free joint [7]; spatula free joint [7]
 
     def validate(self) -> None:
