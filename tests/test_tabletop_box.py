@@ -19,7 +19,9 @@ from tabletop_sim import expert_rollout
 from envs.tabletop import box, robot
 
 NUM_EPISODES = 8
-STEPS = 100
+# The env's whole episode: from its 155 deg start the lid first travels 2.6 rad at step
+# 98 on average over 100 expert episodes (docs/tabletop.md).
+STEPS = 150
 
 
 @pytest.fixture(scope="module")

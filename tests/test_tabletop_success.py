@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from envs.tabletop import box, grasp, hanger, hockey, laptop, meat, robot, scoop
+from envs.tabletop import box, drawer, grasp, hanger, hockey, laptop, meat, robot, scoop
 from envs.tabletop.env import Tabletop, TabletopConfig
 
 SQUEEZE = 0.0005  # m each pad presses into a held object (soft contacts do, ~0.4 mm)
@@ -256,6 +256,14 @@ def test_box_travel_2_5_vs_2_7_rad():
     task = box.CloseBox()  # open_angle 2.7: travel 2.5 leaves the lid 0.2 rad open
     assert float(task.success(jnp.asarray([0.0, 0.0, 0.0, 2.7 - 2.5]))) == 0.0
     assert float(task.success(jnp.asarray([0.0, 0.0, 0.0, 2.7 - 2.7]))) == 1.0
+
+
+def test_drawer_travel_is_strictly_above_rlbench_s_0_15_m():
+    task = drawer.OpenDrawer()  # the bottom drawer; every drawer starts shut (0)
+    chest = [0.19, -0.03, 0.2]
+    for opening, expected in ((0.15, 0.0), (0.1501, 1.0), (0.149, 0.0)):
+        q = jnp.asarray(chest + [opening, 0.0, 0.0], jnp.float32)
+        assert float(task.success(q)) == expected, opening
 
 
 def test_lid_settings_are_checked():

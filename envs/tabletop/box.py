@@ -37,8 +37,8 @@ the lid shut.
 The expert (``make_expert``) is the laptop's memoryless waypoint law
 (``laptop.lid_waypoint``) with the box's heights: the lid closes towards the
 robot, so the gripper (closed, pointing down) travels above the open lid, comes
-down behind it, on its outer face's side, and pushes that face along its
-closing arc.
+down behind it, on its outer face's side (below the lid's end while the lid leans
+far back), and pushes that face along its closing arc.
 """
 
 from __future__ import annotations
@@ -273,9 +273,13 @@ class CloseBox:
 class ExpertConfig(laptop.ExpertConfig):
     """The laptop expert's waypoints and gains (``laptop.ExpertConfig``) set for the box.
 
-    The box's hinge is 8 cm up and its open lid's free edge up to 0.21 m above the
-    table (at 100 deg), so the gripper travels higher than over the laptop; the pushing
-    point sits a little farther along the longer lid (0.136 m against 0.12 m).
+    The box's hinge is 8 cm up and the lid's free edge rises to 0.22 m above the table
+    as it swings upright, so the gripper travels higher than over the laptop; the
+    pushing point sits a little farther along the longer lid (0.136 m against 0.12 m).
+    The lid starts leaning 65 deg back past upright (its outer face turned down): there
+    the pushing point is 4 mm past the free edge (``reach_back``), so the hand comes
+    down behind the lid's end, below its plane, and pushes the end up and forward;
+    from 126 to 143 deg open (``back_angles``) it moves back to ``reach``.
     """
 
     reach: float = 0.1

@@ -328,8 +328,9 @@ class OpenDrawer:
         return self.object_pose(q.at[3 + self.index].set(self.success_distance))
 
     def success(self, q: jax.Array) -> jax.Array:
-        """1.0 when the chosen drawer is open by at least ``success_distance``, else 0.0."""
-        return (q[3 + self.index] >= self.success_distance).astype(jnp.float32)
+        """1.0 when the chosen drawer is open by more than ``success_distance`` (RLBench's
+        ``JointCondition(drawer_joint, 0.15)``: travel from shut, strictly above), else 0.0."""
+        return (q[3 + self.index] > self.success_distance).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
         """Sparse success reward, as RLBench's: 1 on a success state, else 0."""

@@ -15,11 +15,11 @@ rail on two contacts, one per arm, slides back to its apex.
 
 Success: the apex lies over the second rail (within ``across_tol`` across it and
 within the rail's length along it) at the height of a hook resting on it, within
-``rest_tol``. RLBench's condition that nothing is
-grasped is not in the task's ``q`` (the robot's joints are not: ``tasks.Task``);
-the height band stands in for it, as a hanger held above the rail (the expert
-lets go ``release_clearance`` above it) is out of the band. A hanger resting on
-the rail stays there, so success is a state of ``q`` that persists.
+``rest_tol``. RLBench's second condition, ``NothingGrasped``, is ``must_release``:
+the env adds it from the gripper's contacts (``envs.tabletop.grasp``), so a hanger
+on the rail still held between the pads is no success. A hanger held above the rail
+(the expert lets go ``release_clearance`` above it) is out of the height band too,
+and a hanger resting on the rail stays there, so success persists once let go.
 
 Coordinates (``q``, the task's part of ``qpos``): the hanger's free joint [7]
 (the apex, quaternion), then the rack's x, y and yaw on two slide

@@ -12,7 +12,9 @@ through the goal's mouth.
 
 Success: the ball centre lies inside the goal, at least ``ball_radius`` past the
 mouth (the whole ball behind the mouth line) and within the side walls, and the ball
-rests on the table (not lifted).
+rests on the table (not lifted); and, RLBench's ``GraspedCondition`` (``must_hold``,
+added by the env from the gripper's contacts: ``envs.tabletop.grasp``), the stick is
+held.
 
 Coordinates (``q``, the task's part of ``qpos``): the ball's free joint [7]
 (position, quaternion), the stick's free joint [7], then the goal's x and y on two

@@ -10,11 +10,11 @@ its top and its lid open behind it, on the side away from the robot.
 
 Success: the meat centre lies over the grate (inside its rectangle, in the
 grill's frame) at the height of a steak lying flat on it, within ``rest_tol``.
-RLBench's second condition, nothing grasped, is not in the task's ``q`` (the
-robot's joints are not: ``tasks.Task``); the height band stands in for it, as
-a steak held above the grate (the expert lets go ``place_clearance`` above it)
-is out of the band. A steak resting on the grate stays there, so success is a
-state of ``q`` that persists.
+RLBench's second condition, ``NothingGrasped``, is ``must_release``: the env
+adds it from the gripper's contacts (``envs.tabletop.grasp``), so a steak on the
+grate still held between the pads is no success. A steak held above the grate (the
+expert lets go ``place_clearance`` above it) is out of the height band too, and a
+steak resting on the grate stays there, so success persists once let go.
 
 Coordinates (``q``, the task's part of ``qpos``): the meat's free joint [7]
 (position, quaternion), then the grill's x, y and yaw on two slide joints and a

@@ -14,7 +14,9 @@ from it, the cube beyond.
 Success: the cube centre lies over the spatula's head (the blade's rectangle and
 the bevel in front of it, in the blade's frame), at the height of a cube resting
 on the blade's top within ``rest_tol`` (in the blade's frame, so a tilted blade
-counts), and at least ``lift_height`` above its resting height on the table.
+counts), and at least ``lift_height`` above its resting height on the table; and,
+RLBench's ``GraspedCondition`` (``must_hold``, added by the env from the gripper's
+contacts: ``envs.tabletop.grasp``), the spatula is held.
 
 Coordinates (``q``, the task's part of ``qpos``): the cube's free joint [7]
 (position, quaternion), then the spatula's free joint [7] (its body origin is the

@@ -56,8 +56,12 @@ class Task(Protocol):
     ``q`` is the task's part of ``qpos`` (module doc) and ``nq`` its length. Poses
     are (x, y, z, yaw) [4] in the world frame, metres and radians; ``object_pose``
     is the object the task moves, ``target_pose`` where it should go (the STL
-    metrics follow the pair). Optional: ``cameras`` (the env's default camera list)
-    and ``solver_iterations`` (``env.build_mj_model``).
+    metrics follow the pair). Optional: ``cameras`` (the env's default camera list),
+    ``solver_iterations`` (``env.build_mj_model``), and RLBench's grasp conditions,
+    which the env adds to ``success`` from the gripper's contacts
+    (``envs.tabletop.grasp``): ``must_hold`` (body names grasped at success,
+    ``GraspedCondition``) and ``must_release`` (graspable bodies none of which may be
+    grasped, ``NothingGrasped``).
     """
 
     name: ClassVar[str]
