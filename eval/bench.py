@@ -272,9 +272,9 @@ class ParamsBench:
 
 def preset_param_counts(preset: str) -> dict[str, Any]:
     """Total and learnable parameters of a preset's policy, whole and per camera encoder."""
+    from lab.configs.imitation import PRESETS
     from mjxrobust.agents.imitation import networks
     from mjxrobust.nets import projection
-    from train.configs.imitation import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")

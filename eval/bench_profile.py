@@ -276,7 +276,7 @@ def trace_calls(fn: Callable[[Any], Any], state: Any, calls: int) -> tuple[Any, 
 
 def _imitation_chunk(cfg: ProfileBench):
     from eval import bench_train
-    from train.configs.imitation import PRESETS
+    from lab.configs.imitation import PRESETS
 
     exp = PRESETS[cfg.preset]()
     tb = bench_train.TrainBench(
@@ -301,9 +301,9 @@ def _imitation_chunk(cfg: ProfileBench):
 
 
 def _rl_chunk(cfg: ProfileBench):
+    from lab.configs.rl import PRESETS
     from mjxrobust.agents import rl
     from train import rl as rl_train
-    from train.configs.rl import PRESETS
 
     exp = PRESETS[cfg.preset]()
     env_cfg = exp.env
@@ -338,7 +338,7 @@ def _rl_chunk(cfg: ProfileBench):
 
 def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
     """Profiles the preset's chunk; prints and writes the breakdown."""
-    from train.configs import imitation, rl
+    from lab.configs import imitation, rl
 
     if cfg.chunk < 1 or cfg.chunks < 1 or cfg.seeds < 1:
         raise ValueError("--chunk, --chunks and --seeds must be >= 1")

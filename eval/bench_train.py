@@ -78,7 +78,7 @@ def experiment(
 ):
     """The preset with the benchmark's data, batch (``batch_size`` on each of
     ``num_devices``), compute dtype and frame cache."""
-    from train.configs.imitation import PRESETS
+    from lab.configs.imitation import PRESETS
 
     if cfg.preset not in PRESETS:
         raise ValueError(f"unknown preset {cfg.preset!r}; presets: {', '.join(sorted(PRESETS))}")

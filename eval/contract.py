@@ -38,7 +38,7 @@ class ContractCli:
 def policy_side(env_name: str) -> dict[str, Any]:
     """The presets training on ``env_name``: their observation history ``To`` and the
     actions of a chunk executed per policy call ``Ta`` (1 for the RL agents)."""
-    from train.configs import imitation, rl
+    from lab.configs import imitation, rl
 
     out: dict[str, Any] = {}
     for name, make in sorted(imitation.PRESETS.items()):

@@ -23,7 +23,6 @@ rollout that takes the model as an argument.
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -38,13 +37,14 @@ from tqdm import tqdm
 from envs.insertion import variants
 from eval import inspect as inspect_lib
 from eval import rl_robustness
+from lab import rundir
+from lab.configs.rl import ExperimentConfig
 from mjxrobust import viz
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.agents.rl import networks as nets
 from mjxrobust.rollout import episode_keys
 from train import rl as train_rl
-from train.configs.rl import ExperimentConfig
 
 PICTURE = "fused_latents"
 
@@ -92,14 +92,8 @@ def check_parts(parts: Sequence[int]) -> None:
 
 
 def is_rl_run(path: str | pathlib.Path) -> bool:
-    """Whether ``path`` holds the ``config.json`` of ``train.rl`` (an "agent" entry; an
-    imitation run's has a "policy")."""
-    config = pathlib.Path(path) / "config.json"
-    try:
-        data = json.loads(config.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and "agent" in data and "policy" not in data
+    """Whether ``path`` holds the ``config.json`` of ``train.rl`` (``lab.rundir.run_kind``)."""
+    return rundir.run_kind(path) == "rl"
 
 
 def rl_run_in(args: Sequence[str]) -> bool:

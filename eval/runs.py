@@ -15,22 +15,16 @@ task's index fed to the policy).
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
-import types
-import typing
 from typing import Any
 
+from lab import rundir
+from lab.configs.imitation import LEGACY_VALUES, ExperimentConfig
 from mjxrobust.agents.imitation import learner
 from mjxrobust.agents.imitation.config import PolicyConfig
 from mjxrobust.checkpoint import Checkpointer, abstract_state
 from mjxrobust.data import normalize as norm_lib
 from train import imitation
-from train.configs.imitation import ExperimentConfig
-
-# Fields that runs written before the field existed did not have, with the
-# value those runs used (which may differ from today's default).
-LEGACY_VALUES = {"action_mode": "absolute"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,86 +76,16 @@ def for_task(run: LoadedRun, task: str) -> LoadedRun:
     return dataclasses.replace(run, config=config, task_index=tasks.index(task))
 
 
-def _convert(tp: Any, value: Any, where: str, defaulted: list[str]) -> Any:
-    """``value`` (parsed JSON) as type ``tp``: dataclasses, paths, tuples, optionals."""
-    origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, where, defaulted)
-    if origin in (typing.Union, types.UnionType):
-        if value is None:
-            return None
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _convert(args[0], value, where, defaulted) if len(args) == 1 else value
-    if tp is pathlib.Path:
-        return pathlib.Path(value)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        elem = args[0] if args else Any
-        return tuple(_convert(elem, v, where, defaulted) for v in value)
-    if tp is float and isinstance(value, int):
-        return float(value)
-    return value
-
-
-def _build(cls: type, data: Any, where: str, defaulted: list[str]) -> Any:
-    """The dataclass ``cls`` from a JSON dict; unknown keys are an error, missing ones default."""
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected an object, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(
-            f"{where}: unknown field(s) {unknown} (a run from another version of the code?); "
-            f"valid fields: {sorted(fields)}"
-        )
-    kwargs = {}
-    for name in fields:
-        path = f"{where}.{name}" if where else name
-        if name in data:
-            kwargs[name] = _convert(hints[name], data[name], path, defaulted)
-        else:
-            defaulted.append(path)
-            if name in LEGACY_VALUES:
-                kwargs[name] = LEGACY_VALUES[name]
-    return cls(**kwargs)
-
-
 def load_config(run_dir: str | pathlib.Path) -> tuple[ExperimentConfig, tuple[str, ...]]:
     """The run's ``ExperimentConfig`` from ``config.json`` and the fields that defaulted."""
-    run_dir = check_run_dir(run_dir)
-    try:
-        data = json.loads((run_dir / "config.json").read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{run_dir / 'config.json'} is not valid JSON ({err})") from None
-    defaulted: list[str] = []
-    cfg = _build(ExperimentConfig, data, "", defaulted)
+    cfg, defaulted = rundir.load_config(run_dir, ExperimentConfig, LEGACY_VALUES)
     cfg.policy.validate()
-    return cfg, tuple(defaulted)
-
-
-def _run_dirs_near(path: pathlib.Path) -> list[str]:
-    parent = path.parent if path.parent.is_dir() else pathlib.Path(".")
-    return sorted(
-        str(p)
-        for p in parent.iterdir()
-        if (p / "config.json").exists() and (p / "checkpoints").is_dir()
-    )
+    return cfg, defaulted
 
 
 def check_run_dir(run_dir: str | pathlib.Path) -> pathlib.Path:
     """The path if it is a run directory, else ValueError naming the run directories nearby."""
-    path = pathlib.Path(run_dir)
-    if not (path / "config.json").is_file() or not (path / "checkpoints").is_dir():
-        nearby = _run_dirs_near(path)
-        hint = (
-            f"run directories in {path.parent}: {', '.join(nearby)}"
-            if nearby
-            else ("train one with `python -m train.imitation PRESET --run-dir DIR`")
-        )
-        what = "does not exist" if not path.exists() else "holds no config.json and checkpoints/"
-        raise ValueError(f"{path} {what}, so it is not a run directory; {hint}")
-    return path
+    return rundir.check_run_dir(run_dir)
 
 
 def _abstract_state(policy: PolicyConfig) -> Any:

@@ -179,7 +179,7 @@ def _write_run(run_dir, policy, obs_mode="hybrid"):
     from mjxrobust.checkpoint import Checkpointer
     from mjxrobust.data import normalize as norm_lib
     from train import imitation
-    from train.configs.imitation import ExperimentConfig
+    from lab.configs.imitation import ExperimentConfig
 
     cfg = ExperimentConfig(name=run_dir.name, run_dir=run_dir, obs_mode=obs_mode, policy=policy)
     imitation.prepare_run_dir(cfg)

@@ -12,7 +12,7 @@ import pytest
 from eval import inspect_rl
 from mjxrobust.agents.rl import learner
 from train import rl as train_rl
-from train.configs import rl as rl_configs
+from lab.configs import rl as rl_configs
 
 PARTS = (1, 4)  # 2 leads vs 4 in line: other models, other F/T readings and target depth
 

@@ -24,7 +24,7 @@ from mjxrobust.data.batches import (
     per_task_batch_size,
 )
 from train import imitation
-from train.configs.imitation import DISDP_TASKS, PRESETS, colosseum_tasks
+from lab.configs.imitation import DISDP_TASKS, PRESETS, colosseum_tasks
 
 TASKS = ("slide_block_to_target", "close_laptop_lid")
 

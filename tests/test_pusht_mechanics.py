@@ -15,7 +15,7 @@ from envs.pusht import mechanics
 from envs.pusht.env import PushT, PushTConfig
 from eval import report, robustness
 from train import imitation
-from train.configs import imitation as configs
+from lab.configs import imitation as configs
 
 V = 0.1  # tool speed of the cases below, m/s
 

@@ -21,14 +21,15 @@ import numpy as np
 import pytest
 
 from envs.pusht.geometry import COVERAGE_METHOD
+from lab import rundir
+from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 from mjxrobust import fileio
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
 from mjxrobust.data import StoreError, StoreWriter, save_store
 from mjxrobust.logging import JsonlLogger
 from train import collect as collect_lib
-from train import imitation, rundir
-from train.configs.imitation import PRESETS, EvalConfig, TrainConfig
+from train import imitation
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 HOLD_LOCK = """

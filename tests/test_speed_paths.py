@@ -16,8 +16,8 @@ from mjxrobust.agents.imitation import learner
 from mjxrobust.agents.rl.config import SACConfig
 from mjxrobust.nets.cnn import ConvEncoder
 from train import imitation
-from train.configs.imitation import PRESETS
-from train.configs.rl import PRESETS as PRESETS_RL
+from lab.configs.imitation import PRESETS
+from lab.configs.rl import PRESETS as PRESETS_RL
 
 
 def test_auto_compute_dtype_is_bfloat16_on_accelerators_only():

@@ -23,7 +23,7 @@ from envs import registry
 from envs.tabletop import libero, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
 from eval import suites
-from train.configs.imitation import PRESETS
+from lab.configs.imitation import PRESETS
 
 STEPS = 150  # the env's episode; the expert needs about 75-115 steps
 GOAL = "libero_goal_cheese_plate"

@@ -14,7 +14,7 @@ import pytest
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
 from train import imitation
-from train.configs.imitation import PRESETS, EvalConfig, TrainConfig
+from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 
 
 @pytest.fixture(scope="module")

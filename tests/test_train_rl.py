@@ -25,7 +25,7 @@ import pytest
 
 from eval import rl_robustness
 from train import rl as train_rl
-from train.configs import rl as rl_configs
+from lab.configs import rl as rl_configs
 
 
 @contextlib.contextmanager

@@ -64,8 +64,8 @@ from typing import Annotated, Any
 
 import tyro
 
-from train import rundir
-from train.configs.imitation import PRESETS, ExperimentConfig
+from lab import rundir
+from lab.configs.imitation import PRESETS, ExperimentConfig
 
 STAGES = ("collect", "train", "probe", "eval")
 # A run name: a run directory's name and a table column.

@@ -26,12 +26,12 @@ import tyro
 from tqdm import tqdm
 
 from envs import registry
+from lab import rundir
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
 from mjxrobust.data import StoreWriter, load_store
 from mjxrobust.fileio import atomic_write_json, atomic_write_text
 from mjxrobust.rollout import default_record, episode_keys, make_rollout
-from train import rundir
 
 # Host memory one batch of rendered frames may take.
 FRAME_BYTES_PER_BATCH = 2 * 2**30

@@ -44,6 +44,8 @@ import tyro
 
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
+from lab import rundir
+from lab.configs.imitation import LEGACY_VALUES, PRESETS, ExperimentConfig
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import sharding
 from mjxrobust.agents.imitation import learner
@@ -67,8 +69,6 @@ from mjxrobust.logging import (
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
 from train import collect as collect_lib
-from train import rundir
-from train.configs.imitation import PRESETS, ExperimentConfig
 
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
 # moved elsewhere resumes there; ``data.frame_cache``: the same batches either way).
@@ -86,9 +86,9 @@ def resumable_changes(cfg: ExperimentConfig) -> tuple[str, ...]:
 
 def prepare_run_dir(cfg: ExperimentConfig, write: bool = True) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
-    (``train.rundir``), and (``write``) records the config."""
+    (``lab.rundir``), and (``write``) records the config."""
     return rundir.prepare(
-        cfg.resolved_run_dir, cfg, resumable_changes(cfg), ExperimentConfig(), write=write
+        cfg.resolved_run_dir, cfg, resumable_changes(cfg), ExperimentConfig(), LEGACY_VALUES, write
     )
 
 

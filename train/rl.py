@@ -43,25 +43,22 @@ from envs import registry
 from envs.insertion import env as insertion_env
 from envs.insertion import variants
 from envs.insertion.env import InsertionConfig
+from lab import rundir
+from lab.configs.rl import LEGACY_VALUES, PRESETS, ExperimentConfig
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.checkpoint import Checkpointer, abstract_state
-from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
+from mjxrobust.fileio import atomic_write_json, atomic_write_text
 from mjxrobust.logging import (
     JsonlLogger,
     ProgressBar,
     check_finite,
 )
 from mjxrobust.rollout import episode_keys
-from train import rundir
-from train.configs.rl import PRESETS, ExperimentConfig
 
 # Fields that may change between a run and its resumption (``run_dir``: a run directory
 # moved elsewhere resumes there).
 RESUMABLE_CHANGES = ("run_dir", "train.env_steps", "train.max_minutes", "eval")
-# Fields added since runs began whose new default changes the objective, with the value
-# that reproduces those runs (``train.rundir.with_new_defaults``).
-LEGACY_VALUES = {"agent.kl_balance": None}
 FAST_COMPILE = {"xla_backend_optimization_level": 0}
 TASK = "insertion"
 
@@ -71,7 +68,7 @@ TASK = "insertion"
 
 def prepare_run_dir(cfg: ExperimentConfig, write: bool = True) -> pathlib.Path:
     """Creates the run directory, or checks that an existing one holds the same experiment
-    (``train.rundir``), and (``write``) records the config."""
+    (``lab.rundir``), and (``write``) records the config."""
     return rundir.prepare(
         cfg.resolved_run_dir, cfg, RESUMABLE_CHANGES, ExperimentConfig(), LEGACY_VALUES, write
     )
@@ -91,16 +88,8 @@ def check_counts(cfg: ExperimentConfig) -> None:
 
 def load_config(run_dir: str | pathlib.Path) -> ExperimentConfig:
     """The ``ExperimentConfig`` of a run directory's ``config.json``."""
-    from eval import runs  # the JSON -> dataclass reader of the imitation runs
-
-    run_dir = pathlib.Path(run_dir)
-    if not (run_dir / "config.json").is_file() or not (run_dir / "checkpoints").is_dir():
-        raise ValueError(
-            f"{run_dir} holds no config.json and checkpoints/, so it is not an RL run "
-            "directory; train one with `python -m train.rl PRESET --run-dir DIR`"
-        )
-    data = read_json(run_dir / "config.json")
-    return runs._build(ExperimentConfig, data, "", []).validate()
+    cfg, _ = rundir.load_config(run_dir, ExperimentConfig, LEGACY_VALUES, kind="rl")
+    return cfg.validate()
 
 
 # -- env, curriculum and training chunk --------------------------------------------------

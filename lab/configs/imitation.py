@@ -20,11 +20,15 @@ from typing import Literal
 
 from envs import registry
 from envs.tabletop import libero as tabletop_libero
+from lab import rundir
 from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
-from train import rundir
 
 ObsMode = Literal["image", "hybrid", "state"]
 ActionMode = Literal["absolute", "delta"]
+# Fields added since runs began whose value changes what a run does, with the value that
+# reproduces runs from before (``lab.rundir``: resuming and loading a run alike).
+LEGACY_VALUES = {"action_mode": "absolute"}
+
 PROPRIO_DIM = {"image": 0, "hybrid": 2, "state": 6}
 
 
@@ -153,7 +157,7 @@ class ExperimentConfig:
         return self.run_dir or pathlib.Path("runs") / self.name
 
     def seed_runs(self) -> tuple[ExperimentConfig, ...]:
-        """The runs of ``--seeds`` (``train.rundir.seed_runs``); ``(self,)`` without."""
+        """The runs of ``--seeds`` (``lab.rundir.seed_runs``); ``(self,)`` without."""
         return rundir.seed_runs(self)
 
     @property

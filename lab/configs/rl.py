@@ -28,8 +28,12 @@ from collections.abc import Callable
 from typing import Literal
 
 from envs.insertion.env import InsertionConfig
+from lab import rundir
 from mjxrobust.agents.rl.config import SACConfig, default_config, tiny_config
-from train import rundir
+
+# Fields added since runs began whose new default changes the objective, with the value
+# that reproduces those runs (``lab.rundir``: resuming and loading a run alike).
+LEGACY_VALUES = {"agent.kl_balance": None}
 
 STATE_KEYS = ("proprio", "twist", "force")
 SaveBuffer = Literal["auto", "always", "never"]
@@ -145,7 +149,7 @@ class ExperimentConfig:
         return self.run_dir or pathlib.Path("runs") / self.name
 
     def seed_runs(self) -> tuple[ExperimentConfig, ...]:
-        """The runs of ``--seeds`` (``train.rundir.seed_runs``); ``(self,)`` without."""
+        """The runs of ``--seeds`` (``lab.rundir.seed_runs``); ``(self,)`` without."""
         return rundir.seed_runs(self)
 
     def validate(self) -> ExperimentConfig:

@@ -1,4 +1,4 @@
-"""Run directories of the training launchers: one experiment per directory, resumable.
+"""Run directories: one experiment per directory, resumable, and its config loaded back.
 
 ``train.imitation`` and ``train.rl`` keep an experiment's config in
 ``RUN_DIR/config.json``. Re-running a command checks that the directory holds the same
@@ -11,6 +11,13 @@ A launcher calls ``prepare(..., write=False)`` first and records the config only
 the run's inputs have loaded, so a start that fails (a wrong demo path, say) leaves no config behind to refuse
 the corrected command. ``lock`` keeps a second process out of a directory in use, and
 ``check_counts`` refuses a negative or zero count before anything is written.
+
+``load_config`` reads a run's ``config.json`` back into its config dataclass, the one
+reader of every run kind (``run_kind``). Fields added since a run was written get a
+value by one scheme, the config module's ``LEGACY_VALUES`` ("field" or
+"section.field" -> the value that reproduces runs from before), both when a run
+resumes (``with_new_defaults``) and when it is loaded; other added fields take
+today's default.
 """
 
 from __future__ import annotations
@@ -23,8 +30,10 @@ import math
 import os
 import pathlib
 import sys
+import types
+import typing
 from collections.abc import Iterable, Iterator
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -59,12 +68,18 @@ def with_new_defaults(
     """``old`` (a saved config) with the fields added to the configs since it was written,
     where ``new`` holds their default (``defaults``), so runs from before still resume.
 
-    ``legacy`` ("section.key" -> value) names added fields whose default changes what a
-    run does, with the value that reproduces runs from before: those take that value, so
-    resuming such a run with the new default is a different experiment (ValueError in
-    ``prepare``) unless the command passes the legacy value."""
+    ``legacy`` ("key" or "section.key" -> value) names added fields whose default changes
+    what a run does, with the value that reproduces runs from before: those take that
+    value, so resuming such a run with the new default is a different experiment
+    (ValueError in ``prepare``) unless the command passes the legacy value."""
     legacy = legacy or {}
     out = dict(old)
+    for key, value in new.items():  # top-level fields
+        if key not in old and key in legacy:
+            out[key] = legacy[key]
+        elif key not in old and key in defaults and not isinstance(value, dict):
+            if defaults[key] == value:
+                out[key] = value
     for section, fields in new.items():
         if not isinstance(fields, dict) or not isinstance(old.get(section), dict):
             continue
@@ -78,6 +93,14 @@ def with_new_defaults(
             elif base[key] == value:
                 out[section][key] = value
     return out
+
+
+def _saved_has(saved: dict[str, Any], field: str) -> bool:
+    """Whether a saved config holds ``field`` ("key" or "section.key")."""
+    part, _, key = field.partition(".")
+    if not key:
+        return part in saved
+    return isinstance(saved.get(part), dict) and key in saved[part]
 
 
 def _differences(old: Any, new: Any, where: str = "") -> list[str]:
@@ -127,8 +150,7 @@ def prepare(
             hints = [
                 f" (it began before --{k.replace('_', '-')} existed, which it ran as {v})"
                 for k, v in (legacy or {}).items()
-                if k.partition(".")[2] not in saved.get(k.partition(".")[0], {})
-                and k.partition(".")[0] in diff
+                if not _saved_has(saved, k) and k.partition(".")[0] in diff
             ]
             raise ValueError(
                 f"{run_dir} holds a different experiment (fields {diff} differ: "
@@ -188,6 +210,130 @@ def exit_interrupted(run_dir: pathlib.Path, unit: str) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(130)
+
+
+# -- loading a run's config ------------------------------------------------------------
+
+RunKind = Literal["imitation", "rl"]
+# The launcher that trains each kind of run, for the hint of a wrong directory.
+TRAIN_COMMANDS = {"imitation": "python -m train.imitation", "rl": "python -m train.rl"}
+
+
+def run_kind(run_dir: str | pathlib.Path) -> RunKind | None:
+    """Which launcher wrote ``run_dir/config.json``: "rl" (``train.rl``: an "agent"
+    entry), "imitation" (``train.imitation``: a "policy"), None when it is neither or
+    does not read."""
+    try:
+        data = json.loads((pathlib.Path(run_dir) / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    if "policy" in data:
+        return "imitation"
+    return "rl" if "agent" in data else None
+
+
+def _run_dirs_near(path: pathlib.Path) -> list[str]:
+    parent = path.parent if path.parent.is_dir() else pathlib.Path(".")
+    return sorted(
+        str(p)
+        for p in parent.iterdir()
+        if (p / "config.json").exists() and (p / "checkpoints").is_dir()
+    )
+
+
+def check_run_dir(run_dir: str | pathlib.Path, kind: RunKind | None = None) -> pathlib.Path:
+    """The path if it is a run directory (of ``kind``, when given), else ValueError
+    naming the run directories nearby, or the command that trains one."""
+    path = pathlib.Path(run_dir)
+    if not (path / "config.json").is_file() or not (path / "checkpoints").is_dir():
+        nearby = _run_dirs_near(path)
+        commands = [TRAIN_COMMANDS[kind]] if kind else list(TRAIN_COMMANDS.values())
+        hint = (
+            f"run directories in {path.parent}: {', '.join(nearby)}"
+            if nearby
+            else "train one with " + " or ".join(f"`{c} PRESET --run-dir DIR`" for c in commands)
+        )
+        what = "does not exist" if not path.exists() else "holds no config.json and checkpoints/"
+        name = {"rl": "an RL run directory", "imitation": "an imitation run directory"}
+        raise ValueError(f"{path} {what}, so it is not {name.get(kind, 'a run directory')}; {hint}")
+    return path
+
+
+def _convert(tp: Any, value: Any, where: str, legacy: dict[str, Any], defaulted: list) -> Any:
+    """``value`` (parsed JSON) as type ``tp``: dataclasses, paths, tuples, optionals."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return from_json(tp, value, legacy, where, defaulted)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(args[0], value, where, legacy, defaulted) if len(args) == 1 else value
+    if tp is pathlib.Path:
+        return pathlib.Path(value)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        elem = args[0] if args else Any
+        return tuple(_convert(elem, v, where, legacy, defaulted) for v in value)
+    if tp is float and isinstance(value, int):
+        return float(value)
+    return value
+
+
+def from_json(
+    cls: type,
+    data: Any,
+    legacy: dict[str, Any] | None = None,
+    where: str = "",
+    defaulted: list[str] | None = None,
+) -> Any:
+    """The dataclass ``cls`` from a JSON dict (``as_json``'s inverse). Unknown keys are
+    an error; a missing one takes its ``legacy`` value ("field" or "section.field",
+    as ``with_new_defaults``) or today's default, and its path is added to ``defaulted``."""
+    legacy = legacy or {}
+    defaulted = [] if defaulted is None else defaulted
+    if not isinstance(data, dict):
+        raise ValueError(f"{where or 'config'}: expected an object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(
+            f"{where or 'config'}: unknown field(s) {unknown} (a run from another version of "
+            f"the code?); valid fields: {sorted(fields)}"
+        )
+    kwargs = {}
+    for name in fields:
+        path = f"{where}.{name}" if where else name
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], path, legacy, defaulted)
+        else:
+            defaulted.append(path)
+            if path in legacy:
+                kwargs[name] = legacy[path]
+    return cls(**kwargs)
+
+
+def load_config(
+    run_dir: str | pathlib.Path,
+    cls: type,
+    legacy: dict[str, Any] | None = None,
+    kind: RunKind | None = None,
+) -> tuple[Any, tuple[str, ...]]:
+    """``(config, defaulted)``: the run's ``config.json`` as the dataclass ``cls``
+    (``from_json``) and the fields it lacked, which took their ``legacy`` value or
+    today's default. ValueError when ``run_dir`` is not a run directory (of ``kind``)
+    or its ``config.json`` does not parse."""
+    run_dir = check_run_dir(run_dir, kind)
+    try:
+        data = json.loads((run_dir / "config.json").read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{run_dir / 'config.json'} is not valid JSON ({err})") from None
+    defaulted: list[str] = []
+    cfg = from_json(cls, data, legacy, "", defaulted)
+    return cfg, tuple(defaulted)
 
 
 # -- seeds side by side ------------------------------------------------------------------
