@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from eval import robustness, runs, suites
+from eval import robustness, suites
+from lab import runs
 from mjxrobust import memory, sharding
 from mjxrobust.agents.imitation import learner
 from mjxrobust.data import normalize as norm_lib

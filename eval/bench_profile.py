@@ -301,9 +301,9 @@ def _imitation_chunk(cfg: ProfileBench):
 
 
 def _rl_chunk(cfg: ProfileBench):
+    from lab import rl as rl_lab
     from lab.configs.rl import PRESETS
     from mjxrobust.agents import rl
-    from train import rl as rl_train
 
     exp = PRESETS[cfg.preset]()
     env_cfg = exp.env
@@ -319,12 +319,12 @@ def _rl_chunk(cfg: ProfileBench):
     exp = dataclasses.replace(
         exp, env=env_cfg, agent=agent, train=dataclasses.replace(exp.train, chunk=cfg.chunk)
     )
-    env = rl_train.make_env(exp)
-    agent_cfg = rl_train.agent_config(exp)
+    env = rl_lab.make_env(exp)
+    agent_cfg = rl_lab.agent_config(exp)
     keys = jax.random.split(jax.random.key(exp.seed), cfg.seeds)
-    init = rl_train._compile(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
-    run = rl_train.strong_types(init(keys))
-    chunk = rl_train._compile(jax.vmap(rl_train.make_chunk(env, exp)), exp, run, donate_argnums=0)
+    init = rl_lab._compile(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
+    run = rl_lab.strong_types(init(keys))
+    chunk = rl_lab._compile(jax.vmap(rl_lab.make_chunk(env, exp)), exp, run, donate_argnums=0)
     # Fill the replay buffer past learning_starts, so the traced calls update.
     while int(run.env_steps[0]) < agent_cfg.learning_starts + agent_cfg.num_envs:
         run, _ = chunk(run)

@@ -127,9 +127,9 @@ def build_chunk(
     a multi-task preset samples every task's store under ``--demos``, as in training.
     With ``seeds > 1`` the state holds that many seeds' learners stacked on a leading
     axis and the chunk trains them side by side (``vmap``) on the same data."""
+    from lab import imitation
     from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
-    from train import imitation
 
     exp = experiment(cfg, compute_dtype, frame_cache, num_devices)
     mesh = sharding.make_mesh(jax.devices()[:num_devices])

@@ -48,7 +48,7 @@ def policy_side(env_name: str) -> dict[str, Any]:
             out[name] = {"obs_horizon": p.obs_horizon, "actions_per_call": p.action_horizon,
                          "predicted_actions": p.pred_horizon, "obs_mode": exp.obs_mode,
                          "action_mode": exp.action_mode}  # fmt: skip
-    if env_name == "insertion":  # every RL preset trains on insertion (train.rl.TASK)
+    if env_name == "insertion":  # every RL preset trains on insertion (lab.rl.TASK)
         for name in sorted(rl.PRESETS):
             out[name] = {"obs_horizon": 1, "actions_per_call": 1, "predicted_actions": 1}
     return out

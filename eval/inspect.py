@@ -52,7 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from eval import runs
+from lab import runs
+from lab.policy import load_policy
 from mjxrobust import viz
 from mjxrobust.agents.imitation.networks import PolicyNet, make_image_encoder
 from mjxrobust.nets import projection
@@ -591,7 +592,7 @@ def inspect(cfg: InspectConfig) -> dict[str, pathlib.Path]:
         checkpoint), or a run without cameras.
     """
     cfg.validate()
-    run = runs.load_run(cfg.run_dir, cfg.checkpoint)
+    run = load_policy(cfg.run_dir, cfg.checkpoint, kind="imitation")
     if run.policy.num_cams == 0:
         raise ValueError(f"{cfg.run_dir} is a '{run.config.obs_mode}' run without cameras")
     env = runs.make_run_env(run)

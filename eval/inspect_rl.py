@@ -37,14 +37,15 @@ from tqdm import tqdm
 from envs.insertion import variants
 from eval import inspect as inspect_lib
 from eval import rl_robustness
+from lab import rl as rl_lab
 from lab import rundir
 from lab.configs.rl import ExperimentConfig
+from lab.policy import load_policy
 from mjxrobust import viz
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.agents.rl import networks as nets
 from mjxrobust.rollout import episode_keys
-from train import rl as train_rl
 
 PICTURE = "fused_latents"
 
@@ -121,13 +122,13 @@ def fused_latent(agent: learner.TrainState, obs: dict[str, jax.Array]) -> jax.Ar
 def make_latent_rollout(env: Env, num_steps: int) -> Callable:
     """``fn(agent, sys, keys [E]) -> (z [E, T, Dz], alive [E, T])``: one episode per key.
 
-    Deterministic actions on the MJX model ``sys`` (``train.rl.with_model``); ``z``
+    Deterministic actions on the MJX model ``sys`` (``lab.rl.with_model``); ``z``
     is ``fused_latent`` of the observation at each step ``t < T = num_steps``,
     ``alive`` whether the episode had not ended (success or failure) before ``t``.
     """
 
     def fn(agent: learner.TrainState, sys: Any, keys: jax.Array):
-        e = train_rl.with_model(env, sys)
+        e = rl_lab.with_model(env, sys)
         state = jax.vmap(e.reset)(keys)
         key_steps = jax.random.fold_in(keys[0], 1)
 
@@ -170,14 +171,14 @@ def collect_latents(
       episodes: episodes per part (eval-split keys ``0..episodes-1`` of ``seed``).
       steps: env steps per episode.
       seed: seed of the episode keys.
-      compile_options: XLA compile options (e.g. ``train.rl.FAST_COMPILE``).
+      compile_options: XLA compile options (e.g. ``lab.rl.FAST_COMPILE``).
       progress: show a progress bar over the model families.
 
     Returns:
       ``(z [N, Dz] float32, part [N] int)``, the parts in ``parts`` order.
     """
     check_parts(parts)
-    envs = [train_rl.make_env(exp, part=p, block=0) for p in parts]
+    envs = [rl_lab.make_env(exp, part=p, block=0) for p in parts]
     keys = episode_keys(seed, "eval", 0, episodes)
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     groups = rl_robustness.model_groups(envs)
@@ -266,9 +267,10 @@ def inspect_run(cfg: InspectRLConfig, progress: bool = True) -> dict[str, pathli
       ValueError: bad flags, or a directory that is not an RL run (or has no checkpoint).
     """
     cfg.validate()  # bad flags fail before anything loads
-    exp, agent, step = train_rl.load_agent(cfg.run_dir, cfg.checkpoint)
-    steps = cfg.steps or train_rl.eval_steps(exp)
-    options = train_rl.FAST_COMPILE if cfg.fast_compile else None
+    loaded = load_policy(cfg.run_dir, cfg.checkpoint, kind="rl")
+    exp, agent, step = loaded.config, loaded.agent, loaded.step
+    steps = cfg.steps or rl_lab.eval_steps(exp)
+    options = rl_lab.FAST_COMPILE if cfg.fast_compile else None
     z, part = collect_latents(exp, agent, cfg.parts, cfg.episodes, steps, cfg.seed, options,
                               progress)  # fmt: skip
     method = rl_robustness.METHOD_LABELS.get(exp.name, exp.name)

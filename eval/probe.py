@@ -32,9 +32,10 @@ import mujoco
 import numpy as np
 import tyro
 
-from eval import inspect, runs
+from eval import inspect
+from lab import imitation, runs
+from lab.policy import load_policy
 from mjxrobust import sharding, viz
-from train import imitation
 
 FIT_FRACTION = 0.8
 
@@ -264,7 +265,7 @@ def probe(cfg: ProbeConfig) -> dict[str, Any]:
         task the run was not trained on, or a store of fewer than 2 episodes.
     """
     cfg.validate()
-    run = runs.load_run(cfg.run_dir, cfg.checkpoint)
+    run = load_policy(cfg.run_dir, cfg.checkpoint, kind="imitation")
     if run.policy.num_cams == 0:
         raise ValueError(f"{cfg.run_dir} is a '{run.config.obs_mode}' run without cameras")
     tasks = runs.run_tasks(run) or (run.config.data.env,)

@@ -42,9 +42,10 @@ import tyro
 from tqdm import tqdm
 
 from eval import report
+from lab import rl as rl_lab
+from lab.policy import load_policy
 from mjxrobust.fileio import atomic_write_text
 from mjxrobust.rollout import episode_keys
-from train import rl as train_rl
 
 # suite -> (description, ((condition name, label, InsertionConfig overrides), ...))
 SUITES: dict[str, tuple[str, tuple[tuple[str, str, dict[str, int]], ...]]] = {
@@ -147,18 +148,18 @@ def suite_conditions(cfg: RLRobustnessConfig) -> list[tuple[str, str, dict[str, 
 
 
 def model_groups(envs: list[Any]) -> list[tuple[list[int], list[Any]]]:
-    """Condition indices grouped by model family (``train.rl.family``), with each
+    """Condition indices grouped by model family (``lab.rl.family``), with each
     condition's MJX model: one compiled rollout serves a group, and the training run's
     own evaluation compiled the same program for its variant's family."""
     by_family: dict[tuple, list[int]] = {}
     for i, e in enumerate(envs):
-        by_family.setdefault(train_rl.family(e.config), []).append(i)
-    return [(idx, [train_rl.family_model(envs[i].config) for i in idx])
+        by_family.setdefault(rl_lab.family(e.config), []).append(i)
+    return [(idx, [rl_lab.family_model(envs[i].config) for i in idx])
             for idx in by_family.values()]  # fmt: skip
 
 
 def _per_seed(ep: dict[str, np.ndarray], seed: int) -> dict[str, Any]:
-    s = train_rl.summarize(ep)
+    s = rl_lab.summarize(ep)
     steps = ep["success_step"][ep["success"]]
     return {
         "seed": seed,
@@ -187,15 +188,16 @@ def _aggregate(per_seed: list[dict[str, Any]], pooled: dict[str, np.ndarray]) ->
 
 def evaluate_run(cfg: RLRobustnessConfig, run_dir: pathlib.Path, conds, bar) -> tuple:
     """``(name, info, results per condition, timing)`` of one run over the conditions."""
-    exp, agent, step = train_rl.load_agent(run_dir)
-    envs = [train_rl.make_env(exp, **over) for _, _, over in conds]
-    steps = cfg.steps or train_rl.eval_steps(exp)
+    loaded = load_policy(run_dir, kind="rl")
+    exp, agent, step = loaded.config, loaded.agent, loaded.step
+    envs = [rl_lab.make_env(exp, **over) for _, _, over in conds]
+    steps = cfg.steps or rl_lab.eval_steps(exp)
     pad = exp.agent.objective == "pad" and cfg.pad_adaptation
     batch = min(cfg.batch_size or cfg.episodes, cfg.episodes)
-    options = train_rl.FAST_COMPILE if cfg.fast_compile else None
+    options = rl_lab.FAST_COMPILE if cfg.fast_compile else None
     results, timing = {}, {"compile_seconds": 0.0, "conditions": {}}
     for idx, models in model_groups(envs):
-        fn = train_rl.make_episode_eval(envs[idx[0]], steps, pad)
+        fn = rl_lab.make_episode_eval(envs[idx[0]], steps, pad)
         t0 = time.perf_counter()
         keys = episode_keys(cfg.seed, "eval", 0, batch)
         compiled = jax.jit(fn).lower(agent, models[0], keys).compile(options)
@@ -204,7 +206,7 @@ def evaluate_run(cfg: RLRobustnessConfig, run_dir: pathlib.Path, conds, bar) -> 
             name = conds[i][0]
             bar.set_postfix_str(f"{run_dir.name}: {name}")
             t0 = time.perf_counter()
-            eps = [train_rl.run_episodes(compiled, agent, model, cfg.seed + s, cfg.episodes, batch)
+            eps = [rl_lab.run_episodes(compiled, agent, model, cfg.seed + s, cfg.episodes, batch)
                    for s in range(cfg.seeds)]  # fmt: skip
             per_seed = [_per_seed(ep, cfg.seed + s) for s, ep in enumerate(eps)]
             pooled = {k: np.concatenate([ep[k] for ep in eps]) for k in eps[0]}
@@ -270,7 +272,7 @@ def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]
     cfg.validate()
     run_dirs = [pathlib.Path(d) for d in cfg.run_dirs]
     for d in run_dirs:
-        train_rl.load_config(d)  # bad directories fail before anything compiles
+        rl_lab.load_config(d)  # bad directories fail before anything compiles
     conds = suite_conditions(cfg)
     description = SUITES[cfg.suite][0]
     out_dir = cfg.out or run_dirs[0] / "robustness" / cfg.suite
@@ -285,7 +287,7 @@ def robustness(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]
     result = {
         "version": report.VERSION,
         "suite": cfg.suite,
-        "task": train_rl.TASK,
+        "task": rl_lab.TASK,
         "description": description,
         "episodes_per_seed": cfg.episodes,
         "seeds": [cfg.seed + s for s in range(cfg.seeds)],

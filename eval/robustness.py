@@ -79,7 +79,9 @@ from tqdm import tqdm
 
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
-from eval import outside, report, runs, suites
+from eval import outside, report, suites
+from lab import runs
+from lab.policy import load_policy
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
 from mjxrobust.policy_rollout import (
@@ -272,7 +274,7 @@ def metrics_record(state: State, action: jax.Array) -> dict[str, Any]:
 def episode_metrics(task: str, records: dict, final: State) -> dict[str, jax.Array]:
     """Per-episode results [E] from step records [T, E, ...] and final states, on device.
 
-    The jit-able twin of ``train.collect.episode_summary``: STL metrics of the
+    The jit-able twin of ``lab.collect.episode_summary``: STL metrics of the
     task's object over the recorded steps and the final state, success at the
     end, success at any step, the coverage figures (``metrics.coverage_metrics``,
     when the task reports a coverage) and steps to the first success (-1 if never).
@@ -687,7 +689,7 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """Evaluates every run on the suite and writes the reports; returns ``results.json``'s
     dict (of a multi-task run: per task and their mean, ``report.multitask_results``)."""
     cfg.validate()
-    loaded = [runs.load_run(d) for d in cfg.run_dirs]
+    loaded = [load_policy(d, kind="imitation") for d in cfg.run_dirs]
     task_lists = {runs.run_tasks(r) for r in loaded}
     if cfg.policy:
         if task_lists - {()}:

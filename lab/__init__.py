@@ -3,3 +3,12 @@
 ``train`` and ``eval`` import it; it imports only ``envs`` and ``mjxrobust``."""
 
 import mjxrobust  # noqa: F401  (first: its XLA defaults, and MJX imported quietly)
+
+
+def __getattr__(name: str):
+    # ``lab.load_policy`` without importing every learner with the package.
+    if name == "load_policy":
+        from lab.policy import load_policy
+
+        return load_policy
+    raise AttributeError(f"module 'lab' has no attribute {name!r}")

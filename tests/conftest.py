@@ -132,7 +132,7 @@ def pytest_collection_modifyitems(config, items):
 def smoke_demos(tmp_path_factory):
     """Three 24-step Push-T expert demos at 16 px, collected once per test process; the
     tests that train on them only read them."""
-    from train import collect as collect_lib
+    from lab import collect as collect_lib
 
     out = tmp_path_factory.mktemp("smoke-demos") / "pusht"
     collect_lib.collect(

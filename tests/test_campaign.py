@@ -10,7 +10,8 @@ import sys
 import pytest
 import tyro
 
-from train import campaign, collect, imitation
+from lab import collect, imitation
+from train import campaign
 
 
 def _cfg(tmp: pathlib.Path, *presets: str, **kw) -> campaign.CampaignConfig:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from eval import inspect as inspect_lib
-from eval import runs
+from lab import runs
 from mjxrobust.agents.imitation.networks import PolicyNet
 from mjxrobust.nets import projection, vit
 
@@ -149,7 +149,7 @@ def test_bad_run_dirs_and_flags_are_reported(trained_run):
 
 # -- disentangled (DisDP, DisBC) and DINOv2 runs, from random params ------------------------
 # No training and no rollout: a run directory is written the way train.imitation writes one
-# (config.json + an orbax checkpoint with normaliser stats) and loaded by eval.runs; the
+# (config.json + an orbax checkpoint with normaliser stats) and loaded by lab.runs; the
 # pictures are drawn from random frames.
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -176,10 +176,10 @@ def _random_state(policy, seed):
 
 def _write_run(run_dir, policy, obs_mode="hybrid"):
     """config.json and one checkpoint, as ``train.imitation`` writes them."""
+    from lab import imitation
+    from lab.configs.imitation import ExperimentConfig
     from mjxrobust.checkpoint import Checkpointer
     from mjxrobust.data import normalize as norm_lib
-    from train import imitation
-    from lab.configs.imitation import ExperimentConfig
 
     cfg = ExperimentConfig(name=run_dir.name, run_dir=run_dir, obs_mode=obs_mode, policy=policy)
     imitation.prepare_run_dir(cfg)
@@ -196,7 +196,7 @@ def _write_run(run_dir, policy, obs_mode="hybrid"):
 
 @pytest.fixture(scope="module")
 def disentangled_run(tmp_path_factory):
-    """A tiny DisDP run (2 cameras of 16 px, hybrid) with random params, loaded by eval.runs."""
+    """A tiny DisDP run (2 cameras of 16 px, hybrid) with random params, loaded by lab.runs."""
     from mjxrobust.agents.imitation.config import tiny_config
 
     policy = tiny_config("beso", representation="disentangled", proprio_dim=2, **SMALL)

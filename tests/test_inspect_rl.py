@@ -1,5 +1,5 @@
 """eval.inspect_rl (Fig. 5 of MVDeepMDP): fused latents of a fresh rl-smoke agent on two part
-types, the picture, and clear errors. The CLI on a trained run is in tests/test_train_rl.py."""
+types, the picture, and clear errors. The CLI on a trained run is in tests/test_rl_lab.py."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from eval import inspect_rl
-from mjxrobust.agents.rl import learner
-from train import rl as train_rl
+from lab import rl as rl_lab
 from lab.configs import rl as rl_configs
+from mjxrobust.agents.rl import learner
 
 PARTS = (1, 4)  # 2 leads vs 4 in line: other models, other F/T readings and target depth
 
@@ -21,12 +21,12 @@ PARTS = (1, 4)  # 2 leads vs 4 in line: other models, other F/T readings and tar
 def latents():
     """``(exp, agent, z, part)``: an untrained rl-smoke agent, 2 episodes x 6 steps per part."""
     exp = rl_configs.rl_smoke()
-    env = train_rl.make_env(exp)
+    env = rl_lab.make_env(exp)
     obs = {k: jax.ShapeDtypeStruct(shape, np.float32) for k, shape in env.observation_size.items()}
-    init = functools.partial(learner.init, train_rl.agent_config(exp), obs, env.action_size)
+    init = functools.partial(learner.init, rl_lab.agent_config(exp), obs, env.action_size)
     agent = jax.jit(init)(jax.random.key(1))  # one compile: faster than eager on a CPU
     z, part = inspect_rl.collect_latents(exp, agent, PARTS, episodes=2, steps=6, seed=0,
-                                         compile_options=train_rl.FAST_COMPILE)  # fmt: skip
+                                         compile_options=rl_lab.FAST_COMPILE)  # fmt: skip
     return exp, agent, z, part
 
 

@@ -292,7 +292,7 @@ def test_a_dataset_written_by_lerobot_imports(lerobot_dataset, tmp_path):
 def test_train_imitation_trains_on_an_imported_export(exported, tmp_path):
     """An export imported back is a store ``train.imitation`` trains on (the smoke preset
     on low-dim state, so no renderer is compiled): two steps, a checkpoint."""
-    from train import imitation
+    from lab import imitation
     from lab.configs.imitation import PRESETS, PROPRIO_DIM, EvalConfig, TrainConfig
 
     demos = lr.import_dataset(exported, tmp_path / "pusht")

@@ -198,8 +198,8 @@ def test_drawer_scene_rests_and_a_bowl_put_on_the_plate_succeeds(drawer):
 @pytest.mark.slow
 def test_collect_makes_demos_of_a_spatial_task(tmp_path):
     """``train.collect`` on LIBERO-Spatial's drawer task: a tiny store."""
+    from lab.collect import CollectConfig, collect
     from mjxrobust.data import load_store
-    from train.collect import CollectConfig, collect
 
     out = tmp_path / "store"
     cfg = CollectConfig(env=DRAWER, episodes=2, steps=21, out=out, views=0, resolution=8)

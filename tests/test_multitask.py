@@ -14,6 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from lab import imitation
+from lab.configs.imitation import DISDP_TASKS, PRESETS, colosseum_tasks
 from mjxrobust.agents import imitation as im
 from mjxrobust.agents.imitation.networks import PolicyNet, dummy_inputs
 from mjxrobust.data import normalize as norm_lib
@@ -23,8 +25,6 @@ from mjxrobust.data.batches import (
     make_sample_batch_fn,
     per_task_batch_size,
 )
-from train import imitation
-from lab.configs.imitation import DISDP_TASKS, PRESETS, colosseum_tasks
 
 TASKS = ("slide_block_to_target", "close_laptop_lid")
 
@@ -347,7 +347,8 @@ def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask
 def test_robustness_reuses_a_task_only_under_the_same_settings(multitask_run, tmp_path):
     """``finished_result`` against a hand-edited results.json: every setting it compares
     invalidates it when changed; --tasks names are checked before anything runs."""
-    from eval import robustness, runs
+    from eval import robustness
+    from lab import runs
 
     tmp, _ = multitask_run
     cfg = robustness.RobustnessConfig(

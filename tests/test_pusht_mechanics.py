@@ -14,7 +14,7 @@ import pytest
 from envs.pusht import mechanics
 from envs.pusht.env import PushT, PushTConfig
 from eval import report, robustness
-from train import imitation
+from lab import imitation
 from lab.configs import imitation as configs
 
 V = 0.1  # tool speed of the cases below, m/s
@@ -125,7 +125,7 @@ def test_eval_mechanics_are_checked_before_training_and_tabled():
 def test_training_and_collection_take_the_mechanics_and_refuse_them_elsewhere():
     """``--data.mechanics`` steps the run's env (and its collection) under the chosen
     mechanics; tasks without mechanics refuse the flag before anything runs."""
-    from train import collect
+    from lab import collect
 
     base = configs.pusht_quick()
     mjx = dataclasses.replace(base, data=dataclasses.replace(base.data, mechanics="mjx-friction"))

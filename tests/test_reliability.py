@@ -21,15 +21,14 @@ import numpy as np
 import pytest
 
 from envs.pusht.geometry import COVERAGE_METHOD
-from lab import rundir
+from lab import collect as collect_lib
+from lab import imitation, rundir
 from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 from mjxrobust import fileio
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
 from mjxrobust.data import StoreError, StoreWriter, save_store
 from mjxrobust.logging import JsonlLogger
-from train import collect as collect_lib
-from train import imitation
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 HOLD_LOCK = """
@@ -354,8 +353,8 @@ def test_a_torn_line_in_the_middle_is_an_error_naming_the_file(tmp_path):
 def test_resuming_logs_no_row_twice_and_skips_a_damaged_checkpoint(demos, tmp_path, capsys):
     """A run whose last checkpoint (4) was lost after its rows 3 and 4 were logged resumes
     from 2 and logs 3 and 4 once; a truncated checkpoint 4 is skipped the same way, by
-    training and by ``eval.runs.load_run``, with the same final params as the first run."""
-    from eval import runs
+    training and by ``lab.runs.load_run``, with the same final params as the first run."""
+    from lab import runs
 
     cfg = _cfg(demos, tmp_path / "r", 4)
     run_dir = tmp_path / "r"

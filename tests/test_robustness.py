@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 from brax.envs.base import State
 
+import lab
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
-from eval import report, robustness, runs, suites
-from train import collect as collect_lib
+from eval import report, robustness, suites
+from lab import collect as collect_lib
+from lab import runs
 
 
 @pytest.fixture(scope="module")
@@ -456,3 +458,8 @@ def test_bad_run_dirs_and_flags_are_reported(trained_run):
         )
     loaded = runs.load_run(run_dir)
     assert loaded.step == 40 and loaded.config.name == "smoke" and not loaded.defaulted
+    policy = lab.load_policy(run_dir)  # the one loader: an imitation run by its config
+    assert policy.kind == "imitation" and policy.step == 40 and policy.config == loaded.config
+    jax.tree.map(np.testing.assert_array_equal, policy.params, loaded.params)
+    with pytest.raises(ValueError, match="holds an imitation run .*`python -m eval.robustness`"):
+        lab.load_policy(run_dir, kind="rl")

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from eval import bench_profile
+from lab import imitation
+from lab.configs.imitation import PRESETS
+from lab.configs.rl import PRESETS as PRESETS_RL
 from mjxrobust import precision
 from mjxrobust.agents.imitation import config as im
 from mjxrobust.agents.imitation import learner
 from mjxrobust.agents.rl.config import SACConfig
 from mjxrobust.nets.cnn import ConvEncoder
-from train import imitation
-from lab.configs.imitation import PRESETS
-from lab.configs.rl import PRESETS as PRESETS_RL
 
 
 def test_auto_compute_dtype_is_bfloat16_on_accelerators_only():

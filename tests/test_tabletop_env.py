@@ -166,8 +166,8 @@ def test_expert_succeeds_in_most_episodes(sim):
 def test_collect_writes_a_store_with_summary_and_views(tmp_path):
     """``train.collect`` on the tabletop task: a store, a summary without Push-T's
     coverage, and the views re-rendered from the stored qpos."""
+    from lab.collect import CollectConfig, collect
     from mjxrobust.data import load_store
-    from train.collect import CollectConfig, collect
 
     out = tmp_path / "store"
     cfg = CollectConfig(

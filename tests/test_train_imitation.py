@@ -11,10 +11,10 @@ import jax
 import numpy as np
 import pytest
 
+from lab import imitation
+from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
-from train import imitation
-from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 
 
 @pytest.fixture(scope="module")

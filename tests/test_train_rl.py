@@ -24,8 +24,10 @@ import numpy as np
 import pytest
 
 from eval import rl_robustness
-from train import rl as train_rl
+from lab import rl as rl_lab
 from lab.configs import rl as rl_configs
+from lab.policy import load_policy
+from train import rl as rl_cli
 
 
 @contextlib.contextmanager
@@ -76,9 +78,9 @@ def resumed(smoke_process):
     """The smoke run stopped at 128 env steps and resumed to 256 (``main()`` twice on one
     run directory, in this process while the smoke subprocess runs): ``(run_dir, stdout)``."""
     half = smoke_process[0] / "half"
-    _main(train_rl.main, "train.rl", "rl-smoke", "--run-dir", half,
+    _main(rl_cli.main, "train.rl", "rl-smoke", "--run-dir", half,
           "--train.env-steps", "128", "--eval.episodes", "0")  # fmt: skip
-    return half, _main(train_rl.main, "train.rl", "rl-smoke", "--run-dir", half,
+    return half, _main(rl_cli.main, "train.rl", "rl-smoke", "--run-dir", half,
                        "--eval.episodes", "0")  # fmt: skip
 
 
@@ -97,8 +99,8 @@ def test_resume_matches_uninterrupted_run(resumed, smoke):
     assert proc.returncode == 0, proc.stderr[-3000:]
     half, stdout = resumed
     assert "resuming" in stdout and "from env step 128" in stdout
-    _, straight, step_a = train_rl.load_agent(run_dir)
-    _, resumed, step_b = train_rl.load_agent(half)
+    _, straight, step_a = rl_lab.load_agent(run_dir)
+    _, resumed, step_b = rl_lab.load_agent(half)
     assert step_a == step_b == 256 and int(straight.step) == int(resumed.step) == 57
     jax.tree.map(
         lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7),
@@ -128,22 +130,28 @@ def test_smoke_preset_end_to_end(smoke):
     assert rows[-1]["step"] == 256 and "train/critic_loss" in rows[-1]
     assert rows[-1]["collect/start_height"] == pytest.approx(0.002 + 0.018 * 252 / 256, rel=1e-5)
     assert "success rate" in (run_dir / "report.md").read_text()
+    # lab.load_policy tells the RL run by its config and loads the agent of its last step.
+    policy = load_policy(run_dir)
+    assert policy.kind == "rl" and policy.step == 256 and int(policy.agent.step) == 57
+    assert policy.config.name == "rl-smoke" and policy.defaulted == ()
+    with pytest.raises(ValueError, match="holds an RL run .*evaluate it with `python -m eval.rl_"):
+        load_policy(run_dir, kind="imitation")
 
 
 def test_curriculum_schedule_by_hand():
     cfg = rl_configs.rl_smoke()  # 2 mm -> 20 mm over 256 env steps
     # h(t) = 0.002 + 0.018 * min(t / 256, 1): t = 0, 64, 128, 256, 1000.
     expected = [0.002, 0.002 + 0.018 / 4, 0.011, 0.02, 0.02]
-    got = [float(train_rl.start_height(cfg, t)) for t in (0, 64, 128, 256, 1000)]
+    got = [float(rl_lab.start_height(cfg, t)) for t in (0, 64, 128, 256, 1000)]
     np.testing.assert_allclose(got, expected, rtol=1e-6)
     # Horizon 0 follows train.env_steps (here 512): half way at 256.
     c = dataclasses.replace(cfg.curriculum, env_steps=0)
     cfg2 = dataclasses.replace(
         cfg, curriculum=c, train=dataclasses.replace(cfg.train, env_steps=512)
     )
-    assert float(train_rl.start_height(cfg2, 256)) == pytest.approx(0.011)
+    assert float(rl_lab.start_height(cfg2, 256)) == pytest.approx(0.011)
     off = dataclasses.replace(cfg, curriculum=dataclasses.replace(c, enabled=False))
-    assert float(train_rl.start_height(off, 100)) == pytest.approx(cfg.env.start_height)
+    assert float(rl_lab.start_height(off, 100)) == pytest.approx(cfg.env.start_height)
 
 
 def test_every_preset_validates_and_names_its_method():
@@ -168,19 +176,17 @@ def test_bad_configs_give_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="--env.render True"):
         bad.validate()
     run = dataclasses.replace(cfg, run_dir=tmp_path / "r")
-    train_rl.prepare_run_dir(run)
+    rl_lab.prepare_run_dir(run)
     other = dataclasses.replace(run, seed=3)
     with pytest.raises(ValueError, match=r"different experiment \(fields \['seed'\]"):
-        train_rl.prepare_run_dir(other)
-    train_rl.prepare_run_dir(
-        dataclasses.replace(run, eval=dataclasses.replace(run.eval, episodes=1))
-    )
+        rl_lab.prepare_run_dir(other)
+    rl_lab.prepare_run_dir(dataclasses.replace(run, eval=dataclasses.replace(run.eval, episodes=1)))
 
 
 def test_bad_preset_and_misspelt_field_exit_with_a_message(tmp_path, capsys):
-    code, err = _main_fails(capsys, train_rl.main, "train.rl", "insertion-nope")
+    code, err = _main_fails(capsys, rl_cli.main, "train.rl", "insertion-nope")
     assert code != 0 and "insertion-nope" in err
-    code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--train.env-stepz", "3")
+    code, err = _main_fails(capsys, rl_cli.main, "train.rl", "rl-smoke", "--train.env-stepz", "3")
     assert code != 0 and "env-stepz" in err
     code, err = _main_fails(capsys, rl_robustness.main, "eval.rl_robustness", tmp_path,
                             "--suite", "insertion-nope")  # fmt: skip
@@ -256,9 +262,9 @@ def test_merge_refuses_outputs_that_do_not_fit_together():
 def test_model_families_group_stackable_variants():
     from envs.insertion.env import InsertionConfig
 
-    fam = train_rl.family(InsertionConfig(block=5, render=False))
+    fam = rl_lab.family(InsertionConfig(block=5, render=False))
     assert [c.block for c in fam] == [1, 5]  # the single round pegs
-    assert [c.layout for c in train_rl.family(InsertionConfig(part=3, render=False))] == [1, 2, 3]
+    assert [c.layout for c in rl_lab.family(InsertionConfig(part=3, render=False))] == [1, 2, 3]
 
 
 def test_inspect_draws_the_fused_latents_of_the_smoke_run(smoke, capsys):
@@ -288,15 +294,15 @@ def test_seeds_side_by_side_end_where_each_ends_alone(smoke, tmp_path, capsys):
     (seed 0 alone, uninterrupted) ends, and seed 3 elsewhere."""
     base = tmp_path / "group"
     args = ("train.rl", "rl-smoke", "--run-dir", base, "--seeds", "0", "3", "--eval.episodes", "0")
-    _main(train_rl.main, *args, "--train.env-steps", "128")
-    out = _main(train_rl.main, *args)
+    _main(rl_cli.main, *args, "--train.env-steps", "128")
+    out = _main(rl_cli.main, *args)
     assert "resuming" in out and "from env step 128" in out
     summary = json.loads((tmp_path / "group-seeds.json").read_text())
     assert summary["seeds"] == [0, 3] and summary["over_seeds"]["env_steps"]["mean"] == 256
-    cfg0, alone0, _ = train_rl.load_agent(base.with_name("group-seed0"))
-    cfg3, alone3, step3 = train_rl.load_agent(base.with_name("group-seed3"))
+    cfg0, alone0, _ = rl_lab.load_agent(base.with_name("group-seed0"))
+    cfg3, alone3, step3 = rl_lab.load_agent(base.with_name("group-seed3"))
     assert (cfg0.seed, cfg3.seed, cfg0.seeds, step3) == (0, 3, (), 256)
-    _, straight, _ = train_rl.load_agent(smoke[1])
+    _, straight, _ = rl_lab.load_agent(smoke[1])
 
     # Equal up to rounding: the smoke run compiled at XLA's optimisation level 0, the
     # seeds' program at the default level (train/rl.py says why), and 57 updates carry
@@ -309,8 +315,8 @@ def test_seeds_side_by_side_end_where_each_ends_alone(smoke, tmp_path, capsys):
            for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(alone3.params), strict=True)]  # fmt: skip
     assert max(far) > 1e-2
     # A seed without the others' checkpoints cannot join them.
-    code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--run-dir", base,
+    code, err = _main_fails(capsys, rl_cli.main, "train.rl", "rl-smoke", "--run-dir", base,
                             "--seeds", "0", "4", "--eval.episodes", "0")  # fmt: skip
     assert code == 1 and "different env steps" in err and "group-seed4: 0" in err
-    code, err = _main_fails(capsys, train_rl.main, "train.rl", "rl-smoke", "--seeds", "1", "1")
+    code, err = _main_fails(capsys, rl_cli.main, "train.rl", "rl-smoke", "--seeds", "1", "1")
     assert code == 1 and "--seeds repeats a seed" in err

@@ -231,7 +231,7 @@ def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
     with the most episodes any of them reads (each reads the first ``num_demos``).
     Two presets that want one store collected otherwise (seed, noise, length) are
     refused."""
-    from train import imitation
+    from lab import imitation
 
     wanted: dict[pathlib.Path, Any] = {}
     for preset, exp in configs.items():

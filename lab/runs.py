@@ -18,13 +18,12 @@ import dataclasses
 import pathlib
 from typing import Any
 
-from lab import rundir
+from lab import imitation, rundir
 from lab.configs.imitation import LEGACY_VALUES, ExperimentConfig
 from mjxrobust.agents.imitation import learner
 from mjxrobust.agents.imitation.config import PolicyConfig
 from mjxrobust.checkpoint import Checkpointer, abstract_state
 from mjxrobust.data import normalize as norm_lib
-from train import imitation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +53,15 @@ class LoadedRun:
     step: int
     defaulted: tuple[str, ...] = ()
     task_index: int | None = None
+    kind: str = "imitation"
+
+    def make_env(self):
+        """The run's task env (``make_run_env``)."""
+        return make_run_env(self)
+
+    def act_fn(self, params: Any | None = None):
+        """``act_fn(obs_history, key) -> actions [H, Da]`` for one env (``make_run_act_fn``)."""
+        return make_run_act_fn(self, params)
 
 
 def run_tasks(run: LoadedRun) -> tuple[str, ...]:
