@@ -37,7 +37,7 @@ import numpy as np
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
 from lab import collect as collect_lib
-from lab import rundir
+from lab import loop, rundir
 from lab.configs.imitation import LEGACY_VALUES, ExperimentConfig
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import sharding
@@ -56,8 +56,6 @@ from mjxrobust.data.batches import (
 from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
-    ProgressBar,
-    check_finite,
 )
 from mjxrobust.policy_rollout import ChunkSpec, make_chunk_rollout
 from mjxrobust.rollout import episode_keys
@@ -397,7 +395,7 @@ def _train(
             ckpt.set_aside(ckpt.skipped)
             print(f"resuming {run_dir} from step {step}")
         states.append(state)
-        members.append(rundir.Member(c, ckpt, run_dir))
+        members.append(loop.Member(c, ckpt, run_dir))
     rundir.check_same_step(run_dirs, [int(x.step) for x in states], "steps")
     stacked = len(states) > 1
     chunk_fn = learner.make_train_chunk(policy, sampler.fn, cfg.train.chunk)
@@ -408,7 +406,8 @@ def _train(
     state = sharding.replicate(state, mesh)
     chunk = jax.jit(chunk_fn, donate_argnums=0)
     data = sampler.data
-    state = run_loop(cfg, lambda s: chunk(s, data), state, members, norms, stacked, progress)
+    spec = loop_spec(cfg, norms)
+    state = loop.run_loop(spec, lambda s: chunk(s, data), state, members, stacked, progress)
     results = []
     for i, m in enumerate(members):
         m.ckpt.close()
@@ -479,54 +478,23 @@ def finished_evaluation(
     return result if same else None
 
 
-def run_loop(cfg, chunk, state, members: list[rundir.Member], norms, stacked: bool, progress: bool):
-    """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
-    ``log_every`` steps, checkpoints every ``checkpoint_every`` and when the
-    ``max_minutes`` budget runs out (which ends the loop early). With ``stacked`` the
-    state holds every member's learner on a leading seed axis; each member gets its own
-    rows and checkpoints, as if trained alone."""
+def loop_spec(cfg: ExperimentConfig, norms) -> loop.LoopSpec:
+    """The host loop of an imitation run: it counts learner steps and logs the chunk's
+    metrics with the training throughput (samples/s), its checkpoints keep the
+    normaliser stats beside the train state."""
+    t = cfg.train
 
-    def part(tree, i):
-        return rundir.seed_slice(tree, i) if stacked else tree
+    def row(metrics, rate):  # rate: learner steps per second, from the second chunk on
+        if rate is None:
+            return metrics
+        return dict(metrics, **{"train/samples_per_s": rate * t.batch_size})
 
-    step = int(part(state, 0).step)
-    logs = rundir.member_logs(members, step)
-    desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
-    bar = ProgressBar(cfg.train.steps, initial=step, desc=desc, disable=not progress)
-    extra = {"normalizers": norm_lib.to_dict(norms)}
-    last_saved = last_logged = step
-    t0, rate_from = time.perf_counter(), None
-    deadline = t0 + 60.0 * cfg.train.max_minutes if cfg.train.max_minutes > 0 else float("inf")
-    while step < cfg.train.steps:
-        state, metrics = chunk(state)
-        step = int(part(state, 0).step)
-        rows = [part(metrics, i) for i in range(len(members))]
-        for row in rows:
-            check_finite(step, row)  # before any checkpoint: the last good one is kept
-        now = time.perf_counter()
-        if rate_from is None:  # the first chunk includes the compile: time from its end
-            rate_from = (now, step)
-        else:
-            rate = (step - rate_from[1]) * cfg.train.batch_size / max(now - rate_from[0], 1e-9)
-            rows = [dict(row, **{"train/samples_per_s": rate}) for row in rows]
-        bar(step, rows[0])
-        out_of_time = time.perf_counter() >= deadline
-        done = step >= cfg.train.steps or out_of_time
-        if step - last_logged >= cfg.train.log_every or done:
-            for (_, log_fn), row in zip(logs, rows, strict=True):
-                log_fn(step, row)
-            last_logged = step
-        if step - last_saved >= cfg.train.checkpoint_every or done:
-            for i, m in enumerate(members):
-                m.ckpt.save(step, part(state, i), extra)
-            last_saved = step
-        if out_of_time and step < cfg.train.steps:
-            print(f"\n{cfg.name}: the {cfg.train.max_minutes} min budget ran out at step {step}")
-            break
-    bar.close()
-    for tb, _ in logs:
-        tb.close()
-    return state
+    return loop.LoopSpec(
+        name=cfg.name, total=t.steps, unit="step", log_every=t.log_every,
+        checkpoint_every=t.checkpoint_every, max_minutes=t.max_minutes,
+        count=lambda state: int(state.step), row=row,
+        extra={"normalizers": norm_lib.to_dict(norms)},
+    )  # fmt: skip
 
 
 def make_act_fn(policy, params, norms, obs_mode: str, task: int | None = None):

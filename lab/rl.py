@@ -36,7 +36,7 @@ from envs import registry
 from envs.insertion import env as insertion_env
 from envs.insertion import variants
 from envs.insertion.env import InsertionConfig
-from lab import rundir
+from lab import loop, rundir
 from lab.configs.rl import LEGACY_VALUES, ExperimentConfig
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
@@ -44,8 +44,6 @@ from mjxrobust.checkpoint import Checkpointer, abstract_state
 from mjxrobust.fileio import atomic_write_json, atomic_write_text
 from mjxrobust.logging import (
     JsonlLogger,
-    ProgressBar,
-    check_finite,
 )
 from mjxrobust.rollout import episode_keys
 
@@ -276,8 +274,8 @@ def _train(
     # vmapped chunk: one seed's parameters turn NaN after a few chunks (jaxlib 0.10.2,
     # ``tests/test_train_rl.py``), so side-by-side seeds compile at the default level.
     chunk = _compile(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
-    members = [rundir.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs, strict=True)]
-    run = run_loop(cfg, chunk, run, members, keep_buffer, stacked, progress)
+    members = [loop.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs, strict=True)]
+    run = loop.run_loop(loop_spec(cfg, keep_buffer), chunk, run, members, stacked, progress)
     results = []
     for i, m in enumerate(members):
         m.ckpt.close()
@@ -307,55 +305,18 @@ def _chunk_metrics(metrics: dict[str, Any], rate: float | None) -> dict[str, flo
     return m
 
 
-def run_loop(
-    cfg, chunk, run, members: list[rundir.Member], keep_buffer: bool, stacked: bool, progress: bool
-):
-    """Host loop over jitted chunks: NaN guard and progress bar every chunk, logs every
-    ``log_every`` env steps, checkpoints every ``checkpoint_every`` and when the
-    ``max_minutes`` budget runs out (which ends the loop early). With ``stacked`` the run
-    holds every member's state on a leading seed axis; each member gets its own rows
-    and checkpoints, as if trained alone."""
-
-    def part(tree, i):
-        return rundir.seed_slice(tree, i) if stacked else tree
-
-    total = cfg.train.env_steps
-    step = int(part(run, 0).env_steps)
-    logs = rundir.member_logs(members, step)
-    desc = cfg.name if not stacked else f"{cfg.name} x{len(members)} seeds"
-    bar = ProgressBar(total, initial=step, desc=desc, disable=not progress)
-    extra = {"buffer_saved": keep_buffer, "name": cfg.name}
-    last_saved = last_logged = step
-    t0, rate_from = time.perf_counter(), None
-    deadline = t0 + 60.0 * cfg.train.max_minutes if cfg.train.max_minutes > 0 else float("inf")
-    while step < total:
-        run, metrics = chunk(run)
-        now, step = time.perf_counter(), int(part(run, 0).env_steps)
-        rate = None if rate_from is None else (step - rate_from[1]) / max(now - rate_from[0], 1e-9)
-        rate_from = rate_from or (now, step)  # the first chunk includes the compile
-        rows = [_chunk_metrics(part(metrics, i), rate) for i in range(len(members))]
-        for row in rows:
-            check_finite(step, row)  # before any checkpoint: the last good one is kept
-        bar(step, rows[0])
-        out_of_time = time.perf_counter() >= deadline
-        done = step >= total or out_of_time
-        if step - last_logged >= cfg.train.log_every or done:
-            for (_, log_fn), row in zip(logs, rows, strict=True):
-                log_fn(step, row)
-            last_logged = step
-        if step - last_saved >= cfg.train.checkpoint_every or done:
-            for i, m in enumerate(members):
-                m.ckpt.save(step, saved_state(part(run, i), keep_buffer), extra)
-            last_saved = step
-        if out_of_time and step < total:
-            print(
-                f"\n{cfg.name}: the {cfg.train.max_minutes} min budget ran out at env step {step}"
-            )
-            break
-    bar.close()
-    for tb, _ in logs:
-        tb.close()
-    return run
+def loop_spec(cfg: ExperimentConfig, keep_buffer: bool) -> loop.LoopSpec:
+    """The host loop of an RL run: it counts collected env steps and logs the chunk's
+    metrics (``_chunk_metrics``) with the collection rate (env steps/s); its checkpoints
+    hold ``saved_state``."""
+    t = cfg.train
+    return loop.LoopSpec(
+        name=cfg.name, total=t.env_steps, unit="env step", log_every=t.log_every,
+        checkpoint_every=t.checkpoint_every, max_minutes=t.max_minutes,
+        count=lambda run: int(run.env_steps), row=_chunk_metrics,
+        saved=lambda run: saved_state(run, keep_buffer),
+        extra={"buffer_saved": keep_buffer, "name": cfg.name},
+    )  # fmt: skip
 
 
 # -- evaluation --------------------------------------------------------------------------

@@ -339,30 +339,6 @@ def load_config(
 # -- seeds side by side ------------------------------------------------------------------
 
 
-@dataclasses.dataclass
-class Member:
-    """One run of a training loop: its config, checkpointer and run directory."""
-
-    cfg: Any
-    ckpt: Any
-    run_dir: pathlib.Path
-
-
-def member_logs(members: list[Member], step: int) -> list[tuple[Any, Any]]:
-    """Per member, ``(tensorboard logger, log_fn(step, metrics))`` writing its
-    ``metrics.jsonl`` and ``tb/``, both rewound to ``step`` (rows after the checkpoint
-    are logged again)."""
-    from mjxrobust.logging import JsonlLogger, TensorBoardLogger, make_progress_fn
-
-    logs = []
-    for m in members:
-        jsonl = JsonlLogger(m.run_dir / "metrics.jsonl")
-        jsonl.rewind(step)
-        tb = TensorBoardLogger(m.run_dir / "tb", purge_step=step + 1)
-        logs.append((tb, make_progress_fn(jsonl, tb, guard=False)))
-    return logs
-
-
 def seed_runs(cfg: Any) -> tuple[Any, ...]:
     """The runs of an experiment config's ``seeds``: one config per seed, as ``--seed k``
     alone with run directory ``<run dir>-seed<k>``; ``(cfg,)`` without ``seeds``."""
