@@ -52,6 +52,7 @@ import tyro
 from mujoco import mjx
 
 from envs import registry
+from lab import results as results_lib
 from mjxrobust import memory
 from mjxrobust import render as render_lib
 
@@ -223,7 +224,7 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
     }
     for n in cfg.num_envs:
         run = {"num_envs": n, "physics": bench_physics(cfg.env, n, cfg.steps, cfg.repeats)}
-        _record(cfg.out, results, run)
+        results_lib.record(cfg.out, results, run)
         if cfg.skip_render:
             continue
         for res in cfg.resolution:
@@ -237,16 +238,8 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
                 "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
                 "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, cfg.show_groups),
             }
-            _record(cfg.out, results, run)
+            results_lib.record(cfg.out, results, run)
     return results
-
-
-def _record(out: pathlib.Path, results: dict[str, Any], run: dict[str, Any]) -> None:
-    """Adds a measurement and rewrites the JSON, so an interrupted sweep keeps what it measured."""
-    print(json.dumps(run), flush=True)
-    results["runs"].append(run)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
 
 
 @dataclasses.dataclass(frozen=True)

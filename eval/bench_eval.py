@@ -28,8 +28,9 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from eval import robustness, suites
-from lab import runs
+from eval import robustness
+from lab import results as results_lib
+from lab import runs, suites
 from mjxrobust import memory, sharding
 from mjxrobust.agents.imitation import learner
 from mjxrobust.data import normalize as norm_lib
@@ -116,8 +117,6 @@ def max_mean_difference(a: dict[str, dict], b: dict[str, dict]) -> dict[str, flo
 def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
     """Times every ``condition_batch`` setting of ``cfg`` on every device count; returns
     the JSON-ready results."""
-    from eval.bench import _record
-
     run = random_run(cfg.preset, cfg.task, cfg.image_size)
     env = runs.make_run_env(run)
     suite = suites.make_suite(cfg.suite, env)
@@ -156,7 +155,7 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
         means = {c: r["mean"] for c, r in per_cond.items()}
         reference = means if reference is None else reference
         gap = max_mean_difference(means, reference)
-        _record(
+        results_lib.record(
             cfg.out,
             results,
             {

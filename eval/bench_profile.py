@@ -322,9 +322,9 @@ def _rl_chunk(cfg: ProfileBench):
     env = rl_lab.make_env(exp)
     agent_cfg = rl_lab.agent_config(exp)
     keys = jax.random.split(jax.random.key(exp.seed), cfg.seeds)
-    init = rl_lab._compile(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
+    init = rl_lab.compile_for(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
     run = rl_lab.strong_types(init(keys))
-    chunk = rl_lab._compile(jax.vmap(rl_lab.make_chunk(env, exp)), exp, run, donate_argnums=0)
+    chunk = rl_lab.compile_for(jax.vmap(rl_lab.make_chunk(env, exp)), exp, run, donate_argnums=0)
     # Fill the replay buffer past learning_starts, so the traced calls update.
     while int(run.env_steps[0]) < agent_cfg.learning_starts + agent_cfg.num_envs:
         run, _ = chunk(run)

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from envs import registry
 from envs.tabletop import env as tabletop_env
-from eval import suites
+from lab import suites
 from mjxrobust import viz
 
 TILE_INCHES = 1.6  # each image's side in the sheet (160 px at the sheet's 100 dpi)

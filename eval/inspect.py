@@ -53,6 +53,7 @@ import numpy as np
 import tyro
 
 from lab import runs
+from lab.plots import ProjectFn, project_2d, save_figure
 from lab.policy import load_policy
 from mjxrobust import viz
 from mjxrobust.agents.imitation.networks import PolicyNet, make_image_encoder
@@ -411,52 +412,6 @@ def camera_indices(names: Sequence[str], wanted: Sequence[str]) -> list[int]:
     return [list(names).index(w) for w in wanted]
 
 
-# -- projections -------------------------------------------------------------------------
-
-
-def pca_2d(x: np.ndarray) -> np.ndarray:
-    """Projection of ``x [M, D]`` onto its first two principal axes, [M, 2] (numpy SVD)."""
-    x = np.asarray(x, np.float64)
-    centred = x - x.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    proj = centred @ vt[:2].T
-    # Fewer than 2 feature dims or samples: pad so the scatter still has an axis.
-    return np.pad(proj, ((0, 0), (0, 2 - proj.shape[1])))
-
-
-def _umap_2d(x: np.ndarray, seed: int) -> np.ndarray | None:
-    try:
-        import umap
-    except ImportError:
-        return None
-    reducer = umap.UMAP(n_components=2, n_neighbors=min(15, len(x) - 1), random_state=seed)
-    return np.asarray(reducer.fit_transform(np.asarray(x, np.float64)))
-
-
-def project_2d(x: np.ndarray, seed: int, umap_first: bool = False) -> tuple[np.ndarray, str]:
-    """A 2-D projection of ``x [M, D]`` and its name (for the title).
-
-    UMAP (umap-learn, DisDP Fig. 5's choice) when ``umap_first`` and it is
-    importable, else t-SNE (scikit-learn) when importable, else PCA; too few
-    points (< 8) for a neighbour graph always give PCA.
-    """
-    wanted = "UMAP or t-SNE" if umap_first else "t-SNE"
-    if len(x) < 8:
-        return pca_2d(x), f"PCA (too few frames for {wanted})"
-    if umap_first:
-        points = _umap_2d(x, seed)
-        if points is not None:
-            return points, "UMAP"
-    try:
-        from sklearn.manifold import TSNE
-    except ImportError:
-        missing = "neither umap-learn nor scikit-learn" if umap_first else "scikit-learn not"
-        return pca_2d(x), f"PCA ({missing} installed, so no {wanted})"
-    tsne = TSNE(n_components=2, perplexity=min(30.0, (len(x) - 1) / 3), random_state=seed)
-    name = "t-SNE (umap-learn not installed)" if umap_first else "t-SNE"
-    return tsne.fit_transform(np.asarray(x, np.float64)), name
-
-
 # -- pictures ----------------------------------------------------------------------------
 
 
@@ -473,14 +428,6 @@ def _label(axes, row_titles: Sequence[str], camera_names: Sequence[str]) -> None
         axes[0, j].set_title(name, fontsize=9)
     for i, title in enumerate(row_titles):
         axes[i, 0].set_ylabel(title, fontsize=8)
-
-
-def _save(fig, plt, path: pathlib.Path) -> pathlib.Path:
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def save_saliency(
@@ -511,7 +458,7 @@ def save_saliency(
             axes[i, j].imshow(s, cmap="jet", alpha=0.5, interpolation="nearest", vmin=0, vmax=1)
     _label(axes, row_titles, camera_names)
     fig.suptitle(title, fontsize=9)
-    return _save(fig, plt, path)
+    return save_figure(fig, plt, path)
 
 
 def save_keypoints(
@@ -547,7 +494,7 @@ def save_keypoints(
             ax.set_ylim(h - 0.5, -0.5)
     _label(axes, row_titles, camera_names)
     fig.suptitle(title, fontsize=9)
-    return _save(fig, plt, path)
+    return save_figure(fig, plt, path)
 
 
 def save_embedding(
@@ -576,12 +523,10 @@ def save_embedding(
                        color=f"C{j}", marker=marker, label=f"{name} {kind}")  # fmt: skip
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=8)
-    return _save(fig, plt, path)
+    return save_figure(fig, plt, path)
 
 
 # -- the command -------------------------------------------------------------------------
-
-ProjectFn = Callable[[np.ndarray, int], tuple[np.ndarray, str]]
 
 
 def inspect(cfg: InspectConfig) -> dict[str, pathlib.Path]:

@@ -35,11 +35,11 @@ from brax.envs.base import Env
 from tqdm import tqdm
 
 from envs.insertion import variants
-from eval import inspect as inspect_lib
 from eval import rl_robustness
 from lab import rl as rl_lab
 from lab import rundir
 from lab.configs.rl import ExperimentConfig
+from lab.plots import ProjectFn, project_2d, save_figure
 from lab.policy import load_policy
 from mjxrobust import viz
 from mjxrobust.agents import rl
@@ -229,7 +229,7 @@ def save_scatter(
         ax.scatter([], [], s=10, color=colour[p], label=part_label(p))
     ax.legend(fontsize=7, loc="best")
     ax.set_title(title, fontsize=8)
-    return inspect_lib._save(fig, plt, path)
+    return save_figure(fig, plt, path)
 
 
 def write_picture(
@@ -239,7 +239,7 @@ def write_picture(
     parts: Sequence[int],
     title: str,
     seed: int,
-    project_fn: inspect_lib.ProjectFn | None = None,
+    project_fn: ProjectFn | None = None,
 ) -> dict[str, pathlib.Path]:
     """Writes ``fused_latents.png`` and ``.npz`` to ``out``; returns ``{name: path}``.
 
@@ -250,7 +250,7 @@ def write_picture(
       seed: seed of the projection.
       project_fn: ``(x, seed) -> (points [N, 2], name)``; None: ``project_2d`` (t-SNE or PCA).
     """
-    points, method = (project_fn or inspect_lib.project_2d)(z, seed)
+    points, method = (project_fn or project_2d)(z, seed)
     png = save_scatter(
         out / f"{PICTURE}.png", points, part, parts, seed,
         f"{title}\n{method} of {len(z)} points, coloured by part type (MVDeepMDP Fig. 5)",

@@ -79,8 +79,8 @@ from tqdm import tqdm
 
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
-from eval import outside, report, suites
-from lab import runs
+from eval import outside, report
+from lab import runs, suites
 from lab.policy import load_policy
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib

@@ -151,7 +151,7 @@ def make_chunk(env: Env, cfg: ExperimentConfig) -> Callable:
     return chunk
 
 
-def _compile(
+def compile_for(
     fn: Callable, cfg: ExperimentConfig, *args, donate_argnums=(), fast: bool = True
 ) -> Callable:
     """``jit(fn)`` compiled for ``args``, at XLA's optimisation level 0 when
@@ -256,7 +256,7 @@ def _train(
             print(f"resuming {run_dir} from env step {step}")
         else:
             if init is None:
-                init = _compile(
+                init = compile_for(
                     lambda k: rl.init_run_state(env, agent_cfg, k), cfg, jax.random.key(0)
                 )
             run = strong_types(init(jax.random.key(c.seed)))
@@ -273,7 +273,7 @@ def _train(
     # XLA:CPU's backend at optimisation level 0 (``train.fast_compile``) miscompiles the
     # vmapped chunk: one seed's parameters turn NaN after a few chunks (jaxlib 0.10.2,
     # ``tests/test_train_rl.py``), so side-by-side seeds compile at the default level.
-    chunk = _compile(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
+    chunk = compile_for(chunk_fn, cfg, run, donate_argnums=0, fast=not stacked)
     members = [loop.Member(c, k, d) for c, k, d in zip(cfgs, ckpts, run_dirs, strict=True)]
     run = loop.run_loop(loop_spec(cfg, keep_buffer), chunk, run, members, stacked, progress)
     results = []
@@ -458,7 +458,7 @@ def evaluate(cfg: ExperimentConfig, env: Env, agent, progress: bool = True) -> d
     keys = episode_keys(cfg.seed, "eval", 0, batch)
     t0 = time.perf_counter()
     model = family_model(env.config)  # the program eval.rl_robustness compiles too
-    compiled = _compile(fn, cfg, agent, model, keys)
+    compiled = compile_for(fn, cfg, agent, model, keys)
     compile_s = time.perf_counter() - t0
     ep = run_episodes(compiled, agent, model, cfg.seed, cfg.eval.episodes, batch)
     seconds = time.perf_counter() - t0 - compile_s

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from eval import inspect as inspect_lib
-from lab import runs
+from lab import plots, runs
 from mjxrobust.agents.imitation.networks import PolicyNet
 from mjxrobust.nets import projection, vit
 
@@ -115,11 +115,11 @@ def test_pca_of_points_on_a_line():
     # |v| and the second is 0.
     t = np.linspace(-2.0, 3.0, 11)
     v, m = np.array([3.0, 4.0, 0.0]), np.array([1.0, -1.0, 2.0])
-    proj = inspect_lib.pca_2d(t[:, None] * v + m)
+    proj = plots.pca_2d(t[:, None] * v + m)
     assert proj.shape == (11, 2)
     np.testing.assert_allclose(np.abs(proj[:, 0]), np.abs((t - t.mean()) * 5.0), atol=1e-9)
     np.testing.assert_allclose(proj[:, 1], 0.0, atol=1e-9)
-    assert inspect_lib.pca_2d(np.ones((4, 1))).shape == (4, 2)
+    assert plots.pca_2d(np.ones((4, 1))).shape == (4, 2)
 
 
 def test_frame_picks_and_camera_names():
@@ -319,18 +319,18 @@ def test_projection_prefers_umap_then_tsne_then_pca(monkeypatch):
 
     x = np.random.default_rng(0).standard_normal((10, 4))
     monkeypatch.setitem(sys.modules, "umap", types.SimpleNamespace(UMAP=FakeUMAP))
-    points, method = inspect_lib.project_2d(x, seed=5, umap_first=True)
+    points, method = plots.project_2d(x, seed=5, umap_first=True)
     assert method == "UMAP" and points.shape == (10, 2)
     assert calls == [{"n_components": 2, "n_neighbors": 9, "random_state": 5}]
     # Plain runs keep t-SNE / PCA; without umap-learn and scikit-learn, PCA says why.
     monkeypatch.setitem(sys.modules, "sklearn", None)
     monkeypatch.setitem(sys.modules, "sklearn.manifold", None)
-    assert inspect_lib.project_2d(x, seed=5)[1] == "PCA (scikit-learn not installed, so no t-SNE)"
+    assert plots.project_2d(x, seed=5)[1] == "PCA (scikit-learn not installed, so no t-SNE)"
     monkeypatch.setitem(sys.modules, "umap", None)
-    points, method = inspect_lib.project_2d(x, seed=5, umap_first=True)
+    points, method = plots.project_2d(x, seed=5, umap_first=True)
     assert method.startswith("PCA (neither umap-learn nor scikit-learn")
-    np.testing.assert_allclose(points, inspect_lib.pca_2d(x))
-    assert len(calls) == 1 and inspect_lib.project_2d(x[:4], 0, True)[1].startswith("PCA (too few")
+    np.testing.assert_allclose(points, plots.pca_2d(x))
+    assert len(calls) == 1 and plots.project_2d(x[:4], 0, True)[1].startswith("PCA (too few")
 
 
 # -- DINOv2: keypoints over the patch grid -------------------------------------------------

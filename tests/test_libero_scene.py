@@ -195,9 +195,9 @@ def test_measured_success_is_recorded_for_every_built_task():
 
 
 def test_libero_mask_suite_runs_on_libero_object():
-    """``eval.suites``' LIBERO dropout suite (nominal, agent view dropped, eye-in-hand
+    """``lab.suites``' LIBERO dropout suite (nominal, agent view dropped, eye-in-hand
     dropped) builds on a LIBERO-Object env: the same two cameras as the stand-ins."""
-    from eval import suites
+    from lab import suites
 
     env = Tabletop(ls.make_config_cls()(task=MILK, height=8, width=8))
     suite = suites.libero_mask(env)

@@ -14,7 +14,7 @@ from mujoco import mjx
 
 from envs import registry
 from envs.pusht import env as pusht_env
-from eval import suites
+from lab import suites
 from mjxrobust import perturb
 from mjxrobust import render as render_lib
 from mjxrobust.render import rotvec_to_mat

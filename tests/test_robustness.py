@@ -18,9 +18,9 @@ from brax.envs.base import State
 import lab
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
-from eval import report, robustness, suites
+from eval import report, robustness
 from lab import collect as collect_lib
-from lab import runs
+from lab import runs, suites
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from tabletop_sim import expert_rollout
 from envs import registry
 from envs.tabletop import drawer, robot, tasks
 from envs.tabletop.env import Tabletop, build_mj_model
-from eval import suites
+from lab import suites
 
 NUM_EPISODES = 8
 STEPS = 90  # the expert opens the drawer by about step 70

@@ -22,7 +22,7 @@ from tabletop_sim import colliding_pairs, expert_rollout
 from envs import registry
 from envs.tabletop import libero, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
-from eval import suites
+from lab import suites
 from lab.configs.imitation import PRESETS
 
 STEPS = 150  # the env's episode; the expert needs about 75-115 steps

@@ -23,7 +23,8 @@ from mujoco import mjx
 from envs import registry
 from envs.tabletop import libero, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
-from eval import contact_sheet, robustness, suites
+from eval import contact_sheet, robustness
+from lab import suites
 from mjxrobust import perturb
 from mjxrobust import render as render_lib
 

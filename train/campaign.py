@@ -164,7 +164,7 @@ class CampaignConfig:
         if any(a.split("=")[0] == "--run-dir" for a in flags):
             raise ValueError("--train-args and run flags must not set --run-dir: runs go to "
                              "OUT/runs/NAME")  # fmt: skip
-        from eval import suites as suites_lib
+        from lab import suites as suites_lib
 
         unknown = [s for s in self.suites if s not in suites_lib.SUITES]
         if unknown:
