@@ -52,6 +52,7 @@ import tyro
 from mujoco import mjx
 
 from envs import registry
+from lab import cli
 from lab import results as results_lib
 from mjxrobust import memory
 from mjxrobust import render as render_lib
@@ -337,10 +338,8 @@ def main() -> None:
     run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
            SacBench: run_sac_bench, EnvBench: run_env_bench,
            ProfileBench: run_profile_bench, OutsideBench: run_outside_bench}[type(cfg)]  # fmt: skip
-    try:
+    with cli.error_tail():
         run(cfg)
-    except ValueError as err:  # bad flags or names: say what to change, no traceback
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from envs import registry
 from envs.tabletop import env as tabletop_env
-from lab import suites
+from lab import cli, suites
 from mjxrobust import viz
 
 TILE_INCHES = 1.6  # each image's side in the sheet (160 px at the sheet's 100 dpi)
@@ -109,10 +109,8 @@ def contact_sheet(cfg: ContactSheetConfig, progress: bool = True) -> pathlib.Pat
 
 def main() -> None:
     cfg = tyro.cli(ContactSheetConfig)
-    try:
+    with cli.error_tail():
         path = contact_sheet(cfg)
-    except ValueError as err:  # bad flags or task names: say what to change
-        raise SystemExit(f"error: {err}") from None
     print(f"contact sheet: {path}")
 
 

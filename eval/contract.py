@@ -18,6 +18,7 @@ import tyro
 
 from envs import contract as contract_lib
 from envs import registry
+from lab import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,14 +77,12 @@ def markdown(contracts: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     cfg = tyro.cli(ContractCli, args=argv)
     names = list(cfg.env) or registry.names()
-    try:
+    with cli.error_tail():
         contracts = []
         for name in names:
             c = contract_lib.contract(name)
             c["presets"] = policy_side(name)
             contracts.append(c)
-    except ValueError as err:
-        raise SystemExit(f"error: {err}") from None
     text = json.dumps(contracts, indent=2)
     if cfg.out is None:
         sys.stdout.write(text + "\n")

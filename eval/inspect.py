@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from lab import runs
+from lab import cli, runs
 from lab.plots import ProjectFn, project_2d, save_figure
 from lab.policy import load_policy
 from mjxrobust import viz
@@ -684,10 +684,8 @@ def main() -> None:
         inspect_rl.main()
         return
     cfg = tyro.cli(InspectConfig)
-    try:
+    with cli.error_tail():
         written = inspect(cfg)
-    except ValueError as err:  # bad flags, names or run directories: say what to change
-        raise SystemExit(f"error: {err}") from None
     for name, path in written.items():
         print(f"{name}: {path}")
 

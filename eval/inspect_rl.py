@@ -36,8 +36,8 @@ from tqdm import tqdm
 
 from envs.insertion import variants
 from eval import rl_robustness
+from lab import cli, rundir
 from lab import rl as rl_lab
-from lab import rundir
 from lab.configs.rl import ExperimentConfig
 from lab.plots import ProjectFn, project_2d, save_figure
 from lab.policy import load_policy
@@ -286,9 +286,7 @@ def inspect_run(cfg: InspectRLConfig, progress: bool = True) -> dict[str, pathli
 def main() -> None:
     """``python -m eval.inspect RUN_DIR [flags]`` for an RL run."""
     cfg = tyro.cli(InspectRLConfig, prog="python -m eval.inspect")
-    try:
+    with cli.error_tail():
         written = inspect_run(cfg)
-    except ValueError as err:  # bad flags, parts or run directories: say what to change
-        raise SystemExit(f"error: {err}") from None
     for name, path in written.items():
         print(f"{name}: {path}")

@@ -33,7 +33,7 @@ import numpy as np
 import tyro
 
 from eval import inspect
-from lab import imitation, runs
+from lab import cli, imitation, runs
 from lab.policy import load_policy
 from mjxrobust import sharding, viz
 
@@ -368,10 +368,8 @@ def save_plot(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
 
 def main() -> None:
     cfg = tyro.cli(ProbeConfig)
-    try:
+    with cli.error_tail():
         result = probe(cfg)
-    except ValueError as err:
-        raise SystemExit(f"error: {err}") from None
     print(markdown(result))
 
 

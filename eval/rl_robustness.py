@@ -42,6 +42,7 @@ import tyro
 from tqdm import tqdm
 
 from eval import report
+from lab import cli
 from lab import rl as rl_lab
 from lab.policy import load_policy
 from mjxrobust.fileio import atomic_write_text
@@ -343,10 +344,8 @@ def merge(cfg: RLRobustnessConfig, progress: bool = True) -> dict[str, Any]:
 
 def main() -> None:
     cfg = tyro.cli(RLRobustnessConfig)
-    try:
+    with cli.error_tail():
         merge(cfg) if cfg.merge else robustness(cfg)
-    except ValueError as err:  # bad flags, names or run directories: say what to change
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

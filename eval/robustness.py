@@ -80,7 +80,7 @@ from tqdm import tqdm
 from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
 from eval import outside, report
-from lab import runs, suites
+from lab import cli, runs, suites
 from lab.policy import load_policy
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
@@ -855,10 +855,8 @@ def merge(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
 
 def main() -> None:
     cfg = tyro.cli(RobustnessConfig)
-    try:
+    with cli.error_tail():
         merge(cfg) if cfg.merge else robustness(cfg)
-    except ValueError as err:  # bad flags, names or run directories: say what to change
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

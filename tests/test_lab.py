@@ -33,3 +33,27 @@ def test_load_policy_refuses_what_is_not_a_run_of_the_kind_asked_for(tmp_path):
         lab.load_policy(tmp_path / "elsewhere", kind="rl")
     with pytest.raises(ValueError, match="holds no checkpoint; train the run first"):
         lab.load_policy(im)
+
+
+def test_the_error_tail_says_what_is_wrong_without_a_traceback(monkeypatch, tmp_path):
+    from lab import cli
+
+    with pytest.raises(SystemExit) as exit_:
+        with cli.error_tail():
+            raise ValueError("--steps must be >= 1, got 0")
+    assert exit_.value.code == "error: --steps must be >= 1, got 0"
+    assert exit_.value.__cause__ is None and exit_.value.__suppress_context__
+    with pytest.raises(SystemExit, match="error: loss is nan"):
+        with cli.error_tail(FloatingPointError):
+            raise FloatingPointError("loss is nan")
+    with pytest.raises(FloatingPointError):  # not one it was told of: a traceback
+        with cli.error_tail():
+            raise FloatingPointError("loss is nan")
+    with pytest.raises(KeyboardInterrupt):  # no run to resume
+        with cli.error_tail():
+            raise KeyboardInterrupt
+    seen = []
+    monkeypatch.setattr(rundir, "exit_interrupted", lambda d, unit: seen.append((d, unit)))
+    with cli.error_tail(resume=lambda: (tmp_path, "env step")):
+        raise KeyboardInterrupt
+    assert seen == [(tmp_path, "env step")]

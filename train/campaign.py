@@ -64,7 +64,7 @@ from typing import Annotated, Any
 
 import tyro
 
-from lab import rundir
+from lab import cli, rundir
 from lab.configs.imitation import PRESETS, ExperimentConfig
 
 STAGES = ("collect", "train", "probe", "eval")
@@ -554,10 +554,8 @@ def join_flag_strings(argv: Sequence[str]) -> list[str]:
 
 def main() -> None:
     cfg = tyro.cli(CampaignConfig, args=join_flag_strings(sys.argv[1:]))
-    try:
+    with cli.error_tail(RuntimeError):
         campaign(cfg)
-    except (ValueError, RuntimeError) as err:
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

@@ -14,16 +14,14 @@ import json
 
 import tyro
 
-from lab import collect
+from lab import cli, collect
 from lab.collect import CollectConfig
 
 
 def main() -> None:
     cfg = tyro.cli(CollectConfig)
-    try:
+    with cli.error_tail():
         result = collect.collect(cfg)
-    except ValueError as err:  # bad flags, paths or data: say what to change, no traceback
-        raise SystemExit(f"error: {err}") from None
     print(json.dumps(result, indent=2))
 
 

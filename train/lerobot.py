@@ -23,6 +23,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import registry
+from lab import cli
 from mjxrobust.data import lerobot as lerobot_lib
 from mjxrobust.data import load_store
 
@@ -133,10 +134,8 @@ def main() -> None:
     cfg = tyro.extras.subcommand_cli_from_dict(
         {"export": Export, "import": Import}, description=__doc__.split("\n\n")[0]
     )
-    try:
+    with cli.error_tail():  # StoreError and LeRobotFormatError are ValueErrors
         result = run_export(cfg) if isinstance(cfg, Export) else run_import(cfg)
-    except ValueError as err:  # bad paths or data (StoreError, LeRobotFormatError included)
-        raise SystemExit(f"error: {err}") from None
     print(json.dumps(result, indent=2))
 
 

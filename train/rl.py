@@ -17,7 +17,7 @@ import json
 
 import tyro
 
-from lab import rl, rundir
+from lab import cli, rl
 from lab.configs.rl import PRESETS
 
 
@@ -25,12 +25,12 @@ def main() -> None:
     cfg = tyro.extras.overridable_config_cli(
         {name: (fn.__doc__ or name, fn()) for name, fn in PRESETS.items()}
     )
-    try:
+
+    def resume():  # where Ctrl-C leaves the run
+        return cfg.seed_runs()[0].resolved_run_dir, "env step"
+
+    with cli.error_tail(FloatingPointError, resume=resume):
         result = rl.train(cfg)
-    except (ValueError, FloatingPointError) as err:
-        raise SystemExit(f"error: {err}") from None
-    except KeyboardInterrupt:
-        rundir.exit_interrupted(cfg.seed_runs()[0].resolved_run_dir, "env step")
     print(json.dumps(result, indent=2))
 
 
