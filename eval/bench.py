@@ -52,6 +52,8 @@ import tyro
 from mujoco import mjx
 
 from envs import registry
+from lab import cli
+from lab import results as results_lib
 from mjxrobust import memory
 from mjxrobust import render as render_lib
 
@@ -245,7 +247,7 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
     }
     for n in cfg.num_envs:
         run = {"num_envs": n, "physics": bench_physics(cfg.env, n, cfg.steps, cfg.repeats)}
-        _record(cfg.out, results, run)
+        results_lib.record(cfg.out, results, run)
         if cfg.skip_render:
             continue
         look = (cfg.show_groups, cfg.textures)
@@ -259,16 +261,8 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
                 "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, *look),
                 "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, *look),
             }
-            _record(cfg.out, results, run)
+            results_lib.record(cfg.out, results, run)
     return results
-
-
-def _record(out: pathlib.Path, results: dict[str, Any], run: dict[str, Any]) -> None:
-    """Adds a measurement and rewrites the JSON, so an interrupted sweep keeps what it measured."""
-    print(json.dumps(run), flush=True)
-    results["runs"].append(run)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,9 +288,9 @@ class ParamsBench:
 
 def preset_param_counts(preset: str) -> dict[str, Any]:
     """Total and learnable parameters of a preset's policy, whole and per camera encoder."""
+    from lab.configs.imitation import PRESETS
     from mjxrobust.agents.imitation import networks
     from mjxrobust.nets import projection
-    from train.configs.imitation import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
@@ -366,10 +360,8 @@ def main() -> None:
     run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
            SacBench: run_sac_bench, EnvBench: run_env_bench,
            ProfileBench: run_profile_bench, OutsideBench: run_outside_bench}[type(cfg)]  # fmt: skip
-    try:
+    with cli.error_tail():
         run(cfg)
-    except ValueError as err:  # bad flags or names: say what to change, no traceback
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from eval import robustness, runs, suites
+from eval import robustness
+from lab import results as results_lib
+from lab import runs, suites
 from mjxrobust import memory, sharding
 from mjxrobust.agents.imitation import learner
 from mjxrobust.data import normalize as norm_lib
@@ -67,7 +69,7 @@ class EvalBench:
 def random_run(preset: str, task: str = "", image_size: int = 0) -> runs.LoadedRun:
     """A ``LoadedRun`` of ``preset`` with freshly initialised params and unit action
     limits, narrowed to ``task`` (default the first) if the preset is multi-task."""
-    from train.configs.imitation import PRESETS
+    from lab.configs.imitation import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
@@ -115,8 +117,6 @@ def max_mean_difference(a: dict[str, dict], b: dict[str, dict]) -> dict[str, flo
 def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
     """Times every ``condition_batch`` setting of ``cfg`` on every device count; returns
     the JSON-ready results."""
-    from eval.bench import _record
-
     run = random_run(cfg.preset, cfg.task, cfg.image_size)
     env = runs.make_run_env(run)
     suite = suites.make_suite(cfg.suite, env)
@@ -155,7 +155,7 @@ def run_eval_bench(cfg: EvalBench) -> dict[str, Any]:
         means = {c: r["mean"] for c, r in per_cond.items()}
         reference = means if reference is None else reference
         gap = max_mean_difference(means, reference)
-        _record(
+        results_lib.record(
             cfg.out,
             results,
             {

@@ -276,7 +276,7 @@ def trace_calls(fn: Callable[[Any], Any], state: Any, calls: int) -> tuple[Any, 
 
 def _imitation_chunk(cfg: ProfileBench):
     from eval import bench_train
-    from train.configs.imitation import PRESETS
+    from lab.configs.imitation import PRESETS
 
     exp = PRESETS[cfg.preset]()
     tb = bench_train.TrainBench(
@@ -301,9 +301,9 @@ def _imitation_chunk(cfg: ProfileBench):
 
 
 def _rl_chunk(cfg: ProfileBench):
+    from lab import rl as rl_lab
+    from lab.configs.rl import PRESETS
     from mjxrobust.agents import rl
-    from train import rl as rl_train
-    from train.configs.rl import PRESETS
 
     exp = PRESETS[cfg.preset]()
     env_cfg = exp.env
@@ -319,12 +319,12 @@ def _rl_chunk(cfg: ProfileBench):
     exp = dataclasses.replace(
         exp, env=env_cfg, agent=agent, train=dataclasses.replace(exp.train, chunk=cfg.chunk)
     )
-    env = rl_train.make_env(exp)
-    agent_cfg = rl_train.agent_config(exp)
+    env = rl_lab.make_env(exp)
+    agent_cfg = rl_lab.agent_config(exp)
     keys = jax.random.split(jax.random.key(exp.seed), cfg.seeds)
-    init = rl_train._compile(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
-    run = rl_train.strong_types(init(keys))
-    chunk = rl_train._compile(jax.vmap(rl_train.make_chunk(env, exp)), exp, run, donate_argnums=0)
+    init = rl_lab.compile_for(jax.vmap(lambda k: rl.init_run_state(env, agent_cfg, k)), exp, keys)
+    run = rl_lab.strong_types(init(keys))
+    chunk = rl_lab.compile_for(jax.vmap(rl_lab.make_chunk(env, exp)), exp, run, donate_argnums=0)
     # Fill the replay buffer past learning_starts, so the traced calls update.
     while int(run.env_steps[0]) < agent_cfg.learning_starts + agent_cfg.num_envs:
         run, _ = chunk(run)
@@ -338,7 +338,7 @@ def _rl_chunk(cfg: ProfileBench):
 
 def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:
     """Profiles the preset's chunk; prints and writes the breakdown."""
-    from train.configs import imitation, rl
+    from lab.configs import imitation, rl
 
     if cfg.chunk < 1 or cfg.chunks < 1 or cfg.seeds < 1:
         raise ValueError("--chunk, --chunks and --seeds must be >= 1")

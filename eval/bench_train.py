@@ -78,7 +78,7 @@ def experiment(
 ):
     """The preset with the benchmark's data, batch (``batch_size`` on each of
     ``num_devices``), compute dtype and frame cache."""
-    from train.configs.imitation import PRESETS
+    from lab.configs.imitation import PRESETS
 
     if cfg.preset not in PRESETS:
         raise ValueError(f"unknown preset {cfg.preset!r}; presets: {', '.join(sorted(PRESETS))}")
@@ -127,9 +127,9 @@ def build_chunk(
     a multi-task preset samples every task's store under ``--demos``, as in training.
     With ``seeds > 1`` the state holds that many seeds' learners stacked on a leading
     axis and the chunk trains them side by side (``vmap``) on the same data."""
+    from lab import imitation
     from mjxrobust import sharding
     from mjxrobust.agents.imitation import learner
-    from train import imitation
 
     exp = experiment(cfg, compute_dtype, frame_cache, num_devices)
     mesh = sharding.make_mesh(jax.devices()[:num_devices])

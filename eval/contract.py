@@ -18,6 +18,7 @@ import tyro
 
 from envs import contract as contract_lib
 from envs import registry
+from lab import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +39,7 @@ class ContractCli:
 def policy_side(env_name: str) -> dict[str, Any]:
     """The presets training on ``env_name``: their observation history ``To`` and the
     actions of a chunk executed per policy call ``Ta`` (1 for the RL agents)."""
-    from train.configs import imitation, rl
+    from lab.configs import imitation, rl
 
     out: dict[str, Any] = {}
     for name, make in sorted(imitation.PRESETS.items()):
@@ -48,7 +49,7 @@ def policy_side(env_name: str) -> dict[str, Any]:
             out[name] = {"obs_horizon": p.obs_horizon, "actions_per_call": p.action_horizon,
                          "predicted_actions": p.pred_horizon, "obs_mode": exp.obs_mode,
                          "action_mode": exp.action_mode}  # fmt: skip
-    if env_name == "insertion":  # every RL preset trains on insertion (train.rl.TASK)
+    if env_name == "insertion":  # every RL preset trains on insertion (lab.rl.TASK)
         for name in sorted(rl.PRESETS):
             out[name] = {"obs_horizon": 1, "actions_per_call": 1, "predicted_actions": 1}
     return out
@@ -76,14 +77,12 @@ def markdown(contracts: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     cfg = tyro.cli(ContractCli, args=argv)
     names = list(cfg.env) or registry.names()
-    try:
+    with cli.error_tail():
         contracts = []
         for name in names:
             c = contract_lib.contract(name)
             c["presets"] = policy_side(name)
             contracts.append(c)
-    except ValueError as err:
-        raise SystemExit(f"error: {err}") from None
     text = json.dumps(contracts, indent=2)
     if cfg.out is None:
         sys.stdout.write(text + "\n")

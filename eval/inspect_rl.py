@@ -23,7 +23,6 @@ rollout that takes the model as an argument.
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -36,15 +35,17 @@ from brax.envs.base import Env
 from tqdm import tqdm
 
 from envs.insertion import variants
-from eval import inspect as inspect_lib
 from eval import rl_robustness
+from lab import cli, rundir
+from lab import rl as rl_lab
+from lab.configs.rl import ExperimentConfig
+from lab.plots import ProjectFn, project_2d, save_figure
+from lab.policy import load_policy
 from mjxrobust import viz
 from mjxrobust.agents import rl
 from mjxrobust.agents.rl import learner
 from mjxrobust.agents.rl import networks as nets
 from mjxrobust.rollout import episode_keys
-from train import rl as train_rl
-from train.configs.rl import ExperimentConfig
 
 PICTURE = "fused_latents"
 
@@ -92,14 +93,8 @@ def check_parts(parts: Sequence[int]) -> None:
 
 
 def is_rl_run(path: str | pathlib.Path) -> bool:
-    """Whether ``path`` holds the ``config.json`` of ``train.rl`` (an "agent" entry; an
-    imitation run's has a "policy")."""
-    config = pathlib.Path(path) / "config.json"
-    try:
-        data = json.loads(config.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and "agent" in data and "policy" not in data
+    """Whether ``path`` holds the ``config.json`` of ``train.rl`` (``lab.rundir.run_kind``)."""
+    return rundir.run_kind(path) == "rl"
 
 
 def rl_run_in(args: Sequence[str]) -> bool:
@@ -127,13 +122,13 @@ def fused_latent(agent: learner.TrainState, obs: dict[str, jax.Array]) -> jax.Ar
 def make_latent_rollout(env: Env, num_steps: int) -> Callable:
     """``fn(agent, sys, keys [E]) -> (z [E, T, Dz], alive [E, T])``: one episode per key.
 
-    Deterministic actions on the MJX model ``sys`` (``train.rl.with_model``); ``z``
+    Deterministic actions on the MJX model ``sys`` (``lab.rl.with_model``); ``z``
     is ``fused_latent`` of the observation at each step ``t < T = num_steps``,
     ``alive`` whether the episode had not ended (success or failure) before ``t``.
     """
 
     def fn(agent: learner.TrainState, sys: Any, keys: jax.Array):
-        e = train_rl.with_model(env, sys)
+        e = rl_lab.with_model(env, sys)
         state = jax.vmap(e.reset)(keys)
         key_steps = jax.random.fold_in(keys[0], 1)
 
@@ -176,14 +171,14 @@ def collect_latents(
       episodes: episodes per part (eval-split keys ``0..episodes-1`` of ``seed``).
       steps: env steps per episode.
       seed: seed of the episode keys.
-      compile_options: XLA compile options (e.g. ``train.rl.FAST_COMPILE``).
+      compile_options: XLA compile options (e.g. ``lab.rl.FAST_COMPILE``).
       progress: show a progress bar over the model families.
 
     Returns:
       ``(z [N, Dz] float32, part [N] int)``, the parts in ``parts`` order.
     """
     check_parts(parts)
-    envs = [train_rl.make_env(exp, part=p, block=0) for p in parts]
+    envs = [rl_lab.make_env(exp, part=p, block=0) for p in parts]
     keys = episode_keys(seed, "eval", 0, episodes)
     found: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     groups = rl_robustness.model_groups(envs)
@@ -234,7 +229,7 @@ def save_scatter(
         ax.scatter([], [], s=10, color=colour[p], label=part_label(p))
     ax.legend(fontsize=7, loc="best")
     ax.set_title(title, fontsize=8)
-    return inspect_lib._save(fig, plt, path)
+    return save_figure(fig, plt, path)
 
 
 def write_picture(
@@ -244,7 +239,7 @@ def write_picture(
     parts: Sequence[int],
     title: str,
     seed: int,
-    project_fn: inspect_lib.ProjectFn | None = None,
+    project_fn: ProjectFn | None = None,
 ) -> dict[str, pathlib.Path]:
     """Writes ``fused_latents.png`` and ``.npz`` to ``out``; returns ``{name: path}``.
 
@@ -255,7 +250,7 @@ def write_picture(
       seed: seed of the projection.
       project_fn: ``(x, seed) -> (points [N, 2], name)``; None: ``project_2d`` (t-SNE or PCA).
     """
-    points, method = (project_fn or inspect_lib.project_2d)(z, seed)
+    points, method = (project_fn or project_2d)(z, seed)
     png = save_scatter(
         out / f"{PICTURE}.png", points, part, parts, seed,
         f"{title}\n{method} of {len(z)} points, coloured by part type (MVDeepMDP Fig. 5)",
@@ -272,9 +267,10 @@ def inspect_run(cfg: InspectRLConfig, progress: bool = True) -> dict[str, pathli
       ValueError: bad flags, or a directory that is not an RL run (or has no checkpoint).
     """
     cfg.validate()  # bad flags fail before anything loads
-    exp, agent, step = train_rl.load_agent(cfg.run_dir, cfg.checkpoint)
-    steps = cfg.steps or train_rl.eval_steps(exp)
-    options = train_rl.FAST_COMPILE if cfg.fast_compile else None
+    loaded = load_policy(cfg.run_dir, cfg.checkpoint, kind="rl")
+    exp, agent, step = loaded.config, loaded.agent, loaded.step
+    steps = cfg.steps or rl_lab.eval_steps(exp)
+    options = rl_lab.FAST_COMPILE if cfg.fast_compile else None
     z, part = collect_latents(exp, agent, cfg.parts, cfg.episodes, steps, cfg.seed, options,
                               progress)  # fmt: skip
     method = rl_robustness.METHOD_LABELS.get(exp.name, exp.name)
@@ -290,9 +286,7 @@ def inspect_run(cfg: InspectRLConfig, progress: bool = True) -> dict[str, pathli
 def main() -> None:
     """``python -m eval.inspect RUN_DIR [flags]`` for an RL run."""
     cfg = tyro.cli(InspectRLConfig, prog="python -m eval.inspect")
-    try:
+    with cli.error_tail():
         written = inspect_run(cfg)
-    except ValueError as err:  # bad flags, parts or run directories: say what to change
-        raise SystemExit(f"error: {err}") from None
     for name, path in written.items():
         print(f"{name}: {path}")

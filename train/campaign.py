@@ -64,8 +64,8 @@ from typing import Annotated, Any
 
 import tyro
 
-from train import rundir
-from train.configs.imitation import PRESETS, ExperimentConfig
+from lab import cli, rundir
+from lab.configs.imitation import PRESETS, ExperimentConfig
 
 STAGES = ("collect", "train", "probe", "eval")
 # A run name: a run directory's name and a table column.
@@ -164,7 +164,7 @@ class CampaignConfig:
         if any(a.split("=")[0] == "--run-dir" for a in flags):
             raise ValueError("--train-args and run flags must not set --run-dir: runs go to "
                              "OUT/runs/NAME")  # fmt: skip
-        from eval import suites as suites_lib
+        from lab import suites as suites_lib
 
         unknown = [s for s in self.suites if s not in suites_lib.SUITES]
         if unknown:
@@ -231,7 +231,7 @@ def collect_commands(configs: dict[str, ExperimentConfig]) -> list[Command]:
     with the most episodes any of them reads (each reads the first ``num_demos``).
     Two presets that want one store collected otherwise (seed, noise, length) are
     refused."""
-    from train import imitation
+    from lab import imitation
 
     wanted: dict[pathlib.Path, Any] = {}
     for preset, exp in configs.items():
@@ -554,10 +554,8 @@ def join_flag_strings(argv: Sequence[str]) -> list[str]:
 
 def main() -> None:
     cfg = tyro.cli(CampaignConfig, args=join_flag_strings(sys.argv[1:]))
-    try:
+    with cli.error_tail(RuntimeError):
         campaign(cfg)
-    except (ValueError, RuntimeError) as err:
-        raise SystemExit(f"error: {err}") from None
 
 
 if __name__ == "__main__":
