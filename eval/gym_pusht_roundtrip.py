@@ -180,8 +180,7 @@ def perception_expert(cfg: expert_lib.ExpertConfig | None = None) -> GymPolicy:
 def run_policy(run_dir: pathlib.Path) -> GymPolicy:
     """An imitation run trained on ``pusht-gym-look``, on gym-pusht's interface
     (``chunk_policy`` of its ``act_fn``)."""
-    from eval import runs
-    from train import imitation
+    from lab import imitation, runs
 
     run = runs.load_run(run_dir)
     cfg, p = run.config, run.policy

@@ -25,7 +25,7 @@ the key and both shapes when its output does not fit (shape, dtype, NaN, range).
 
 This module sits in ``eval`` because it joins the env contract (``envs``) to the
 rollout (``mjxrobust``): ``mjxrobust`` knows no task and ``envs`` no learner, and
-``eval.runs`` is the same kind of loader for our own run directories. PyTorch is
+``lab.runs`` is the same kind of loader for our own run directories. PyTorch is
 imported only when a torch policy is loaded (``pip install -e ".[torch]"``).
 """
 

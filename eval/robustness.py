@@ -123,7 +123,7 @@ class RobustnessConfig:
 
     Attributes:
       run_dirs: run directories of ``python -m train.imitation``.
-      suite: suite name (``eval/suites.py``).
+      suite: suite name (``lab/suites.py``).
       episodes: episodes per seed and condition.
       seeds: number of evaluation seeds; seed i is ``seed + i`` of the "eval" split.
       seed: first evaluation seed.

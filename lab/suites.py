@@ -412,7 +412,7 @@ def _tabletop_task(env: Any, suite: str) -> str:
         known = sorted(set(TASK_GEOMS) & set(TABLE_REGIONS) - {"pusht"})
         raise ValueError(
             f"suite {suite!r}: tabletop task {task!r} has no geom roles; add its object geoms "
-            f"to TASK_GEOMS and its table region to TABLE_REGIONS in eval/suites.py "
+            f"to TASK_GEOMS and its table region to TABLE_REGIONS in lab/suites.py "
             f"(tasks with both: {', '.join(known)})"
         )
     return task

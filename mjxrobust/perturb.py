@@ -506,7 +506,7 @@ class Distractors:
                 "Distractors needs spare distractor geoms from the env: static, "
                 "non-colliding (contype=0, conaffinity=0) geoms parked out of sight (e.g. "
                 "under the table), listed as the scene's 'distractors' geoms "
-                "(eval/suites.py TASK_GEOMS); this env has none"
+                "(lab/suites.py TASK_GEOMS); this env has none"
             )
         if self.parked is None:
             return

@@ -29,7 +29,7 @@ from mjxrobust import perturb
 from mjxrobust import render as render_lib
 
 SIDE = 24
-# Every registered tabletop task: a new one needs its geom roles in eval/suites.py.
+# Every registered tabletop task: a new one needs its geom roles in lab/suites.py.
 TASK_NAMES = tuple(contact_sheet.tabletop_tasks())
 # The Colosseum's tasks, on DisDP's four cameras (the LIBERO-style ones have two and
 # their own suites: tests/test_tabletop_libero.py).

@@ -26,7 +26,7 @@ collision top, the basket a floor with low walls. Every task is one
 
 Cameras: LIBERO's agent view looks across the table at the robot, as RLBench's
 front camera does, so the tasks' ``cameras`` are ``("front", "wrist")``: 0 agent
-view, 1 eye-in-hand (``libero-mask`` of ``eval.suites`` drops each).
+view, 1 eye-in-hand (``libero-mask`` of ``lab.suites`` drops each).
 
 Coordinates (``q``, the task's part of ``qpos``): each item's free joint [7]
 (position, quaternion), in ``items`` order, then each fixture's x and y on two

@@ -33,7 +33,7 @@ a last static body, so their geom ids come after all others. They are parked
 camera above it, and a ray that passes the table's edge heads away from the
 centre (or, from the front camera, reaches that depth only far from it). They are in
 geom group ``SPARE_GROUP`` (4), which the cameras hide unless a suite that places
-them shows it (``eval.suites.env_for``), so nominal renders cast no rays at them.
+them shows it (``lab.suites.env_for``), so nominal renders cast no rays at them.
 
 Collision: the table (a plane) and task objects use ``contype = conaffinity =
 1``; the robot's hand box and finger pads ``contype`` 2, ``conaffinity`` 1
