@@ -210,9 +210,13 @@ def test_put_on_goals_on_both_sides_of_libero_s_thresholds(index, off):
     else:
         axis, dx = np.asarray([1.0, 0.0]), off
     if t.categories[cont] in ("wooden_cabinet", "flat_stove", "wine_rack"):
-        # Inside the site but off the surface part: no resting contact, so only within
-        # both the site and the part; the site's edge lies inside the part here.
-        part = next(p for p in ls.FIXTURE_PARTS[t.categories[cont]] if p.surface and p.name in t.object_geoms()[1])
+        # The surface part reaches the site's edge, so the site's rule, not our
+        # contact, decides at ``off``.
+        part = next(
+            p
+            for p in ls.FIXTURE_PARTS[t.categories[cont]]
+            if p.surface and p.name in t.object_geoms()[1]
+        )
         assert part.half[0] >= off - 1e-3
     assert bool(t.goal_met(_put(t, q, tuple(axis * dx))))
     assert not bool(t.goal_met(_put(t, q, tuple(axis * (dx + 0.015)))))
@@ -228,7 +232,6 @@ def test_wine_rack_goal_reads_libero_s_tilted_site():
     s = t.scene_state(q)
     rack, bottle = t.entities.index("wine_rack_1"), t.entities.index("wine_bottle_1")
     site = lp.SITES[("wine_rack", "top_region")]
-    w, x, y, z = site.quat
     rs = np.asarray(lp.quat_to_mat(jnp.asarray(site.quat)))
     rr = np.asarray(lp.quat_to_mat(s.quat[rack]))
     c = np.asarray(s.pos[rack]) + rr @ np.asarray(site.pos)
@@ -280,7 +283,9 @@ def test_goals_are_jit_able_over_batched_states():
         keys = jax.random.split(jax.random.PRNGKey(4), 3)
         qs = jax.vmap(lambda k, t=t: t.layout_qpos(t.sample_layout(k)))(keys)
         if t.goal_joint is not None and "pick" not in t.task_kind:
-            solved = jax.vmap(lambda q, t=t: _set_joint(t, q, t.goal_joint, ls.GOAL_JOINT_Q[t.goal_joint]))(qs)
+            solved = jax.vmap(
+                lambda q, t=t: _set_joint(t, q, t.goal_joint, ls.GOAL_JOINT_Q[t.goal_joint])
+            )(qs)
         elif t.task_kind == "push":
             a = t.q_index[t.target]
             solved = qs.at[:, a : a + 2].set(jnp.asarray(t.zone_centre()))

@@ -5,11 +5,12 @@ A ``LiberoTask`` is one of LIBERO's tasks read from its BDDL file
 (``envs.tabletop.tasks.Task``): its objects as primitives at LIBERO's sizes, placed
 each episode by LIBERO's initial-state sampler (``libero_placement.sample``), its
 success LIBERO's goal (``libero_predicates.compile_goal``) evaluated on the scene's
-body poses. Built so far: LIBERO-Object (``SUITES["libero_object"]``, ten tasks,
-"pick up the X and place it in the basket") and LIBERO-Spatial
+body poses. Built: LIBERO-Object (``SUITES["libero_object"]``, ten tasks,
+"pick up the X and place it in the basket"), LIBERO-Spatial
 (``SUITES["libero_spatial"]``, ten tasks, "pick up the black bowl <somewhere> and place
-it on the plate"); LIBERO-Goal's wine rack is not, and ``LiberoTask`` refuses a file
-that names it.
+it on the plate") and LIBERO-Goal (``SUITES["libero_goal"]``, ten goals in one scene:
+open a drawer, turn the stove on, push the plate, put the bowl, the bottle or the
+cream cheese somewhere).
 
 Objects (LIBERO-Object). Every movable object is an upright box with a square footprint whose half
 diagonal is robosuite's ``horizontal_radius`` of the category and whose height is
@@ -48,10 +49,23 @@ drawer's floor, the stove's burner), not the other bowl; the rest of the fixture
 visual. A bowl starts resting on what its init atom names (``_rest_on``: the table, an
 object's top, a fixture site's surface, ``SITE_SURFACE``), at the sampler's x and y.
 
+LIBERO-Goal (the table workspace, its origin at ``SUITE_ORIGIN["libero_goal"]``): the
+cabinet's three drawers each on its own slide (``MOVING``), the stove's knob bar on its
+hinge ``button``, the wine rack (a base, a post and a shelf), the plate on lightly
+damped slides touching the gripper (``PUSHED``), the bowl with a hidden surface that
+the other objects rest on (``STACKED``). Only the handle or knob bar that the task's
+goal moves touches the gripper (the hand's box, descending to the middle drawer's
+handle, would otherwise land on the top drawer's). The wine rack's site is LIBERO's
+tilted slot; our shelf holds the bottle upright where that site's rule reads its centre
+as on the rack (``PLACE_XY``). The experts (``goal_waypoint``) are one law per kind of
+goal, the pick-and-place one shared with the other suites.
+
 Contact. LIBERO-Object's goals are ``In`` atoms, which read no contact (a site's
 contact check is always true in LIBERO); the ``SceneState``'s contact matrix is
 ``libero_predicates.resting_contact`` on our primitives' heights (``CONTACT_TOL``), for
-``On`` atoms (LIBERO-Spatial's ``On(akita_black_bowl_1, plate_1)``).
+``On`` atoms (LIBERO-Spatial's ``On(akita_black_bowl_1, plate_1)``); between an object
+and a fixture, the object's bottom on one of the fixture's surfaces
+(``LiberoTask.fixture_contact``).
 """
 
 from __future__ import annotations
@@ -427,7 +441,9 @@ class LiberoTask:
         if "pick-place" in self.task_kind and self.kind(self.target) != "object":
             raise ValueError(f"{self.name}: the goal must put an object in or on something")
         if self.goal_joint is not None and self.goal_joint not in self.moving:
-            raise ValueError(f"{self.name}: the goal moves {self.goal_joint}, fixed in {self.suite}")
+            raise ValueError(
+                f"{self.name}: the goal moves {self.goal_joint}, fixed in {self.suite}"
+            )
 
     @property
     def moving(self) -> tuple[str, ...]:
@@ -788,7 +804,9 @@ class LiberoTask:
     def _surface_parts(self, i: int) -> tuple[Part, ...]:
         return tuple(p for p in FIXTURE_PARTS[self.categories[i]] if p.surface)
 
-    def to_world(self, q: jax.Array, i: int, local: jax.Array, joint: str | None = None) -> jax.Array:
+    def to_world(
+        self, q: jax.Array, i: int, local: jax.Array, joint: str | None = None
+    ) -> jax.Array:
         """World position [3] of the point ``local`` [3] of fixture ``i``'s root frame,
         on its moving joint ``joint`` (a drawer's slide along the root's y) if given."""
         a = self.q_index[i]
@@ -812,7 +830,10 @@ class LiberoTask:
             yaw = q[self.q_index[f] + 2]
             for part in self._surface_parts(f):
                 top = self.to_world(
-                    q, f, jnp.asarray(part.centre, q.dtype).at[2].add(part.half[2]), part.joint if part.joint in self.moving else None
+                    q,
+                    f,
+                    jnp.asarray(part.centre, q.dtype).at[2].add(part.half[2]),
+                    part.joint if part.joint in self.moving else None,
                 )
                 for o in range(n):
                     if self.kind(o) != "object":
@@ -821,8 +842,10 @@ class LiberoTask:
                     c, s = jnp.cos(yaw), jnp.sin(yaw)
                     lx, ly = c * d[0] + s * d[1], -s * d[0] + c * d[1]
                     bottom = d[2] - self.shapes[o].half[2]
-                    hit = (jnp.abs(bottom) <= CONTACT_TOL) & (jnp.abs(lx) <= part.half[0]) & (
-                        jnp.abs(ly) <= part.half[1]
+                    hit = (
+                        (jnp.abs(bottom) <= CONTACT_TOL)
+                        & (jnp.abs(lx) <= part.half[0])
+                        & (jnp.abs(ly) <= part.half[1])
                     )
                     out = out.at[f, o].set(out[f, o] | hit).at[o, f].set(out[o, f] | hit)
         return out
@@ -876,7 +899,9 @@ class LiberoTask:
 
     def zone_centre(self) -> np.ndarray:
         """World centre (x, y) of the table region a push goal names."""
-        region = next(r for r in self.problem.regions if r.name == self.problem.goal.atoms()[0].args[1])
+        region = next(
+            r for r in self.problem.regions if r.name == self.problem.goal.atoms()[0].args[1]
+        )
         x0, y0, x1, y1 = region.ranges[0]
         return np.asarray(((x0 + x1) / 2, (y0 + y1) / 2), np.float32) + self.origin()[:2]
 
@@ -926,6 +951,22 @@ class LiberoTask:
         return tuple(
             i for i in range(len(self.entities)) if self.kind(i) == "object" and i != self.target
         )
+
+    def keep_clear(self, q: jax.Array) -> jax.Array | None:
+        """[K, 2] world x, y of what the hand's finger axis keeps clear of while it takes
+        the object (``pick_place_in_waypoint``): the ``neighbours``, or, for the drawer
+        the task opens and places into, a point along its handle (which touches the
+        gripper); None if nothing."""
+        if self.task_kind == "open+pick-place-in":
+            # A point along the handle's length from the object: the fingers' axis, and
+            # with it the hand's box's length, lie across the handle's (a fixed choice
+            # while the object is carried).
+            h = q[self.q_index[self.container] + 2]
+            a = self.q_index[self.target]
+            return (q[a : a + 2] + jnp.stack([jnp.cos(h), jnp.sin(h)]))[None]
+        if not self.neighbours:
+            return None
+        return self.entity_pos(q)[np.asarray(self.neighbours), :2]
 
     def goal_met(self, q: jax.Array) -> jax.Array:
         """LIBERO's goal on this state (bool [])."""
@@ -1002,13 +1043,14 @@ def pick_place_in_waypoint(
     pose = task.object_pose(q)
     quarter = jnp.pi / 2
     obj_yaw = yaw + (jnp.mod(pose[3] - yaw + quarter / 2, quarter) - quarter / 2)
-    others = task.neighbours
-    if others:
+    clear = task.keep_clear(q)
+    if clear is not None:
         # Onto a support (LIBERO-Spatial): of the box's two grasp axes, the fingers (which
         # close along the hand's y) go across the line to the nearest other loose object,
-        # so that an open finger does not land on the other bowl beside it.
-        pos = task.entity_pos(q)
-        d = pos[np.asarray(others), :2] - pose[None, :2]
+        # so that an open finger does not land on the other bowl beside it; into the
+        # drawer the task opened, across its handle's length (``keep_clear``), so that
+        # the hand's box (as long as the fingers' axis) leaves its footprint soonest.
+        d = clear - pose[None, :2]
         near = d[jnp.argmin(jnp.linalg.norm(d, axis=-1))]
         near = near / (jnp.linalg.norm(near) + 1e-9)
 
@@ -1117,6 +1159,98 @@ def push_waypoint(
     return way, jnp.asarray(-1.0, q.dtype), yaw
 
 
+# The hand's collision box about the TCP (``robot._hand``): half extents across and along
+# the fingers' axis, and its bottom and top above the TCP, metres.
+HAND_BOX = (0.025, 0.1, robot.TCP_OFFSET - 0.058, robot.TCP_OFFSET - 0.002)
+
+
+def around_handle_waypoint(
+    task: LiberoTask,
+    tcp: jax.Array,
+    yaw: jax.Array,
+    width: jax.Array,
+    q: jax.Array,
+    cfg: ExpertConfig,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The pick-and-place law into the drawer the task opened, kept clear of its handle
+    (which touches the gripper, and which the opened drawer holds right above
+    LIBERO-Goal's bowl): where the hand's box would overlap the handle's footprint, the
+    box stays above or below the handle's height and leaves that footprint sideways
+    (along the handle) before it rises or descends.
+
+    Phases, read off the state (``shadow``: the hand's box over the handle's footprint;
+    ``low``: its top under the handle, ``high``: its bottom above it):
+
+    1. Not holding, in the shadow, neither low nor high (the handle just let go): rise.
+    2. Not holding, in the shadow, high: move out of it sideways at that height.
+    3. Not holding, the object in the shadow, not low: descend beside the shadow to low.
+    4. Not holding, low: the pick law, approaching the object at that low height.
+    5. Holding, in the shadow, low: carry the object out of it sideways, 1.5 cm up.
+    6. Otherwise: the pick law (lift, carry over the drawer, lower, let go).
+    """
+    handle = task.grip_point(q)
+    part = task.grip_part()
+    heading = q[task.q_index[task.container] + 2]
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    place = pick_place_in_waypoint(task, tcp, yaw, width, q, cfg)
+    # The hand's box's half extents along the handle (the fixture's x) and across it.
+    phi = place[2] - heading
+    ex = jnp.abs(jnp.cos(phi)) * HAND_BOX[0] + jnp.abs(jnp.sin(phi)) * HAND_BOX[1]
+    ey = jnp.abs(jnp.sin(phi)) * HAND_BOX[0] + jnp.abs(jnp.cos(phi)) * HAND_BOX[1]
+    reach_x, reach_y = ex + part.half[0] + 0.005, ey + part.half[1] + 0.005
+
+    def local(p):
+        d = p[:2] - handle[:2]
+        return c * d[0] + s * d[1], -s * d[0] + c * d[1]
+
+    def shadow(p):
+        lx, ly = local(p)
+        return (jnp.abs(lx) < reach_x) & (jnp.abs(ly) < reach_y)
+
+    def beside(p, z):
+        """``p`` moved along the handle to just outside the shadow, at height ``z``."""
+        lx, ly = local(p)
+        lx = jnp.where(lx < 0.0, -1.0, 1.0) * (reach_x + 0.01)
+        return jnp.stack([handle[0] + c * lx - s * ly, handle[1] + s * lx + c * ly, z])
+
+    bottom, top = handle[2] - part.half[2], handle[2] + part.half[2]
+    low_z = bottom - HAND_BOX[3] - 0.01  # the box's top 1 cm under the handle
+    low = tcp[2] < low_z + 0.005
+    high = tcp[2] + HAND_BOX[2] > top + 0.005
+    obj = task.object_pose(q)[:3]
+    half = task.shapes[task.target].half
+    grasp_offset = max(cfg.grasp_offset, half[2] - cfg.grip_depth)
+    held = tabletop_expert.holding(
+        tcp, obj, width, half[1], dataclasses.replace(cfg, grasp_offset=grasp_offset)
+    )
+    # Phase 4: the pick law with its approach point at the low height.
+    near = pick_place_in_waypoint(
+        task,
+        tcp,
+        yaw,
+        width,
+        q,
+        dataclasses.replace(cfg, approach_height=low_z - obj[2] - grasp_offset),
+    )
+    open_ = jnp.asarray(1.0, q.dtype)
+    rise = (jnp.concatenate([tcp[:2], (top - HAND_BOX[2] + 0.015)[None]]), open_, place[2])
+    out = (beside(tcp, tcp[2]), open_, place[2])
+    down = (beside(obj, low_z), open_, place[2])
+    carry_out = (beside(tcp, obj[2] - half[2] + 0.015 + half[2] + grasp_offset), -open_, yaw)
+    in_shadow = shadow(tcp)
+    phases = (
+        (~held & in_shadow & ~low & ~high, rise),
+        (~held & in_shadow & high, out),
+        (~held & ~in_shadow & shadow(obj) & ~low, down),
+        (~held & low, near),
+        (held & in_shadow & low, carry_out),
+    )
+    way = place
+    for cond, value in reversed(phases):
+        way = tuple(jnp.where(cond, a, b) for a, b in zip(value, way, strict=True))
+    return way
+
+
 def goal_waypoint(
     task: LiberoTask,
     tcp: jax.Array,
@@ -1139,7 +1273,7 @@ def goal_waypoint(
         return push_waypoint(task, tcp, yaw, width, q, cfg)
     if kind == "open+pick-place-in":
         opened = task.joint_q(q, task.container, task.goal_joint) < cfg.opened
-        place = pick_place_in_waypoint(task, tcp, yaw, width, q, cfg)
+        place = around_handle_waypoint(task, tcp, yaw, width, q, cfg)
         pull = open_waypoint(task, tcp, yaw, width, q, cfg)
         return tuple(jnp.where(opened, a, b) for a, b in zip(place, pull, strict=True))
     raise ValueError(f"{task.name}: no expert for {kind!r}")
