@@ -205,11 +205,6 @@ class Part:
     joint: str | None = None
     grip: bool = False
 
-    @property
-    def drawer(self) -> bool:
-        """On the top drawer's slide."""
-        return self.joint == DRAWER_JOINT
-
 
 def _drawer_parts(level: str, prefix: str, dz: float, handle_z: float, floor: bool) -> tuple:
     """A drawer's floor, front, back, sides and handle (wooden_cabinet.xml's collision
