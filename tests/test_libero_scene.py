@@ -76,10 +76,15 @@ def test_every_object_task_builds_registered_on_libero_defaults():
     assert env.instruction == "pick up the milk and place it in the basket"
 
 
-def test_builder_refuses_scenes_it_does_not_make():
-    for i in range(10):  # LIBERO-Goal's scenes hold the wine rack, not built yet
-        with pytest.raises(ValueError, match="only LIBERO-Object's and LIBERO-Spatial's"):
-            ls.LiberoTask("libero_goal", i).validate()
+def test_builder_makes_all_thirty_scenes_and_refuses_a_fixture_it_lacks(monkeypatch):
+    for suite in ("libero_object", "libero_spatial", "libero_goal"):
+        for i in range(10):
+            ls.LiberoTask(suite, i).validate()
+    rack = ls.LiberoTask("libero_goal", 9)  # "put the wine bottle on the wine rack"
+    assert "wine_rack" in [f.category for f in rack.problem.fixtures]
+    monkeypatch.setattr(ls, "FIXTURES", tuple(f for f in ls.FIXTURES if f != "wine_rack"))
+    with pytest.raises(ValueError, match=r"fixtures \['wine_rack'\].*no primitives"):
+        rack.validate()
 
 
 def test_category_yaw_is_the_heading_libero_s_quaternion_gives_the_x_axis():
