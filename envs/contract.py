@@ -49,10 +49,9 @@ FIELDS: dict[str, dict[str, Any]] = {
             },
         },
         "action": {
-            "units": "metres (interface='gym-pusht': pixels of gym-pusht's frame)",
+            "units": "metres",
             "frame": "table frame; action_mode='absolute': the tip's (x, y) position "
-            "target (the benchmark's); 'delta': its offset from the tip; "
-            "interface='gym-pusht': the absolute target in gym-pusht's frame",
+            "target (the benchmark's); 'delta': its offset from the tip",
             "range": [-0.256, 0.256],
         },
         "reset": "block xy ~ U(-block_range, block_range)^2, yaw ~ U(-pi, pi), redrawn "
@@ -124,6 +123,17 @@ def family(env: Any) -> str:
     return parts[1]
 
 
+# The action of an env whose config sets ``interface`` to a key here, in place of its
+# family's (Push-T's interface="gym-pusht": gym-pusht's own action).
+ACTION_BY_INTERFACE: dict[str, dict[str, Any]] = {
+    "gym-pusht": {
+        "units": "pixels of gym-pusht's 512 x 512 frame, y down the image",
+        "frame": "the tip's absolute (x, y) position target in gym-pusht's frame",
+        "range": [0, 512],
+    },
+}
+
+
 def contract(name: str, **overrides: Any) -> dict[str, Any]:
     """The observation and action contract of registered env ``name`` (its config
     fields overridden by keyword, e.g. ``height=96``), as JSON-ready data."""
@@ -141,6 +151,7 @@ def contract(name: str, **overrides: Any) -> dict[str, Any]:
             **fields["observation"][key],
         }
     config = env.config
+    action = ACTION_BY_INTERFACE.get(getattr(config, "interface", None), fields["action"])
     dt = float(config.control_dt)
     out = {
         "env": name,
@@ -148,7 +159,7 @@ def contract(name: str, **overrides: Any) -> dict[str, Any]:
         "cameras": list(getattr(env, "camera_names", ())) if "rgb" in observation else [],
         "control_hz": round(1.0 / dt, 6),
         "observation": observation,
-        "action": {"shape": [env.action_size], "dtype": "float32", **fields["action"]},
+        "action": {"shape": [env.action_size], "dtype": "float32", **action},
         "reset": fields["reset"],
         "config": {k: _jsonable(v) for k, v in dataclasses.asdict(config).items()},
     }
