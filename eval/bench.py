@@ -87,9 +87,12 @@ class EnvBench:
     textures: bool = False
 
 
-def _make(name: str, res: int, show_groups: Sequence[int], textures: bool = False) -> Any:
+def rendering_env(
+    name: str, res: int, show_groups: Sequence[int] = (), textures: bool = False
+) -> Any:
     """The rendering env ``name`` at ``res`` px whose cameras also see ``show_groups``
-    and, with ``textures``, draw procedural textures."""
+    and, with ``textures``, draw procedural textures: built once per resolution and
+    shared by the three renderer measurements."""
     env = registry.make(name, render=True, height=res, width=res)
     if show_groups:
         env.cameras = render_lib.show_groups(env.cameras, show_groups)
@@ -147,17 +150,8 @@ def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[st
     }
 
 
-def bench_env_render(
-    name: str,
-    num_envs: int,
-    res: int,
-    steps: int,
-    repeats: int,
-    show_groups: Sequence[int] = (),
-    textures: bool = False,
-) -> dict:
+def bench_env_render(env: Any, num_envs: int, steps: int, repeats: int) -> dict:
     """Env steps/s with every camera rendered into each observation."""
-    env = _make(name, res, show_groups, textures)
     compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
     env_steps = num_envs * steps / best
     cams = len(env.camera_names)
@@ -173,16 +167,8 @@ def _reset_states(env: Any, num_envs: int) -> Any:
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(1), num_envs))
 
 
-def bench_render_only(
-    name: str,
-    num_envs: int,
-    res: int,
-    repeats: int,
-    show_groups: Sequence[int] = (),
-    textures: bool = False,
-) -> dict:
+def bench_render_only(env: Any, num_envs: int, repeats: int) -> dict:
     """Camera frames/s of the renderer alone, on fixed states."""
-    env = _make(name, res, show_groups, textures)
     states = _reset_states(env, num_envs)
     data, var = states.pipeline_state, states.info["variation"]
 
@@ -198,20 +184,12 @@ def bench_render_only(
             "scratch_mb": scratch / 1e6}  # fmt: skip
 
 
-def bench_ray_only(
-    name: str,
-    num_envs: int,
-    res: int,
-    repeats: int,
-    show_groups: Sequence[int] = (),
-    textures: bool = False,
-) -> dict:
+def bench_ray_only(env: Any, num_envs: int, repeats: int) -> dict:
     """Camera frames/s of the bare ``mjx.ray`` casts (no normals, textures, shading).
 
     Set beside ``render_only`` it splits the renderer's time between ray casting
     and the rest.
     """
-    env = _make(name, res, show_groups, textures)
     states = _reset_states(env, num_envs)
     data = states.pipeline_state
     cams = env.cameras
@@ -250,16 +228,16 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
         results_lib.record(cfg.out, results, run)
         if cfg.skip_render:
             continue
-        look = (cfg.show_groups, cfg.textures)
         for res in cfg.resolution:
+            env = rendering_env(cfg.env, res, cfg.show_groups, cfg.textures)
             run = {
                 "num_envs": n,
                 "resolution": res,
                 "show_groups": list(cfg.show_groups),
                 "textures": cfg.textures,
-                "env_with_render": bench_env_render(cfg.env, n, res, cfg.steps, cfg.repeats, *look),
-                "render_only": bench_render_only(cfg.env, n, res, cfg.repeats, *look),
-                "ray_only": bench_ray_only(cfg.env, n, res, cfg.repeats, *look),
+                "env_with_render": bench_env_render(env, n, cfg.steps, cfg.repeats),
+                "render_only": bench_render_only(env, n, cfg.repeats),
+                "ray_only": bench_ray_only(env, n, cfg.repeats),
             }
             results_lib.record(cfg.out, results, run)
     return results

@@ -79,7 +79,7 @@ def test_wrong_env_name_on_load(demo_dir):
 def test_bench_render_only_reports_frames_and_the_renderers_scratch():
     from eval import bench
 
-    run = bench.bench_render_only("pusht", 2, 16, 1)
+    run = bench.bench_render_only(bench.rendering_env("pusht", 16), 2, 1)
     assert run["camera_frames_per_s"] > 0 and run["seconds_per_batch"] > 0
     # Two envs of two 16x16 cameras: some scratch, far less than a 64x64 batch would need.
     assert 0 < run["scratch_mb"] < 64
