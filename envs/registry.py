@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from brax.envs.base import Env
@@ -15,6 +15,7 @@ from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
 from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import boxplace as tabletop_boxplace
 from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
@@ -22,7 +23,6 @@ from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
-from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import libero_scene as tabletop_libero_scene
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scoop as tabletop_scoop
@@ -139,7 +139,8 @@ TASKS: dict[str, TaskSpec] = {
     "move_hanger": _tabletop(tabletop_hanger.MoveHanger, tabletop_hanger),
     "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
     "scoop_with_spatula": _tabletop(tabletop_scoop.ScoopWithSpatula, tabletop_scoop),
-    **{name: _tabletop(task, tabletop_libero) for name, task in tabletop_libero.TASKS.items()},
+    # The box pick-and-place stand-ins (``boxplace_object_milk`` ..), not LIBERO's tasks.
+    **{name: _tabletop(task, tabletop_boxplace) for name, task in tabletop_boxplace.TASKS.items()},
     # LIBERO's own tasks from its files (``libero-object-00`` ..), on LIBERO's defaults:
     # 128 x 128 agent view and eye-in-hand, 20 Hz, DisDP's 260 steps.
     **{
@@ -149,15 +150,42 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
+# Names retired, each with its task's name now: the box pick-and-place stand-ins were
+# registered as ``libero_{object,spatial,goal}_*``, names easily taken for LIBERO's own
+# tasks (``libero-object-00`` ..). No recorded run needs the old names, so they are not
+# loaded: asking for one is an error naming the new one.
+RENAMED: dict[str, str] = {
+    name.replace("boxplace_", "libero_", 1): name for name in tabletop_boxplace.TASKS
+}
+
+
 def names() -> list[str]:
     """Registered task names."""
     return sorted(TASKS)
 
 
+def check_names(tasks: Iterable[str]) -> None:
+    """ValueError naming every unknown task among ``tasks`` (a retired name, ``RENAMED``,
+    with its new name); nothing for known ones."""
+    unknown = [t for t in tasks if t not in TASKS]
+    if not unknown:
+        return
+    renamed = [t for t in unknown if t in RENAMED]
+    if renamed:
+        pairs = ", ".join(f"{t!r} is now {RENAMED[t]!r}" for t in renamed)
+        raise ValueError(
+            f"retired task name(s): {pairs} (box pick-and-place stand-ins, not LIBERO's "
+            "tasks, which are libero-object-00 .. libero-goal-09); use the new name(s), "
+            "and collect their demonstrations again (stores record the task's name)"
+        )
+    what = f"env {unknown[0]!r}" if len(unknown) == 1 else f"envs {unknown}"
+    raise ValueError(f"unknown {what}; known envs: {', '.join(names())}")
+
+
 def spec(name: str) -> TaskSpec:
-    """The task's spec; ValueError naming the known tasks for an unknown name."""
-    if name not in TASKS:
-        raise ValueError(f"unknown env {name!r}; known envs: {', '.join(names())}")
+    """The task's spec; ValueError naming the known tasks for an unknown name (and the new
+    name for a retired one, ``RENAMED``)."""
+    check_names([name])
     return TASKS[name]
 
 

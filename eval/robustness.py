@@ -124,7 +124,8 @@ class RobustnessConfig:
     Attributes:
       run_dirs: run directories of ``python -m train.imitation``.
       suite: suite name (``lab/suites.py``).
-      episodes: episodes per seed and condition.
+      episodes: episodes per seed and condition; 0 takes the suite's
+        (``suites.default_episodes``: DisDP's 25 for the LIBERO suites, else 100).
       seeds: number of evaluation seeds; seed i is ``seed + i`` of the "eval" split.
       seed: first evaluation seed.
       steps: env steps per episode; 0 keeps the env's episode length.
@@ -160,7 +161,7 @@ class RobustnessConfig:
 
     run_dirs: Annotated[tuple[pathlib.Path, ...], tyro.conf.Positional] = ()
     suite: str = "pusht-ood"
-    episodes: int = 100
+    episodes: int = 0
     seeds: int = 3
     seed: int = 0
     steps: int = 0
@@ -178,8 +179,16 @@ class RobustnessConfig:
     env_config: tuple[str, ...] = ()
     action_horizon: int = 0
 
+    def resolved(self) -> RobustnessConfig:
+        """The config with ``episodes`` 0 replaced by the suite's default."""
+        if self.episodes or self.suite not in suites.SUITES:
+            return self
+        return dataclasses.replace(self, episodes=suites.default_episodes(self.suite))
+
     def validate(self) -> None:
         """ValueError on flags that cannot work."""
+        if not self.episodes and not self.merge and self.suite in suites.SUITES:
+            return self.resolved().validate()
         if self.merge:
             if self.run_dirs or self.policy or self.out is None:
                 raise ValueError(
@@ -688,12 +697,14 @@ def load_outside(cfg: RobustnessConfig) -> list[outside.LoadedOutside]:
 def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
     """Evaluates every run on the suite and writes the reports; returns ``results.json``'s
     dict (of a multi-task run: per task and their mean, ``report.multitask_results``)."""
+    cfg = cfg.resolved()
     cfg.validate()
     loaded = [load_policy(d, kind="imitation") for d in cfg.run_dirs]
     task_lists = {runs.run_tasks(r) for r in loaded}
     if cfg.policy:
         if task_lists - {()}:
             raise ValueError("a --policy runs on one env: evaluate multi-task runs apart")
+        check_suite_tasks(cfg.suite, (cfg.env,))
         return _evaluate_suite(cfg, _unique_names(loaded + load_outside(cfg)), cfg.out, progress)
     loaded = _unique_names(loaded)
     if len(task_lists) != 1:
@@ -702,6 +713,7 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
             f"({sorted(map(list, task_lists))}); compare runs over the same tasks"
         )
     (tasks,) = task_lists
+    check_suite_tasks(cfg.suite, tasks or (task_of(loaded[0]),))
     if not tasks:
         if cfg.tasks:
             raise ValueError("--tasks selects tasks of a multi-task run; these runs have one")
@@ -728,6 +740,20 @@ def robustness(cfg: RobustnessConfig, progress: bool = True) -> dict[str, Any]:
     report.write_multitask(out_dir, result, plots=cfg.plots)
     print(f"per-task and mean tables of {len(tasks)} tasks in {out_dir}")
     return result
+
+
+def check_suite_tasks(suite: str, tasks: tuple[str, ...]) -> None:
+    """ValueError unless ``tasks`` are the tasks whose mean ``suite`` reports
+    (``suites.suite_tasks``: a LIBERO suite's ten, one multi-task run over them); any
+    tasks for the other suites."""
+    want = suites.suite_tasks(suite)
+    if want is None or set(tasks) == set(want):
+        return
+    raise ValueError(
+        f"suite {suite} reports the mean over its ten tasks ({', '.join(want)}); the runs "
+        f"were trained on {list(tasks)}: evaluate a run over those ten (the presets "
+        f"{suite}-<method>), or a single task with --suite libero-mask"
+    )
 
 
 def finished_result(cfg: RobustnessConfig, loaded: list, out_dir: pathlib.Path) -> dict | None:

@@ -91,7 +91,8 @@ def check_counts(cfg: ExperimentConfig) -> None:
         "--train.checkpoint-every": (t.checkpoint_every, 1), "--train.keep": (t.keep, 1),
         "--train.max-minutes": (t.max_minutes, 0), "--eval.episodes": (e.episodes, 0),
         "--eval.steps": (e.steps, 0), "--eval.batch-size": (e.batch_size, 1),
-        "--data.num-demos": (d.num_demos, 1), "--data.collect-steps": (d.collect_steps, 0),
+        "--data.num-demos": (d.num_demos, 1), "--data.collect-demos": (d.collect_demos, 0),
+        "--data.collect-steps": (d.collect_steps, 0),
     })  # fmt: skip
 
 
@@ -115,12 +116,13 @@ def demos_path(cfg: ExperimentConfig, task: str) -> pathlib.Path:
 
 
 def collect_config(cfg: ExperimentConfig, task: str) -> collect_lib.CollectConfig:
-    """How a missing store of the task is collected: ``data.num_demos`` expert episodes
-    with the run's action noise and episode length, at ``demos_path``."""
+    """How a missing store of the task is collected: ``data.collect_demos`` (0:
+    ``data.num_demos``) expert episodes with the run's action noise and episode length,
+    at ``demos_path``."""
     d = cfg.data
     return collect_lib.CollectConfig(
         env=task,
-        episodes=d.num_demos,
+        episodes=d.collect_demos or d.num_demos,
         out=demos_path(cfg, task),
         # A multi-task run renders no views: each would compile one more renderer.
         views=0 if cfg.multitask else 1,

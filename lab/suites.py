@@ -38,11 +38,22 @@ e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's
   light colour, object colour, table colour, table texture) crossed with those
   masks, 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3 and Appendix B).
 
-These three need DisDP's four cameras; the LIBERO-style tasks
-(``envs.tabletop.libero``) see through two, 0 agent view and 1 eye-in-hand:
+These three need DisDP's four cameras. LIBERO's tasks (``envs.tabletop.libero_scene``,
+``libero-object-00`` .. ``libero-goal-09``) see through two, 0 agent view and 1
+eye-in-hand, and are evaluated as DisDP's Tables 1 and 4 report them (Sec. 4.2: 25
+rollouts per task and seed, ``default_episodes``, 3 seeds, 260 steps), one
+task-conditioned run over a suite's ten tasks reported per task and as their mean:
 
-* ``libero-mask``: nominal + camera 0 dropped + camera 1 dropped (M = 0).
-* ``libero-variations``: The Colosseum's no-variation setting and 7 factors crossed
+* ``libero-spatial``, ``libero-object``, ``libero-goal``: the nominal condition, on each
+  of that LIBERO suite's ten tasks (``LIBERO_SUITE_TASKS``, ``suite_tasks``): Table 1.
+* ``libero-mask``: nominal + camera 0 dropped + camera 1 dropped (M = 0), on any of
+  the 30: Table 4's rows of a suite.
+
+The box pick-and-place stand-ins (``envs.tabletop.boxplace``, ``boxplace_*``; not
+LIBERO's tasks) have the same two cameras:
+
+* ``boxplace-mask``: ``libero-mask``'s conditions.
+* ``boxplace-variations``: The Colosseum's no-variation setting and 7 factors crossed
   with those masks (8 x 3 conditions).
 """
 
@@ -62,12 +73,12 @@ import numpy as np
 from envs.pusht.env import PushT
 from envs.tabletop import basketball as tabletop_basketball
 from envs.tabletop import box as tabletop_box
+from envs.tabletop import boxplace as tabletop_boxplace
 from envs.tabletop import drag as tabletop_drag
 from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import hanger as tabletop_hanger
 from envs.tabletop import hockey as tabletop_hockey
 from envs.tabletop import laptop as tabletop_laptop
-from envs.tabletop import libero as tabletop_libero
 from envs.tabletop import libero_scene as tabletop_libero_scene
 from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
@@ -124,9 +135,9 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     "scoop_with_spatula": _tabletop_roles((tabletop_scoop.CUBE,) + tabletop_scoop.SPATULA_GEOMS),
 }
 
-# The LIBERO-style tasks: the item to move and its receptacle.
+# The box pick-and-place stand-ins: the item to move and its receptacle.
 TASK_GEOMS.update(
-    {name: _tabletop_roles(t.object_geoms()) for name, t in tabletop_libero.TASKS.items()}
+    {name: _tabletop_roles(t.object_geoms()) for name, t in tabletop_boxplace.TASKS.items()}
 )
 # LIBERO's own tasks (``envs.tabletop.libero_scene``): the object to move and the basket.
 TASK_GEOMS.update(
@@ -152,7 +163,7 @@ TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "move_hanger": tabletop_scene.DISTRACTOR_REGION,
     "hockey": tabletop_scene.DISTRACTOR_REGION,
     "scoop_with_spatula": tabletop_scene.DISTRACTOR_REGION,
-    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero.TASKS},
+    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_boxplace.TASKS},
     **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero_scene.TASKS},
 }
 
@@ -170,6 +181,16 @@ COLOSSEUM_MASK_PAIRS = ((0, 1), (1, 2))
 # DisDP's cameras 0-3 (Sec. 4.2); a tabletop env's optional overhead camera stays
 # reliable in every condition.
 DISDP_CAMERAS = tabletop_scene.CAMERA_ORDER
+# The LIBERO suites DisDP evaluates (Sec. 4.2: Object, Spatial, Goal), by suite name: the
+# registered names of their ten tasks, in LIBERO's order.
+LIBERO_SUITE_TASKS: dict[str, tuple[str, ...]] = {
+    suite.replace("_", "-"): tuple(t.name for t in members)
+    for suite, members in tabletop_libero_scene.SUITES.items()
+}
+# DisDP's LIBERO protocol (Sec. 4.2): 25 rollouts per task and seed, 3 seeds, at most 260
+# steps (the LIBERO env's own limit, ``libero_scene.EPISODE_STEPS``).
+LIBERO_EPISODES = 25
+DEFAULT_EPISODES = 100  # episodes per seed and condition of the other suites
 
 
 @dataclasses.dataclass(frozen=True)
@@ -579,7 +600,11 @@ def pusht_colosseum_mask(env: Any) -> Suite:
 def _require_disdp_cameras(env: Any, suite: str) -> None:
     missing = [c for c in DISDP_CAMERAS if c not in env.camera_names]
     if missing:
-        hint = " (a LIBERO-style task: use libero-mask)" if _is_libero(env) else ""
+        hint = ""
+        if _is_libero(env):
+            hint = " (a LIBERO task: use libero-mask)"
+        elif _is_boxplace(env):
+            hint = " (a box pick-and-place stand-in: use boxplace-mask)"
         raise ValueError(
             f"suite {suite!r} needs DisDP's cameras {list(DISDP_CAMERAS)}; the env renders "
             f"{list(env.camera_names)}{hint}"
@@ -587,7 +612,13 @@ def _require_disdp_cameras(env: Any, suite: str) -> None:
 
 
 def _is_libero(env: Any) -> bool:
-    return isinstance(env, Tabletop) and isinstance(env.task, tabletop_libero.PickPlace)
+    """Whether the env runs one of LIBERO's own tasks (``envs.tabletop.libero_scene``)."""
+    return isinstance(env, Tabletop) and isinstance(env.task, tabletop_libero_scene.LiberoTask)
+
+
+def _is_boxplace(env: Any) -> bool:
+    """Whether the env runs a box pick-and-place stand-in (``envs.tabletop.boxplace``)."""
+    return isinstance(env, Tabletop) and isinstance(env.task, tabletop_boxplace.PickPlace)
 
 
 def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
@@ -638,6 +669,8 @@ def colosseum_variations_suite(env: Any) -> Suite:
 
 
 def _libero_masks(env: Any) -> tuple[Condition, ...]:
+    """Camera 0 (agent view) dropped, then camera 1 (eye-in-hand) (M = 0): DisDP Table 4's
+    columns 0 and 1."""
     labels = ("agent view", "eye-in-hand")
     return tuple(
         Condition(f"mask:{c}", f"{label} dropped ({i})", mask=_mask(env, {c: 0.0}))
@@ -645,38 +678,78 @@ def _libero_masks(env: Any) -> tuple[Condition, ...]:
     )
 
 
-def _require_libero_cameras(env: Any, suite: str) -> str:
+def _two_camera_task(env: Any, suite: str, family: str) -> str:
+    """The env's task, checked to be of ``family`` ("libero": LIBERO's own tasks,
+    "boxplace": the stand-ins) and seen through LIBERO's two cameras (ValueError
+    otherwise, naming the suites for what the env runs)."""
     task = _tabletop_task(env, suite)
-    if tuple(env.camera_names) != tabletop_libero.CAMERAS:
+    mine, other = (_is_libero, _is_boxplace) if family == "libero" else (_is_boxplace, _is_libero)
+    if not mine(env):
+        what = ("LIBERO's tasks (libero-object-00 .. libero-goal-09)" if family == "libero"
+                else "the box pick-and-place stand-ins (boxplace_*)")  # fmt: skip
+        hint = (f"; {task} is a {'LIBERO task' if family != 'libero' else 'stand-in'}: use "
+                f"{'libero-mask' if family != 'libero' else 'boxplace-mask'}"
+                if other(env) else "")  # fmt: skip
+        raise ValueError(f"suite {suite!r} is for {what}, not {task!r}{hint}")
+    if tuple(env.camera_names) != tabletop_libero_scene.CAMERAS:
         raise ValueError(
-            f"suite {suite!r} needs the LIBERO cameras {list(tabletop_libero.CAMERAS)} "
+            f"suite {suite!r} needs the LIBERO cameras {list(tabletop_libero_scene.CAMERAS)} "
             f"(agent view, eye-in-hand), the env renders {list(env.camera_names)}"
         )
     return task
 
 
+def libero_task_suite(name: str) -> Callable[[Any], Suite]:
+    """The builder of suite ``name`` (``libero-spatial``, ``libero-object``,
+    ``libero-goal``): one condition, every camera reliable, for each of the LIBERO suite's
+    ten tasks (``LIBERO_SUITE_TASKS``; a multi-task run over them is reported per task
+    and as their mean, DisDP Table 1's cell)."""
+    members = LIBERO_SUITE_TASKS[name]
+
+    def build(env: Any) -> Suite:
+        task = _two_camera_task(env, name, "libero")
+        if task not in members:
+            raise ValueError(
+                f"suite {name!r} is for {name}'s ten tasks ({members[0]} .. {members[-1]}), "
+                f"not {task!r}; libero-mask takes any LIBERO task"
+            )
+        title = f"LIBERO-{name.removeprefix('libero-').capitalize()}"
+        return Suite(name, task, f"{title}, cameras reliable (DisDP Table 1)", (nominal(),))
+
+    return build
+
+
 def libero_mask(env: Any) -> Suite:
     """Nominal + camera 0 (agent view) dropped + camera 1 (eye-in-hand) dropped (M = 0),
-    for a LIBERO-style task's two cameras."""
-    task = _require_libero_cameras(env, "libero-mask")
+    for any of LIBERO's 30 tasks (DisDP Table 4's rows of one suite: None, 0, 1)."""
+    task = _two_camera_task(env, "libero-mask", "libero")
     conditions = (nominal(),) + _libero_masks(env)
-    return Suite("libero-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
+    return Suite("libero-mask", task, "camera dropout (M = 0), DisDP Table 4", conditions)
 
 
-def libero_variations(env: Any) -> Suite:
+def boxplace_mask(env: Any) -> Suite:
+    """``libero-mask``'s conditions on a box pick-and-place stand-in."""
+    task = _two_camera_task(env, "boxplace-mask", "boxplace")
+    conditions = (nominal(),) + _libero_masks(env)
+    return Suite("boxplace-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
+
+
+def boxplace_variations(env: Any) -> Suite:
     """No variation + The Colosseum's 7 factors, x {both cameras, each dropped}: 8 x 3
-    conditions on a LIBERO-style task."""
-    task = _require_libero_cameras(env, "libero-variations")
+    conditions on a box pick-and-place stand-in."""
+    task = _two_camera_task(env, "boxplace-variations", "boxplace")
     conditions = grid(colosseum_variations(env, task), (nominal(),) + _libero_masks(env))
-    return Suite("libero-variations", task, "The Colosseum's variations x dropout", conditions)
+    return Suite("boxplace-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
 TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
     "colosseum-noise": colosseum_noise,
     "colosseum-mask": colosseum_mask,
     "colosseum-variations": colosseum_variations_suite,
+    **{name: libero_task_suite(name) for name in LIBERO_SUITE_TASKS},
     "libero-mask": libero_mask,
-    "libero-variations": libero_variations,
+    "boxplace-mask": boxplace_mask,
+    "boxplace-variations": boxplace_variations,
 }
 
 SUITES: dict[str, Callable[[Any], Suite]] = {
@@ -692,6 +765,20 @@ SUITES: dict[str, Callable[[Any], Suite]] = {
 def names() -> list[str]:
     """Registered suite names."""
     return sorted(SUITES)
+
+
+def suite_tasks(name: str) -> tuple[str, ...] | None:
+    """The tasks whose mean suite ``name`` reports (a LIBERO suite's ten), or None for a
+    suite of any task."""
+    return LIBERO_SUITE_TASKS.get(name)
+
+
+def default_episodes(name: str) -> int:
+    """Episodes per seed and condition that suite ``name`` is evaluated on unless told
+    otherwise: DisDP's 25 rollouts for the LIBERO suites (Sec. 4.2, with 3 seeds),
+    ``DEFAULT_EPISODES`` for the others."""
+    libero = name in LIBERO_SUITE_TASKS or name == "libero-mask"
+    return LIBERO_EPISODES if libero else DEFAULT_EPISODES
 
 
 def make_suite(name: str, env: Any) -> Suite:

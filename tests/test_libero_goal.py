@@ -19,7 +19,7 @@ import pytest
 from tabletop_sim import colliding_pairs, hold_actions, libero_sim
 
 from envs import registry
-from envs.tabletop import bddl, libero, robot, tasks
+from envs.tabletop import bddl, boxplace, robot, tasks
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
 from envs.tabletop.env import build_mj_model
@@ -84,7 +84,7 @@ def test_every_goal_task_builds_registered_and_collides_as_documented():
         t.validate()
         assert t.problem == problem and t.instruction == problem.benchmark_language
         assert t.name == f"libero-goal-{t.index:02d}" and tasks.make_task(t.name) is t
-        assert t.name not in libero.TASKS
+        assert t.name not in boxplace.TASKS
         assert t.task_kind == KINDS[t.index]
         m = build_mj_model(t)
         # Bowl, cream cheese, bottle on free joints; the plate on slides; cabinet x, y,

@@ -21,7 +21,7 @@ import pytest
 from tabletop_sim import colliding_pairs, expert_rollout, hold_actions, libero_sim
 
 from envs import registry
-from envs.tabletop import bddl, libero, robot, tasks
+from envs.tabletop import bddl, boxplace, robot, tasks
 from envs.tabletop import libero_placement as lpl
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
@@ -46,7 +46,7 @@ def test_every_object_task_builds_registered_on_libero_defaults():
         t.validate()
         assert t.problem == problem and t.instruction == problem.benchmark_language
         assert t.name == f"libero-object-{t.index:02d}" and tasks.make_task(t.name) is t
-        assert t.name not in libero.TASKS  # never a stand-in's name
+        assert t.name not in boxplace.TASKS  # never a stand-in's name
         m = build_mj_model(t)
         assert m.nq == robot.NQ + t.nq
         # Every entity is a body of its name, in LIBERO's model order; the boxes at

@@ -19,7 +19,7 @@ import pytest
 from tabletop_sim import colliding_pairs, hold_actions, libero_sim
 
 from envs import registry
-from envs.tabletop import bddl, libero, robot, tasks
+from envs.tabletop import bddl, boxplace, robot, tasks
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
 from envs.tabletop.env import build_mj_model
@@ -55,7 +55,7 @@ def test_every_spatial_task_builds_registered_and_collides_as_documented():
         t.validate()
         assert t.problem == problem and t.instruction == problem.benchmark_language
         assert t.name == f"libero-spatial-{t.index:02d}" and tasks.make_task(t.name) is t
-        assert t.name not in libero.TASKS
+        assert t.name not in boxplace.TASKS
         # The goal's bowl is the one the instruction names: akita_black_bowl_1, to plate_1.
         assert (t.entities[t.target], t.entities[t.container]) == ("akita_black_bowl_1", "plate_1")
         m = build_mj_model(t)

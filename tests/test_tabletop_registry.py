@@ -10,11 +10,11 @@ from envs import registry
 from envs.tabletop import (
     basketball,
     box,
+    boxplace,
     drag,
     hanger,
     hockey,
     laptop,
-    libero,
     meat,
     robot,
     scoop,
@@ -49,10 +49,10 @@ def test_registered(name, task_cls, module, override, grasping):
     assert isinstance(cfg, tabletop_expert.GraspConfig) == grasping
 
 
-@pytest.mark.parametrize("name", ["libero_object_milk", "libero_spatial_centre"])
-def test_libero_tasks_registered(name):
+@pytest.mark.parametrize("name", ["boxplace_object_milk", "boxplace_spatial_centre"])
+def test_boxplace_tasks_registered(name):
     env = registry.make(name, render=False)
-    assert env.task is libero.TASKS[name] and env.mj_model.nq == robot.NQ + env.task.nq
+    assert env.task is boxplace.TASKS[name] and env.mj_model.nq == robot.NQ + env.task.nq
     assert callable(registry.make_expert(name, env, carry_clearance=0.05))
     assert isinstance(registry.spec(name).expert_config_cls(), tabletop_expert.PlaceConfig)
 

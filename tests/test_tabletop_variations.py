@@ -21,7 +21,7 @@ import pytest
 from mujoco import mjx
 
 from envs import registry
-from envs.tabletop import libero, robot, scene, tasks
+from envs.tabletop import boxplace, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
 from eval import contact_sheet, robustness
 from lab import suites
@@ -31,9 +31,9 @@ from mjxrobust import render as render_lib
 SIDE = 24
 # Every registered tabletop task: a new one needs its geom roles in lab/suites.py.
 TASK_NAMES = tuple(contact_sheet.tabletop_tasks())
-# The Colosseum's tasks, on DisDP's four cameras (the LIBERO-style ones have two and
-# their own suites: tests/test_tabletop_libero.py).
-COLOSSEUM_NAMES = tuple(t for t in TASK_NAMES if t not in libero.TASKS)
+# The Colosseum's tasks, on DisDP's four cameras (the box pick-and-place stand-ins have
+# two and their own suites: tests/test_tabletop_boxplace.py).
+COLOSSEUM_NAMES = tuple(t for t in TASK_NAMES if t not in boxplace.TASKS)
 
 
 def _layout_qpos(env):

@@ -13,9 +13,10 @@ dpitch, dyaw)`` x 3 deg in the world frame from the measured TCP pose; gripper
 
 Observations (dict): ``rgb`` [C, H, W, 3] uint8 (only with ``render=True``), the
 cameras in ``env.camera_names`` order: ``TabletopConfig.cameras`` when given,
-else the task's ``cameras`` (LIBERO's agent view and eye-in-hand for the
-LIBERO-style tasks of ``envs.tabletop.libero``), else DisDP's 0 left shoulder,
-1 right shoulder, 2 wrist, 3 front; plus the overhead camera last with
+else the task's ``cameras`` (LIBERO's agent view and eye-in-hand for LIBERO's
+tasks, ``envs.tabletop.libero_scene``, and the stand-ins of
+``envs.tabletop.boxplace``), else DisDP's 0 left shoulder, 1 right shoulder, 2 wrist,
+3 front; plus the overhead camera last with
 ``overhead=True``;
 ``proprio`` [8] TCP pose and gripper: position (m, world frame), orientation
 quaternion (w, x, y, z; w >= 0) and the opening between the fingers (m), as

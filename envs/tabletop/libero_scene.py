@@ -20,7 +20,7 @@ root at its centre. The basket (``basket.xml``) is a floor and four walls around
 at its bottom, where that site's box starts (its z range over the root, floor lowered
 by 0.01 m as ``In`` reads it, is -0.0076 .. 0.141 m); it rides two heavily damped
 slides (as the stand-ins' receptacles do) so that it is in ``qpos``. Collision as the
-stand-ins' (``envs.tabletop.libero``): objects touch the floor, the gripper and the
+stand-ins' (``envs.tabletop.boxplace``): objects touch the floor, the gripper and the
 basket's hidden floor, not each other; the walls are visual.
 
 Frames. LIBERO's numbers are in its workspace frame (``libero_predicates``): for
@@ -72,7 +72,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+import pathlib
+import time
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -1001,7 +1003,7 @@ class ExpertConfig(tabletop_expert.PlaceConfig):
     Attributes:
       grasp_offset: TCP height above a flat object's centre at the grasp ...
       grip_depth: ... and for a tall one the TCP this far below its top, whichever is
-        higher, metres (the stand-ins' rule, ``envs.tabletop.libero``).
+        higher, metres (the stand-ins' rule, ``envs.tabletop.boxplace``).
       carry_clearance: the object's bottom this far above the tallest thing on the
         floor while carried, metres.
       turn_step: the hand's yaw this far ahead of where it is while it turns the knob,
@@ -1310,49 +1312,82 @@ def make_config_cls() -> type:
 # -- measuring the experts ------------------------------------------------------------------
 
 
-def measure_expert(
-    name: str, episodes: int, seed: int = 0, batch: int = 50, start: int = 0
-) -> dict:
-    """The expert's success on task ``name`` over ``episodes`` episodes of LIBERO's 260-step
-    limit (no rendering), ``batch`` at a time, the batch of episodes ``first ..`` drawn
-    from ``fold_in(PRNGKey(seed), first)``, ``first`` counted from ``start`` (so runs of
-    disjoint ranges add up to one larger measurement): one jitted batched
-    step and expert called from a host loop that ends a batch once every episode in it is
-    done (``done`` latches on success, so the rest of a finished batch changes nothing).
+@dataclasses.dataclass(frozen=True)
+class ExpertPrograms:
+    """One task's compiled expert rollout pieces for a batch of ``batch`` episodes.
 
-    Returns {task, instruction, seed, start, episodes, successes, success_rate,
-    mean_steps_to_success, placement_ok (scenes whose sampler found a free place for every
-    object)}.
+    Attributes:
+      name: the registered task.
+      batch: episodes per call.
+      steps: the episode's step limit (LIBERO's 260).
+      start: ``keys [B] -> (state, placement_ok [B])``: the reset states and whether the
+        sampler found a free place for every object (``Env.reset`` splits its key into
+        (layout, variation): the same layout key here).
+      act: ``(state, keys [B]) -> state``: one expert action and env step of every episode.
     """
+
+    name: str
+    batch: int
+    steps: int
+    start: Callable
+    act: Callable
+
+
+def compile_expert(name: str, batch: int) -> ExpertPrograms:
+    """``ExpertPrograms`` of task ``name`` compiled ahead of time (no rendering)."""
     from envs.tabletop.env import Tabletop
 
     env = Tabletop(make_config_cls()(task=name, render=False))
-    expert = jax.jit(jax.vmap(make_expert(env)))
-    step = jax.jit(jax.vmap(env.step))
-    reset = jax.jit(jax.vmap(env.reset))
-    layouts = jax.jit(jax.vmap(env.task.sample_layout))
+    expert = jax.vmap(make_expert(env))
+
+    def start(keys):
+        layout_keys = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+        return jax.vmap(env.reset)(keys), jax.vmap(env.task.sample_layout)(layout_keys).ok
+
+    def act(state, keys):
+        return jax.vmap(env.step)(state, expert(state, keys))
+
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    start_c = jax.jit(start).lower(keys).compile()
+    act_c = jax.jit(act).lower(start_c.out_info[0], keys).compile()
+    return ExpertPrograms(name, batch, env.config.episode_steps, start_c, act_c)
+
+
+def run_expert(programs: ExpertPrograms, episodes: int, seed: int = 0, start: int = 0) -> dict:
+    """The expert's success over ``episodes`` episodes of the 260-step limit, ``batch`` at a
+    time, the batch of episodes ``first ..`` drawn from ``fold_in(PRNGKey(seed), first)``,
+    ``first`` counted from ``start`` (so runs of disjoint ranges add up to one larger
+    measurement): a host loop of compiled steps that ends a batch
+    once every episode in it is done (``done`` latches on success, so the rest of a
+    finished batch changes nothing).
+
+    Returns {task, suite, index, instruction, kind, seed, start, episodes, successes,
+    success_rate, mean_steps_to_success, placement_ok (scenes whose sampler found a free
+    place for every object)}.
+    """
+    batch, task = programs.batch, TASKS[programs.name]
     successes, steps_to, placed = 0, [], 0
     for first in range(start, start + episodes, batch):
         n = min(batch, start + episodes - first)
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), first), batch)
-        state = reset(keys)
-        # Env.reset splits its key into (layout, variation): the same layout key here.
-        placed += int(
-            np.asarray(layouts(jax.vmap(lambda k: jax.random.split(k)[0])(keys)).ok)[:n].sum()
-        )
+        state, ok = programs.start(keys)
+        placed += int(np.asarray(ok)[:n].sum())
         first_success = np.full(batch, -1)
-        for t in range(env.config.episode_steps):
-            state = step(state, expert(state, keys))
+        for t in range(programs.steps):
+            state = programs.act(state, keys)
             s = np.asarray(state.metrics["success"]) > 0
             first_success = np.where((first_success < 0) & s, t + 1, first_success)
             if bool(np.asarray(state.done).all()):
                 break
-        ok = first_success[:n] > 0
-        successes += int(ok.sum())
-        steps_to.extend(first_success[:n][ok].tolist())
+        won = first_success[:n] > 0
+        successes += int(won.sum())
+        steps_to.extend(first_success[:n][won].tolist())
     return {
-        "task": name,
-        "instruction": env.instruction,
+        "task": programs.name,
+        "suite": task.suite,
+        "index": task.index,
+        "instruction": task.instruction,
+        "kind": task.task_kind,
         "seed": seed,
         "start": start,
         "episodes": episodes,
@@ -1361,6 +1396,75 @@ def measure_expert(
         "mean_steps_to_success": float(np.mean(steps_to)) if steps_to else float("nan"),
         "placement_ok": placed,
     }
+
+
+def measure_expert(
+    name: str, episodes: int, seed: int = 0, batch: int = 50, start: int = 0
+) -> dict:
+    """``run_expert`` of task ``name`` over ``episodes`` episodes, ``batch`` at a time."""
+    return run_expert(compile_expert(name, min(batch, episodes)), episodes, seed, start)
+
+
+def measure_experts(
+    names: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    batch: int = 0,
+    start: int = 0,
+    workers: int = 8,
+    progress: bool = True,
+    on_row: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """``run_expert`` rows of every task of ``names``, in that order, each with the
+    ``seconds`` its episodes took and the ``backend``. The tasks' programs compile
+    ``workers`` at a time in threads (XLA compiles outside Python's lock), while the
+    tasks compiled so far run, one after the other; ``batch`` 0 runs all of a task's
+    episodes in one batch on an accelerator, 50 at a time on a CPU. ``on_row`` gets each
+    row as it is measured (to keep partial results)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
+
+    unknown = [n for n in names if n not in TASKS]
+    if unknown:
+        raise ValueError(f"not LIBERO tasks: {unknown}; tasks: {', '.join(TASKS)}")
+    if episodes < 1 or batch < 0 or workers < 1:
+        raise ValueError(
+            f"need --episodes >= 1, --batch >= 0, --workers >= 1; got {episodes}, {batch}, "
+            f"{workers}"
+        )
+    batch = min(batch or (50 if jax.default_backend() == "cpu" else episodes), episodes)
+    rows = []
+    bar = tqdm(total=len(names), unit="task", desc="LIBERO experts", disable=not progress)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(compile_expert, n, batch) for n in names]
+        for future in futures:
+            programs = future.result()
+            bar.set_postfix_str(programs.name)
+            t0 = time.perf_counter()
+            row = run_expert(programs, episodes, seed, start)
+            row |= {"seconds": time.perf_counter() - t0, "backend": jax.default_backend()}
+            rows.append(row)
+            if on_row is not None:
+                on_row(row)
+            bar.update(1)
+    bar.close()
+    return rows
+
+
+def experts_markdown(rows: Sequence[dict]) -> str:
+    """The experts' success as a markdown table, a row per task: its benchmark instruction,
+    kind, success rate, successes / episodes and mean steps to success."""
+    lines = [
+        "| task | instruction | kind | success | successes / episodes | mean steps to success |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['task']}` | {r['instruction']} | {r['kind']} | {r['success_rate']:.3f} | "
+            f"{r['successes']:,} / {r['episodes']:,} | {r['mean_steps_to_success']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def expert_table(rows: list[dict]) -> dict[tuple[str, int], str]:
@@ -1378,54 +1482,94 @@ def expert_table(rows: list[dict]) -> dict[tuple[str, int], str]:
     return out
 
 
-if __name__ == "__main__":
+def chosen_tasks(suite: str, tasks: str) -> list[str]:
+    """Registered names from the command line: ``--suite`` one of ``SUITES``, several
+    comma-separated, or ``all``; ``--tasks`` indices into each (all by default) or
+    registered names (``libero-goal-07``), which then stand alone."""
+    picked = [t for t in tasks.split(",") if t]
+    if picked and all(t in TASKS for t in picked):
+        return picked
+    suites = list(SUITES) if suite == "all" else suite.split(",")
+    bad = [s for s in suites if s not in SUITES]
+    if bad:
+        raise ValueError(f"--suite {bad}: not one of {', '.join(SUITES)} or all")
+    try:
+        index = [int(t) for t in picked]
+    except ValueError:
+        raise ValueError(
+            f"--tasks {tasks!r}: give task indices 0-9 or registered names ({', '.join(TASKS)})"
+        ) from None
+    return [SUITES[s][i].name for s in suites for i in (index or range(len(SUITES[s])))]
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """``python -m envs.tabletop.libero_scene``: the experts' success, the docs' tables, or
+    a picture."""
     import argparse
     import json
-    import time
 
-    p = argparse.ArgumentParser(description="LIBERO experts' success (measure_expert)")
-    p.add_argument("--suite", default="libero_object")
-    p.add_argument("--tasks", default="", help="comma-separated task indices; all by default")
+    p = argparse.ArgumentParser(description="LIBERO experts' success (measure_experts)")
+    p.add_argument("--suite", default="libero_object", help="a suite, several (a,b) or all")
+    p.add_argument(
+        "--tasks", default="", help="comma-separated task indices or registered names; all"
+    )
     p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--batch", type=int, default=50)
+    p.add_argument("--batch", type=int, default=0, help="0: all episodes at once (50 on CPU)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", type=int, default=0, help="index of the first episode")
+    p.add_argument("--workers", type=int, default=8, help="tasks compiled at once")
     p.add_argument("--out", default="", help="append one JSON line per task here")
+    p.add_argument("--json", default="", help="write every task's row here, one JSON file")
+    p.add_argument("--markdown", default="", help="write the rows' markdown table here")
     p.add_argument(
         "--table",
         default="",
         help="print docs/libero.md's table with these files' results (comma-separated)",
     )
     p.add_argument("--picture", default="", help="save both cameras of --tasks' first task here")
-    args = p.parse_args()
+    args = p.parse_args(argv)
+    names = chosen_tasks(args.suite, args.tasks)
     if args.picture:
         from PIL import Image
 
         from envs.tabletop.env import Tabletop
 
-        t = SUITES[args.suite][int(args.tasks.split(",")[0]) if args.tasks else 0]
-        env = Tabletop(make_config_cls()(task=t.name))
+        env = Tabletop(make_config_cls()(task=names[0]))
         rgb = np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(args.seed)).obs["rgb"])
         Image.fromarray(np.concatenate(list(rgb), axis=1)).save(args.picture)
-        raise SystemExit(0)
+        return
     if args.table:
         rows = []
         for path in args.table.split(","):
             with open(path) as f:
                 rows.extend(json.loads(x) for x in f)
         print(lp.tasks_markdown(expert_table(rows)), end="")
-        raise SystemExit(0)
-    chosen = (
-        [int(i) for i in args.tasks.split(",")] if args.tasks else range(len(SUITES[args.suite]))
-    )
-    for i in chosen:
-        start = time.perf_counter()
-        r = measure_expert(
-            SUITES[args.suite][i].name, args.episodes, args.seed, args.batch, args.start
-        )
-        r["seconds"] = time.perf_counter() - start
-        r["backend"] = jax.default_backend()
-        print(json.dumps(r), flush=True)
+        return
+
+    def on_row(row: dict) -> None:
+        print(json.dumps(row), flush=True)
         if args.out:
             with open(args.out, "a") as f:
-                f.write(json.dumps(r) + "\n")
+                f.write(json.dumps(row) + "\n")
+
+    t0 = time.perf_counter()
+    rows = measure_experts(
+        names, args.episodes, args.seed, args.batch, args.start, args.workers, on_row=on_row
+    )
+    summary = {
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "start": args.start,
+        "backend": jax.default_backend(),
+        "device": str(jax.devices()[0].device_kind),
+        "seconds": time.perf_counter() - t0,
+        "tasks": rows,
+    }
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+    if args.markdown:
+        pathlib.Path(args.markdown).write_text(experts_markdown(rows))
+
+
+if __name__ == "__main__":
+    main()

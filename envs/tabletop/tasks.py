@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.tabletop import libero, libero_scene, robot
+from envs.tabletop import boxplace, libero_scene, robot
 from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drag import ReachAndDrag
@@ -256,8 +256,9 @@ TASKS: dict[str, Callable[[], Task]] = {
 }
 
 
-# The LIBERO-style tasks are instances of one parametrised task (``libero.PickPlace``).
-TASKS.update({name: (lambda t=task: t) for name, task in libero.TASKS.items()})
+# The box pick-and-place stand-ins are instances of one parametrised task
+# (``boxplace.PickPlace``).
+TASKS.update({name: (lambda t=task: t) for name, task in boxplace.TASKS.items()})
 # LIBERO's own tasks, built from its files (``envs.tabletop.libero_scene``).
 TASKS.update({name: (lambda t=task: t) for name, task in libero_scene.TASKS.items()})
 

@@ -7,8 +7,9 @@ from the command line, and a misspelt field is an error.
 Presets: ``pusht-<method>-<obs>``, ``pusht-quick`` and ``smoke`` on Push-T;
 ``colosseum-<method>`` (DisDP's five methods, one task-conditioned policy over the
 registered tabletop tasks of DisDP's ten, ``data.tasks``), ``libero-<suite>-<method>``
-(the same over a LIBERO-style suite's four tasks and two cameras) and their CPU check
-``smoke-multitask``.
+(the same over the ten tasks of one of LIBERO's suites, Object, Spatial or Goal, two
+cameras, DisDP's LIBERO recipe), ``boxplace-<suite>-<method>`` (over one suite of
+the box pick-and-place stand-ins, four tasks) and their CPU check ``smoke-multitask``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from collections.abc import Callable
 from typing import Literal
 
 from envs import registry
-from envs.tabletop import libero as tabletop_libero
+from envs.tabletop import boxplace as tabletop_boxplace
+from envs.tabletop import libero_scene as tabletop_libero_scene
 from lab import rundir
 from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
 
@@ -40,7 +42,11 @@ class DataConfig:
       env: registered task name.
       demos: demonstration store directory; collected with the expert if absent.
       num_demos: episodes used for training (the first ones of the store).
-      collect_if_missing: collect ``num_demos`` expert episodes when ``demos`` is absent.
+      collect_if_missing: collect ``collect_demos`` expert episodes when ``demos`` is
+        absent.
+      collect_demos: episodes collected then; 0 collects ``num_demos``. More than
+        ``num_demos`` keeps the rest out of training (DisDP's LIBERO runs train on 60 % of
+        LIBERO's 50 demos per task).
       action_noise: DART noise of that collection (``train.collect --action-noise``).
       tasks: registered task names of a multi-task policy (DisDP Sec. 4); empty for a
         single-task one on ``env``. When given, ``env`` is unused, task ``i`` (the
@@ -61,6 +67,7 @@ class DataConfig:
     demos: pathlib.Path = pathlib.Path("data/pusht")
     num_demos: int = 200
     collect_if_missing: bool = True
+    collect_demos: int = 0
     action_noise: float = 0.0
     tasks: tuple[str, ...] = ()
     collect_steps: int = 0
@@ -180,10 +187,12 @@ class ExperimentConfig:
         if rundir.check_seeds(self.seeds):
             raise ValueError(rundir.check_seeds(self.seeds)[0])
         tasks, n = self.data.tasks, self.policy.num_tasks
-        unknown = [t for t in self.task_names if t not in registry.TASKS]
-        if unknown:
+        registry.check_names(self.task_names)
+        if self.data.collect_demos and self.data.collect_demos < self.data.num_demos:
             raise ValueError(
-                f"unknown task(s) {unknown}; registered: {', '.join(registry.names())}"
+                f"--data.collect-demos {self.data.collect_demos} is below --data.num-demos "
+                f"{self.data.num_demos}: collect at least the demos trained on (0 collects "
+                "exactly those)"
             )
         if len(set(tasks)) != len(tasks):
             raise ValueError(f"--data.tasks repeats a task: {list(tasks)}")
@@ -342,8 +351,10 @@ COLOSSEUM_METHODS = ("bc", "disbc", "beso", "beso-dropout", "disdp")
 # Per-task rows of a colosseum batch (the batch is this times the task count).
 COLOSSEUM_TASK_BATCH = 64
 COLOSSEUM_EPOCHS = 200  # DisDP Sec. 4.2
-# envs.tabletop.libero.SUITES by their short names ("object", "spatial", "goal")
-LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero.SUITES)
+# LIBERO's suites (envs.tabletop.libero_scene.SUITES) and the stand-ins' suites
+# (envs.tabletop.boxplace.SUITES) by their short names ("object", "spatial", "goal").
+LIBERO_SUITES = tuple(s.removeprefix("libero_") for s in tabletop_libero_scene.SUITES)
+BOXPLACE_SUITES = tuple(s.removeprefix("boxplace_") for s in tabletop_boxplace.SUITES)
 
 
 # Registered tasks left out of the presets while their expert fails too often for its
@@ -374,10 +385,14 @@ def _multitask(
     num_demos: int,
     demos: pathlib.Path,
     eval_episodes: int,
+    epochs: int = COLOSSEUM_EPOCHS,
+    episode_steps: int = 150,
+    collect_demos: int = 0,
 ) -> ExperimentConfig:
     """One task-conditioned ``method`` policy over ``tasks`` (image observations, delta
-    actions, ``COLOSSEUM_TASK_BATCH`` rows per task in a batch, ``COLOSSEUM_EPOCHS``
-    epochs of every task's ``num_demos`` 150-step demos)."""
+    actions, ``COLOSSEUM_TASK_BATCH`` rows per task in a batch, ``epochs`` epochs of
+    every task's ``num_demos`` demos of ``episode_steps`` steps, of ``collect_demos``
+    collected)."""
     kind, overrides = METHODS[method]
     policy = dataclasses.replace(
         default_config(kind),
@@ -389,14 +404,20 @@ def _multitask(
         **overrides,
     )
     batch = COLOSSEUM_TASK_BATCH * len(tasks)
-    steps = COLOSSEUM_EPOCHS * _epoch_steps(policy, batch, num_demos, tasks, 150)
+    steps = epochs * _epoch_steps(policy, batch, num_demos, tasks, episode_steps)
     policy = dataclasses.replace(policy, total_steps=steps).validate()
     return ExperimentConfig(
         name=name,
         obs_mode="image",
         action_mode="delta",
         policy=policy,
-        data=DataConfig(env=tasks[0], demos=demos, num_demos=num_demos, tasks=tasks),
+        data=DataConfig(
+            env=tasks[0],
+            demos=demos,
+            num_demos=num_demos,
+            tasks=tasks,
+            collect_demos=collect_demos,
+        ),  # fmt: skip
         train=TrainConfig(steps=steps, batch_size=batch, chunk=100, checkpoint_every=2_000),
         eval=EvalConfig(episodes=eval_episodes, batch_size=eval_episodes),
     )
@@ -432,24 +453,56 @@ def colosseum(method: str) -> ExperimentConfig:
 
 
 LIBERO_DEMOS = 50  # LIBERO's demonstrations per task
+LIBERO_TRAIN_DEMOS = 30  # the 60 % of them DisDP trains on (Sec. 4.2)
+LIBERO_EPOCHS = 50  # DisDP Sec. 4.2
 LIBERO_IMAGE = 128  # LIBERO's camera resolution
+LIBERO_EVAL_EPISODES = 75  # DisDP's 25 rollouts x 3 seeds per task
 
 
 def libero(suite: str, method: str) -> ExperimentConfig:
-    """One of DisDP's five methods on a LIBERO-style suite (``envs.tabletop.libero``):
-    one task-conditioned policy over the suite's four tasks, seen through LIBERO's two
-    cameras (0 agent view, 1 eye-in-hand) at its 128 px, from its 50 demos per task,
-    evaluated on 50 episodes per task; the rest as ``colosseum`` (horizons, encoder,
-    64 rows per task in a batch, 200 epochs)."""
-    tasks = tuple(t.name for t in tabletop_libero.SUITES[f"libero_{suite}"])
+    """One of DisDP's five methods on one of LIBERO's suites as DisDP trains it (Sec. 4.2).
+
+    One task-conditioned policy over the suite's ten tasks (``libero-<suite>-00`` ..
+    ``-09``, ``envs.tabletop.libero_scene``), seen through LIBERO's two cameras (0 agent
+    view, 1 eye-in-hand) at its 128 px. From the paper: LIBERO's 50 demos per task
+    (collected into ``data/libero-<suite>/<task>`` when missing), of which 60 % train
+    (the first 30), 50 epochs, 260-step episodes, 25 rollouts x 3 seeds per task (75
+    evaluation episodes per task; ``python -m eval.robustness RUN --suite
+    libero-<suite>`` gives the three seeds apart). The rest as ``colosseum`` (horizons,
+    encoder, 64 rows per task in a batch): 50 epochs are ``50 x ceil(10 x 30 x 253 /
+    640)`` = 5,950 steps, ``253 = 260 - H + To + Ta - 1`` windows per demo.
+    """
+    tasks = tuple(t.name for t in tabletop_libero_scene.SUITES[f"libero_{suite}"])
     return _multitask(
         f"libero-{suite}-{method}",
         method,
         tasks,
-        num_cams=len(tabletop_libero.CAMERAS),
+        num_cams=len(tabletop_libero_scene.CAMERAS),
+        image_size=LIBERO_IMAGE,
+        num_demos=LIBERO_TRAIN_DEMOS,
+        demos=pathlib.Path(f"data/libero-{suite}"),
+        eval_episodes=LIBERO_EVAL_EPISODES,
+        epochs=LIBERO_EPOCHS,
+        episode_steps=tabletop_libero_scene.EPISODE_STEPS,
+        collect_demos=LIBERO_DEMOS,
+    )
+
+
+def boxplace(suite: str, method: str) -> ExperimentConfig:
+    """One of DisDP's five methods on a suite of the box pick-and-place stand-ins
+    (``envs.tabletop.boxplace``, not LIBERO's tasks): one task-conditioned policy over the
+    suite's four tasks, LIBERO's two cameras at 128 px, 50 demos per task, all trained
+    on, 50 evaluation episodes per task; the rest as ``colosseum`` (horizons, encoder, 64
+    rows per task in a batch, 200 epochs)."""
+    tasks = tuple(t.name for t in tabletop_boxplace.SUITES[f"boxplace_{suite}"])
+    return _multitask(
+        f"boxplace-{suite}-{method}",
+        method,
+        tasks,
+        num_cams=len(tabletop_boxplace.CAMERAS),
         image_size=LIBERO_IMAGE,
         num_demos=LIBERO_DEMOS,
-        demos=pathlib.Path(f"data/libero-{suite}"),
+        demos=pathlib.Path(f"data/boxplace-{suite}"),
         eval_episodes=50,
     )
 
@@ -494,6 +547,13 @@ PRESETS.update(
     {
         f"libero-{suite}-{m}": (lambda s=suite, m=m: libero(s, m))
         for suite in LIBERO_SUITES
+        for m in COLOSSEUM_METHODS
+    }
+)
+PRESETS.update(
+    {
+        f"boxplace-{suite}-{m}": (lambda s=suite, m=m: boxplace(s, m))
+        for suite in BOXPLACE_SUITES
         for m in COLOSSEUM_METHODS
     }
 )

@@ -1,4 +1,11 @@
-"""LIBERO-style task suites on the tabletop robot: Object, Spatial and Goal, and their expert.
+"""Box pick-and-place stand-ins in LIBERO's spirit (``boxplace_*``), and their expert.
+
+These twelve tasks are not LIBERO's: LIBERO's own 30 tasks, built from its task files,
+are ``envs.tabletop.libero_scene`` (registered as ``libero-spatial-00`` ..). The ones
+here came first, four pick-and-place tasks of boxes per suite, and keep names of their
+own, ``boxplace_{object,spatial,goal}_*`` (registered until the rename as
+``libero_{object,spatial,goal}_*``: ``envs.registry.RENAMED``), so that no number on
+them is taken for a number on LIBERO.
 
 LIBERO (Liu et al., "LIBERO: Benchmarking Knowledge Transfer for Lifelong Robot
 Learning", NeurIPS 2023 Datasets and Benchmarks) groups its tasks into suites
@@ -26,7 +33,7 @@ collision top, the basket a floor with low walls. Every task is one
 
 Cameras: LIBERO's agent view looks across the table at the robot, as RLBench's
 front camera does, so the tasks' ``cameras`` are ``("front", "wrist")``: 0 agent
-view, 1 eye-in-hand (``libero-mask`` of ``lab.suites`` drops each).
+view, 1 eye-in-hand (``boxplace-mask`` of ``lab.suites`` drops each).
 
 Coordinates (``q``, the task's part of ``qpos``): each item's free joint [7]
 (position, quaternion), in ``items`` order, then each fixture's x and y on two
@@ -210,7 +217,7 @@ class PickPlace:
 
     Attributes:
       name: the registered task name.
-      suite: the LIBERO-style suite it belongs to (``SUITES``).
+      suite: the stand-in suite it belongs to (``SUITES``).
       instruction: the language goal.
       items: the graspable boxes; ``target`` indexes the one to move.
       fixtures: receptacles and landmarks; ``place`` indexes the receptacle.
@@ -478,8 +485,8 @@ def _object_suite() -> tuple[PickPlace, ...]:
     basket = Fixture(BASKET, BASKET, ((0.19, 0.2), (-0.08, 0.08)), BASKET_RGB)
     return tuple(
         PickPlace(
-            name=f"libero_object_{it.name}",
-            suite="libero_object",
+            name=f"boxplace_object_{it.name}",
+            suite="boxplace_object",
             instruction=f"pick up the {it.label} and place it in the basket",
             items=GROCERIES,
             fixtures=(basket,),
@@ -512,8 +519,8 @@ def _spatial_suite() -> tuple[PickPlace, ...]:
     for key, words, target, other, plate, ramekin, cookie in SPATIAL_LAYOUTS:
         out.append(
             PickPlace(
-                name=f"libero_spatial_{key}",
-                suite="libero_spatial",
+                name=f"boxplace_spatial_{key}",
+                suite="boxplace_spatial",
                 instruction=f"pick up the black block {words} and place it on the plate",
                 items=BLOCKS,
                 fixtures=(
@@ -544,8 +551,8 @@ def _goal_suite() -> tuple[PickPlace, ...]:
             short = "cheese" if it is CREAM_CHEESE else it.name
             out.append(
                 PickPlace(
-                    name=f"libero_goal_{short}_{where}",
-                    suite="libero_goal",
+                    name=f"boxplace_goal_{short}_{where}",
+                    suite="boxplace_goal",
                     instruction=f"put the {it.label} {words}",
                     items=items,
                     fixtures=fixtures,
@@ -560,9 +567,9 @@ def _goal_suite() -> tuple[PickPlace, ...]:
 
 
 SUITES: dict[str, tuple[PickPlace, ...]] = {
-    "libero_object": _object_suite(),
-    "libero_spatial": _spatial_suite(),
-    "libero_goal": _goal_suite(),
+    "boxplace_object": _object_suite(),
+    "boxplace_spatial": _spatial_suite(),
+    "boxplace_goal": _goal_suite(),
 }
 TASKS: dict[str, PickPlace] = {t.name: t for suite in SUITES.values() for t in suite}
 
@@ -620,7 +627,7 @@ def pick_place_waypoint(
 
 
 def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
-    """The expert ``(state, key) -> action [7]`` for a LIBERO-style ``Tabletop`` env (key
+    """The expert ``(state, key) -> action [7]`` for a box pick-and-place ``Tabletop`` env (key
     unused): ``pick_place_waypoint`` through ``tabletop_expert.make_turning_expert``."""
     cfg = config or ExpertConfig()
     return tabletop_expert.make_turning_expert(

@@ -1,10 +1,11 @@
-"""LIBERO-style suites: registration, cameras, success, layouts, collision pairs, the
-pick-and-place expert in MJX on a plate task and a basket task, the ``libero-mask``
-suite and the multi-task presets.
+"""The box pick-and-place stand-ins (``envs.tabletop.boxplace``, not LIBERO's tasks):
+registration, cameras, success, layouts, collision pairs, the pick-and-place expert in
+MJX on a plate task and a basket task, the ``boxplace-mask`` suite and the multi-task
+presets.
 
-Two module fixtures roll the expert out (``tabletop_sim.expert_rollout``): LIBERO-Goal's
-"put the cream cheese on the plate" (two items, a plate and a basket) and
-LIBERO-Object's "pick up the milk and place it in the basket" (four items, the tall
+Two module fixtures roll the expert out (``tabletop_sim.expert_rollout``): the Goal
+stand-in "put the cream cheese on the plate" (two items, a plate and a basket) and the
+Object stand-in "pick up the milk and place it in the basket" (four items, the tall
 milk carton grasped below its top).
 """
 
@@ -20,24 +21,24 @@ import pytest
 from tabletop_sim import colliding_pairs, expert_rollout
 
 from envs import registry
-from envs.tabletop import libero, robot, scene, tasks
+from envs.tabletop import boxplace, robot, scene, tasks
 from envs.tabletop.env import Tabletop, TabletopConfig
 from lab import suites
 from lab.configs.imitation import PRESETS
 
 STEPS = 150  # the env's episode; the expert needs about 75-115 steps
-GOAL = "libero_goal_cheese_plate"
-MILK = "libero_object_milk"
+GOAL = "boxplace_goal_cheese_plate"
+MILK = "boxplace_object_milk"
 
 
 @pytest.fixture(scope="module")
 def goal_sim():
-    return expert_rollout(GOAL, libero.make_expert, 4, STEPS, seed=3)
+    return expert_rollout(GOAL, boxplace.make_expert, 4, STEPS, seed=3)
 
 
 @pytest.fixture(scope="module")
 def milk_sim():
-    return expert_rollout(MILK, libero.make_expert, 4, STEPS, seed=5)
+    return expert_rollout(MILK, boxplace.make_expert, 4, STEPS, seed=5)
 
 
 def _item_qpos(sim, i):
@@ -50,28 +51,28 @@ def _item_qpos(sim, i):
 
 
 def test_three_suites_of_four_registered_with_instructions():
-    assert set(libero.SUITES) == {"libero_object", "libero_spatial", "libero_goal"}
-    for suite, members in libero.SUITES.items():
+    assert set(boxplace.SUITES) == {"boxplace_object", "boxplace_spatial", "boxplace_goal"}
+    for suite, members in boxplace.SUITES.items():
         assert len(members) == 4
         assert len({t.instruction for t in members}) == 4, suite
         for t in members:
             assert t.suite == suite and t.name.startswith(suite)
             assert t.name in registry.names() and tasks.make_task(t.name) is t
             t.validate()
-    obj = libero.SUITES["libero_object"]
+    obj = boxplace.SUITES["boxplace_object"]
     # LIBERO-Object: one scene, another grocery to pick each task, always the basket.
     assert {t.target for t in obj} == {0, 1, 2, 3} and len({t.items for t in obj}) == 1
     for t in obj:
         assert t.instruction == f"pick up the {t.item.label} and place it in the basket"
-        assert t.receptacle.kind == libero.BASKET and not t.arrangement
+        assert t.receptacle.kind == boxplace.BASKET and not t.arrangement
     # LIBERO-Spatial: two identical blocks, each task its own layout, always the plate.
-    spatial = libero.SUITES["libero_spatial"]
-    a, b = libero.BLOCKS
+    spatial = boxplace.SUITES["boxplace_spatial"]
+    a, b = boxplace.BLOCKS
     assert (a.half, a.rgb, a.label) == (b.half, b.rgb, b.label)
     assert len({(t.slots, tuple(f.region for f in t.fixtures)) for t in spatial}) == 4
-    assert {t.receptacle.kind for t in spatial} == {libero.PLATE}
+    assert {t.receptacle.kind for t in spatial} == {boxplace.PLATE}
     # LIBERO-Goal: one scene and layout, four goals (item x receptacle).
-    goal = libero.SUITES["libero_goal"]
+    goal = boxplace.SUITES["boxplace_goal"]
     assert len({(t.items, t.fixtures, t.slots) for t in goal}) == 1
     assert {(t.target, t.place) for t in goal} == {(0, 0), (0, 1), (1, 0), (1, 1)}
     assert tasks.make_task(GOAL).instruction == "put the cream cheese on the plate"
@@ -79,7 +80,7 @@ def test_three_suites_of_four_registered_with_instructions():
 
 def test_default_cameras_are_agent_view_and_eye_in_hand():
     env = Tabletop(TabletopConfig(task=GOAL, render=False))
-    assert env.camera_names == ("front", "wrist") == libero.CAMERAS
+    assert env.camera_names == ("front", "wrist") == boxplace.CAMERAS
     assert env.instruction == "put the cream cheese on the plate"
     # The config's camera list wins, the overhead camera comes last; Colosseum tasks
     # keep DisDP's four.
@@ -106,7 +107,7 @@ def test_two_camera_render_shapes():
 def _goal_layout(task, item_xyz, fixture_xy=((0.18, 0.12), (0.18, -0.11))):
     poses = [[0.0, 0.1, task.items[0].half[2], 0.0], [-0.06, -0.1, task.items[1].half[2], 0.3]]
     poses[task.target] = [*item_xyz, 0.7]
-    return libero.PickPlaceLayout(
+    return boxplace.PickPlaceLayout(
         item_poses=jnp.asarray(poses, jnp.float32), fixture_xy=jnp.asarray(fixture_xy)
     )
 
@@ -135,7 +136,7 @@ def test_success_false_at_reset_true_on_hand_set_state(goal_sim):
 
 
 def test_poses_by_hand():
-    task = tasks.make_task("libero_goal_butter_basket")
+    task = tasks.make_task("boxplace_goal_butter_basket")
     quat = [np.cos(0.25), 0.0, 0.0, np.sin(0.25)]  # yaw 0.5
     q = jnp.asarray(
         [0, 0, 0.012, 1, 0, 0, 0] + [0.01, -0.02, 0.015, *quat] + [0.18, 0.12, 0.17, -0.1],
@@ -148,10 +149,10 @@ def test_poses_by_hand():
     # The basket's floor top is 8 mm up; butter's half height 1.5 cm.
     np.testing.assert_allclose(np.asarray(task.place_centre(q)), [0.17, -0.1, 0.008], atol=1e-7)
     np.testing.assert_allclose(np.asarray(task.target_pose(q)), [0.17, -0.1, 0.023, 0], atol=1e-6)
-    assert task.clearance_height() == pytest.approx(libero.Fixture.WALL_HEIGHT)
+    assert task.clearance_height() == pytest.approx(boxplace.Fixture.WALL_HEIGHT)
 
 
-@pytest.mark.parametrize("name", ["libero_object_butter", "libero_spatial_cookie_box"])
+@pytest.mark.parametrize("name", ["boxplace_object_butter", "boxplace_spatial_cookie_box"])
 def test_layouts_in_range_apart_and_unsolved(name):
     task = tasks.make_task(name)
     keys = jax.random.split(jax.random.PRNGKey(1), 256)
@@ -230,30 +231,33 @@ def test_expert_puts_the_cream_cheese_on_the_plate(goal_sim):
 def test_expert_puts_the_milk_in_the_basket_grasped_below_its_top(milk_sim):
     _check_pick_and_place(milk_sim)
     task = milk_sim.env.task
-    cfg = libero.ExpertConfig()
+    cfg = boxplace.ExpertConfig()
     # The 6 cm carton is held 2.5 cm below its top (the hand box stays clear of it), a
     # flat item 3 mm above its centre.
-    assert libero.grasp_offset(task.item, cfg) == pytest.approx(0.03 - cfg.grip_depth)
-    assert libero.grasp_offset(libero.CREAM_CHEESE, cfg) == pytest.approx(cfg.grasp_offset)
+    assert boxplace.grasp_offset(task.item, cfg) == pytest.approx(0.03 - cfg.grip_depth)
+    assert boxplace.grasp_offset(boxplace.CREAM_CHEESE, cfg) == pytest.approx(cfg.grasp_offset)
     item = _item_qpos(milk_sim, task.target)
     lifted = item[..., 2] > task.item.half[2] + 0.02
     gap = milk_sim.tcp[..., 2] - item[..., 2]
-    np.testing.assert_allclose(gap[lifted], libero.grasp_offset(task.item, cfg), atol=0.006)
+    np.testing.assert_allclose(gap[lifted], boxplace.grasp_offset(task.item, cfg), atol=0.006)
 
 
 # -- evaluation suite and presets ----------------------------------------------------------
 
 
-def test_libero_mask_suite(goal_sim):
-    suite = suites.make_suite("libero-mask", goal_sim.env)
+def test_boxplace_mask_suite(goal_sim):
+    suite = suites.make_suite("boxplace-mask", goal_sim.env)
     assert suite.condition_names == ["nominal", "mask:front", "mask:wrist"]
     assert [c.mask for c in suite.conditions[1:]] == [(0.0, 1.0), (1.0, 0.0)]
-    with pytest.raises(ValueError, match="use libero-mask"):
+    with pytest.raises(ValueError, match="use boxplace-mask"):
         suites.make_suite("colosseum-mask", goal_sim.env)
+    with pytest.raises(ValueError, match="is for the box pick-and-place stand-ins"):
+        suites.make_suite("boxplace-mask", Tabletop(TabletopConfig(task="close_box", render=False)))
+    wrist = Tabletop(TabletopConfig(task=GOAL, render=False, cameras=("wrist", "front")))
     with pytest.raises(ValueError, match="needs the LIBERO cameras"):
-        suites.make_suite("libero-mask", Tabletop(TabletopConfig(task="close_box", render=False)))
+        suites.make_suite("boxplace-mask", wrist)
     # The Colosseum's 8 variation settings x {both cameras, each dropped}.
-    grid = suites.make_suite("libero-variations", goal_sim.env)
+    grid = suites.make_suite("boxplace-variations", goal_sim.env)
     assert len(grid.conditions) == 8 * 3
     assert {c.mask for c in grid.conditions} == {None, (0.0, 1.0), (1.0, 0.0)}
     # The Colosseum's factors act on the item and its receptacle.
@@ -262,16 +266,16 @@ def test_libero_mask_suite(goal_sim):
     assert names == {"cream_cheese", "plate_body"}
 
 
-def test_libero_presets():
+def test_boxplace_presets():
     for suite in ("object", "spatial", "goal"):
         for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
-            cfg = PRESETS[f"libero-{suite}-{method}"]()
-            members = tuple(t.name for t in libero.SUITES[f"libero_{suite}"])
+            cfg = PRESETS[f"boxplace-{suite}-{method}"]()
+            members = tuple(t.name for t in boxplace.SUITES[f"boxplace_{suite}"])
             assert cfg.data.tasks == members and cfg.policy.num_tasks == 4
             assert cfg.policy.num_cams == 2 and cfg.policy.image_size == 128
             assert cfg.data.num_demos == 50 and cfg.eval.episodes == 50
-    assert PRESETS["libero-goal-disdp"]().policy.representation == "disentangled"
-    assert PRESETS["libero-goal-beso-dropout"]().policy.camera_dropout == 0.1
+    assert PRESETS["boxplace-goal-disdp"]().policy.representation == "disentangled"
+    assert PRESETS["boxplace-goal-beso-dropout"]().policy.camera_dropout == 0.1
 
 
 def test_bad_task_settings_error():
@@ -282,12 +286,12 @@ def test_bad_task_settings_error():
         (dict(slots=((-0.06, 0.1), (-0.06, 0.05))), "too close for the gripper"),
         (dict(slots=((0.12, 0.12), (-0.06, -0.1))), "comes within"),
         (dict(arrangement=(0, 0)), "its own slot"),
-        (dict(items=(libero.CREAM_CHEESE, dataclasses.replace(libero.BUTTER, half=(0.05, 0.04, 0.02)))), "half extents"),
-        (dict(items=(libero.CREAM_CHEESE, dataclasses.replace(libero.BUTTER, name="cream_cheese"))), "names must differ"),
+        (dict(items=(boxplace.CREAM_CHEESE, dataclasses.replace(boxplace.BUTTER, half=(0.05, 0.04, 0.02)))), "half extents"),
+        (dict(items=(boxplace.CREAM_CHEESE, dataclasses.replace(boxplace.BUTTER, name="cream_cheese"))), "names must differ"),
         (dict(item_solref=(0.001, 1.0)), "time constant"),
     ):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             dataclasses.replace(task, **bad).validate()
-    spatial = tasks.make_task("libero_spatial_centre")
+    spatial = tasks.make_task("boxplace_spatial_centre")
     with pytest.raises(ValueError, match="not a receptacle index"):
         dataclasses.replace(spatial, place=1).validate()  # the ramekin is a landmark
