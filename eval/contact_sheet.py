@@ -9,12 +9,20 @@ rest, a random layout) with one draw of each factor. Several tasks (``--env`` wi
 several names; by default every registered tabletop task) share one tall sheet,
 rows labelled by task. The factors' draws come from ``--seed``, so a sheet is
 reproducible and another seed shows other draws.
+
+``--suite libero-spatial`` (or ``libero-object``, ``libero-goal``) draws instead one
+row per task of that LIBERO suite, each at one reset state in its nominal look, through
+LIBERO's two cameras (0 agent view, 1 eye-in-hand), labelled by task and instruction::
+
+    python -m eval.contact_sheet --suite libero-goal --resolution 128 \
+        --out docs/pictures/libero/libero-goal.png
 """
 
 from __future__ import annotations
 
 import dataclasses
 import pathlib
+import textwrap
 from typing import Any
 
 import jax
@@ -40,17 +48,27 @@ class ContactSheetConfig:
       out: the PNG to write (several tasks: one tall sheet).
       resolution: camera image side in pixels.
       seed: seed of the layout and of each factor's draw.
+      suite: a LIBERO suite (``lab.suites.LIBERO_SUITE_TASKS``): one row per task of it
+        at a reset state, nominal look, instead of the variation rows (``env`` unused).
     """
 
     env: tuple[str, ...] = ()
     out: pathlib.Path = pathlib.Path("docs/pictures/colosseum/contact_sheet.png")
     resolution: int = 64
     seed: int = 0
+    suite: str = ""
 
     def validate(self) -> None:
         """Raises ValueError on unknown or non-tabletop tasks and bad sizes."""
+        if self.suite and self.suite not in suites.LIBERO_SUITE_TASKS:
+            raise ValueError(
+                f"--suite {self.suite!r}: not a LIBERO suite; suites: "
+                f"{', '.join(suites.LIBERO_SUITE_TASKS)}"
+            )
+        if self.suite and self.env:
+            raise ValueError("--suite draws its own tasks: give --suite or --env, not both")
         for name in self.env:
-            if registry.spec(name).config_cls is not tabletop_env.TabletopConfig:
+            if not issubclass(registry.spec(name).config_cls, tabletop_env.TabletopConfig):
                 raise ValueError(
                     f"{name!r} is not a tabletop task; tabletop tasks: {', '.join(tabletop_tasks())}"
                 )
@@ -93,9 +111,32 @@ def render_rows(env: tabletop_env.Tabletop, seed: int) -> tuple[list[str], np.nd
     return labels, np.asarray(render_fn(reset_qpos(env, k_layout), variations))
 
 
+def task_row(env: tabletop_env.Tabletop, seed: int) -> np.ndarray:
+    """Images [C, H, W, 3] uint8 of one reset state of the env's task in its nominal look
+    (layout and look drawn from ``seed`` as ``Tabletop.reset`` draws them)."""
+    k_layout, k_variation = jax.random.split(jax.random.key(seed))
+    render_fn = jax.jit(lambda q, v: env.render_qpos(q, v).rgb)
+    return np.asarray(render_fn(reset_qpos(env, k_layout), env.default_variation(k_variation)))
+
+
+def suite_sheet(cfg: ContactSheetConfig, progress: bool = True) -> pathlib.Path:
+    """``--suite``: a row per task of the LIBERO suite, labelled by task and instruction."""
+    names = suites.LIBERO_SUITE_TASKS[cfg.suite]
+    titles, frames = [], []
+    for name in tqdm(names, unit="task", desc=f"contact sheet {cfg.suite}", disable=not progress):
+        env = registry.make(name, height=cfg.resolution, width=cfg.resolution, render=True)
+        suites.make_suite("libero-mask", env)  # LIBERO's two cameras, in their order
+        frames.append(task_row(env, cfg.seed))
+        titles.append(f"{name}\n" + textwrap.fill(env.instruction, 26))
+    labels = ("0 agent view", "1 eye-in-hand")
+    return viz.save_camera_grid(cfg.out, np.stack(frames), titles, labels, TILE_INCHES)
+
+
 def contact_sheet(cfg: ContactSheetConfig, progress: bool = True) -> pathlib.Path:
     """Renders and writes the sheet; returns its path."""
     cfg.validate()
+    if cfg.suite:
+        return suite_sheet(cfg, progress)
     names = list(cfg.env) or tabletop_tasks()
     titles, frames, cameras = [], [], ()
     for name in tqdm(names, unit="task", desc="contact sheet", disable=not progress):

@@ -227,3 +227,37 @@ def test_expert_rate_command_writes_json_and_markdown(tmp_path):
     assert 0 < row["mean_steps_to_success"] < 260
     assert json.loads(out["jsonl"].read_text()) == row
     assert out["md"].read_text() == ls.experts_markdown([row])
+
+
+# -- pictures ----------------------------------------------------------------------------------
+
+
+def test_contact_sheet_suite_flag_is_checked():
+    from eval import contact_sheet as cs
+
+    with pytest.raises(ValueError, match="--suite 'libero-10': not a LIBERO suite"):
+        cs.ContactSheetConfig(suite="libero-10").validate()
+    with pytest.raises(ValueError, match="give --suite or --env, not both"):
+        cs.ContactSheetConfig(suite="libero-goal", env=("libero-goal-00",)).validate()
+    cs.ContactSheetConfig(suite="libero-goal").validate()
+    cs.ContactSheetConfig(env=("libero-goal-00",)).validate()  # a LIBERO config is tabletop's
+
+
+def test_contact_sheet_of_a_suite_has_a_row_per_task_and_both_cameras(tmp_path, monkeypatch):
+    """The sheet of a one-task 'suite' at 8 px: one row, the agent view and eye-in-hand
+    columns, each showing the scene (not a blank tile)."""
+    from PIL import Image
+
+    from eval import contact_sheet as cs
+
+    monkeypatch.setitem(suites.LIBERO_SUITE_TASKS, "libero-goal", ("libero-goal-07",))
+    env = registry.make("libero-goal-07", height=8, width=8, render=True)
+    row = cs.task_row(env, seed=0)
+    assert row.shape == (2, 8, 8, 3) and row.dtype == np.uint8
+    assert all(row[c].std() > 5 for c in range(2))  # both cameras see a varied scene
+    path = cs.contact_sheet(
+        cs.ContactSheetConfig(suite="libero-goal", resolution=8, out=tmp_path / "s.png"),
+        progress=False,
+    )
+    width, height = Image.open(path).size
+    assert (width, height) == (round(2 * cs.TILE_INCHES * 100), round(cs.TILE_INCHES * 100))
