@@ -668,6 +668,14 @@ def colosseum_variations_suite(env: Any) -> Suite:
     return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
+# The task families seen through LIBERO's two cameras: (test of an env, what it holds,
+# its camera-dropout suite).
+TWO_CAMERA_FAMILIES: dict[str, tuple[Callable[[Any], bool], str, str]] = {
+    "libero": (_is_libero, "LIBERO's tasks (libero-object-00 .. libero-goal-09)", "libero-mask"),
+    "boxplace": (_is_boxplace, "the box pick-and-place stand-ins (boxplace_*)", "boxplace-mask"),
+}
+
+
 def _libero_masks(env: Any) -> tuple[Condition, ...]:
     """Camera 0 (agent view) dropped, then camera 1 (eye-in-hand) (M = 0): DisDP Table 4's
     columns 0 and 1."""
@@ -679,17 +687,17 @@ def _libero_masks(env: Any) -> tuple[Condition, ...]:
 
 
 def _two_camera_task(env: Any, suite: str, family: str) -> str:
-    """The env's task, checked to be of ``family`` ("libero": LIBERO's own tasks,
-    "boxplace": the stand-ins) and seen through LIBERO's two cameras (ValueError
-    otherwise, naming the suites for what the env runs)."""
+    """The env's task, checked to be of ``family`` (``TWO_CAMERA_FAMILIES``) and seen
+    through LIBERO's two cameras (ValueError otherwise, naming the suite for what the
+    env runs)."""
     task = _tabletop_task(env, suite)
-    mine, other = (_is_libero, _is_boxplace) if family == "libero" else (_is_boxplace, _is_libero)
-    if not mine(env):
-        what = ("LIBERO's tasks (libero-object-00 .. libero-goal-09)" if family == "libero"
-                else "the box pick-and-place stand-ins (boxplace_*)")  # fmt: skip
-        hint = (f"; {task} is a {'LIBERO task' if family != 'libero' else 'stand-in'}: use "
-                f"{'libero-mask' if family != 'libero' else 'boxplace-mask'}"
-                if other(env) else "")  # fmt: skip
+    is_mine, what, _ = TWO_CAMERA_FAMILIES[family]
+    if not is_mine(env):
+        hint = "".join(
+            f"; {task} is one of {w}: use {mask}"
+            for f, (is_f, w, mask) in TWO_CAMERA_FAMILIES.items()
+            if f != family and is_f(env)
+        )
         raise ValueError(f"suite {suite!r} is for {what}, not {task!r}{hint}")
     if tuple(env.camera_names) != tabletop_libero_scene.CAMERAS:
         raise ValueError(

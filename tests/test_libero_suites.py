@@ -209,7 +209,8 @@ def test_experts_markdown_has_a_row_per_task():
 def test_expert_rate_command_writes_json_and_markdown(tmp_path):
     """``python -m envs.tabletop.libero_scene`` at N = 3 on "turn on the stove" (about 75
     steps an episode; 50 of 50 episodes in docs/libero.md): the JSON, the JSON lines and
-    the markdown table say the same, and the expert solves the episodes."""
+    the markdown table say the same, the expert solves the episodes, and a second call
+    with the same ``--out`` reuses the row."""
     out = {k: tmp_path / f"experts.{k}" for k in ("json", "jsonl", "md")}
     ls.main([
         "--tasks", "libero-goal-07", "--episodes", "3", "--batch", "3", "--workers", "1",
@@ -226,6 +227,15 @@ def test_expert_rate_command_writes_json_and_markdown(tmp_path):
     assert row["successes"] >= 2 and row["success_rate"] == row["successes"] / 3
     assert 0 < row["mean_steps_to_success"] < 260
     assert json.loads(out["jsonl"].read_text()) == row
+    assert out["md"].read_text() == ls.experts_markdown([row])
+    # Run again with the same --out: the task is reused, not measured (nor appended) again.
+    out["md"].unlink()
+    ls.main([
+        "--tasks", "libero-goal-07", "--episodes", "3", "--json", str(out["json"]),
+        "--markdown", str(out["md"]), "--out", str(out["jsonl"]),
+    ])  # fmt: skip
+    assert json.loads(out["json"].read_text())["tasks"] == [row]
+    assert len(out["jsonl"].read_text().splitlines()) == 1
     assert out["md"].read_text() == ls.experts_markdown([row])
 
 
@@ -251,13 +261,16 @@ def test_contact_sheet_of_a_suite_has_a_row_per_task_and_both_cameras(tmp_path, 
     from eval import contact_sheet as cs
 
     monkeypatch.setitem(suites.LIBERO_SUITE_TASKS, "libero-goal", ("libero-goal-07",))
-    env = registry.make("libero-goal-07", height=8, width=8, render=True)
-    row = cs.task_row(env, seed=0)
-    assert row.shape == (2, 8, 8, 3) and row.dtype == np.uint8
-    assert all(row[c].std() > 5 for c in range(2))  # both cameras see a varied scene
+    rows, task_row = [], cs.task_row
+    monkeypatch.setattr(
+        cs, "task_row", lambda env, seed: rows.append(task_row(env, seed)) or rows[-1]
+    )
     path = cs.contact_sheet(
         cs.ContactSheetConfig(suite="libero-goal", resolution=8, out=tmp_path / "s.png"),
         progress=False,
     )
+    (row,) = rows
+    assert row.shape == (2, 8, 8, 3) and row.dtype == np.uint8
+    assert all(row[c].std() > 5 for c in range(2))  # both cameras see a varied scene
     width, height = Image.open(path).size
     assert (width, height) == (round(2 * cs.TILE_INCHES * 100), round(cs.TILE_INCHES * 100))

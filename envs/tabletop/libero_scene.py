@@ -1324,6 +1324,7 @@ class ExpertPrograms:
         sampler found a free place for every object (``Env.reset`` splits its key into
         (layout, variation): the same layout key here).
       act: ``(state, keys [B]) -> state``: one expert action and env step of every episode.
+      compile_seconds: the seconds building the env and compiling both took.
     """
 
     name: str
@@ -1331,12 +1332,14 @@ class ExpertPrograms:
     steps: int
     start: Callable
     act: Callable
+    compile_seconds: float
 
 
 def compile_expert(name: str, batch: int) -> ExpertPrograms:
     """``ExpertPrograms`` of task ``name`` compiled ahead of time (no rendering)."""
     from envs.tabletop.env import Tabletop
 
+    t0 = time.perf_counter()
     env = Tabletop(make_config_cls()(task=name, render=False))
     expert = jax.vmap(make_expert(env))
 
@@ -1350,7 +1353,8 @@ def compile_expert(name: str, batch: int) -> ExpertPrograms:
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     start_c = jax.jit(start).lower(keys).compile()
     act_c = jax.jit(act).lower(start_c.out_info[0], keys).compile()
-    return ExpertPrograms(name, batch, env.config.episode_steps, start_c, act_c)
+    seconds = time.perf_counter() - t0
+    return ExpertPrograms(name, batch, env.config.episode_steps, start_c, act_c, seconds)
 
 
 def run_expert(programs: ExpertPrograms, episodes: int, seed: int = 0, start: int = 0) -> dict:
@@ -1416,7 +1420,8 @@ def measure_experts(
     on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """``run_expert`` rows of every task of ``names``, in that order, each with the
-    ``seconds`` its episodes took and the ``backend``. The tasks' programs compile
+    ``seconds`` its episodes took, the ``compile_seconds`` of its programs and the
+    ``backend``. The tasks' programs compile
     ``workers`` at a time in threads (XLA compiles outside Python's lock), while the
     tasks compiled so far run, one after the other; ``batch`` 0 runs all of a task's
     episodes in one batch on an accelerator, 50 at a time on a CPU. ``on_row`` gets each
@@ -1443,7 +1448,8 @@ def measure_experts(
             bar.set_postfix_str(programs.name)
             t0 = time.perf_counter()
             row = run_expert(programs, episodes, seed, start)
-            row |= {"seconds": time.perf_counter() - t0, "backend": jax.default_backend()}
+            row |= {"seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+                    "compile_seconds": programs.compile_seconds}  # fmt: skip
             rows.append(row)
             if on_row is not None:
                 on_row(row)
@@ -1518,7 +1524,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", type=int, default=0, help="index of the first episode")
     p.add_argument("--workers", type=int, default=8, help="tasks compiled at once")
-    p.add_argument("--out", default="", help="append one JSON line per task here")
+    p.add_argument(
+        "--out",
+        default="",
+        help="append one JSON line per task here; tasks it holds with the same --episodes, "
+        "--seed and --start are reused, not measured again (a stopped run resumes)",
+    )
     p.add_argument("--json", default="", help="write every task's row here, one JSON file")
     p.add_argument("--markdown", default="", help="write the rows' markdown table here")
     p.add_argument(
@@ -1552,10 +1563,22 @@ def main(argv: Sequence[str] | None = None) -> None:
             with open(args.out, "a") as f:
                 f.write(json.dumps(row) + "\n")
 
+    done = {}
+    if args.out and pathlib.Path(args.out).exists():
+        same = (args.episodes, args.seed, args.start)
+        for line in pathlib.Path(args.out).read_text().splitlines():
+            r = json.loads(line)
+            if (r["episodes"], r["seed"], r["start"]) == same and r["task"] in names:
+                done[r["task"]] = r
+        if done:
+            print(f"reusing {len(done)} task(s) measured alike in {args.out}: {sorted(done)}")
     t0 = time.perf_counter()
-    rows = measure_experts(
-        names, args.episodes, args.seed, args.batch, args.start, args.workers, on_row=on_row
-    )
+    todo = [n for n in names if n not in done]
+    measured = measure_experts(
+        todo, args.episodes, args.seed, args.batch, args.start, args.workers, on_row=on_row
+    ) if todo else []  # fmt: skip
+    by_task = done | {r["task"]: r for r in measured}
+    rows = [by_task[n] for n in names]
     summary = {
         "episodes": args.episodes,
         "seed": args.seed,
