@@ -417,7 +417,7 @@ def _multitask(
             num_demos=num_demos,
             tasks=tasks,
             collect_demos=collect_demos,
-        ),  # fmt: skip
+        ),
         train=TrainConfig(steps=steps, batch_size=batch, chunk=100, checkpoint_every=2_000),
         eval=EvalConfig(episodes=eval_episodes, batch_size=eval_episodes),
     )
