@@ -46,15 +46,39 @@ curriculum may raise it per episode through ``reset_at``).
 Target-pose estimation error. On the real cell the insertion poses are not known
 exactly: a PCB's come from its CAD model projected into the workspace through
 fiducial markers, a block's were measured by hand (MVDeepMDP Sec. IV-A). So
-``proprio`` is the TCP pose relative to an *estimated* insertion pose, off the true
-one by an error drawn once per episode (``info["pose_error"]`` = (dx, dy, dyaw)):
-each of dx, dy ~ N(0, sigma_xy^2) and dyaw ~ N(0, sigma_yaw^2), truncated at two
-sigma. Reward, success and failure stay defined on the true pose, and the scripted
-expert reads the true pose (``info["rel_pose"]``). Defaults: sigma_xy = 0.5 mm and
-sigma_yaw = 0.5 deg for PCBs, 1 mm and 1 deg for blocks, several times the hole
-clearance, so the agent has to find the hole with its cameras and its force/torque
-sensor (why these values: ``docs/insertion.md``, "The estimated insertion pose").
-Set both to 0 for the exact pose.
+``proprio`` is the TCP pose relative to an *estimated* insertion pose, the true one
+moved by an error ``e = (dx, dy, dz, dyaw)`` drawn once per episode from the
+episode's key (``info["pose_error"]``): each component ~ N(0, sigma^2) truncated at
+two sigma (a bounded error; a gross misregistration is not modelled), and
+
+    proprio = (p - p* - (dx, dy, dz), 0, 0, wrap(psi - psi* - dyaw)).
+
+The estimate's axes are the workspace's, so observation and action axes agree (on
+the cell both are the estimated frame; the rotation of the xy reading this leaves
+out is at most 2 sigma_yaw times the distance from the site: 0.26 mm at the
+workspace edge, nothing at the hole). Reward, success and failure stay defined on
+the true pose, and the scripted expert reads the true pose (``info["rel_pose"]``).
+
+Defaults. The paper gives no figure for either estimate, only how each was made;
+ours are chosen as follows, smaller for the PCBs than for the blocks:
+
+- PCB (CAD + fiducials): sigma_xy = 0.5 mm, sigma_z = 0.3 mm, sigma_yaw = 0.5 deg.
+  The CAD hole positions are exact to the board's manufacture (about 0.1 mm); the
+  error is the markers' registration, a camera estimate at arm's length, good to
+  about a millimetre at two sigma laterally. The board lies on its fixture with the
+  markers in its plane, so its height is off by its thickness tolerance and bow,
+  a few tenths of a millimetre. A 0.5 mm error over markers some 60 mm apart is
+  0.5 deg of yaw.
+- Block (measured by hand): sigma_xy = 1 mm, sigma_z = 0.5 mm, sigma_yaw = 1 deg,
+  twice the PCB's: a hand measurement is good to about a millimetre.
+
+Both lateral errors are several times the hole clearance (0.15 mm on layouts 1-2,
+0.08 mm on layout 3, 0.5 mm on the block mockup; ``variants``) and comparable with
+the 1 mm success tolerance, so driving ``proprio`` to zero puts the leads beside the
+holes about as often as in them; finding the hole takes the cameras and the
+force/torque sensor. Setting every ``*pose_error*`` field to 0 gives the exact pose
+stream of the env before the error model, bit for bit (runs from before load so:
+``lab.configs.rl.LEGACY_VALUES``).
 """
 
 from __future__ import annotations
@@ -78,6 +102,15 @@ ACTION_SCALE = (0.002, 0.002, 0.002, float(np.deg2rad(1.0)))  # m, m, m, rad per
 WORKSPACE_RADIUS = 0.015
 MAX_YAW = float(np.pi / 4)
 JOINTS = ("tool_x", "tool_y", "tool_z", "tool_yaw")
+# The config fields of the target-pose estimation error; all 0 = the exact pose stream.
+POSE_ERROR_FIELDS = (
+    "pose_error_xy",
+    "pose_error_z",
+    "pose_error_yaw",
+    "block_pose_error_xy",
+    "block_pose_error_z",
+    "block_pose_error_yaw",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,10 +141,12 @@ class InsertionConfig:
       success_bonus: reward added on the step of success.
       failure_penalty: reward subtracted on the step of failure.
       pose_error_xy: std of the estimated insertion pose's x and y error on a PCB,
-        metres (module doc; truncated at two std).
+        metres (module doc; truncated at two std; 0 = the exact pose).
+      pose_error_z: std of its height error on a PCB, metres.
       pose_error_yaw: std of its yaw error on a PCB, radians.
-      block_pose_error_xy: the same for a block on the mockup, metres.
-      block_pose_error_yaw: the same for a block, radians.
+      block_pose_error_xy: the same as ``pose_error_xy`` for a block on the mockup.
+      block_pose_error_z: the same as ``pose_error_z`` for a block.
+      block_pose_error_yaw: the same as ``pose_error_yaw`` for a block.
     """
 
     part: int = 1
@@ -134,16 +169,19 @@ class InsertionConfig:
     success_bonus: float = 10.0
     failure_penalty: float = 100.0
     pose_error_xy: float = 0.0005
+    pose_error_z: float = 0.0003
     pose_error_yaw: float = float(np.deg2rad(0.5))
     block_pose_error_xy: float = 0.001
+    block_pose_error_z: float = 0.0005
     block_pose_error_yaw: float = float(np.deg2rad(1.0))
 
     @property
-    def pose_error_std(self) -> tuple[float, float]:
-        """(sigma_xy metres, sigma_yaw radians) of this variant's target-pose estimate."""
+    def pose_error_std(self) -> tuple[float, float, float]:
+        """(sigma_xy m, sigma_z m, sigma_yaw rad) of this variant's target-pose estimate:
+        the block fields on the mockup, the PCB fields otherwise."""
         if self.block:
-            return self.block_pose_error_xy, self.block_pose_error_yaw
-        return self.pose_error_xy, self.pose_error_yaw
+            return self.block_pose_error_xy, self.block_pose_error_z, self.block_pose_error_yaw
+        return self.pose_error_xy, self.pose_error_z, self.pose_error_yaw
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -156,13 +194,8 @@ class InsertionConfig:
             raise ValueError("init_xy_range puts initial poses outside the workspace")
         if not 0.0 <= self.init_yaw_range < MAX_YAW:
             raise ValueError(f"init_yaw_range must be in [0, pi/4), got {self.init_yaw_range}")
-        errors = {
-            "pose_error_xy": self.pose_error_xy,
-            "pose_error_yaw": self.pose_error_yaw,
-            "block_pose_error_xy": self.block_pose_error_xy,
-            "block_pose_error_yaw": self.block_pose_error_yaw,
-        }
-        for name, value in errors.items():
+        for name in POSE_ERROR_FIELDS:
+            value = getattr(self, name)
             if not value >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
         if 2 * max(self.pose_error_xy, self.block_pose_error_xy) * np.sqrt(2) >= (
@@ -332,16 +365,21 @@ class Insertion(Env):
         return jnp.concatenate([xy, jnp.reshape(start_height, (1,)), yaw])
 
     def sample_pose_error(self, key: jax.Array) -> jax.Array:
-        """The episode's target-pose estimation error (dx, dy, dyaw) [3] (module doc)."""
-        sigma_xy, sigma_yaw = self.config.pose_error_std
-        z = jax.random.truncated_normal(key, -2.0, 2.0, (3,))  # N(0, 1) within two sigma
-        return z * jnp.asarray([sigma_xy, sigma_xy, sigma_yaw], jnp.float32)
+        """The episode's target-pose estimation error (dx, dy, dz, dyaw) [4] (module doc).
+
+        ``dx, dy ~ N(0, sigma_xy^2)``, ``dz ~ N(0, sigma_z^2)``, ``dyaw ~ N(0, sigma_yaw^2)``,
+        each truncated at two sigma; the sigmas are the variant's (``pose_error_std``).
+        """
+        sigma_xy, sigma_z, sigma_yaw = self.config.pose_error_std
+        z = jax.random.truncated_normal(key, -2.0, 2.0, (4,))  # N(0, 1) within two sigma
+        return z * jnp.asarray([sigma_xy, sigma_xy, sigma_z, sigma_yaw], jnp.float32)
 
     def observed_pose(self, rel_pose: jax.Array, pose_error: jax.Array) -> jax.Array:
-        """``proprio``: the TCP pose [6] relative to the estimated insertion pose, which
-        is the true one moved by ``pose_error`` (dx, dy, dyaw)."""
-        offset = jnp.stack([pose_error[0], pose_error[1], 0.0, 0.0, 0.0, pose_error[2]])
-        observed = rel_pose - offset
+        """``proprio``: the TCP pose [6] relative to the estimated insertion pose, the true
+        one moved by ``pose_error`` (dx, dy, dz, dyaw): ``rel_pose`` less the error, yaw
+        wrapped. A zero error returns ``rel_pose`` bit for bit."""
+        e = pose_error
+        observed = rel_pose - jnp.stack([e[0], e[1], e[2], 0.0, 0.0, e[3]])
         return observed.at[5].set(wrap_angle(observed[5]))
 
     def target_from_action(self, ctrl: jax.Array, action: jax.Array) -> jax.Array:

@@ -27,13 +27,17 @@ import pathlib
 from collections.abc import Callable
 from typing import Literal
 
-from envs.insertion.env import InsertionConfig
+from envs.insertion.env import POSE_ERROR_FIELDS, InsertionConfig
 from lab import rundir
 from mjxrobust.agents.rl.config import SACConfig, default_config, tiny_config
 
 # Fields added since runs began whose new default changes the objective, with the value
-# that reproduces those runs (``lab.rundir``: resuming and loading a run alike).
-LEGACY_VALUES = {"agent.kl_balance": None}
+# that reproduces those runs (``lab.rundir``: resuming and loading a run alike). Runs from
+# before the target-pose estimation error observed the exact insertion pose (error 0).
+LEGACY_VALUES = {
+    "agent.kl_balance": None,
+    **{f"env.{name}": 0.0 for name in POSE_ERROR_FIELDS},
+}
 
 STATE_KEYS = ("proprio", "twist", "force")
 SaveBuffer = Literal["auto", "always", "never"]
