@@ -7,6 +7,11 @@ running its own fixed action sequence.
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -16,6 +21,7 @@ import pytest
 from envs import registry
 from envs.insertion import scene, variants
 from envs.insertion.env import (
+    POSE_ERROR_FIELDS,
     Insertion,
     InsertionConfig,
     outcome,
@@ -31,6 +37,10 @@ NUM_EXPERT = 32
 # The same episodes under a "blind" expert that drives the observed pose stream (relative
 # to the estimated insertion pose) to zero, as an agent without cameras or F/T would.
 NUM_BLIND = 32
+# The first NUM_ZEROED expert episodes again, with the episode's pose error set to zero
+# after the reset: the same physics in the same program, only the pose stream differs.
+NUM_ZEROED = 8
+ZEROED = slice(NUM_EXPERT + NUM_BLIND, NUM_EXPERT + NUM_BLIND + NUM_ZEROED)
 T = 40
 # Scripted cases: name -> (initial TCP (x, y, z, yaw), action per step until `until`, then 0).
 CASES = {
@@ -40,7 +50,7 @@ CASES = {
     "press": ((8 * MM, 0.0, 1 * MM, 0.0), (0.0, 0.0, -1.0, 0.0), 2),
     "leave": ((12 * MM, 0.0, 5 * MM, 0.0), (1.0, 0.0, 0.0, 0.0), T),
 }
-CASE_ROW = {name: NUM_EXPERT + NUM_BLIND + i for i, name in enumerate(CASES)}
+CASE_ROW = {name: ZEROED.stop + i for i, name in enumerate(CASES)}
 
 
 @pytest.fixture(scope="module")
@@ -58,18 +68,22 @@ def _record(s):
         "proprio": s.info["rel_pose"],  # the true relative pose: the physics tests' frame
         "observed": s.obs["proprio"],
         "force": s.obs["force"],
+        "twist": s.obs["twist"],
+        "pos_error": s.metrics["pos_error"],
     }
 
 
 @pytest.fixture(scope="module")
 def runs(env):
     """Records [T, E, ...] and final states of the expert episodes and scripted cases."""
-    num = NUM_EXPERT + NUM_BLIND + len(CASES)
+    num = ZEROED.stop + len(CASES)
     keys = episode_keys(11, "eval", 0, num)
     keys = keys.at[NUM_EXPERT : NUM_EXPERT + NUM_BLIND].set(keys[:NUM_BLIND])  # same episodes
+    keys = keys.at[ZEROED].set(keys[:NUM_ZEROED])
     scripted = np.zeros((num, T, 4), np.float32)
-    use_expert = np.arange(num) < NUM_EXPERT + NUM_BLIND
-    blind = (np.arange(num) >= NUM_EXPERT) & use_expert
+    use_expert = np.arange(num) < ZEROED.stop
+    blind = (np.arange(num) >= NUM_EXPERT) & (np.arange(num) < NUM_EXPERT + NUM_BLIND)
+    zeroed = (np.arange(num) >= ZEROED.start) & use_expert
     q0 = np.zeros((num, 4), np.float32)
     for name, (q, action, until) in CASES.items():
         q0[CASE_ROW[name]] = q
@@ -87,7 +101,11 @@ def runs(env):
         data = states.pipeline_state
         qpos = jnp.where(placed[:, None], q0, data.qpos)  # the tool's 4 joints are the qpos
         ctrl = jnp.where(placed[:, None], q0, data.ctrl)
-        states = states.replace(pipeline_state=data.replace(qpos=qpos, ctrl=ctrl))
+        err = jnp.where(jnp.asarray(zeroed)[:, None], 0.0, states.info["pose_error"])
+        states = states.replace(
+            pipeline_state=data.replace(qpos=qpos, ctrl=ctrl),
+            info=dict(states.info, pose_error=err),
+        )
 
         def step_body(s, t):
             k = jax.vmap(lambda key: jax.random.fold_in(key, t))(keys)
@@ -273,31 +291,246 @@ def test_pose_stream_alone_no_longer_finds_the_hole(runs):
     )
 
 
-def test_pose_error_distribution_and_observation(env):
-    keys = jax.random.split(jax.random.key(1), 2000)
-    err = np.asarray(jax.vmap(env.sample_pose_error)(keys))
-    sigma_xy, sigma_yaw = env.config.pose_error_std
-    assert (sigma_xy, sigma_yaw) == (0.5 * MM, pytest.approx(np.deg2rad(0.5)))
-    assert np.all(np.abs(err[:, :2]) <= 2 * sigma_xy + 1e-9)
-    assert np.all(np.abs(err[:, 2]) <= 2 * sigma_yaw + 1e-9)
-    # A normal truncated at 2 sigma has std 0.880 sigma.
-    np.testing.assert_allclose(err[:, :2].std(axis=0), 0.880 * sigma_xy, rtol=0.06)
-    np.testing.assert_allclose(err[:, 2].std(), 0.880 * sigma_yaw, rtol=0.06)
-    block = InsertionConfig(render=False, block=1)
-    assert block.pose_error_std == (1.0 * MM, pytest.approx(np.deg2rad(1.0)))
-    # At the true insertion pose with an error of (0.4 mm, -0.2 mm, 0.5 deg): the stream
-    # reads minus the error, and success (on the true pose) holds.
-    rel = jnp.asarray([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    e = jnp.asarray([0.4 * MM, -0.2 * MM, np.deg2rad(0.5)])
+# -- target-pose estimation error ------------------------------------------------------
+
+
+def _offset(err: np.ndarray) -> np.ndarray:
+    """[..., 6] pose offset of errors [..., 4] (dx, dy, dz, dyaw): the module doc's formula."""
+    zero = np.zeros_like(err[..., 0])
+    return np.stack([err[..., 0], err[..., 1], err[..., 2], zero, zero, err[..., 3]], -1)
+
+
+def test_pose_stream_is_offset_by_exactly_the_sampled_error(runs):
+    """The same episodes in the same program, with their sampled error and with it zeroed:
+    at every step the stream with the error is the stream without it less (dx, dy, dz, 0,
+    0, dyaw), to the bit (one float32 subtraction; yaws stay far from the wrap at pi)."""
+    final, rec = runs
+    err = final.info["pose_error"][:NUM_ZEROED]
+    assert err.shape == (NUM_ZEROED, 4) and np.all(final.info["pose_error"][ZEROED] == 0.0)
+    assert np.all(np.abs(err) > 0) and len(np.unique(err[:, 0])) == NUM_ZEROED
+    exact = rec["observed"][:, ZEROED]
+    np.testing.assert_array_equal(exact, rec["proprio"][:, ZEROED])  # zero error: the true pose
+    assert np.abs(exact[..., 5]).max() < np.pi / 2
+    np.testing.assert_array_equal(rec["observed"][:, :NUM_ZEROED], exact - _offset(err)[None])
+
+
+def test_reward_success_and_physics_ignore_the_pose_error(runs):
+    """The true pose decides: reward, success, failures, done, the physics and the streams
+    other than the pose of episodes with their error are those of the same episodes
+    without it, bit for bit (the expert acts on the true pose, so the actions agree)."""
+    _, rec = runs
+    for k in ("reward", "success", "left", "force_exceeded", "done", "pos_error", "proprio",
+              "force", "twist"):  # fmt: skip
+        np.testing.assert_array_equal(rec[k][:, :NUM_ZEROED], rec[k][:, ZEROED], err_msg=k)
+    assert rec["success"][:, :NUM_ZEROED].max(axis=0).sum() == NUM_ZEROED  # not a vacuous match
+    gap = np.abs(rec["observed"][:, :NUM_ZEROED] - rec["observed"][:, ZEROED])
+    assert gap[..., :3].max() > 0.1 * MM  # while the pose streams differ
+
+
+@pytest.fixture(scope="module")
+def place(env):
+    """``place(tool_q [4], pose_error [4]) -> State``: the TCP at rest at ``tool_q`` (world
+    frame) in an episode whose estimation error is ``pose_error`` (one compile)."""
+
+    @jax.jit
+    def place(q, err):
+        info = env.reset(jax.random.key(0)).info
+        return env.state_at(q, dict(info, pose_error=err))
+
+    return place
+
+
+def test_pose_stream_hand_cases(env, place):
+    """Hand-placed states: the stream reads the true pose less the error, and the reward and
+    success are those of the true pose (insertion pose at (0, 0, -2 mm), yaw 0)."""
+    deg = np.deg2rad
+    # Inserted: TCP at (0.1, -0.05, -1.7) mm, yaw 1 deg (the leads of r 0.3 mm clear the
+    # 0.45 mm half-side holes); true relative pose (0.1, -0.05, 0.3) mm, 1 deg. Error
+    # (0.8, -0.6, 0.25) mm, 1.5 deg: the stream reads (-0.7, 0.55, 0.05) mm, -0.5 deg.
+    s = place(jnp.asarray([0.1 * MM, -0.05 * MM, -1.7 * MM, deg(1.0)]),
+              jnp.asarray([0.8 * MM, -0.6 * MM, 0.25 * MM, deg(1.5)]))  # fmt: skip
     np.testing.assert_allclose(
-        env.observed_pose(rel, e), [-0.4 * MM, 0.2 * MM, 0, 0, 0, -np.deg2rad(0.5)], atol=1e-9
+        s.obs["proprio"], [-0.7 * MM, 0.55 * MM, 0.05 * MM, 0, 0, deg(-0.5)], atol=1e-8
     )
-    success, _, _ = outcome(rel, jnp.zeros(6), env.config)
-    assert float(success) == 1.0
-    exact = Insertion(InsertionConfig(render=False, pose_error_xy=0.0, pose_error_yaw=0.0))
-    assert not np.any(np.asarray(exact.sample_pose_error(jax.random.key(0))))
-    with pytest.raises(ValueError, match="pose_error_xy must be >= 0"):
-        InsertionConfig(pose_error_xy=-1.0).validate()
+    assert float(s.metrics["success"]) == 1.0 and float(s.done) == 1.0
+    # |p| = sqrt(0.1^2 + 0.05^2 + 0.3^2) = 0.320156 mm -> 0.0320156; 1 deg / 15 deg = 0.0666667:
+    # r = 10 - tanh(0.0986823) = 9.901636.
+    assert float(s.reward) == pytest.approx(9.901636, abs=2e-5)
+    # The converse: the stream reads exactly the insertion pose (which ``outcome`` would call
+    # inserted) while the tips rest 0.5 mm above the board, 1.2 mm off the site: no success;
+    # |p| = sqrt(1.2^2 + 2.5^2) mm = 2.773085 mm, r = -tanh(0.2773085) = -0.270412.
+    s = place(
+        jnp.asarray([1.2 * MM, 0.0, 0.5 * MM, 0.0]), jnp.asarray([1.2 * MM, 0.0, 2.5 * MM, 0.0])
+    )
+    np.testing.assert_allclose(s.obs["proprio"], np.zeros(6), atol=1e-8)
+    assert float(outcome(s.obs["proprio"], s.obs["force"], env.config)[0]) == 1.0
+    assert float(s.metrics["success"]) == 0.0 and float(s.done) == 0.0
+    assert float(s.reward) == pytest.approx(-0.270412, abs=2e-5)
+    # Yaw wraps: true yaw 44 deg, error -180 deg (a hand value beyond any sampled one) reads
+    # 224 deg -> -136 deg.
+    s = place(jnp.asarray([0.0, 0.0, 5 * MM, deg(44.0)]), jnp.asarray([0.0, 0.0, 0.0, deg(-180.0)]))
+    assert float(s.obs["proprio"][5]) == pytest.approx(deg(-136.0), abs=1e-6)
+
+
+def _truncated_std(bound: float) -> float:
+    """Std of N(0, 1) truncated to [-bound, bound]: sqrt(1 - 2 b phi(b) / (2 Phi(b) - 1))."""
+    phi = np.exp(-0.5 * bound**2) / np.sqrt(2 * np.pi)
+    return float(np.sqrt(1.0 - 2 * bound * phi / math.erf(bound / np.sqrt(2))))
+
+
+@pytest.mark.parametrize("block", [0, 1], ids=["pcb", "block"])
+def test_pose_error_distribution_over_resets(env, block):
+    """4000 resets (the training variant, then a block): each component of ``info["pose_error"]`` within two sigma of 0, mean
+    within 0.06 sigma of 0 (about 4 standard errors: 0.88 sigma / sqrt(4000) = 0.014 sigma),
+    std within 4 % of the truncated normal's 0.8796 sigma (standard error about 1 %), the
+    bound reached, components uncorrelated (|r| < 0.08, about 4 standard errors)."""
+    e = env if not block else Insertion(InsertionConfig(render=False, block=block))
+    keys = episode_keys(3, "train", 0, 4000)
+    # (Only the error and the initial pose are kept, so XLA drops the resets' physics.)
+    err, q0 = jax.jit(jax.vmap(lambda k: _error_and_start(e.reset(k))))(keys)
+    err, q0 = np.asarray(err, np.float64), np.asarray(q0, np.float64)
+    c = e.config
+    sigma_xy, sigma_z, sigma_yaw = c.pose_error_std
+    if block:  # the larger, manually measured default
+        assert (sigma_xy, sigma_z, sigma_yaw) == (1.0 * MM, 0.5 * MM, pytest.approx(np.deg2rad(1)))
+    else:
+        assert (sigma_xy, sigma_z, sigma_yaw) == (
+            0.5 * MM,
+            0.3 * MM,
+            pytest.approx(np.deg2rad(0.5)),
+        )
+    sigma = np.asarray([sigma_xy, sigma_xy, sigma_z, sigma_yaw])
+    z = err / sigma
+    assert np.all(np.abs(z) <= 2.0 + 1e-6) and np.all(np.abs(z).max(axis=0) > 1.95)
+    np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=0.06)
+    np.testing.assert_allclose(z.std(axis=0), _truncated_std(2.0), rtol=0.04)
+    corr = np.corrcoef(z.T)
+    assert np.abs(corr - np.eye(4)).max() < 0.08
+    # Its own stream: uncorrelated with the initial pose (x, y, yaw) drawn from the same key.
+    cross = np.corrcoef(np.concatenate([z, q0[:, [0, 1, 3]]], axis=1).T)[:4, 4:]
+    assert np.abs(cross).max() < 0.08
+
+
+def _error_and_start(state) -> tuple[jax.Array, jax.Array]:
+    return state.info["pose_error"], state.pipeline_state.qpos[:4]
+
+
+def test_training_and_suites_take_their_variants_errors():
+    """The presets train on part 1 / layout 1 with the PCB error; the transfer suites keep
+    their own: the PCB error on every layout and part, the block error on the blocks."""
+    from eval.rl_robustness import SUITES
+    from lab.configs.rl import PRESETS
+
+    pcb, blk = InsertionConfig().pose_error_std, InsertionConfig(block=1).pose_error_std
+    assert blk[0] > pcb[0] and blk[1] > pcb[1] and blk[2] > pcb[2]
+    for name, preset in PRESETS.items():
+        if name.startswith("insertion-"):
+            env_cfg = preset().env
+            assert (env_cfg.part, env_cfg.layout, env_cfg.block) == (1, 1, 0), name
+            assert env_cfg.pose_error_std == pcb, name
+    base = PRESETS["insertion-mvdeepmdp-gpoe"]().env
+    for suite, (_, conditions) in SUITES.items():
+        for cond, _, over in conditions:
+            std = dataclasses.replace(base, **over).pose_error_std
+            assert std == (blk if suite == "insertion-blocks" else pcb), cond
+    with pytest.raises(ValueError, match="block_pose_error_z must be >= 0"):
+        InsertionConfig(block_pose_error_z=-1e-4).validate()
+
+
+# A run saved before the error model (its config.json has no pose-error field).
+LEGACY_RUN = (
+    pathlib.Path(__file__).resolve().parents[1]
+    / "docs/results/insertion-sac-mvdeepmdp-image-h200-10min/insertion-sac/config.json"
+)
+# Clearance cases: (layout, y offset of the TCP from the site, metres), placed 1 mm above the
+# board and pushed straight down. Part 1's leads (r 0.3 mm) meet holes of half side
+# r + clearance: 0.45 mm on layout 1, 0.38 mm on layout 3. A rounded lead tip whose centre
+# is over the hole slides in along the edge (test_offset_lead_...), so 0.41 mm off goes in
+# on layout 1 and lands on the board on layout 3.
+CLEARANCE_CASES = ((1, 0.0), (1, 0.41 * MM), (3, 0.0), (3, 0.41 * MM))
+NUM_LEGACY_EPISODES = 4
+T_CLEARANCE = 14
+
+
+@pytest.fixture(scope="module")
+def legacy_runs():
+    """The legacy run's env (loaded as ``lab`` loads runs, without cameras) stepping layouts 1
+    and 3 as one batched model: the clearance cases pushed down, then expert episodes on
+    layout 1 from resets. ``(env, config, records [T, E, ...])``; one compile."""
+    from lab import rundir
+    from lab.configs import rl as rl_configs
+    from lab.rl import with_model
+
+    saved = json.loads(LEGACY_RUN.read_text())
+    cfg = rundir.from_json(rl_configs.ExperimentConfig, saved, rl_configs.LEGACY_VALUES)
+    env = Insertion(dataclasses.replace(cfg.env, render=False))
+    models, axes = stack_models([dataclasses.replace(env.config, layout=lo) for lo in (1, 3)])
+    layout = [lo for lo, _ in CLEARANCE_CASES] + [1] * NUM_LEGACY_EPISODES
+    which = np.asarray([(1, 3).index(lo) for lo in layout])
+    sys = jax.tree.map(lambda m, a: m if a is None else m[which], models, axes,
+                       is_leaf=lambda x: x is None)  # fmt: skip
+    n_placed = len(CLEARANCE_CASES)
+    q0 = np.zeros((len(layout), 4), np.float32)
+    q0[:n_placed] = [(0.0, dy, 1 * MM, 0.0) for _, dy in CLEARANCE_CASES]
+    placed = np.arange(len(layout)) < n_placed
+    keys = episode_keys(5, "eval", 0, len(layout))
+    expert = make_expert(env)
+
+    def episode(sys, key, q, is_placed):
+        e = with_model(env, sys)
+        s = e.reset(key)  # a placed row keeps its error and look, the TCP at q
+        s = e.state_at(jnp.where(is_placed, q, e.tool_q(s.pipeline_state)), s.info)
+
+        def step_body(s, _):
+            a = jnp.where(is_placed, jnp.asarray([0.0, 0.0, -1.0, 0.0]), expert(s, key))
+            s = e.step(s, a)
+            return s, {
+                "success": s.metrics["success"],
+                "force_exceeded": s.metrics["force_exceeded"],
+                "observed": s.obs["proprio"],
+                "proprio": s.info["rel_pose"],
+                "pose_error": s.info["pose_error"],
+            }
+
+        return jax.lax.scan(step_body, s, None, length=T_CLEARANCE)[1]
+
+    run = jax.jit(jax.vmap(episode, in_axes=(axes, 0, 0, 0)))
+    rec = run(sys, keys, jnp.asarray(q0), jnp.asarray(placed))
+    return env, cfg, jax.tree.map(np.asarray, rec)
+
+
+def test_clearance_per_layout_decides_what_inserts(legacy_runs):
+    """0.41 mm off the site, part 1 inserts through layout 1's holes and is blocked by
+    layout 3's tighter ones until the force limit; centred, it inserts on both."""
+    _, _, rec = legacy_runs
+    assert variants.LAYOUTS[1].clearance == variants.LAYOUTS[2].clearance == 0.15 * MM
+    assert variants.LAYOUTS[3].clearance == 0.08 * MM < variants.MOCKUP.clearance
+    inserted = {case: rec["success"][i].max() for i, case in enumerate(CLEARANCE_CASES)}
+    blocked = {case: rec["force_exceeded"][i].max() for i, case in enumerate(CLEARANCE_CASES)}
+    assert inserted == {(1, 0.0): 1.0, (1, 0.41 * MM): 1.0, (3, 0.0): 1.0, (3, 0.41 * MM): 0.0}
+    assert blocked[(3, 0.41 * MM)] == 1.0
+    i = CLEARANCE_CASES.index((3, 0.41 * MM))
+    # The tips never go below the board top (2 mm above the insertion depth, less 0.05 mm).
+    assert rec["proprio"][i, :, 2].min() > 2.0 * MM - 0.05 * MM
+
+
+def test_runs_from_before_the_error_model_observe_the_exact_pose(legacy_runs):
+    """A run saved before the error model loads with every error at 0 (today's defaults
+    would give it one), and its pose stream is the true relative pose (the stream before
+    the error model) to the bit, at every step of every episode."""
+    from lab import rundir
+
+    env, cfg, rec = legacy_runs
+    saved = json.loads(LEGACY_RUN.read_text())
+    assert not any(k.startswith("pose_error") or "_pose_error" in k for k in saved["env"])
+    assert all(getattr(cfg.env, f) == 0.0 for f in POSE_ERROR_FIELDS)
+    now = rundir.from_json(type(cfg), saved, {})  # without the legacy values
+    assert now.env.pose_error_xy == InsertionConfig().pose_error_xy > 0
+    bits = np.asarray(rec["pose_error"]).view(np.uint32)
+    assert not bits.any()  # +0.0 exactly
+    np.testing.assert_array_equal(rec["observed"].view(np.uint32), rec["proprio"].view(np.uint32))
+    episodes = slice(len(CLEARANCE_CASES), None)
+    assert rec["success"][episodes].max(axis=1).sum() >= 1  # the expert rows did move and insert
 
 
 # -- contract ---------------------------------------------------------------------------
@@ -308,7 +541,7 @@ def test_observation_shapes_without_render(env, runs):
     assert env.observation_size == {"proprio": (6,), "twist": (6,), "force": (6,)}
     assert set(final.obs) == {"proprio", "twist", "force"}
     for key in ("proprio", "twist", "force"):
-        assert final.obs[key].shape == (NUM_EXPERT + NUM_BLIND + len(CASES), 6)
+        assert final.obs[key].shape == (ZEROED.stop + len(CASES), 6)
         assert final.obs[key].dtype == np.float32
         assert np.all(np.isfinite(final.obs[key]))
     assert env.action_size == 4

@@ -371,8 +371,11 @@ class Insertion(Env):
         each truncated at two sigma; the sigmas are the variant's (``pose_error_std``).
         """
         sigma_xy, sigma_z, sigma_yaw = self.config.pose_error_std
+        sigma = np.asarray([sigma_xy, sigma_xy, sigma_z, sigma_yaw], np.float32)
         z = jax.random.truncated_normal(key, -2.0, 2.0, (4,))  # N(0, 1) within two sigma
-        return z * jnp.asarray([sigma_xy, sigma_xy, sigma_z, sigma_yaw], jnp.float32)
+        # A zero sigma gives +0 exactly (not z * 0, which is -0 for z < 0), so the exact
+        # pose stream is the true relative pose bit for bit.
+        return jnp.where(sigma > 0, z * sigma, 0.0)
 
     def observed_pose(self, rel_pose: jax.Array, pose_error: jax.Array) -> jax.Array:
         """``proprio``: the TCP pose [6] relative to the estimated insertion pose, the true
