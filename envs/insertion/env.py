@@ -70,13 +70,15 @@ ours are chosen as follows, smaller for the PCBs than for the blocks:
   a few tenths of a millimetre. A 0.5 mm error over markers some 60 mm apart is
   0.5 deg of yaw.
 - Block (measured by hand): sigma_xy = 1 mm, sigma_z = 0.5 mm, sigma_yaw = 1 deg,
-  twice the PCB's: a hand measurement is good to about a millimetre.
+  twice the PCB's laterally and in yaw: a hand measurement is good to about a
+  millimetre.
 
-Both lateral errors are several times the hole clearance (0.15 mm on layouts 1-2,
-0.08 mm on layout 3, 0.5 mm on the block mockup; ``variants``) and comparable with
-the 1 mm success tolerance, so driving ``proprio`` to zero puts the leads beside the
-holes about as often as in them; finding the hole takes the cameras and the
-force/torque sensor. Setting every ``*pose_error*`` field to 0 gives the exact pose
+The lateral errors are larger than the hole clearances (0.15 mm on layouts 1-2, 0.08
+mm on layout 3, 0.5 mm on the block mockup; ``variants``) and comparable with the 1 mm
+success tolerance. A rounded lead slides in while its centre is over the hole (within
+lead radius + clearance of the site), so a PCB part pushed straight down at the
+estimated pose lands beside its holes in about half the episodes; a block's wide
+pegs still find theirs. Setting every ``*pose_error*`` field to 0 gives the exact pose
 stream of the env before the error model, bit for bit (runs from before load so:
 ``lab.configs.rl.LEGACY_VALUES``).
 """
