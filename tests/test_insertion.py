@@ -1,8 +1,11 @@
-"""PCB insertion: F/T vs contact force, insertion physics, reward, expert, variants (CPU).
+"""PCB insertion: F/T vs contact force, insertion physics, reward, expert, the target-pose
+estimation error, clearance per layout, variants (CPU).
 
-One module-scoped batched rollout (one compile) serves the physics tests: 32
-expert episodes from ``reset`` plus scripted cases placed by hand, each env
-running its own fixed action sequence.
+One module-scoped batched rollout (one compile) serves the physics and error tests: 32
+expert episodes from ``reset``, the same episodes under a blind expert and (8 of them)
+with their error zeroed, plus scripted cases placed by hand, each env running its own
+fixed action sequence. A second (``legacy_runs``) steps layouts 1 and 3 as one batched
+model in the env of a run saved before the error model.
 """
 
 from __future__ import annotations
