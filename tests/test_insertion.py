@@ -2,9 +2,9 @@
 estimation error, clearance per layout, variants (CPU).
 
 One module-scoped batched rollout (one compile) serves the physics and error tests: 32
-expert episodes from ``reset``, the same episodes under a blind expert and (8 of them)
-with their error zeroed, plus scripted cases placed by hand, each env running its own
-fixed action sequence. A second (``legacy_runs``) steps layouts 1 and 3 as one batched
+expert episodes from ``reset``, the same episodes under a policy trusting the pose stream
+and (8 of them) with their error zeroed, plus scripted cases placed by hand, each env
+running its own fixed action sequence. A second (``legacy_runs``) steps layouts 1 and 3 as one batched
 model in the env of a run saved before the error model.
 """
 
@@ -37,9 +37,10 @@ from mjxrobust.rollout import episode_keys
 
 MM = 1e-3
 NUM_EXPERT = 32
-# The same episodes under a "blind" expert that drives the observed pose stream (relative
-# to the estimated insertion pose) to zero, as an agent without cameras or F/T would.
+# The same episodes under a policy that trusts the pose stream (``blind_push``), as an
+# agent without cameras or F/T could: it steers to where the stream reads zero, then pushes.
 NUM_BLIND = 32
+BLIND = slice(NUM_EXPERT, NUM_EXPERT + NUM_BLIND)
 # The first NUM_ZEROED expert episodes again, with the episode's pose error set to zero
 # after the reset: the same physics in the same program, only the pose stream differs.
 NUM_ZEROED = 8
@@ -76,6 +77,21 @@ def _record(s):
     }
 
 
+def blind_push(env: Insertion, s) -> jax.Array:
+    """A policy that trusts the pose stream: the TCP goes (through its target, at most 2 mm
+    and 1 deg a step) to where ``proprio`` reads zero in xy and yaw, 1 mm above the
+    estimated board top; once there (within 0.1 mm and 0.5 deg) it holds xy and yaw and
+    pushes straight down, never lifting, until the episode ends."""
+    obs = s.obs["proprio"]
+    depth = env.insert_depth
+    pushing = (obs[2] < depth + 0.5 * MM) | (
+        (jnp.linalg.norm(obs[:2]) < 0.1 * MM) & (jnp.abs(obs[5]) < np.deg2rad(0.5))
+    )
+    steer = -jnp.stack([obs[0], obs[1], obs[2] - depth - 1 * MM, obs[5]]) / env.action_scale
+    push = jnp.asarray([0.0, 0.0, -1.0, 0.0])
+    return jnp.where(pushing, push, jnp.clip(steer, -1.0, 1.0))
+
+
 @pytest.fixture(scope="module")
 def runs(env):
     """Records [T, E, ...] and final states of the expert episodes and scripted cases."""
@@ -94,8 +110,7 @@ def runs(env):
     expert = make_expert(env)
 
     def act(s, k, is_blind):
-        seen = s.info["rel_pose"] if not is_blind else s.obs["proprio"]
-        return expert(s.replace(info=dict(s.info, rel_pose=seen)), k)
+        return blind_push(env, s) if is_blind else expert(s, k)
 
     @jax.jit
     def run(keys, q0, scripted):
@@ -276,22 +291,30 @@ def test_expert_success_rate(runs):
     assert rec["force_exceeded"][:, :NUM_EXPERT].max() == 0.0
 
 
-def test_pose_stream_alone_no_longer_finds_the_hole(runs):
-    """With the target-pose estimation error, the expert's policy fed the observed pose
-    stream instead of the true pose (what an agent without cameras or F/T can use)
-    succeeds in clearly fewer of the same 32 episodes than with the true pose."""
+def test_pose_stream_alone_inserts_only_where_the_error_fits_the_hole(runs, env):
+    """The policy that trusts the pose stream (``blind_push``), in the same 32 episodes as the
+    expert, inserts only where the episode's error leaves the lead centres over the holes,
+    |dx|, |dy| < lead radius + clearance (0.45 mm for part 1 on layout 1), the acceptance
+    model of docs/insertion.md: every episode clear of that bound by more than the policy's
+    0.1 mm alignment tolerance on both axes agrees with it."""
     final, rec = runs
-    rows = slice(NUM_EXPERT, NUM_EXPERT + NUM_BLIND)
-    err = final.info["pose_error"][rows]
-    assert np.all(np.linalg.norm(err[:, :2], axis=1) > 0)  # every episode has an error
+    err = final.info["pose_error"][BLIND]
+    np.testing.assert_array_equal(err, final.info["pose_error"][:NUM_BLIND])  # same episodes
+    h = env.object_spec.lead_radius + env.board_spec.clearance
+    inside = (np.abs(err[:, :2]) < h - 0.1 * MM).all(axis=1)
+    outside = (np.abs(err[:, :2]) > h + 0.1 * MM).any(axis=1)
+    got = rec["success"][:, BLIND].max(axis=0) > 0
     true_rate = float(rec["success"][:, :NUM_EXPERT].max(axis=0).mean())
-    blind_rate = float(rec["success"][:, rows].max(axis=0).mean())
-    print(f"success with the true pose {true_rate:.3f}, with the pose stream {blind_rate:.3f}")
-    assert blind_rate <= 0.5 * true_rate
-    # The observed stream is the true pose less the episode's error.
-    np.testing.assert_allclose(
-        rec["observed"][:, rows, :2], rec["proprio"][:, rows, :2] - err[None, :, :2], atol=1e-6
+    print(
+        f"success with the true pose {true_rate:.3f}, trusting the pose stream "
+        f"{got.mean():.3f}; errors within the holes {inside.sum()}, beside them "
+        f"{outside.sum()}, near the edge {NUM_BLIND - inside.sum() - outside.sum()}"
     )
+    assert inside.sum() >= 4 and outside.sum() >= 4  # both kinds among the 32
+    assert got[inside].all() and not got[outside].any()
+    blocked = rec["force_exceeded"][:, BLIND].max(axis=0) > 0
+    assert blocked[outside].all()  # beside the holes the push ends at the force limit
+    assert got.mean() <= 0.75 * true_rate
 
 
 # -- target-pose estimation error ------------------------------------------------------
