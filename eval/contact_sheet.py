@@ -1,9 +1,9 @@
 """Contact sheet of The Colosseum's variations on the tabletop tasks, for human review.
 
 ``python -m eval.contact_sheet --env slide_block_to_target --out docs/pictures/colosseum/slide_block_to_target.png``
-writes one PNG grid: one row per variation setting of the ``colosseum-variations``
-suite (no variation and The Colosseum's 7 factors, Pumacay et al., 2024; DisDP
-Sec. 4.2), one column per camera (DisDP's 0 left shoulder, 1 right shoulder, 2
+writes one PNG grid: one row per variation setting of the ``colosseum-factors``
+suite (no variation, The Colosseum's 7 factors of DisDP Sec. 4.2 and, where the task's
+config has one, receiver colour; Pumacay et al., 2024), one column per camera (DisDP's 0 left shoulder, 1 right shoulder, 2
 wrist, 3 front), every image rendered at one reset state of the task (the arm at
 rest, a random layout) with one draw of each factor. Several tasks (``--env`` with
 several names; by default every registered tabletop task) share one tall sheet,
@@ -27,6 +27,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import tyro
 from tqdm import tqdm
@@ -91,24 +92,39 @@ def reset_qpos(env: tabletop_env.Tabletop, key: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.asarray(env.rest_qpos), jnp.asarray(task_q, jnp.float32)])
 
 
-def variation_rows(env: Any, key: jax.Array) -> tuple[list[str], Any]:
-    """The Colosseum's variation settings (``suites.colosseum_variations``: no variation
-    and its 7 factors, every camera reliable, whatever cameras the env has): labels [N] and the N variations stacked into one ``RenderVariation`` [N, ...],
-    condition i drawn with ``fold_in(key, i)``."""
-    rows = suites.colosseum_variations(env, suites.task_of(env))
+def _geom_xpos(env: Any, qpos: Any) -> np.ndarray:
+    """World geom centres [G, 3] at ``qpos`` (MuJoCo's kinematics on the host)."""
+    data = mujoco.MjData(env.mj_model)
+    data.qpos[:] = np.asarray(qpos)
+    mujoco.mj_kinematics(env.mj_model, data)
+    return np.array(data.geom_xpos)
+
+
+def variation_rows(env: Any, key: jax.Array, qpos: Any = None) -> tuple[list[str], Any]:
+    """The Colosseum's factors of the task (``suites.colosseum_variations``: no variation,
+    DisDP's 7 factors and, where the task's config has one, receiver colour; every camera
+    reliable, whatever cameras the env has): labels [N] and the N variations stacked into
+    one ``RenderVariation`` [N, ...], condition i drawn with ``fold_in(key, i)``. Given
+    the state ``qpos``, the distractors keep clear of the objects as they do in an
+    evaluation."""
+    rows = suites.colosseum_variations(env, suites.task_of(env), receiver=True)
     base = env.default_variation(key)
     num_cams = len(env.camera_names)
-    drawn = [c.sample(jax.random.fold_in(key, i), base, num_cams)[0] for i, c in enumerate(rows)]
+    xpos = None if qpos is None else _geom_xpos(env, qpos)
+    drawn = [
+        c.sample(jax.random.fold_in(key, i), base, num_cams, xpos)[0] for i, c in enumerate(rows)
+    ]
     return [c.label for c in rows], jax.tree.map(lambda *x: jnp.stack(x), *drawn)
 
 
 def render_rows(env: tabletop_env.Tabletop, seed: int) -> tuple[list[str], np.ndarray]:
     """Row labels [N] and images [N, C, H, W, 3] uint8 of one task's sheet."""
     k_layout, k_variation = jax.random.split(jax.random.key(seed))
-    labels, variations = variation_rows(env, k_variation)
+    qpos = reset_qpos(env, k_layout)
+    labels, variations = variation_rows(env, k_variation, qpos)
     env = suites.env_for(suites.colosseum_variations(env, suites.task_of(env)), env)
     render_fn = jax.jit(jax.vmap(lambda q, v: env.render_qpos(q, v).rgb, in_axes=(None, 0)))
-    return labels, np.asarray(render_fn(reset_qpos(env, k_layout), variations))
+    return labels, np.asarray(render_fn(qpos, variations))
 
 
 def task_row(env: tabletop_env.Tabletop, seed: int) -> np.ndarray:

@@ -108,7 +108,7 @@ METRICS = (
     "time_to_success",
 )
 
-SampleFn = Callable[[jax.Array, Any], tuple[Any, jax.Array, jax.Array]]
+SampleFn = Callable[[jax.Array, Any, Any], tuple[Any, jax.Array, jax.Array]]
 # What is evaluated: a run directory of ours, or a policy trained elsewhere.
 Evaluated = runs.LoadedRun | outside.LoadedOutside
 # Default cap on the episodes of one jitted call when conditions are batched
@@ -222,8 +222,9 @@ class RobustnessConfig:
 class PerturbationWrapper(Wrapper):
     """Draws each episode's variation and camera faults at reset and keeps them in ``info``.
 
-    ``sample_fn(key, base_variation) -> (variation, mask [C], noise_scale [])``
-    draws from the episode key's ``PERTURB_STREAM``; the variation replaces
+    ``sample_fn(key, base_variation, geom_xpos) -> (variation, mask [C], noise_scale [])``
+    draws from the episode key's ``PERTURB_STREAM`` (``geom_xpos``: the reset state's
+    geom centres, or None for a pipeline state without them); the variation replaces
     ``state.info["variation"]`` (which the env's renderer reads on every step)
     and the reset observation is rendered again under it. The camera faults go
     to ``state.info["camera_faults"]`` (``perturb.CameraFaults``), advanced every
@@ -240,7 +241,9 @@ class PerturbationWrapper(Wrapper):
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         k_var, k_noise = jax.random.split(jax.random.fold_in(rng, PERTURB_STREAM))
-        variation, mask, noise_scale = self.sample_fn(k_var, state.info["variation"])
+        # the reset state's geom centres, for distractors that keep clear of the objects
+        xpos = getattr(state.pipeline_state, "geom_xpos", None)
+        variation, mask, noise_scale = self.sample_fn(k_var, state.info["variation"], xpos)
         faults = perturb.CameraFaults(
             mask=mask, noise_scale=noise_scale, key=k_noise, step=jnp.zeros((), jnp.int32)
         )
@@ -265,10 +268,13 @@ def perturbed_obs(state: State) -> dict[str, Any]:
 
 def make_suite_sample_fn(suite: suites.Suite, num_cams: int, cond: jax.Array) -> SampleFn:
     """``sample_fn`` of condition ``cond`` (a traced index) of the suite, via ``lax.switch``."""
-    branches = [(lambda key, base, c=c: c.sample(key, base, num_cams)) for c in suite.conditions]
+    branches = [
+        (lambda key, base, xpos, c=c: c.sample(key, base, num_cams, xpos))
+        for c in suite.conditions
+    ]
 
-    def sample_fn(key: jax.Array, base: Any):
-        return jax.lax.switch(cond, branches, key, base)
+    def sample_fn(key: jax.Array, base: Any, geom_xpos: jax.Array | None = None):
+        return jax.lax.switch(cond, branches, key, base, geom_xpos)
 
     return sample_fn
 

@@ -37,8 +37,11 @@ e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's
   factors (Pumacay et al., 2024: background texture, camera pose, distractors,
   light colour, object colour, table colour, table texture) crossed with those
   masks, 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3 and Appendix B).
+* ``colosseum-factors``: no variation + the factors of the task's Colosseum config,
+  all cameras on: the seven and, for the six tasks whose configs recolour a receiving
+  object, receiver colour.
 
-These three need DisDP's four cameras. LIBERO's tasks (``envs.tabletop.libero_scene``,
+These four need DisDP's four cameras. LIBERO's tasks (``envs.tabletop.libero_scene``,
 ``libero-object-00`` .. ``libero-goal-09``) see through two, 0 agent view and 1
 eye-in-hand, and are evaluated as DisDP's Tables 1 and 4 report them (Sec. 4.2: 25
 rollouts per task and seed, ``default_episodes``, 3 seeds, 260 steps), one
@@ -90,15 +93,94 @@ from mjxrobust import render as render_lib
 from mjxrobust.render import RenderVariation
 
 
-def _tabletop_roles(objects: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
-    """Geom roles of a tabletop task: its ``objects``, and the scene's table, room and
-    spare distractors (``envs.tabletop.scene``), shared by every tabletop task."""
+def _tabletop_roles(
+    objects: tuple[str, ...], receiver: tuple[str, ...] = ()
+) -> dict[str, tuple[str, ...]]:
+    """Geom roles of a tabletop task: its ``objects`` (the manipulated object), its
+    ``receiver`` (The Colosseum's receiving object, if any), and the scene's table, walls
+    and spare distractors (``envs.tabletop.scene``), shared by every tabletop task."""
     return {
         "object": objects,
+        "receiver": receiver,
         "table": ("table",),
-        "background": tabletop_scene.ROOM_GEOMS,  # floor and walls around the table
+        # The Colosseum's background texture covers the four walls, not the floor.
+        "background": tabletop_scene.ROOM_GEOMS[1:],
         "distractors": tabletop_scene.DISTRACTOR_GEOMS,  # parked under the table
     }
+
+
+def _flat(parts: tuple[tuple[str, ...], ...]) -> tuple[str, ...]:
+    return tuple(g for part in parts for g in part)
+
+
+# The Colosseum's object colour factors of the ten tasks (colosseum/assets/configs/
+# <task>.yaml): ``manip_obj_color`` recolours the manipulated object and
+# ``recv_obj_color`` the receiving one, each target shape its own colour. Per task and
+# role, one tuple of our geoms per target shape of theirs, in their order; the mapping is
+# in docs/tabletop.md, "Factors".
+COLOSSEUM_PARTS: dict[str, dict[str, tuple[tuple[str, ...], ...]]] = {
+    "slide_block_to_target": {"object": ((tabletop_tasks.BLOCK,),)},  # [block]
+    # [base_visual, lid_visual, laptop_holder]: ours has no holder
+    "close_laptop_lid": {"object": ((tabletop_laptop.BASE,), (tabletop_laptop.LID,))},
+    # [box_base, box_lid]: the container's visible walls, the lid with its lip
+    "close_box": {"object": (tabletop_box.WALLS, (tabletop_box.LID, tabletop_box.LIP))},
+    # [ball] / [basket_ball_hoop_visual]
+    "basketball_in_hoop": {
+        "object": ((tabletop_basketball.BALL,),),
+        "receiver": (tabletop_basketball.HOOP_GEOMS,),
+    },
+    # [drawer_frame, drawer_legs, drawer_bottom, drawer_middle, drawer_top]
+    "open_drawer": {
+        "object": (
+            ("chest_top", "chest_side_left", "chest_side_right", "chest_back"),
+            ("chest_plinth",),
+        )
+        + tuple(
+            tuple(g for g in tabletop_drawer.visible_geoms() if g.startswith(f"drawer_{d}_"))
+            for d in ("bottom", "middle", "top")
+        )
+    },
+    # [stick] / [cube]
+    "reach_and_drag": {"object": ((tabletop_drag.STICK,),), "receiver": ((tabletop_drag.CUBE,),)},
+    # [chicken_visual, steak_visual] / [grill_visual]
+    "meat_on_grill": {
+        "object": ((tabletop_meat.MEAT,),),
+        "receiver": (tabletop_meat.GRILL_GEOMS,),
+    },
+    # [clothes_hanger_visual0] / the rack's six shapes (clothes_rack, clothes_rack0,
+    # clothes_rack_sub0..3): our two rails and four posts, one each
+    "move_hanger": {
+        "object": (tabletop_hanger.HANGER_GEOMS,),
+        "receiver": tuple((g,) for g in tabletop_hanger.RACK_GEOMS),
+    },
+    # [hockey_stick] / [hockey_ball]: the goal is not recoloured
+    "hockey": {
+        "object": ((tabletop_hockey.STICK, tabletop_hockey.BLADE),),
+        "receiver": ((tabletop_hockey.BALL,),),
+    },
+    # [spatula_visual] / [Cuboid]
+    "scoop_with_spatula": {
+        "object": (tabletop_scoop.SPATULA_GEOMS,),
+        "receiver": ((tabletop_scoop.CUBE,),),
+    },
+}
+
+# The Colosseum's distractor count per task: ``num_objects`` summed over the task's
+# ``distractor_object`` entries (one per spawn boundary) in its config.
+COLOSSEUM_DISTRACTORS: dict[str, int] = {
+    "slide_block_to_target": 2,
+    "close_laptop_lid": 2,
+    "close_box": 2,
+    "basketball_in_hoop": 4,  # 2 + 2 (two spawn boundaries)
+    "open_drawer": 2,
+    "reach_and_drag": 2,
+    "meat_on_grill": 2,
+    "move_hanger": 4,
+    "hockey": 2,
+    "scoop_with_spatula": 2,  # 1 + 1
+}
+# The Colosseum's spacing of distractors (RLBench SpawnBoundary.sample's min_distance).
+DISTRACTOR_MIN_DISTANCE = 0.05
 
 
 # Per task: geom names of the roles variation factors act on.
@@ -110,29 +192,11 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
         # Spare rendering-only objects parked under the table (pusht.xml).
         "distractors": ("distractor_0", "distractor_1", "distractor_2"),
     },
-    # The Colosseum's object colour recolours the manipulated object, not the target.
-    "slide_block_to_target": _tabletop_roles((tabletop_tasks.BLOCK,)),
-    "close_laptop_lid": _tabletop_roles((tabletop_laptop.BASE, tabletop_laptop.LID)),
-    # The container's visible walls and the lid with its lip (not the hidden hull).
-    "close_box": _tabletop_roles(tabletop_box.WALLS + (tabletop_box.LID, tabletop_box.LIP)),
-    # The ball, and the hoop's ring, net, backboard and post.
-    "basketball_in_hoop": _tabletop_roles(
-        (tabletop_basketball.BALL,) + tabletop_basketball.HOOP_GEOMS
-    ),
-    "open_drawer": _tabletop_roles(tabletop_drawer.visible_geoms()),  # not the hidden hull
-    # The cube and the stick, not the target patch (as slide_block_to_target's).
-    "reach_and_drag": _tabletop_roles((tabletop_drag.CUBE, tabletop_drag.STICK)),
-    # The steak, and the grill's bars, firebox and lid (not the hidden grate).
-    "meat_on_grill": _tabletop_roles((tabletop_meat.MEAT,) + tabletop_meat.GRILL_GEOMS),
-    # The hanger (grip bar, the hook's arms, frame), and the rack's rails and posts.
-    "move_hanger": _tabletop_roles(tabletop_hanger.HANGER_GEOMS + tabletop_hanger.RACK_GEOMS),
-    # The ball, the stick's shaft and blade, and the goal's walls.
-    "hockey": _tabletop_roles(
-        (tabletop_hockey.BALL, tabletop_hockey.STICK, tabletop_hockey.BLADE)
-        + tabletop_hockey.GOAL_GEOMS
-    ),
-    # The cube, and the spatula's handle, shaft, blade, bevel and lip.
-    "scoop_with_spatula": _tabletop_roles((tabletop_scoop.CUBE,) + tabletop_scoop.SPATULA_GEOMS),
+    # The ten tasks: The Colosseum's manipulated and receiving objects (COLOSSEUM_PARTS).
+    **{
+        task: _tabletop_roles(_flat(parts["object"]), _flat(parts.get("receiver", ())))
+        for task, parts in COLOSSEUM_PARTS.items()
+    },
 }
 
 # The box pick-and-place stand-ins: the item to move and its receptacle.
@@ -221,10 +285,16 @@ class Condition:
             raise ValueError(f"condition {self.name!r}: masks must lie in [0, 1], got {self.mask}")
 
     def sample(
-        self, key: jax.Array, base: RenderVariation, num_cams: int
+        self,
+        key: jax.Array,
+        base: RenderVariation,
+        num_cams: int,
+        geom_xpos: jax.Array | None = None,
     ) -> tuple[RenderVariation, jax.Array, jax.Array]:
-        """One episode's (variation, mask [C], noise scale []) of this condition."""
-        variation = perturb.Compose(self.factors).sample(key, base)
+        """One episode's (variation, mask [C], noise scale []) of this condition;
+        ``geom_xpos`` [G, 3]: the reset state's geom centres, for the factors that keep
+        clear of the task's objects (``perturb.Distractors``)."""
+        variation = perturb.Compose(self.factors).sample(key, base, geom_xpos)
         mask = (1.0,) * num_cams if self.mask is None else self.mask
         if len(mask) != num_cams:
             raise ValueError(
@@ -535,15 +605,57 @@ def pusht_camera_noise(env: Any) -> Suite:
     return Suite("pusht-camera-noise", "pusht", "camera noise (0 < M < 1)", conditions)
 
 
-def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
+def _name_ids(env: Any, names: Sequence[str]) -> tuple[int, ...]:
+    return tuple(int(mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n)) for n in names)
+
+
+def _parts_colour(env: Any, task: str, role: str) -> perturb.PaletteColour | None:
+    """The Colosseum's object colour of ``role`` ("object" or "receiver"): one palette
+    draw per target shape (``COLOSSEUM_PARTS``); a task without parts draws one colour
+    for the role's geoms; None when the task has no such role."""
+    parts = COLOSSEUM_PARTS.get(task, {}).get(role)
+    if parts:
+        ids = _name_ids(env, _flat(parts))
+        index = tuple(i for i, part in enumerate(parts) for _ in part)
+        return perturb.PaletteColour(ids, parts=index)
+    if role == "receiver":
+        return None
+    return perturb.PaletteColour(geom_ids(env, task, role))
+
+
+def _kept_clear(env: Any, task: str, spares: tuple[int, ...]) -> tuple[int, ...]:
+    """Geoms the distractors keep clear of: every visible geom of the task's scene that
+    is not the table, the room, the robot or a spare (its objects, receivers, targets
+    and fixtures), where the episode starts them (RLBench's spawn collision check)."""
+    mj = env.mj_model
+    skip = set(spares) | set(geom_ids(env, task, "table"))
+    skip |= set(_name_ids(env, tabletop_scene.ROOM_GEOMS)) if isinstance(env, Tabletop) else set()
+    robot_root = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "panda_link0")
+    out = []
+    for g in range(mj.ngeom):
+        root = mj.body_rootid[mj.geom_bodyid[g]]
+        if g in skip or mj.geom_rbound[g] <= 0 or (robot_root >= 0 and root == robot_root):
+            continue
+        if mj.geom_group[g] == render_lib.SPARE_GROUP or mj.geom_rgba[g][3] == 0:
+            continue  # hidden geoms (hulls, spares) are not seen, so cannot be overlapped
+        out.append(g)
+    return tuple(out)
+
+
+def colosseum_variations(env: Any, task: str, receiver: bool = False) -> tuple[Condition, ...]:
     """No variation + The Colosseum's factors, with its distributions (``perturb``).
 
-    Camera pose moves the fixed cameras only (The Colosseum leaves the wrist
-    camera alone); its world-frame position delta is mapped into each camera's
-    frame. Distractors (the task's spare geoms, recoloured and placed on
-    ``TABLE_REGIONS[task]``) are left out when the task has no spare geoms.
+    Object colour recolours the manipulated object, each of its parts its own colour;
+    with ``receiver``, receiver colour (The Colosseum's ``recv_obj_color``, for the
+    tasks whose configs have one) the receiving object likewise (``COLOSSEUM_PARTS``).
+    Without it these are DisDP's seven factors (its Fig. 3). Camera pose moves the
+    fixed cameras only (The Colosseum leaves the wrist camera alone); its world-frame
+    position delta is mapped into each camera's frame. Distractors (the task's spare
+    geoms, recoloured and placed on ``TABLE_REGIONS[task]``, as many as the task's
+    config spawns, 5 cm apart and clear of the task's objects) are left out when the
+    task has no spare geoms. Background texture: one texture on the walls.
     """
-    obj, table = geom_ids(env, task, "object"), geom_ids(env, task, "table")
+    table = geom_ids(env, task, "table")
     mj = env.mj_model
     fixed = [
         c
@@ -563,17 +675,29 @@ def colosseum_variations(env: Any, task: str) -> tuple[Condition, ...]:
         ),
         Condition("camera-pose", "Camera pose", (pose,)),
         Condition("light-colour", "Light colour", (perturb.LightColour(),)),
-        Condition("object-colour", "Object colour", (perturb.PaletteColour(obj),)),
+        Condition("object-colour", "Object colour", (_parts_colour(env, task, "object"),)),
         Condition("table-colour", "Table colour", (perturb.UniformColour(table),)),
         Condition("table-texture", "Table texture", (perturb.ProceduralTexture(table),)),
     ]
+    receiver = _parts_colour(env, task, "receiver") if receiver else None
+    if receiver is not None:
+        out.insert(5, Condition("receiver-colour", "Receiver colour", (receiver,)))
     spares = geom_ids(env, task, "distractors")
     if spares:
         if task not in TABLE_REGIONS:
             raise ValueError(f"{task} has distractor geoms but no TABLE_REGIONS entry")
         parked, rest = perturb.distractor_placement(mj, spares)
+        avoid = _kept_clear(env, task, spares)
         factor = perturb.Distractors(
-            spares, parked=parked, rest_height=rest, region=TABLE_REGIONS[task]
+            spares,
+            parked=parked,
+            rest_height=rest,
+            region=TABLE_REGIONS[task],
+            count=COLOSSEUM_DISTRACTORS.get(task, 0),
+            min_distance=DISTRACTOR_MIN_DISTANCE,
+            radius=tuple(float(mj.geom_rbound[g]) for g in spares),
+            avoid=avoid,
+            avoid_radius=tuple(float(mj.geom_rbound[g]) for g in avoid),
         )
         out.insert(3, Condition("distractors", "Distractors", (factor,)))
     return tuple(out)
@@ -668,6 +792,15 @@ def colosseum_variations_suite(env: Any) -> Suite:
     return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
+def colosseum_factors(env: Any) -> Suite:
+    """No variation + The Colosseum's factors of the task's own config, all cameras on:
+    DisDP's seven and, where the config recolours a receiving object, receiver colour."""
+    task = _tabletop_task(env, "colosseum-factors")
+    _require_disdp_cameras(env, "colosseum-factors")
+    conditions = colosseum_variations(env, task, receiver=True)
+    return Suite("colosseum-factors", task, "The Colosseum's factors of the task", conditions)
+
+
 # The task families seen through LIBERO's two cameras: (test of an env, what it holds,
 # its camera-dropout suite).
 TWO_CAMERA_FAMILIES: dict[str, tuple[Callable[[Any], bool], str, str]] = {
@@ -754,6 +887,7 @@ TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
     "colosseum-noise": colosseum_noise,
     "colosseum-mask": colosseum_mask,
     "colosseum-variations": colosseum_variations_suite,
+    "colosseum-factors": colosseum_factors,
     **{name: libero_task_suite(name) for name in LIBERO_SUITE_TASKS},
     "libero-mask": libero_mask,
     "boxplace-mask": boxplace_mask,

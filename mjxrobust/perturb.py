@@ -160,7 +160,13 @@ def perturb_observation(obs: dict[str, Any], faults: CameraFaults) -> dict[str, 
 
 
 class Factor(Protocol):
-    """A variation factor: ``sample(key, base) -> variation``, pure and jit-able."""
+    """A variation factor: ``sample(key, base) -> variation``, pure and jit-able.
+
+    A factor whose draw depends on where the episode's objects start (``Distractors``
+    keeps clear of them) sets ``uses_scene = True`` and also offers
+    ``sample_in(key, base, geom_xpos)``, given the reset state's geom centres [G, 3];
+    ``Compose.sample`` hands them on when the caller has them.
+    """
 
     def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation: ...
 
@@ -243,21 +249,43 @@ class UniformColour:
 class PaletteColour:
     """Geoms recoloured from a palette: rgb ~ Uniform{palette} (Colosseum object colour).
 
+    The Colosseum's ``object_color`` draws one colour per target shape, independently
+    (``color_same`` false, its configs' default): ``parts`` gives each geom the index of
+    the shape it belongs to, so the geoms of one part share a colour and the parts
+    differ (``colosseum/variations/object_color.py``).
+
     Attributes:
       geom_ids: geoms to recolour (e.g. the parts of the manipulated object).
       palette: candidate colours; default The Colosseum's 20-colour library.
       same: one draw for all geoms (one object) rather than one per geom.
+      parts: per geom, its part's index (0 .. P-1): one draw per part; overrides ``same``.
     """
 
     geom_ids: tuple[int, ...]
     palette: tuple[tuple[float, float, float], ...] = PALETTE
     same: bool = True
+    parts: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        if self.parts and (
+            len(self.parts) != len(self.geom_ids)
+            or sorted(set(self.parts)) != list(range(max(self.parts) + 1))
+        ):
+            raise ValueError(
+                f"PaletteColour.parts must give each of the {len(self.geom_ids)} geoms a part "
+                f"index, the indices 0 .. P-1 all used; got {self.parts}"
+            )
 
     def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation:
         ids = _ids(self.geom_ids, "PaletteColour")
         palette = np.asarray(self.palette, np.float32).reshape(-1, 3)
-        n = 1 if self.same else ids.size
-        pick = jax.random.randint(key, (n,), 0, palette.shape[0])  # index ~ U{0..P-1}
+        if self.parts:
+            n = max(self.parts) + 1
+            pick = jax.random.randint(key, (n,), 0, palette.shape[0])  # per part ~ U{0..P-1}
+            pick = pick[np.asarray(self.parts)]
+        else:
+            n = 1 if self.same else ids.size
+            pick = jax.random.randint(key, (n,), 0, palette.shape[0])  # index ~ U{0..P-1}
         return _set_colour(base, ids, jnp.asarray(palette)[pick])
 
 
@@ -330,15 +358,22 @@ class BackgroundTexture:
     texture rays that miss, so a scene without background geoms varies only in
     the background colour.
 
+    The Colosseum puts one texture, drawn per episode, on the four walls
+    (``Wall1`` .. ``Wall4``) and leaves the floor alone
+    (``colosseum/variations/background_texture.py``): ``same`` (its default) draws one
+    texture for all the geoms listed.
+
     Attributes:
       geom_ids: the scene's background geoms (may be empty).
       textures: texture ids for those geoms.
       period: (min, max) texture period in metres.
+      same: one texture draw for all ``geom_ids`` rather than one per geom.
     """
 
     geom_ids: tuple[int, ...] = ()
     textures: tuple[int, ...] = _TEXTURES
     period: tuple[float, float] = (0.05, 0.3)
+    same: bool = True
 
     def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation:
         k_bg, k_geoms = jax.random.split(key)
@@ -347,7 +382,7 @@ class BackgroundTexture:
             return out
         _check_texture_args(self.textures, self.period, "BackgroundTexture")
         ids = _ids(self.geom_ids, "BackgroundTexture")
-        return _sample_texture(k_geoms, out, ids, self.textures, self.period, same=False)
+        return _sample_texture(k_geoms, out, ids, self.textures, self.period, same=self.same)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -464,19 +499,30 @@ class Distractors:
     The renderer cannot add geoms to a compiled model, so the env carries spare
     distractor geoms: small static, non-colliding (contype = conaffinity = 0)
     objects parked out of sight (e.g. under the table) in the nominal look.
-    Per spare geom, independently:
+    ``count`` of them (The Colosseum's ``num_objects`` summed over a task's spawn
+    boundaries: 2 for most tasks, 4 for basketball_in_hoop and move_hanger), a uniform
+    random subset, are placed per episode, the rest stay parked (The Colosseum draws
+    each episode's objects from its model library). Per placed geom i, independently:
 
       rgb ~ Uniform{palette} (default The Colosseum's 20-colour library),
       texture ~ Uniform{flat, checker, stripes, noise}, second colour 0.6 * rgb,
-      centre x ~ U(region x_min, x_max), y ~ U(region y_min, y_max),
+      centre (x, y) ~ U(region), redrawn (``tries`` candidates, the first that fits)
+        until it keeps ``min_distance`` (The Colosseum's 5 cm) and r_i + r_j from every
+        distractor placed before it and r_i + r_a from every ``avoid`` geom a,
       centre z = table_z + rest_height (resting on the table plane),
 
-    the placement applied as ``RenderVariation.geom_pos_offset`` = placement -
+    r being a geom's bounding radius (``radius``, ``avoid_radius``). This is RLBench's
+    ``SpawnBoundary.sample`` with its collision check (``ignore_collisions=False``):
+    a distractor neither overlaps another nor the task's objects where the episode
+    starts them. A geom with no candidate that fits stays parked, as The Colosseum
+    skips an object it cannot place. Keeping clear of the task's objects needs their
+    reset positions: ``sample_in`` gets them (``Compose`` hands them on); ``sample``
+    alone keeps the spacing between distractors only.
+
+    The placement is applied as ``RenderVariation.geom_pos_offset`` = placement -
     ``parked`` (rendering only: physics never sees the distractors). No yaw is
-    drawn (the offset translates), and placements avoid nothing: distractors
-    may overlap each other, the goal, the object or the tool, which they then
-    partly hide. Without ``parked`` the geoms stay where the env put them (spare
-    geoms already in view) and only their colour and texture are drawn.
+    drawn (the offset translates). Without ``parked`` the geoms stay where the env put
+    them (spare geoms already in view) and only their colour and texture are drawn.
     ``distractor_placement`` reads ``parked`` and ``rest_height`` off a model.
 
     Attributes:
@@ -487,10 +533,12 @@ class Distractors:
       region: ((x_min, y_min), (x_max, y_max)) world-frame rectangle of the table
         the centres are drawn from (the task's visible table region).
       table_z: height of the table plane.
-
-    Raises:
-      ValueError: at construction when ``geom_ids`` is empty (the env has no spare
-        geoms), or ``parked``, ``rest_height`` and ``region`` do not fit together.
+      count: how many to place per episode (0: all N).
+      min_distance: least centre distance between two placed distractors, metres.
+      radius: [N] bounding radius of each distractor geom (empty: 0).
+      avoid: geom ids the distractors keep clear of (the task's objects).
+      avoid_radius: [len(avoid)] their bounding radii.
+      tries: candidate positions drawn per distractor.
     """
 
     geom_ids: tuple[int, ...]
@@ -499,6 +547,14 @@ class Distractors:
     rest_height: tuple[float, ...] = ()
     region: tuple[tuple[float, float], tuple[float, float]] | None = None
     table_z: float = 0.0
+    count: int = 0
+    min_distance: float = 0.0
+    radius: tuple[float, ...] = ()
+    avoid: tuple[int, ...] = ()
+    avoid_radius: tuple[float, ...] = ()
+    tries: int = 64
+
+    uses_scene = True
 
     def __post_init__(self):
         if not self.geom_ids:
@@ -508,9 +564,24 @@ class Distractors:
                 "under the table), listed as the scene's 'distractors' geoms "
                 "(lab/suites.py TASK_GEOMS); this env has none"
             )
+        n = len(self.geom_ids)
+        if not 0 <= self.count <= n:
+            raise ValueError(
+                f"Distractors.count must lie in 0 .. {n} (the spare geoms), got {self.count}"
+            )
+        if self.radius and len(self.radius) != n:
+            raise ValueError(
+                f"Distractors.radius needs one radius per geom ({n}), got {len(self.radius)}"
+            )
+        if len(self.avoid_radius) != len(self.avoid):
+            raise ValueError(
+                f"Distractors.avoid_radius needs one radius per avoided geom ({len(self.avoid)}), "
+                f"got {len(self.avoid_radius)}"
+            )
+        if self.min_distance < 0 or self.tries < 1:
+            raise ValueError("Distractors: min_distance must be >= 0 and tries >= 1")
         if self.parked is None:
             return
-        n = len(self.geom_ids)
         if np.shape(self.parked) != (n, 3) or np.shape(self.rest_height) != (n,):
             raise ValueError(
                 f"Distractors: parked must be [{n}, 3] and rest_height [{n}] (one per geom), "
@@ -521,21 +592,54 @@ class Distractors:
         _region(self.region)
 
     def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation:
+        return self.sample_in(key, base, None)
+
+    def sample_in(
+        self, key: jax.Array, base: RenderVariation, geom_xpos: jax.Array | None
+    ) -> RenderVariation:
+        """One episode's distractors; ``geom_xpos`` [G, 3]: the reset state's geom centres
+        (None: nothing to avoid but each other)."""
         ids = _ids(self.geom_ids, "Distractors")
+        n = self.count or ids.size
         palette = jnp.asarray(np.asarray(self.palette, np.float32).reshape(-1, 3))
-        k_col, k_tex, k_pos = jax.random.split(key, 3)
-        rgb = palette[jax.random.randint(k_col, (ids.size,), 0, palette.shape[0])]
-        tex = jax.random.randint(k_tex, (ids.size,), 0, 4)  # U{flat, checker, stripes, noise}
-        out = _set_colour(base, ids, rgb)
-        out = out.replace(geom_texture=out.geom_texture.at[ids].set(tex))
+        k_col, k_tex, k_pos, k_pick = jax.random.split(key, 4)
+        # which n of the N spares show this episode (a uniform subset, in random order)
+        pick = jax.random.permutation(k_pick, ids.size)[:n] if n < ids.size else np.arange(n)
+        chosen = jnp.asarray(ids)[pick]
+        rgb = palette[jax.random.randint(k_col, (n,), 0, palette.shape[0])]
+        tex = jax.random.randint(k_tex, (n,), 0, 4)  # U{flat, checker, stripes, noise}
+        out = _set_colour(base, chosen, rgb)
+        out = out.replace(geom_texture=out.geom_texture.at[chosen].set(tex))
         if self.parked is None:
             return out
         lo, hi = _region(self.region)
-        xy = jax.random.uniform(k_pos, (ids.size, 2), minval=lo, maxval=hi)  # U(region)
-        z = self.table_z + np.asarray(self.rest_height, np.float32)  # resting on the table
-        placed = jnp.concatenate([xy, jnp.asarray(z)[:, None]], axis=-1)
-        offset = placed - np.asarray(self.parked, np.float32)
-        return out.replace(geom_pos_offset=out.geom_pos_offset.at[ids].set(offset))
+        radius = jnp.asarray(np.asarray(self.radius or (0.0,) * ids.size, np.float32))[pick]
+        if geom_xpos is not None and self.avoid:
+            obstacles = jnp.asarray(geom_xpos)[np.asarray(self.avoid), :2]
+            clear = jnp.asarray(self.avoid_radius, jnp.float32)
+        else:
+            obstacles, clear = jnp.zeros((0, 2)), jnp.zeros((0,), jnp.float32)
+        cand = jax.random.uniform(k_pos, (n, self.tries, 2), minval=lo, maxval=hi)  # U(region)
+        placed_xy, placed_ok = [], []
+        for i in range(n):  # sequential: each keeps clear of those placed before it
+            c = cand[i]  # [K, 2]
+            fits = jnp.ones((self.tries,), bool)
+            if obstacles.shape[0]:
+                d = jnp.linalg.norm(c[:, None] - obstacles[None], axis=-1)  # [K, A]
+                fits &= jnp.all(d >= radius[i] + clear[None], axis=-1)
+            for j in range(i):
+                need = jnp.maximum(self.min_distance, radius[i] + radius[j])
+                d = jnp.linalg.norm(c - placed_xy[j][None], axis=-1)
+                fits &= (d >= need) | ~placed_ok[j]
+            first = jnp.argmax(fits)
+            placed_xy.append(c[first])
+            placed_ok.append(fits[first])
+        xy, ok = jnp.stack(placed_xy), jnp.stack(placed_ok)
+        z = self.table_z + jnp.asarray(self.rest_height, jnp.float32)[pick]  # on the table
+        placed = jnp.concatenate([xy, z[:, None]], axis=-1)
+        parked = jnp.asarray(self.parked, jnp.float32)[pick]
+        offset = jnp.where(ok[:, None], placed - parked, 0.0)
+        return out.replace(geom_pos_offset=out.geom_pos_offset.at[chosen].set(offset))
 
 
 def _half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
@@ -589,9 +693,19 @@ class Compose:
 
     factors: tuple[Any, ...]
 
-    def sample(self, key: jax.Array, base: RenderVariation) -> RenderVariation:
+    def sample(
+        self, key: jax.Array, base: RenderVariation, geom_xpos: jax.Array | None = None
+    ) -> RenderVariation:
+        """``geom_xpos``: the reset state's geom centres [G, 3], for factors that use the
+        scene (``Factor``); without them those factors draw as ``sample`` does."""
         for i, factor in enumerate(self.factors):
-            base = factor.sample(jax.random.fold_in(key, i), base)
+            k = jax.random.fold_in(key, i)
+            if geom_xpos is not None and getattr(factor, "uses_scene", False):
+                base = factor.sample_in(k, base, geom_xpos)
+            elif isinstance(factor, Compose):
+                base = factor.sample(k, base, geom_xpos)
+            else:
+                base = factor.sample(k, base)
         return base
 
 

@@ -288,9 +288,11 @@ def default_variation(mj_model: mujoco.MjModel, num_cams: int) -> RenderVariatio
         offsets.
     """
     matid = mj_model.geom_matid
+    # a model without materials has an empty mat_rgba: index a stand-in row then
+    mat_rgba = mj_model.mat_rgba if mj_model.nmat else np.zeros((1, 4), np.float32)
     rgb = np.where(
         (matid >= 0)[:, None],
-        mj_model.mat_rgba[np.maximum(matid, 0), :3],
+        mat_rgba[np.maximum(matid, 0), :3],
         mj_model.geom_rgba[:, :3],
     )
     rgb = jnp.asarray(rgb, dtype=jnp.float32)

@@ -133,10 +133,16 @@ def test_object_colour_recolours_the_whole_laptop_only(laptop):
     on_laptop = np.isin(laptop.frames.seg, roles["object"])
     assert on_laptop.sum() > 20 and changed[on_laptop].mean() > 0.9
     assert not (changed & ~on_laptop).any()
-    # One colour for the object: base and lid share the drawn rgb.
-    variation = _factor(laptop.env, "object-colour").sample(jax.random.key(3), laptop.base)
-    rgb = np.asarray(variation.geom_rgb)[list(roles["object"])]
-    np.testing.assert_array_equal(rgb[0], rgb[1])
+    # The Colosseum colours each target shape on its own (base_visual, lid_visual): the
+    # base and the lid draw their colours independently, so over 40 episodes they
+    # differ in most (the same colour twice has probability 1/20 per episode).
+    factor = _factor(laptop.env, "object-colour")
+    rgbs = jax.vmap(lambda k: factor.sample(k, laptop.base).geom_rgb)(
+        jax.random.split(jax.random.key(3), 40)
+    )
+    rgb = np.asarray(rgbs)[:, list(roles["object"])]
+    differ = np.any(rgb[:, 0] != rgb[:, 1], axis=-1)
+    assert differ.mean() >= 0.75, differ.mean()
 
 
 def test_camera_pose_moves_the_fixed_cameras_only(block):
@@ -210,21 +216,25 @@ def test_distractors_appear_on_the_table_and_change_only_their_pixels(block):
     np.testing.assert_allclose(rest, [0.025, 0.045, 0.03, 0.02], atol=1e-6)
     (x0, y0), (x1, y1) = suites.TABLE_REGIONS[env.task.name]
     seen = np.zeros(len(spares), int)
-    for key in range(6):
+    (dist,) = perturb.leaf_factors(factor)
+    assert dist.count == 2  # The Colosseum's slide_block_to_target config spawns two
+    for key in range(8):
         variation = factor.sample(jax.random.key(key), block.base)
         offsets = np.asarray(variation.geom_pos_offset)
         assert not np.delete(offsets, spares, axis=0).any()  # only the distractors move
-        placed = parked + offsets[spares]
+        moved = np.linalg.norm(offsets[spares], axis=-1) > 0.1
+        assert moved.sum() == 2  # two of the four on the table, two still parked
+        placed = (parked + offsets[spares])[moved]
         assert np.all((x0 <= placed[:, 0]) & (placed[:, 0] <= x1))
         assert np.all((y0 <= placed[:, 1]) & (placed[:, 1] <= y1))
-        np.testing.assert_allclose(placed[:, 2], rest, atol=1e-6)
+        np.testing.assert_allclose(placed[:, 2], np.asarray(rest)[moved], atol=1e-6)
         new = jax.tree.map(np.asarray, render(variation))
         on_distractor = np.isin(new.seg, spares)
         changed = np.any(new.rgb != block.frames.rgb, axis=-1)
         assert not (changed & ~on_distractor).any()  # no pixel changes elsewhere
         np.testing.assert_array_equal(new.seg[~on_distractor], block.frames.seg[~on_distractor])
         seen += [np.any(new.seg == g) for g in spares]
-    assert np.all(seen > 0), seen  # every distractor shows up at 24 px
+    assert np.all(seen > 0), seen  # every distractor shows up at 24 px (which two: random)
 
 
 def test_distractor_region_is_in_the_shoulder_and_front_views(block):
