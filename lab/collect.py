@@ -54,6 +54,9 @@ class CollectConfig:
       mechanics: Push-T's mechanics ("gym-pusht" or "mjx-friction"; "" keeps the
         env's default). The store records them, and training refuses demos made under
         other mechanics than its env's.
+      variation: a tabletop task's RLBench variation for every episode (open drawer's
+        drawer, meat on grill's meat, reach and drag's colour); -1 draws one per
+        episode. The store records each episode's variation and instruction index.
     """
 
     env: str = "pusht"
@@ -68,17 +71,24 @@ class CollectConfig:
     views: int = 4
     action_noise: float = 0.0
     mechanics: str = ""
+    variation: int = -1
 
 
-def env_overrides(task: str, mechanics: str) -> dict[str, Any]:
+def env_overrides(task: str, mechanics: str, variation: int = -1) -> dict[str, Any]:
     """``{"mechanics": mechanics}`` for a task whose env config has mechanics ({} when
-    ``mechanics`` is ""); a clear error for a task without them."""
-    if not mechanics:
-        return {}
+    ``mechanics`` is ""), ``{"variation": variation}`` for a fixed variation (>= 0); a
+    clear error for a task without them."""
     fields = {f.name for f in dataclasses.fields(registry.spec(task).config_cls)}
-    if "mechanics" not in fields:
-        raise ValueError(f"--mechanics is for Push-T; {task} has no mechanics to choose")
-    return {"mechanics": mechanics}
+    out: dict[str, Any] = {}
+    if mechanics:
+        if "mechanics" not in fields:
+            raise ValueError(f"--mechanics is for Push-T; {task} has no mechanics to choose")
+        out["mechanics"] = mechanics
+    if variation != -1:
+        if "variation" not in fields:
+            raise ValueError(f"--variation is for the tabletop tasks; {task} has no variations")
+        out["variation"] = variation
+    return out
 
 
 def _batch_size(cfg: CollectConfig, env: Any, steps: int) -> int:
@@ -134,7 +144,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     })  # fmt: skip
     env = registry.make(
         cfg.env, render=cfg.frames, height=cfg.resolution, width=cfg.resolution,
-        **env_overrides(cfg.env, cfg.mechanics),
+        **env_overrides(cfg.env, cfg.mechanics, cfg.variation),
     )  # fmt: skip
     steps = cfg.steps or env.config.episode_steps
     interval = registry.spec(cfg.env).stl_interval
@@ -173,6 +183,9 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 "index": np.arange(first, first + count, dtype=np.int64),
                 **summary,
             }
+            for key in ("task_variation", "instruction"):  # a tabletop episode's
+                if key in init.info:
+                    episodes[key] = np.asarray(init.info[key])
             writer.append(records, episodes)
             summaries.append(summary)
             bar.update(count)

@@ -111,8 +111,8 @@ TASK_GEOMS: dict[str, dict[str, tuple[str, ...]]] = {
     "open_drawer": _tabletop_roles(tabletop_drawer.visible_geoms()),  # not the hidden hull
     # The cube and the stick, not the target patch (as slide_block_to_target's).
     "reach_and_drag": _tabletop_roles((tabletop_drag.CUBE, tabletop_drag.STICK)),
-    # The steak, and the grill's bars, firebox and lid (not the hidden grate).
-    "meat_on_grill": _tabletop_roles((tabletop_meat.MEAT,) + tabletop_meat.GRILL_GEOMS),
+    # The chicken and the steak, and the grill's bars, firebox and lid (not the hidden grate).
+    "meat_on_grill": _tabletop_roles(tabletop_meat.MEATS + tabletop_meat.GRILL_GEOMS),
     # The hanger (grip bar, the hook's arms, frame), and the rack's rails and posts.
     "move_hanger": _tabletop_roles(tabletop_hanger.HANGER_GEOMS + tabletop_hanger.RACK_GEOMS),
     # The ball, the stick's shaft and blade, and the goal's walls.

@@ -35,16 +35,19 @@ def hold_actions(n: int) -> jax.Array:
 
 
 def expert_rollout(
-    task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int
+    task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int, variation: int = -1
 ) -> SimpleNamespace:
     """``num_episodes`` expert episodes of ``steps`` steps of the non-rendering ``task`` env
-    (episode limit ``steps``), from ``PRNGKey(seed)``.
+    (episode limit ``steps``), from ``PRNGKey(seed)``; ``variation`` fixes a task's RLBench
+    variation (-1: drawn per episode).
 
     Returns ``env``, the jitted batched ``step_b``, the episode ``keys``, the ``start`` and
     ``final`` states, and per step [E, T, ...] (numpy) ``success``, ``qpos``, the finger
     opening ``width`` and the TCP position ``tcp``.
     """
-    env = Tabletop(TabletopConfig(task=task, render=False, episode_steps=steps))
+    env = Tabletop(
+        TabletopConfig(task=task, render=False, episode_steps=steps, variation=variation)
+    )
     expert = jax.jit(jax.vmap(make_expert(env)))
     step_b = jax.jit(jax.vmap(env.step))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_episodes)

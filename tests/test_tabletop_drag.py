@@ -41,7 +41,7 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     state_at = jax.jit(env.state_at)  # one compile for the four states, not op by op
 
     def state(cube):
-        layout = drag.DragLayout(jnp.asarray(cube, jnp.float32), stick, target)
+        layout = drag.DragLayout(jnp.asarray(cube, jnp.float32), stick, target, jnp.float32(7))
         return state_at(layout, var)
 
     h, half = task.cube_half, task.target_half
@@ -64,12 +64,13 @@ def test_poses_by_hand():
         cube_pose=jnp.asarray([0.15, 0.02, 0.025, 0.4], jnp.float32),
         stick_pose=jnp.asarray([-0.13, 0.01, np.pi / 2], jnp.float32),
         target_pos=jnp.asarray([0.03, -0.01, 0.0], jnp.float32),
+        variation=jnp.float32(4),
     )
     q = task.layout_qpos(layout)
     # Yaw quaternions (cos(yaw / 2), 0, 0, sin(yaw / 2)): cos 0.2 = 0.980067, sin 0.2 =
     # 0.198669; cos(pi / 4) = sin(pi / 4) = 0.707107. The stick lies on the table (z = r).
     expected = [0.15, 0.02, 0.025, 0.980067, 0, 0, 0.198669]
-    expected += [-0.13, 0.01, 0.01, 0.707107, 0, 0, 0.707107, 0.03, -0.01]
+    expected += [-0.13, 0.01, 0.01, 0.707107, 0, 0, 0.707107, 0.03, -0.01, 4.0]
     np.testing.assert_allclose(np.asarray(q), expected, atol=1e-6)
     np.testing.assert_allclose(np.asarray(task.object_pose(q)), [0.15, 0.02, 0.025, 0.4], atol=1e-6)
     np.testing.assert_allclose(np.asarray(task.target_pose(q)), [0.03, -0.01, 0.025, 0.0])
@@ -88,7 +89,7 @@ def test_stick_cube_and_target_in_mujoco(sim):
     d = mujoco.MjData(m)
     d.qpos[: robot.NQ] = env.rest_qpos
     c, s = np.cos(0.3), np.sin(0.3)  # stick yaw 0.6
-    d.qpos[robot.NQ :] = [0.1, 0.05, 0.025, 1, 0, 0, 0, -0.12, 0.02, 0.01, c, 0, 0, s, 0.01, 0.04]
+    d.qpos[robot.NQ :] = [0.1, 0.05, 0.025, 1, 0, 0, 0, -0.12, 0.02, 0.01, c, 0, 0, s, 0.01, 0.04, 0]
     mujoco.mj_kinematics(m, d)
     g = m.geom(drag.STICK).id
     assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE

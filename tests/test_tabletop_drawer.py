@@ -32,28 +32,30 @@ def sim():
 
 def test_success_false_at_reset_true_on_hand_set_open_state(sim):
     env, task = sim.env, sim.env.task
-    assert env.instruction == "open the bottom drawer"
-    assert drawer.OpenDrawer(drawer="top").instruction == "open the top drawer"
+    assert env.instruction == "open bottom drawer"  # RLBench's words, without "the"
+    assert drawer.OpenDrawer(variation=2).instruction == "open top drawer"
     assert float(sim.start.metrics["success"].max()) == 0.0
     assert float(sim.start.done.max()) == 0.0
     chest = [0.19, -0.03, 0.2]
-    opened = jnp.asarray(chest + [0.155, 0.0, 0.0], jnp.float32)
-    ajar = jnp.asarray(chest + [0.14, 0.0, 0.0], jnp.float32)
-    other = jnp.asarray(chest + [0.0, 0.17, 0.17], jnp.float32)  # the wrong drawers open
+    opened = jnp.asarray(chest + [0.155, 0.0, 0.0, 0.0], jnp.float32)  # variation 0, bottom
+    ajar = jnp.asarray(chest + [0.14, 0.0, 0.0, 0.0], jnp.float32)
+    other = jnp.asarray(chest + [0.0, 0.17, 0.17, 0.0], jnp.float32)  # the wrong drawers open
     assert float(task.success(opened)) == 1.0 and float(task.reward(task.success(opened))) == 1.0
     assert float(task.success(ajar)) == 0.0 and float(task.success(other)) == 0.0
-    # The middle drawer's task scores the middle opening only.
-    middle = drawer.OpenDrawer(drawer="middle")
-    assert float(middle.success(other)) == 1.0 and float(middle.success(opened)) == 0.0
+    # The middle drawer's episode (variation 1 in q) scores the middle opening only.
+    middle = other.at[6].set(1.0)
+    assert float(task.success(middle)) == 1.0 and float(task.success(opened.at[6].set(1.0))) == 0.0
     # Open by exactly success_distance, the handle sits on the target pose.
     at = opened.at[3].set(task.success_distance)
     np.testing.assert_allclose(
         np.asarray(task.object_pose(at)), np.asarray(task.target_pose(at)), atol=1e-6
     )
     # The env's state of a layout starts with every drawer shut.
-    s = env.state_at(drawer.ChestLayout(jnp.asarray(chest)), env.default_variation(None))
+    layout = drawer.ChestLayout(jnp.asarray(chest), variation=jnp.float32(2))
+    s = env.state_at(layout, env.default_variation(None))
     q = np.asarray(env.task_q(s.pipeline_state.qpos))
-    np.testing.assert_allclose(q, chest + [0.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(q, chest + [0.0, 0.0, 0.0, 2.0], atol=1e-6)
+    assert int(s.info["task_variation"]) == 2
     assert float(s.metrics["success"]) == 0.0
 
 
@@ -62,7 +64,7 @@ def test_object_and_target_pose_by_hand():
     # Chest at the origin, yaw 0: the front is at x = -hx = -0.11, the bar 0.07 in front
     # of it, so x = -0.18; the bottom slot's centre is panel + slot / 2 up, with slot =
     # (0.24 - 2 x 0.01) / 3, so z = 0.01 + 0.22 / 6 = 0.046667. Open by 0.15 m: x = -0.33.
-    q = jnp.zeros((6,), jnp.float32)
+    q = jnp.zeros((7,), jnp.float32)
     np.testing.assert_allclose(
         np.asarray(task.object_pose(q)), [-0.18, 0.0, 0.046667, 0.0], atol=1e-5
     )
@@ -71,21 +73,21 @@ def test_object_and_target_pose_by_hand():
     )
     # Turned by 90 deg, the chest's x is the world's y; the top drawer's bar is at
     # z = 0.01 + 2.5 x 0.22 / 3 = 0.193333, open by 0.05 m: y = 0.02 - 0.18 - 0.05.
-    top = drawer.OpenDrawer(drawer="top")
-    q = jnp.asarray([0.01, 0.02, np.pi / 2, 0.0, 0.0, 0.05], jnp.float32)
+    q = jnp.asarray([0.01, 0.02, np.pi / 2, 0.0, 0.0, 0.05, 2.0], jnp.float32)  # top
     np.testing.assert_allclose(
-        np.asarray(top.object_pose(q)), [0.01, -0.21, 0.193333, np.pi / 2], atol=1e-5
+        np.asarray(task.object_pose(q)), [0.01, -0.21, 0.193333, np.pi / 2], atol=1e-5
     )
 
 
 @pytest.mark.parametrize("which", drawer.DRAWERS)
 def test_object_pose_is_the_simulated_handle(which):
     """The analytic handle centre (``object_pose``) matches MuJoCo's handle geom pose."""
-    task = drawer.OpenDrawer(drawer=which)
+    task = drawer.OpenDrawer()
     m = build_mj_model(task)
     d = mujoco.MjData(m)
     gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, drawer.handle_geom(which))
-    for q in ([0.2, -0.05, 0.3, 0.02, 0.1, 0.17], [0.17, 0.08, -0.35, 0.12, 0.0, 0.04]):
+    k = float(drawer.DRAWERS.index(which))
+    for q in ([0.2, -0.05, 0.3, 0.02, 0.1, 0.17, k], [0.17, 0.08, -0.35, 0.12, 0.0, 0.04, k]):
         d.qpos[: robot.NQ] = 0.0
         d.qpos[robot.NQ :] = q
         mujoco.mj_kinematics(m, d)
@@ -94,14 +96,13 @@ def test_object_pose_is_the_simulated_handle(which):
         assert pose[3] == pytest.approx(q[2], abs=1e-6)
 
 
-@pytest.mark.parametrize("which", drawer.DRAWERS)
-def test_only_the_chosen_handle_and_hull_collide_and_the_hull_is_hidden(which):
-    task = drawer.OpenDrawer(drawer=which)
+def test_every_handle_and_the_hull_collide_and_the_hull_is_hidden():
+    task = drawer.OpenDrawer()
     m = build_mj_model(task)
     chest = {m.body(drawer.CHEST).id} | {m.body(drawer.drawer_body(k)).id for k in drawer.DRAWERS}
     geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in chest]
     colliding = {m.geom(g).name for g in geoms if m.geom_contype[g] or m.geom_conaffinity[g]}
-    assert colliding == {drawer.handle_geom(which), drawer.HULL}
+    assert colliding == {drawer.handle_geom(k) for k in drawer.DRAWERS} | {drawer.HULL}
     pairs = [
         (m.geom(i).name, m.geom(j).name)
         for i in geoms
@@ -109,7 +110,7 @@ def test_only_the_chosen_handle_and_hull_collide_and_the_hull_is_hidden(which):
         if (m.geom_contype[i] & m.geom_conaffinity[j])
         or (m.geom_contype[j] & m.geom_conaffinity[i])
     ]
-    assert len(pairs) == 2 * len(robot.COLLISION_GEOMS)  # handle and hull x hand and two pads
+    assert len(pairs) == 4 * len(robot.COLLISION_GEOMS)  # 3 handles, hull x hand and two pads
     assert {p[1] for p in pairs} == set(robot.COLLISION_GEOMS)
     # Cameras see groups 0-2: every geom of the chest but the hull.
     visible = set(drawer.visible_geoms())
@@ -130,7 +131,10 @@ def test_layouts_in_range_and_unsolved(sim):
     assert np.ptp(pose[:, 1]) > 0.8 * np.diff(task.region_y)[0]
     assert np.ptp(pose[:, 2]) > 0.8 * 2 * task.max_yaw
     q = jax.vmap(task.layout_qpos)(lay)
-    assert float(np.abs(np.asarray(q[:, 3:])).max()) == 0.0  # all drawers shut
+    assert float(np.abs(np.asarray(q[:, 3:6])).max()) == 0.0  # all drawers shut
+    # The drawer to open ~ U{bottom, middle, top}: each about a third of 512 draws.
+    counts = np.bincount(np.asarray(q[:, 6]).astype(int), minlength=3)
+    assert counts.sum() == 512 and counts.min() > 130
     assert float(jax.vmap(task.success)(q).max()) == 0.0
     # The reset states of the rollout came from the same law.
     q0 = np.asarray(sim.start.pipeline_state.qpos[:, robot.NQ :])
@@ -141,12 +145,16 @@ def test_expert_opens_the_drawer_in_every_episode(sim):
     task = sim.env.task
     nq = robot.NQ
     final_q = np.asarray(sim.final.pipeline_state.qpos[:, nq:])
+    k = final_q[:, 6].astype(int)
+    assert set(k) == {0, 1, 2}  # the seed's 8 episodes ask for every drawer
     # The drawer slides only when pulled (damped, with dry friction): an expert that
     # never hooks the handle scores 0.
     assert sim.success.max(axis=1).mean() == 1.0
-    assert np.all(final_q[:, 3] >= task.success_distance)  # and it stays open
-    assert np.all(final_q[:, 3] <= task.max_travel)
-    assert np.abs(final_q[:, 4:]).max() < 1e-3  # the other drawers stay shut
+    opening = final_q[np.arange(len(k)), 3 + k]
+    assert np.all(opening >= task.success_distance)  # and it stays open
+    assert np.all(opening <= task.max_travel)
+    others = final_q[:, 3:6][np.arange(3)[None] != k[:, None]]
+    assert np.abs(others).max() < 0.01  # the other drawers stay (about) shut
     # The chest stays (about) where the layout put it while the gripper pulls.
     drift = final_q[:, :3] - np.asarray(sim.start.pipeline_state.qpos[:, nq : nq + 3])
     assert np.abs(drift[:, :2]).max() < 0.03 and np.abs(drift[:, 2]).max() < 0.05
@@ -170,8 +178,8 @@ def test_registered(sim):
 
 
 def test_bad_task_settings_error():
-    with pytest.raises(ValueError, match="drawer"):
-        drawer.OpenDrawer(drawer="left").validate()
+    with pytest.raises(ValueError, match="variation"):
+        drawer.OpenDrawer(variation=3).validate()
     with pytest.raises(ValueError, match="region_x"):
         drawer.OpenDrawer(region_x=(0.2, 0.1)).validate()
     with pytest.raises(ValueError, match="success_distance"):
@@ -188,5 +196,5 @@ def test_bad_task_settings_error():
         drawer.OpenDrawer(chest_half=(0.11, 0.0, 0.12)).validate()
     with pytest.raises(ValueError, match="drawer_mass"):
         drawer.OpenDrawer(drawer_mass=0.0).validate()
-    for which in drawer.DRAWERS:
-        drawer.OpenDrawer(drawer=which).validate()  # the defaults are valid
+    for k in (-1, 0, 1, 2):
+        drawer.OpenDrawer(variation=k).validate()  # the defaults are valid

@@ -22,8 +22,15 @@ from envs.tabletop import meat, robot
 
 NUM_EPISODES = 6
 STEPS = 150  # the env's default episode; the expert needs about 85-115 steps
-MEAT = slice(robot.NQ, robot.NQ + 3)  # the meat centre in qpos
-GRILL = slice(robot.NQ + 7, robot.NQ + 10)  # the grill's x, y, yaw in qpos
+GRILL = slice(robot.NQ + 14, robot.NQ + 17)  # the grill's x, y, yaw in qpos
+VARIATION = robot.NQ + 17  # the variation index in qpos
+
+
+def meat_qpos(qpos: np.ndarray) -> np.ndarray:
+    """The episode's meat's free-joint coordinates [..., 7] of qpos [..., nq]: chicken at
+    qpos[NQ:NQ+7], steak at qpos[NQ+7:NQ+14], chosen by the variation index."""
+    k = np.round(qpos[..., VARIATION]).astype(int)[..., None]
+    return np.where(k == 0, qpos[..., robot.NQ : robot.NQ + 7], qpos[..., robot.NQ + 7 : robot.NQ + 14])
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +40,7 @@ def sim():
 
 def test_success_false_at_reset_true_on_hand_set_state(sim):
     env, task = sim.env, sim.env.task
-    assert env.instruction == "put the steak on the grill"
+    assert env.instruction == "put the chicken on the grill"  # variation 0's first words
     assert float(sim.start.metrics["success"].max()) == 0.0
     assert float(sim.start.done.max()) == 0.0
     var = env.default_variation(jax.random.PRNGKey(0))
@@ -42,15 +49,26 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     lying = task.grate_height + task.meat_half[2]  # 0.1 + 0.012
     state_at = jax.jit(env.state_at)  # one compile for the states, not op by op
 
-    def state(local_x, z):
-        # The meat local_x along the grill's x axis from the grate centre, turned 1 rad.
+    def state(local_x, z, k=1):
+        # Variation k's meat local_x along the grill's x axis from the grate centre,
+        # turned 1 rad; the other meat on the table.
         xy = np.array([0.18, 0.05]) + local_x * np.array([np.cos(grill_yaw), np.sin(grill_yaw)])
-        pose = jnp.asarray([*xy, z, 1.0], jnp.float32)
-        return state_at(meat.MeatLayout(pose, grill), var)
+        poses = [[-0.05, -0.1, task.meat_half[2], 0.0], [-0.05, 0.06, task.meat_half[2], 0.0]]
+        poses[k] = [*xy, z, 1.0]
+        layout = meat.MeatLayout(jnp.asarray(poses, jnp.float32), grill, jnp.float32(k))
+        return state_at(layout, var)
 
     on = state(0.0, lying)
     assert float(on.metrics["success"]) == 1.0 and float(on.reward) == 1.0
     assert float(on.done) == 1.0
+    assert float(state(0.0, lying, k=0).metrics["success"]) == 1.0  # the chicken's episode
+    # The other meat on the grate is no success: the steak there in the chicken's episode.
+    wrong = meat.MeatLayout(
+        jnp.asarray([[-0.05, -0.1, task.meat_half[2], 0.0], [0.18, 0.05, lying, 1.0]]),
+        grill,
+        jnp.float32(0),
+    )
+    assert float(state_at(wrong, var).metrics["success"]) == 0.0
     # Near the grate's edge (0.06 m out along the grill's x) but over it: still on.
     assert float(state(0.055, lying).metrics["success"]) == 1.0
     # Near misses: centre 5 mm past the edge, held at the expert's place height (1.5 cm
@@ -69,20 +87,25 @@ def test_poses_by_hand():
     task = meat.MeatOnGrill()
     # Meat yaw 0.5: quaternion (cos 0.25, 0, 0, sin 0.25).
     quat = [np.cos(0.25), 0.0, 0.0, np.sin(0.25)]
-    q = jnp.asarray([0.01, -0.02, 0.012, *quat, 0.18, 0.04, 0.3], jnp.float32)
+    other = [-0.05, 0.14, 0.012, 1.0, 0.0, 0.0, 0.0]  # the chicken, yaw 0
+    q = jnp.asarray([*other, 0.01, -0.02, 0.012, *quat, 0.18, 0.04, 0.3, 1.0], jnp.float32)
     np.testing.assert_allclose(
         np.asarray(task.object_pose(q)), [0.01, -0.02, 0.012, 0.5], atol=1e-6
+    )
+    np.testing.assert_allclose(  # the chicken's episode follows the chicken
+        np.asarray(task.object_pose(q.at[17].set(0.0))), [-0.05, 0.14, 0.012, 0.0], atol=1e-6
     )
     # Lying flat at the grate's centre: 0.1 m grate top + 0.012 m half thickness.
     np.testing.assert_allclose(np.asarray(task.target_pose(q)), [0.18, 0.04, 0.112, 0.3], atol=1e-6)
     np.testing.assert_allclose(np.asarray(task.grate_centre(q)), [0.18, 0.04, 0.1], atol=1e-7)
     np.testing.assert_allclose(np.asarray(task.layout_qpos(meat.MeatLayout(
-        jnp.asarray([0.01, -0.02, 0.012, 0.5]), jnp.asarray([0.18, 0.04, 0.3])
+        jnp.asarray([[-0.05, 0.14, 0.012, 0.0], [0.01, -0.02, 0.012, 0.5]]),
+        jnp.asarray([0.18, 0.04, 0.3]), jnp.float32(1),
     ))), np.asarray(q), atol=1e-6)  # fmt: skip
-    # Footprint: meat half diagonal hypot(0.04, 0.025) = 0.047170; the firebox's half
-    # extents (0.07, 0.1) reach 0.07 cos 30 deg + 0.1 sin 30 deg = 0.110622 along x, so
-    # the regions' 0.16 m gap leaves 2.2 mm to spare.
-    assert task.meat_radius() == pytest.approx(0.047170, abs=1e-6)
+    # Footprint: the larger meat's (the chicken's) half diagonal hypot(0.045, 0.025) =
+    # 0.051478; the firebox's half extents (0.07, 0.1) reach 0.07 cos 30 deg + 0.1 sin 30
+    # deg = 0.110622 along x, so the regions' 0.17 m gap leaves 7.9 mm to spare.
+    assert task.meat_radius() == pytest.approx(0.051478, abs=1e-6)
     assert task.footprint_reach() == pytest.approx(0.110622, abs=1e-6)
 
 
@@ -94,7 +117,7 @@ def test_grill_geometry_in_mujoco(sim):
     d = mujoco.MjData(m)
     d.qpos[: robot.NQ] = env.rest_qpos
     yaw = 0.4
-    d.qpos[robot.NQ :] = [0.0, 0.0, 0.012, 1, 0, 0, 0, 0.17, -0.06, yaw]
+    d.qpos[robot.NQ :] = [0, -0.1, 0.012, 1, 0, 0, 0, 0, 0.1, 0.012, 1, 0, 0, 0, 0.17, -0.06, yaw, 1]
     mujoco.mj_kinematics(m, d)
     centre = np.array([0.17, -0.06])
     along, across = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])
@@ -126,12 +149,14 @@ def test_colliding_pairs(sim):
     m = sim.env.mj_model
 
     pairs = colliding_pairs(m)
-    with_meat = {p[0] if p[1] == meat.MEAT else p[1] for p in pairs if meat.MEAT in p}
-    assert with_meat == {"table", meat.GRATE} | set(robot.COLLISION_GEOMS)
-    # The grate touches the meat only; the meat's 5 pairs are all the task adds to the
-    # scene's gripper x table pairs.
-    assert [p for p in pairs if meat.GRATE in p] == [tuple(sorted((meat.GRATE, meat.MEAT)))]
-    assert len(pairs) == 5 + len(robot.COLLISION_GEOMS)
+    for name, other in ((meat.CHICKEN, meat.STEAK), (meat.STEAK, meat.CHICKEN)):
+        with_meat = {p[0] if p[1] == name else p[1] for p in pairs if name in p}
+        assert with_meat == {"table", meat.GRATE, other} | set(robot.COLLISION_GEOMS)
+    # The grate touches the meats only; the meats' 2 x 5 + 1 pairs are all the task adds
+    # to the scene's gripper x table pairs.
+    grate = {p for p in pairs if meat.GRATE in p}
+    assert grate == {tuple(sorted((meat.GRATE, n))) for n in meat.MEATS}
+    assert len(pairs) == 11 + len(robot.COLLISION_GEOMS)
     for name in meat.GRILL_GEOMS:
         g = m.geom(name).id
         assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
@@ -141,6 +166,13 @@ def test_layouts_in_range_and_unsolved(sim):
     task = sim.env.task
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     pose, grill = np.asarray(lay.meat_pose), np.asarray(lay.grill_pose)
+    # Chicken and steak side by side, meat_spacing apart along y.
+    np.testing.assert_allclose(pose[:, 1, 1] - pose[:, 0, 1], task.meat_spacing, atol=1e-6)
+    np.testing.assert_allclose(pose[:, 1, 0], pose[:, 0, 0], atol=1e-7)
+    counts = np.bincount(np.asarray(lay.variation).astype(int), minlength=2)
+    assert counts.min() > 200  # chicken or steak ~ U: each about half of 512
+    pose = pose.reshape(-1, 4)
+    grill = np.repeat(grill, 2, axis=0)
     for values, (lo, hi) in (
         (pose[:, 0], task.meat_region_x),
         (pose[:, 1], task.meat_region_y),
@@ -167,12 +199,13 @@ def test_expert_grasps_lifts_and_holds_the_meat(sim):
     """The meat goes up with the closed gripper, over the grate's height by the carry
     clearance, and slips under 3 mm in the pads while carried."""
     task, cfg = sim.env.task, meat.ExpertConfig()
-    q = sim.qpos
-    assert (q[:, :, MEAT][..., 2].max(axis=1) > task.grate_height + cfg.carry_clearance).all()
-    below = q[:, :, MEAT][..., 2] - sim.tcp[..., 2]  # meat centre below the TCP
+    q = meat_qpos(sim.qpos)[..., :3]
+    assert set(sim.qpos[:, 0, VARIATION]) == {0.0, 1.0}  # the seed asks for both meats
+    assert (q[..., 2].max(axis=1) > task.grate_height + cfg.carry_clearance).all()
+    below = q[..., 2] - sim.tcp[..., 2]  # meat centre below the TCP
     holding = jax.vmap(lambda t, o, w: tabletop_expert.holding(t, o, w, task.meat_half[1], cfg))
     for e in range(NUM_EPISODES):
-        held = np.asarray(holding(sim.tcp[e], q[e, :, MEAT], sim.width[e]))
+        held = np.asarray(holding(sim.tcp[e], q[e], sim.width[e]))
         assert held.sum() >= 20, held.sum()  # a second or more in the hand
         assert np.ptp(below[e][held]) < 0.003
 
@@ -186,10 +219,10 @@ def test_expert_puts_the_meat_on_the_grill(sim):
     # There it lies flat near the target pose (the grate centre) and the gripper is open.
     target = np.asarray(sim.final.info["target_pose"])[:, :3]
     ok = final > 0
-    meat_q = q[ok]
-    np.testing.assert_allclose(meat_q[:, MEAT][:, 2], target[ok, 2], atol=0.002)
-    assert np.linalg.norm(meat_q[:, MEAT][:, :2] - target[ok, :2], axis=1).max() < 0.02
-    tilt = 1.0 - 2.0 * (meat_q[:, robot.NQ + 4] ** 2 + meat_q[:, robot.NQ + 5] ** 2)
+    meat_q = meat_qpos(q[ok])
+    np.testing.assert_allclose(meat_q[:, 2], target[ok, 2], atol=0.002)
+    assert np.linalg.norm(meat_q[:, :2] - target[ok, :2], axis=1).max() < 0.02
+    tilt = 1.0 - 2.0 * (meat_q[:, 4] ** 2 + meat_q[:, 5] ** 2)
     assert tilt.min() > np.cos(np.deg2rad(5.0))  # the meat's z axis within 5 deg of up
     assert (sim.width[ok, -1] > 0.07).all()
     # The grill stays (about) where the layout put it.
@@ -209,6 +242,9 @@ def test_bad_task_settings_error():
         "max_yaw": dict(max_yaw=1.5),
         "max_meat_yaw": dict(max_meat_yaw=2.0),
         "gap": dict(grill_region_x=(0.12, 0.2)),  # a steak could start under the grill
+        "variation": dict(variation=2),  # chicken 0, steak 1
+        "chicken_length": dict(chicken_length=0.03),  # shorter than the steak
+        "meat_spacing": dict(meat_spacing=0.08),  # open fingers on one would hit the other
     }
     for match, kwargs in bad.items():
         with pytest.raises(ValueError, match=match):

@@ -95,11 +95,13 @@ def _qpos(env: Tabletop, layout) -> np.ndarray:
 
 
 def _meat_on_grill(env: Tabletop) -> np.ndarray:
-    """qpos with the steak lying flat at the grate's centre, turned with the grill."""
+    """qpos of the steak variation with the steak lying flat at the grate's centre,
+    turned with the grill, and the chicken on the table."""
     task = env.task
     lying = task.grate_height + task.meat_half[2]
+    poses = [[-0.05, -0.1, task.meat_half[2], 0.0], [0.1, 0.05, lying, 0.4]]  # chicken, steak
     layout = meat.MeatLayout(
-        jnp.asarray([0.1, 0.05, lying, 0.4], jnp.float32), jnp.asarray([0.1, 0.05, 0.4])
+        jnp.asarray(poses, jnp.float32), jnp.asarray([0.1, 0.05, 0.4]), jnp.float32(1)
     )
     return _qpos(env, layout)
 
@@ -117,18 +119,18 @@ def test_grasped_needs_both_pads_on_the_object_and_the_gripper_closed(meat_env):
         assert bool(g) == held
         assert bool(grasp.nothing_grasped(mjx.put_data(env.mj_model, d), ids)) == (not held)
 
-    check(grip(env, qpos, meat.MEAT, 1, half), [True, True], True)
+    check(grip(env, qpos, meat.STEAK, 1, half), [True, True], True)
     # Open fingers beside the steak (1 cm clear of each face): no pad touches it.
-    check(grip(env, qpos, meat.MEAT, 1, half, squeeze=-0.01, closed=False), [False, False], False)
+    check(grip(env, qpos, meat.STEAK, 1, half, squeeze=-0.01, closed=False), [False, False], False)
     # Pads closed on it but the gripper commanded open (RLBench releases on that command).
-    check(grip(env, qpos, meat.MEAT, 1, half, closed=False), [True, True], False)
+    check(grip(env, qpos, meat.STEAK, 1, half, closed=False), [True, True], False)
     # Shifted 3 mm along the pads' axis with the fingers 2 mm clear: one pad touches.
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_kinematics(m, d)
-    across = d.xmat[m.body(meat.MEAT).id].reshape(3, 3)[:, 1]
-    one = grip(env, qpos, meat.MEAT, 1, half, squeeze=-0.002, offset=0.003 * across)
+    across = d.xmat[m.body(meat.STEAK).id].reshape(3, 3)[:, 1]
+    one = grip(env, qpos, meat.STEAK, 1, half, squeeze=-0.002, offset=0.003 * across)
     touch = np.asarray(fn(mjx.put_data(m, one))[0])
     assert touch.sum() == 1 and not bool(fn(mjx.put_data(m, one))[1])
 
@@ -153,10 +155,10 @@ def test_meat_placed_but_held_is_not_success(meat_env):
     success = _success_fn(env)
     qpos = _meat_on_grill(env)
     assert float(env.task.success(jnp.asarray(qpos[robot.NQ :]))) == 1.0  # placed
-    held = grip(env, qpos, meat.MEAT, 1, env.task.meat_half[1])
+    held = grip(env, qpos, meat.STEAK, 1, env.task.meat_half[1])
     assert float(success(mjx.put_data(env.mj_model, held))) == 0.0
     # Let go: the fingers opened 1 cm clear of the steak, gripper commanded open.
-    free = grip(env, qpos, meat.MEAT, 1, env.task.meat_half[1], squeeze=-0.01, closed=False)
+    free = grip(env, qpos, meat.STEAK, 1, env.task.meat_half[1], squeeze=-0.01, closed=False)
     assert float(success(mjx.put_data(env.mj_model, free))) == 1.0
 
 
@@ -219,7 +221,7 @@ def test_grasp_conditions_are_rlbench_s():
     # NothingGrasped; the other tasks have none.
     assert hockey.Hockey.must_hold == (hockey.STICK,)
     assert scoop.ScoopWithSpatula.must_hold == (scoop.SPATULA,)
-    assert meat.MeatOnGrill.must_release == (meat.MEAT,)
+    assert meat.MeatOnGrill.must_release == (meat.CHICKEN, meat.STEAK)
     assert hanger.MoveHanger.must_release == (hanger.HANGER,)
     for cls in (box.CloseBox, laptop.CloseLaptopLid):
         assert not hasattr(cls, "must_hold") and not hasattr(cls, "must_release")
@@ -262,7 +264,7 @@ def test_drawer_travel_is_strictly_above_rlbench_s_0_15_m():
     task = drawer.OpenDrawer()  # the bottom drawer; every drawer starts shut (0)
     chest = [0.19, -0.03, 0.2]
     for opening, expected in ((0.15, 0.0), (0.1501, 1.0), (0.149, 0.0)):
-        q = jnp.asarray(chest + [opening, 0.0, 0.0], jnp.float32)
+        q = jnp.asarray(chest + [opening, 0.0, 0.0, 0.0], jnp.float32)
         assert float(task.success(q)) == expected, opening
 
 

@@ -4,7 +4,8 @@ RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
 long thin stick, a cube and a coloured target square on the table; "use the
 stick to drag the cube onto the red target" succeeds once the cube lies on the
 target (a proximity sensor over the patch detects it; RLBench's variation 0 is
-red). Here everything is primitives: the stick is a capsule lying on the table,
+red; its 20 variations are the target colours of RLBench's ``rlbench/const.py``
+``colors`` list, ``COLORS`` here). Here everything is primitives: the stick is a capsule lying on the table,
 the cube a box, the target a thin visual box. The target lies between the cube
 and the robot, so the stick has to reach past the cube and drag it back.
 
@@ -12,10 +13,16 @@ Success: the cube centre lies within the target square (``target_half`` of its
 centre along x and y) and the cube rests on the table, as ``SlideBlockToTarget``
 measures it.
 
+Variation: the target's colour, drawn per episode from the layout key or fixed by
+``variation``, the index kept in ``q`` (``envs.tabletop.variation``); the env sets
+the target's colour in the episode's render variation (``episode_look``), and the
+episode's instruction is one of RLBench's four paraphrases naming the colour
+(``instructions``). Success and the expert do not depend on it.
+
 Coordinates (``q``, the task's part of ``qpos``): the cube's free joint [7]
 (position, quaternion), the stick's free joint [7], then the target's x and y on
 two slide joints from the table origin (``tasks.SlideBlockToTarget`` does the
-same), so the whole scene is in ``qpos``.
+same), so the whole scene is in ``qpos``; last the variation index.
 
 Collision: the stick touches the table, the gripper (hand box and pads) and the
 cube; the cube touches the table and the stick only (``contype`` 0,
@@ -60,12 +67,36 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop import variation as variation_lib
 from envs.tabletop.geometry import grasp_yaw_in_reach, wrap_half_turn, yaw_quat
 
 CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
 STICK = "stick"  # body (free joint of the same name) and geom of the stick
 TARGET = "drag_target"  # body and geom of the target patch, on slide joints TARGET_JOINTS
 TARGET_JOINTS = ("drag_target_x", "drag_target_y")
+# RLBench's ``rlbench/const.py`` ``colors``, in its order (variation k is COLORS[k]).
+COLORS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("red", (1.0, 0.0, 0.0)),
+    ("maroon", (0.5, 0.0, 0.0)),
+    ("lime", (0.0, 1.0, 0.0)),
+    ("green", (0.0, 0.5, 0.0)),
+    ("blue", (0.0, 0.0, 1.0)),
+    ("navy", (0.0, 0.0, 0.5)),
+    ("yellow", (1.0, 1.0, 0.0)),
+    ("cyan", (0.0, 1.0, 1.0)),
+    ("magenta", (1.0, 0.0, 1.0)),
+    ("silver", (0.75, 0.75, 0.75)),
+    ("gray", (0.5, 0.5, 0.5)),
+    ("orange", (1.0, 0.5, 0.0)),
+    ("olive", (0.5, 0.5, 0.0)),
+    ("purple", (0.5, 0.0, 0.5)),
+    ("teal", (0.0, 0.5, 0.5)),
+    ("azure", (0.0, 0.5, 1.0)),
+    ("violet", (0.5, 0.0, 1.0)),
+    ("rose", (1.0, 0.0, 0.5)),
+    ("black", (0.0, 0.0, 0.0)),
+    ("white", (1.0, 1.0, 1.0)),
+)
 # The cube's solmix: its own (MuJoCo's default) contact softness prevails against the
 # stick's stiff one (solmix 10). With the stick's softness on their contact, one cube
 # in 8 expert episodes was thrown off the table as the lowered stick met its corner.
@@ -91,6 +122,7 @@ class DragLayout:
     cube_pose: jax.Array
     stick_pose: jax.Array
     target_pos: jax.Array
+    variation: jax.Array  # [] float32 index of the target colour in COLORS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +157,9 @@ class ReachAndDrag:
         between the robot and the target.
       max_stick_yaw: stick yaw ~ pi/2 + U(-max_stick_yaw, max_stick_yaw) (across the
         robot's line of sight), radians.
-      cube_rgb, stick_rgb, target_rgb: colours (RLBench's variation 0 target is red).
+      cube_rgb, stick_rgb: colours (the target's is the variation's, ``COLORS``).
+      variation: the target colour, an index into ``COLORS``; -1 draws it per episode
+        (``envs.tabletop.variation``).
     """
 
     cube_half: float = 0.025
@@ -149,13 +183,44 @@ class ReachAndDrag:
     max_stick_yaw: float = float(np.deg2rad(10.0))
     cube_rgb: tuple[float, float, float] = (0.2, 0.4, 0.85)
     stick_rgb: tuple[float, float, float] = (0.9, 0.75, 0.15)
-    target_rgb: tuple[float, float, float] = (0.85, 0.1, 0.1)
+    variation: int = -1
 
     name: ClassVar[str] = "reach_and_drag"
-    nq: ClassVar[int] = 16  # cube free joint [7]; stick free joint [7]; target x, y
+    nq: ClassVar[int] = 17  # cube free joint [7]; stick free joint [7]; target x, y; variation
+    num_variations: ClassVar[int] = len(COLORS)
+    variation_names: ClassVar[tuple[str, ...]] = tuple(name for name, _ in COLORS)
+
+    @staticmethod
+    def index(q: jax.Array) -> jax.Array:
+        """The episode's target colour [] int32, its position in ``COLORS``."""
+        return variation_lib.index(q[16])
+
+    @staticmethod
+    def instructions(k: int) -> tuple[str, ...]:
+        """RLBench's ``init_episode`` descriptions of variation ``k`` (its typo "the its"
+        kept)."""
+        color = COLORS[k][0]
+        return (
+            f"use the stick to drag the cube onto the {color} target",
+            f"pick up the stick and use it to push or pull the cube onto the {color} target",
+            f"drag the block towards the {color} square on the table top",
+            "grasping the stick by one end, pick it up and use the its other end to move the "
+            f"block onto the {color} target",
+        )
+
+    def episode_look(self, mj_model, q: jax.Array, variation):
+        """``variation`` (a ``RenderVariation``) with the target patch in the episode's
+        colour (both texture colours, so a textured look keeps the colour)."""
+        geom = mj_model.geom(TARGET).id
+        rgb = jnp.asarray([c for _, c in COLORS], jnp.float32)[self.index(q)]
+        return variation.replace(
+            geom_rgb=variation.geom_rgb.at[geom].set(rgb),
+            geom_rgb2=variation.geom_rgb2.at[geom].set(0.6 * rgb),
+        )
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
+        variation_lib.check(self.variation, self.num_variations, self.name)
         for label, (lo, hi) in (
             ("target_region_x", self.target_region_x),
             ("target_region_y", self.target_region_y),
@@ -203,8 +268,9 @@ class ReachAndDrag:
 
     @property
     def instruction(self) -> str:
-        """The language goal, RLBench's ``reach_and_drag`` description (variation 0, red)."""
-        return "use the stick to drag the cube onto the red target"
+        """RLBench's first description of the fixed variation (of variation 0 when drawn
+        per episode; the env names the episode's own)."""
+        return self.instructions(max(self.variation, 0))[0]
 
     # -- geometry ---------------------------------------------------------------------
 
@@ -218,7 +284,7 @@ class ReachAndDrag:
         return (
             f'<material name="{CUBE}" rgba="{robot.fmt(*self.cube_rgb)} 1"/>\n'
             f'<material name="{STICK}" rgba="{robot.fmt(*self.stick_rgb)} 1"/>\n'
-            f'<material name="{TARGET}" rgba="{robot.fmt(*self.target_rgb)} 1"/>'
+            f'<material name="{TARGET}" rgba="{robot.fmt(*COLORS[0][1])} 1"/>'
         )
 
     def body_xml(self) -> str:
@@ -246,15 +312,17 @@ class ReachAndDrag:
   <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 1 0" limited="false"/>
   <geom name="{TARGET}" type="box" size="{robot.fmt(self.target_half, self.target_half, 0.0005)}"
         pos="0 0 0.0005" material="{TARGET}" mass="0.01" contype="0" conaffinity="0"/>
-</body>"""
+</body>{variation_lib.body_xml()}"""
 
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> DragLayout:
         """A random layout: target xy ~ U(target region); cube = target + U(offset) with
         yaw ~ U(+-max_cube_yaw); stick middle ~ U(stick region), yaw ~ pi/2 +
-        U(+-max_stick_yaw). The regions are apart (``validate``), so no draw overlaps."""
+        U(+-max_stick_yaw); the colour ~ U(COLORS) unless ``variation`` fixes it. The
+        regions are apart (``validate``), so no draw overlaps."""
         k_target, k_cube, k_cube_yaw, k_stick, k_stick_yaw = jax.random.split(key, 5)
+        k_var = jax.random.fold_in(key, 5)
 
         def uniform(k, rx, ry):
             lo = jnp.asarray([rx[0], ry[0]], jnp.float32)
@@ -275,11 +343,13 @@ class ReachAndDrag:
             cube_pose=jnp.concatenate([cube_xy, cube_z, cube_yaw]),
             stick_pose=jnp.concatenate([stick_xy, stick_yaw]),
             target_pos=jnp.concatenate([target_xy, jnp.zeros((1,), jnp.float32)]),
+            variation=variation_lib.choose(k_var, self.variation, self.num_variations),
         )
 
     def layout_qpos(self, layout: DragLayout) -> jax.Array:
-        """The task's ``q`` [16] at rest in ``layout``: cube position and yaw quaternion,
-        stick position (on the table) and yaw quaternion, then the target's x and y."""
+        """The task's ``q`` [17] at rest in ``layout``: cube position and yaw quaternion,
+        stick position (on the table) and yaw quaternion, the target's x and y, the
+        variation."""
         cube, stick = layout.cube_pose, layout.stick_pose
         stick_z = jnp.full((1,), self.stick_radius, jnp.float32)
         return jnp.concatenate(
@@ -290,6 +360,7 @@ class ReachAndDrag:
                 stick_z,
                 yaw_quat(stick[2]),
                 layout.target_pos[:2],
+                layout.variation[None],
             ]
         )
 

@@ -9,15 +9,10 @@ plinth, two sides, back) with three drawers on slide joints, each a front
 panel, a tray (bottom, sides, back) and a bar handle (a capsule on two posts)
 standing ``handle_standoff`` proud of the front.
 
-Which drawer: the env reads one instruction per task config
-(``Tabletop.instruction`` is set once from ``task.instruction``; no
-per-episode instruction travels in the ``State``), and a random drawer under
-a generic "open the drawer" would leave demonstrations ambiguous, since
-nothing in the observation says which drawer is meant. So the drawer is a
-config field, ``drawer``, with RLBench's description for it; its default,
-"bottom", is RLBench's variation 0 (``_options = ['bottom', 'middle', 'top']``).
-The other two drawers are in the scene on their own slide joints, but visual
-(see Collision).
+Which drawer: RLBench's three variations (``_options = ['bottom', 'middle',
+'top']``), drawn per episode from the layout key or fixed by ``variation``, the
+index kept in ``q`` (``envs.tabletop.variation``); the episode's instruction is
+one of RLBench's three paraphrases for it (``instructions``), chosen by the env.
 
 Coordinates (``q``, the task's part of ``qpos``): the chest rides two slide
 joints (world x, y) and a hinge about world z (its yaw), declared on one body
@@ -25,17 +20,15 @@ from the table origin as ``CloseBox`` does; gravity is normal to all three and
 they are heavily damped, so the chest stays put while the gripper pulls. Then
 the drawers' openings (bottom, middle, top) in metres, each on a slide joint
 along the chest's -x axis (out of the front, towards the robot), damped, with
-a little dry friction so a drawer stays where it was left.
+a little dry friction so a drawer stays where it was left; last the episode's
+variation index (0 bottom, 1 middle, 2 top).
 
-Collision: the chosen drawer's handle and one hidden box spanning the carcass
-(group 3, which the cameras do not see) collide with the gripper only
-(``contype`` 0, ``conaffinity`` 2 against the hand's ``contype`` 2): 2 geoms x the
-gripper's 3, six pairs (three capsule-box, three box-box). The other handles
-are visual: a hand hooking a lower handle from above has its 5 cm deep hand
-box at the height of the handle above, and pulling would drag that drawer
-out with it (tried: the middle drawer came out with the bottom one). Fronts,
-trays and carcass panels are visual; a drawer's stops are its joint limits,
-so a drawer-on-chest contact would only add pairs to every MJX step.
+Collision: the three handles and one hidden box spanning the carcass (group 3,
+which the cameras do not see) collide with the gripper only (``contype`` 0,
+``conaffinity`` 2 against the hand's ``contype`` 2): 4 geoms x the gripper's 3,
+twelve pairs (nine capsule-box, three box-box). Fronts, trays and carcass panels
+are visual; a drawer's stops are its joint limits, so a drawer-on-chest contact
+would only add pairs to every MJX step.
 
 ``object_pose`` is the chosen drawer's handle centre (x, y, z) with the chest
 yaw; ``target_pose`` is that point with the drawer open by ``success_distance``.
@@ -61,6 +54,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop import variation as variation_lib
 
 CHEST = "chest"  # body of the carcass, on the slide/hinge joints CHEST_JOINTS
 CHEST_JOINTS = ("chest_x", "chest_y", "chest_yaw")
@@ -98,6 +92,7 @@ class ChestLayout:
     """
 
     chest_pose: jax.Array
+    variation: jax.Array  # [] float32 index of the drawer to open in DRAWERS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +100,8 @@ class OpenDrawer:
     """Open one drawer of a chest of three.
 
     Attributes:
-      drawer: which drawer to open, one of ``DRAWERS`` (module doc: one per config).
+      variation: the drawer to open, an index into ``DRAWERS``; -1 draws it per episode
+        (``envs.tabletop.variation``).
       chest_half: outer half extents (depth along the chest's x, width, height) of the
         carcass, metres.
       panel: carcass panel and drawer front thickness, metres.
@@ -126,7 +122,7 @@ class OpenDrawer:
       chest_rgb, front_rgb, handle_rgb: colours.
     """
 
-    drawer: str = "bottom"
+    variation: int = -1
     chest_half: tuple[float, float, float] = (0.11, 0.13, 0.12)
     panel: float = 0.01
     handle_standoff: float = 0.07
@@ -146,12 +142,26 @@ class OpenDrawer:
     handle_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
 
     name: ClassVar[str] = "open_drawer"
-    nq: ClassVar[int] = 6  # chest x, y, yaw; openings of the bottom, middle, top drawers
+    # chest x, y, yaw; openings of the bottom, middle, top drawers; variation index
+    nq: ClassVar[int] = 7
+    num_variations: ClassVar[int] = len(DRAWERS)
+    variation_names: ClassVar[tuple[str, ...]] = DRAWERS
 
-    @property
-    def index(self) -> int:
-        """Position of the chosen drawer in ``DRAWERS`` (and among the openings of ``q``)."""
-        return DRAWERS.index(self.drawer)
+    @staticmethod
+    def index(q: jax.Array) -> jax.Array:
+        """The episode's drawer [] int32, its position in ``DRAWERS`` and among the
+        openings of ``q``."""
+        return variation_lib.index(q[6])
+
+    @staticmethod
+    def instructions(k: int) -> tuple[str, ...]:
+        """RLBench's ``init_episode`` descriptions of variation ``k``."""
+        option = DRAWERS[k]
+        return (
+            f"open {option} drawer",
+            f"grip the {option} handle and pull the {option} drawer open",
+            f"slide the {option} drawer open",
+        )
 
     @property
     def slot(self) -> float:
@@ -160,8 +170,7 @@ class OpenDrawer:
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
-        if self.drawer not in DRAWERS:
-            raise ValueError(f"drawer must be one of {DRAWERS}, got {self.drawer!r}")
+        variation_lib.check(self.variation, self.num_variations, self.name)
         for label, (lo, hi) in (("region_x", self.region_x), ("region_y", self.region_y)):
             if not lo < hi:
                 raise ValueError(f"{label} must be (min, max) with min < max, got {(lo, hi)}")
@@ -196,8 +205,9 @@ class OpenDrawer:
 
     @property
     def instruction(self) -> str:
-        """The language goal, RLBench's first ``open_drawer`` description for the drawer."""
-        return f"open the {self.drawer} drawer"
+        """RLBench's first description of the fixed variation (of variation 0 when drawn
+        per episode; the env names the episode's own)."""
+        return self.instructions(max(self.variation, 0))[0]
 
     def asset_xml(self) -> str:
         """``<material>`` elements of the chest."""
@@ -255,12 +265,7 @@ class OpenDrawer:
             for n, h, c in parts
         )
         L = self.handle_half_length
-        # Only the chosen drawer's handle collides (module doc).
-        collide = (
-            'contype="0" conaffinity="2" condim="3" friction="0.5 0.005 0.0001"'
-            if k == self.index
-            else 'contype="0" conaffinity="0"'
-        )
+        collide = 'contype="0" conaffinity="2" condim="3" friction="0.5 0.005 0.0001"'
         return f"""
   <body name="{name}" pos="{robot.fmt(-hx, 0.0, z)}">
     <inertial pos="{cx:.6g} 0 0" mass="{self.drawer_mass:.6g}" diaginertia="0.002 0.002 0.003"/>
@@ -290,30 +295,36 @@ class OpenDrawer:
   <geom name="{HULL}" type="box" size="{robot.fmt(hx, hy, hz)}" pos="0 0 {hz:.6g}"
         group="3" rgba="0 0 0 0" contype="0" conaffinity="2" condim="3"
         friction="0.5 0.005 0.0001"/>{drawers}
-</body>"""
+</body>{variation_lib.body_xml()}"""
 
     def sample_layout(self, key: jax.Array) -> ChestLayout:
-        """A random layout: chest xy ~ U(region), yaw ~ U(+-max_yaw); drawers shut."""
+        """A random layout: chest xy ~ U(region), yaw ~ U(+-max_yaw); drawers shut; the
+        drawer to open ~ U{bottom, middle, top} unless ``variation`` fixes it."""
         k_xy, k_yaw = jax.random.split(key)
+        k_var = jax.random.fold_in(key, 2)
         lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
         hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
         xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)  # chest centre ~ U(region)
         yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
-        return ChestLayout(chest_pose=jnp.concatenate([xy, yaw]))
+        var = variation_lib.choose(k_var, self.variation, self.num_variations)
+        return ChestLayout(chest_pose=jnp.concatenate([xy, yaw]), variation=var)
 
     def layout_qpos(self, layout: ChestLayout) -> jax.Array:
-        """The task's ``q`` [6]: chest x, y, yaw, then the three openings (0, shut)."""
-        return jnp.concatenate([layout.chest_pose, jnp.zeros((len(DRAWERS),), jnp.float32)])
+        """The task's ``q`` [7]: chest x, y, yaw, the three openings (0, shut), the
+        variation."""
+        shut = jnp.zeros((len(DRAWERS),), jnp.float32)
+        return jnp.concatenate([layout.chest_pose, shut, layout.variation[None]])
 
     def handle_frame(self, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """World centre of the chosen drawer's handle bar [3], the chest's x axis ``u`` [3]
         (from the front to the back; the drawer opens along -u) and its y axis ``v`` [3]."""
         x, y, yaw = q[0], q[1], q[2]
-        opening = q[3 + self.index]
+        k = self.index(q)
+        opening = q[3:6][k]
         c, s = jnp.cos(yaw), jnp.sin(yaw)
         u = jnp.stack([c, s, 0.0 * c])
         v = jnp.stack([-s, c, 0.0 * c])
-        z = self.panel + (self.index + 0.5) * self.slot
+        z = self.panel + (k.astype(q.dtype) + 0.5) * self.slot
         back = self.chest_half[0] + self.handle_standoff + opening  # handle in front of centre
         centre = jnp.stack([x, y, 0.0 * x + z]) - back * u
         return centre, u, v
@@ -325,12 +336,13 @@ class OpenDrawer:
 
     def target_pose(self, q: jax.Array) -> jax.Array:
         """That point with the drawer open by ``success_distance``, and the chest yaw [4]."""
-        return self.object_pose(q.at[3 + self.index].set(self.success_distance))
+        return self.object_pose(q.at[3 + self.index(q)].set(self.success_distance))
 
     def success(self, q: jax.Array) -> jax.Array:
-        """1.0 when the chosen drawer is open by more than ``success_distance`` (RLBench's
-        ``JointCondition(drawer_joint, 0.15)``: travel from shut, strictly above), else 0.0."""
-        return (q[3 + self.index] > self.success_distance).astype(jnp.float32)
+        """1.0 when the episode's drawer is open by more than ``success_distance``
+        (RLBench's ``JointCondition(drawer_joint, 0.15)``: travel from shut, strictly
+        above; the other drawers do not count), else 0.0."""
+        return (q[3:6][self.index(q)] > self.success_distance).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
         """Sparse success reward, as RLBench's: 1 on a success state, else 0."""
@@ -394,7 +406,7 @@ def drawer_waypoint(task: OpenDrawer, tcp: jax.Array, q: jax.Array, cfg: ExpertC
     hooked = hooked & (jnp.abs(h - cfg.drop) < 0.025)
     hook_point = centre + cfg.hook * u + cfg.drop * z
     # How far the bar may still go: to success_distance + overshoot.
-    left = task.success_distance + cfg.overshoot - q[3 + task.index]
+    left = task.success_distance + cfg.overshoot - q[3:6][task.index(q)]
     pull_a = cfg.contact - jnp.clip(cfg.lead, 0.0, jnp.maximum(left, 0.0))
     pull = centre + pull_a * u + cfg.drop * z + lat * v
     above = (jnp.linalg.norm(tcp[:2] - hook_point[:2]) < cfg.xy_tol) & (h > cfg.drop)

@@ -27,6 +27,17 @@ task that names them, RLBench's grasp conditions on the gripper's contacts
 (``envs.tabletop.grasp``): ``must_hold`` bodies grasped (``GraspedCondition``),
 ``must_release`` bodies not (``NothingGrasped``).
 
+Variations (``envs.tabletop.variation``): a task with RLBench's variations
+(``num_variations``) draws one per episode from the reset key, or takes the one
+``TabletopConfig.variation`` fixes, and keeps its index in ``qpos``; the episode's
+instruction is one of that variation's paraphrases (``task.instructions``), drawn
+from the reset key. ``info["task_variation"]`` is the index and
+``info["instruction"]`` the instruction's position in ``env.instructions`` (every
+variation's paraphrases in order; ``env.instruction_text``). A task whose look
+depends on the variation (reach and drag's target colour) sets it in the
+episode's render variation (``task.episode_look``), and ``render_qpos`` does the
+same from a stored ``qpos``.
+
 Reward: the task's, success-based (1 on a success step). ``done`` latches on
 success; ``episode_steps`` is the time limit (``done`` at that step too, and
 ``metrics["truncated"]``). ``info`` carries the task's ``object_pose`` and
@@ -48,6 +59,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from envs.tabletop import grasp, robot, scene, tasks
+from envs.tabletop import variation as variation_lib
 from mjxrobust import render as render_lib
 from mjxrobust import sim
 
@@ -67,6 +79,8 @@ class TabletopConfig:
       overhead: add RLBench's overhead camera as the last view (DisDP leaves it out).
       control_dt: seconds per env step, a multiple of the 2 ms physics step.
       episode_steps: control steps per episode (time limit).
+      variation: the task's variation (module doc) for every episode; -1 draws one per
+        episode. Only for tasks with variations.
     """
 
     task: str = tasks.SlideBlockToTarget.name
@@ -77,10 +91,16 @@ class TabletopConfig:
     overhead: bool = False
     control_dt: float = 0.05
     episode_steps: int = 150
+    variation: int = -1
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
-        tasks.make_task(self.task)
+        task = tasks.make_task(self.task)
+        count = getattr(task, "num_variations", 0)
+        if count:
+            variation_lib.check(self.variation, count, f"{self.task} (--variation)")
+        elif self.variation != -1:
+            raise ValueError(f"variation: task {self.task!r} has no variations, got {self.variation}")
         if int(self.height) != self.height or int(self.width) != self.width:
             raise ValueError(f"image size must be integers, got {self.height}x{self.width}")
         if self.height < 1 or self.width < 1:
@@ -140,8 +160,20 @@ class Tabletop(Env):
         self.config.validate()
         c = self.config
         self.task = tasks.make_task(c.task)
+        self.num_variations = getattr(self.task, "num_variations", 0)
+        if self.num_variations:
+            self.task = dataclasses.replace(self.task, variation=c.variation)
         self.task.validate()
         self.instruction = self.task.instruction
+        per_variation = (
+            [tuple(self.task.instructions(k)) for k in range(self.num_variations)]
+            if self.num_variations
+            else [(self.instruction,)]
+        )
+        # Every variation's paraphrases in order; a variation's are at offsets[k] + j.
+        self.instructions: tuple[str, ...] = sum(per_variation, ())
+        self._paraphrases = np.asarray([len(p) for p in per_variation], np.int32)
+        self._offsets = np.concatenate([[0], np.cumsum(self._paraphrases)[:-1]]).astype(np.int32)
         self.mj_model = build_mj_model(self.task)
         self.n_substeps = round(c.control_dt / robot.TIMESTEP)
         self.sys = mjx.put_model(self.mj_model)
@@ -194,12 +226,37 @@ class Tabletop(Env):
     def reset(self, rng: jax.Array) -> State:
         """An episode: the arm at ``robot.REST_Q`` with the gripper closed, a random layout."""
         key_layout, key_var = jax.random.split(rng)
-        return self.state_at(self.task.sample_layout(key_layout), self.default_variation(key_var))
+        layout = self.task.sample_layout(key_layout)
+        k = self.variation_index(jnp.asarray(self.task.layout_qpos(layout), jnp.float32))
+        # A paraphrase ~ U over the variation's (its own stream: layouts stay as they were).
+        j = jax.random.randint(jax.random.fold_in(rng, 1), (), 0, jnp.asarray(self._paraphrases)[k])
+        instruction = jnp.asarray(self._offsets)[k] + j
+        return self.state_at(layout, self.default_variation(key_var), instruction)
 
-    def state_at(self, layout: Any, variation: render_lib.RenderVariation) -> State:
+    def variation_index(self, task_q: jax.Array) -> jax.Array:
+        """The episode's variation [] int32 from the task's ``q`` (0 for a task without)."""
+        if not self.num_variations:
+            return jnp.zeros((), jnp.int32)
+        return self.task.index(task_q)
+
+    def instruction_text(self, index: int | jax.Array) -> str:
+        """The instruction at ``info["instruction"]`` (host side)."""
+        return self.instructions[int(index)]
+
+    def state_at(
+        self,
+        layout: Any,
+        variation: render_lib.RenderVariation,
+        instruction: jax.Array | None = None,
+    ) -> State:
         """A resting state of the task's ``layout`` with the arm at rest (tests set
-        layouts by hand)."""
+        layouts by hand); ``instruction`` indexes ``instructions`` (default: the
+        variation's first paraphrase)."""
         task_q = jnp.asarray(self.task.layout_qpos(layout), jnp.float32)
+        k = self.variation_index(task_q)
+        if instruction is None:
+            instruction = jnp.asarray(self._offsets)[k]
+        variation = self.episode_look(task_q, variation)
         qpos = jnp.concatenate([jnp.asarray(self.rest_qpos), task_q])
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.rest_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
@@ -213,8 +270,21 @@ class Tabletop(Env):
         data = data.replace(_impl=data._impl.replace(contact=contact))
         if self.config.render:
             data = mjx.camlight(self.sys, data)
-        info = {"variation": variation, "step": jnp.zeros((), jnp.int32)}
+        info = {
+            "variation": variation,
+            "step": jnp.zeros((), jnp.int32),
+            "task_variation": k,
+            "instruction": jnp.asarray(instruction, jnp.int32),
+        }
         return self._finish(data, info, done=jnp.zeros(()))
+
+    def episode_look(
+        self, task_q: jax.Array, variation: render_lib.RenderVariation
+    ) -> render_lib.RenderVariation:
+        """``variation`` with the look the task's variation in ``task_q`` gives (reach and
+        drag's target colour); unchanged for a task whose variations look alike."""
+        look = getattr(self.task, "episode_look", None)
+        return variation if look is None else look(self.mj_model, task_q, variation)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Joint targets from ``action`` (module doc), then ``n_substeps`` physics steps."""
@@ -240,6 +310,7 @@ class Tabletop(Env):
             raise ValueError("this env was built with render=False; build it with render=True")
         data = mjx.kinematics(self.sys, mjx.make_data(self.sys).replace(qpos=qpos))
         data = mjx.camlight(self.sys, data)
+        variation = self.episode_look(self.task_q(qpos), variation)
         return render_lib.render(self.sys, data, self.cameras, variation)
 
     def proprio(self, data: mjx.Data) -> jax.Array:

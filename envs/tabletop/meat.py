@@ -1,32 +1,41 @@
 """Meat on grill: RLBench's ``meat_on_grill`` as The Colosseum uses it, and its expert.
 
 RLBench (James et al., RA-L 2020) and The Colosseum (Pumacay et al., 2024) put a
-grill on the table and a piece of meat (a chicken leg or a steak, the task's two
-variations) beside it; "put the steak on the grill" succeeds once the meat lies
-on the grill's grate (a proximity sensor above the grate detects it) and the
-gripper holds nothing. This is the steak variation, all primitives: the steak
-is a flat box, the grill a box firebox with ``NUM_BARS`` capsule bars across
-its top and its lid open behind it, on the side away from the robot.
+grill on the table and two pieces of meat, a chicken leg and a steak, beside it;
+the variation (``MEATS``: 0 chicken, 1 steak, RLBench's ``MEAT`` list) picks the
+one that goes on the grill, and "put the chicken on the grill" succeeds once that
+meat lies on the grill's grate (a proximity sensor above the grate detects it)
+and the gripper holds nothing. All primitives: each meat is a flat box (the
+chicken longer and paler than the steak, both as wide and thick), the grill a
+box firebox with ``NUM_BARS`` capsule bars across its top and its lid open behind
+it, on the side away from the robot. The two meats lie side by side,
+``meat_spacing`` apart along world y (chicken on the right, -y), the pair placed
+as a whole.
 
-Success: the meat centre lies over the grate (inside its rectangle, in the
+Variation: drawn per episode from the layout key or fixed by ``variation``, the
+index kept in ``q`` (``envs.tabletop.variation``); the episode's instruction is one
+of RLBench's three paraphrases for that meat (``instructions``).
+
+Success: the episode's meat centre lies over the grate (inside its rectangle, in the
 grill's frame) at the height of a steak lying flat on it, within ``rest_tol``.
 RLBench's second condition, ``NothingGrasped``, is ``must_release``: the env
-adds it from the gripper's contacts (``envs.tabletop.grasp``), so a steak on the
-grate still held between the pads is no success. A steak held above the grate (the
+adds it from the gripper's contacts (``envs.tabletop.grasp``) over both meats, so a
+meat on the grate still held between the pads is no success. A steak held above the grate (the
 expert lets go ``place_clearance`` above it) is out of the height band too, and a
 steak resting on the grate stays there, so success persists once let go.
 
-Coordinates (``q``, the task's part of ``qpos``): the meat's free joint [7]
-(position, quaternion), then the grill's x, y and yaw on two slide joints and a
-hinge about world z from the table origin, heavily damped (as the hoop of
-``BasketballInHoop``), so the randomly placed grill is in ``qpos``.
+Coordinates (``q``, the task's part of ``qpos``): the chicken's free joint [7]
+(position, quaternion), the steak's [7], then the grill's x, y and yaw on two
+slide joints and a hinge about world z from the table origin, heavily damped (as
+the hoop of ``BasketballInHoop``), so the randomly placed grill is in ``qpos``;
+last the variation index.
 
-Collision: the meat touches the table, the gripper (hand box and pads) and the
-grate, a hidden box (geom group 3) whose top is the bars' top; nothing else
-collides with the grill (``contype`` ``GRILL_BIT``, ``conaffinity`` 0; the meat's
-``conaffinity`` has the bit), and the bars, firebox and lid are visual. So the
-task adds ``1 + 3 + 1`` colliding pairs, all the meat's, to the gripper-table
-pairs of every scene.
+Collision: each meat touches the table, the gripper (hand box and pads), the
+grate, a hidden box (geom group 3) whose top is the bars' top, and the other
+meat; nothing else collides with the grill (``contype`` ``GRILL_BIT``,
+``conaffinity`` 0; the meats' ``conaffinity`` has the bit), and the bars, firebox
+and lid are visual. So the task adds ``2 x (1 + 3 + 1) + 1`` colliding pairs, all
+the meats', to the gripper-table pairs of every scene.
 
 Grasping in MJX: with MuJoCo's default contact softness a grasped object creeps
 down between the closed pads (``BasketballInHoop``'s attribute doc has the
@@ -36,11 +45,11 @@ pad face to face in 4 contacts, and with the ball's near-rigid impedance the
 closing pads throw it out of the grasp in MJX (``MeatOnGrill``'s attribute doc
 has the numbers). The solver options of ``robot.build_xml`` stay as they are.
 
-``object_pose`` is the meat centre and yaw; ``target_pose`` is the meat centre
-lying flat at the grate's centre, with the grill's yaw.
+``object_pose`` is the episode's meat centre and yaw; ``target_pose`` is that meat
+centre lying flat at the grate's centre, with the grill's yaw.
 
-The expert (``make_expert``) is a memoryless pick-and-place law: the hand turned
-to the meat's yaw (the fingers close across its width), the grasp phases of
+The expert (``make_expert``) is a memoryless pick-and-place law on the episode's
+meat: the hand turned to the meat's yaw (the fingers close across its width), the grasp phases of
 ``envs.tabletop.expert.grasp_waypoint`` (above the meat with the gripper open,
 descend, close, lift), then carry, ``carry_clearance`` above the grate, to above
 its centre, lower to ``place_clearance`` above it and open.
@@ -60,9 +69,12 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop import variation as variation_lib
 from envs.tabletop.geometry import yaw_of_quat, yaw_quat
 
-MEAT = "meat"  # body (free joint of the same name) and geom of the steak
+CHICKEN = "chicken"  # body (free joint of the same name) and geom of the chicken
+STEAK = "steak"  # body (free joint of the same name) and geom of the steak
+MEATS = (CHICKEN, STEAK)  # RLBench's MEAT list: variation 0 chicken, 1 steak
 GRILL = "grill"  # body of the grill, on the slide/hinge joints GRILL_JOINTS
 GRILL_JOINTS = ("grill_x", "grill_y", "grill_yaw")
 GRATE = "grill_grate"  # hidden collision box under the bars: the meat lands on it
@@ -79,23 +91,30 @@ class MeatLayout:
     """One episode's placement.
 
     Attributes:
-      meat_pose: [4] float32 meat (x, y, z, yaw) lying flat on the table, world
-        frame, metres / radians.
+      meat_pose: [2, 4] float32 chicken and steak (x, y, z, yaw) lying flat on the
+        table, world frame, metres / radians.
       grill_pose: [3] float32 grill (x, y, yaw): the grate centre's xy and the yaw of
         the grill frame, whose +x axis points from the grate to the lid.
     """
 
     meat_pose: jax.Array
     grill_pose: jax.Array
+    variation: jax.Array  # [] float32 index of the meat to grill in MEATS
 
 
 @dataclasses.dataclass(frozen=True)
 class MeatOnGrill:
-    """Put the steak on the grill.
+    """Put the chicken or the steak on the grill.
 
     Attributes:
+      variation: the meat to grill, an index into ``MEATS``; -1 draws it per episode
+        (``envs.tabletop.variation``).
       meat_half: half extents of the steak box (length, width, thickness), metres;
         the fingers close across its width (5 cm in the 8 cm stroke of the gripper).
+      chicken_length: half length of the chicken box, metres (its width and thickness
+        are the steak's).
+      meat_spacing: distance between the two meats' centres along world y, metres
+        (the open fingers on one meat stay clear of the other at any yaws).
       meat_mass: kg.
       meat_friction: sliding friction of the meat (MuJoCo takes the larger of two
         geoms' coefficients; the pads' is 1).
@@ -116,15 +135,19 @@ class MeatOnGrill:
       rest_tol: success wants the meat centre within this of its height lying flat on
         the grate, metres.
       grill_damping: damping of the grill's slide (N s / m) and yaw (N m s / rad) joints.
-      meat_region_x, meat_region_y: (min, max) world x / y of the meat's start.
+      meat_region_x, meat_region_y: (min, max) world x / y the meats' centres start
+        in (the pair's centre y is drawn so both fit).
       max_meat_yaw: meat yaw ~ U(-max_meat_yaw, max_meat_yaw), radians.
       grill_region_x, grill_region_y: (min, max) world x / y of the grate centre.
       max_yaw: grill yaw ~ U(-max_yaw, max_yaw), radians (the lid stays behind the
         grate as the robot sees it).
-      meat_rgb, bar_rgb, grill_rgb: colours.
+      meat_rgb, chicken_rgb, bar_rgb, grill_rgb: colours (``meat_rgb`` the steak's).
     """
 
+    variation: int = -1
     meat_half: tuple[float, float, float] = (0.04, 0.025, 0.012)
+    chicken_length: float = 0.045
+    meat_spacing: float = 0.16
     meat_mass: float = 0.1
     meat_friction: float = 1.0
     meat_solref: tuple[float, float] = (0.01, 1.0)
@@ -137,23 +160,50 @@ class MeatOnGrill:
     lid_tilt: float = 0.3
     rest_tol: float = 0.006
     grill_damping: float = 1000.0
-    meat_region_x: tuple[float, float] = (-0.1, 0.0)
+    meat_region_x: tuple[float, float] = (-0.1, -0.01)
     meat_region_y: tuple[float, float] = (-0.18, 0.18)
     max_meat_yaw: float = float(np.pi / 2)
     grill_region_x: tuple[float, float] = (0.16, 0.21)
     grill_region_y: tuple[float, float] = (-0.12, 0.12)
     max_yaw: float = float(np.deg2rad(30.0))
     meat_rgb: tuple[float, float, float] = (0.55, 0.18, 0.12)
+    chicken_rgb: tuple[float, float, float] = (0.85, 0.62, 0.35)
     bar_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
     grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
 
     name: ClassVar[str] = "meat_on_grill"
-    # RLBench's ``NothingGrasped``: the steak is let go at success (``envs.tabletop.grasp``).
-    must_release: ClassVar[tuple[str, ...]] = (MEAT,)
-    nq: ClassVar[int] = 10  # meat free joint [7]; grill x, y, yaw
+    # RLBench's ``NothingGrasped``: no meat is held at success (``envs.tabletop.grasp``).
+    must_release: ClassVar[tuple[str, ...]] = MEATS
+    nq: ClassVar[int] = 18  # chicken, steak free joints [7 + 7]; grill x, y, yaw; variation
+    num_variations: ClassVar[int] = len(MEATS)
+    variation_names: ClassVar[tuple[str, ...]] = MEATS
+
+    @staticmethod
+    def index(q: jax.Array) -> jax.Array:
+        """The episode's meat [] int32, its position in ``MEATS``."""
+        return variation_lib.index(q[17])
+
+    @staticmethod
+    def instructions(k: int) -> tuple[str, ...]:
+        """RLBench's ``init_episode`` descriptions of variation ``k``."""
+        meat = MEATS[k]
+        return (
+            f"put the {meat} on the grill",
+            f"pick up the {meat} and place it on the grill",
+            f"grill the {meat}",
+        )
+
+    def meat_q(self, q: jax.Array) -> jax.Array:
+        """The episode's meat's free-joint coordinates [7] (position, quaternion)."""
+        return jnp.where(self.index(q) == 0, q[0:7], q[7:14])
+
+    def grill_q(self, q: jax.Array) -> jax.Array:
+        """The grill's x, y, yaw [3]."""
+        return q[14:17]
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
+        variation_lib.check(self.variation, self.num_variations, self.name)
         for label, (lo, hi) in (
             ("meat_region_x", self.meat_region_x),
             ("meat_region_y", self.meat_region_y),
@@ -176,6 +226,20 @@ class MeatOnGrill:
                 "lid_height must be positive"
             )
         robot.check_solref("meat_solref", self.meat_solref)
+        if not length <= self.chicken_length <= 0.06:
+            raise ValueError(
+                f"chicken_length must be in [{length}, 0.06] m, got {self.chicken_length}"
+            )
+        # With the open fingers (4 cm either side plus the pads) on one meat at any yaw,
+        # the other meat's nearest point stays 1 cm away.
+        if self.meat_spacing < self.meat_radius() + 0.06:
+            raise ValueError(
+                f"meat_spacing must be >= {self.meat_radius() + 0.06:.3f} m, got {self.meat_spacing}"
+            )
+        if self.meat_spacing >= np.diff(self.meat_region_y)[0]:
+            raise ValueError(
+                f"meat_spacing {self.meat_spacing} does not fit meat_region_y {self.meat_region_y}"
+            )
         if self.meat_radius() >= min(self.grate_half):
             raise ValueError(
                 f"grate_half {self.grate_half} must hold the meat at any yaw (its half "
@@ -198,14 +262,20 @@ class MeatOnGrill:
 
     @property
     def instruction(self) -> str:
-        """The language goal, RLBench's ``meat_on_grill`` description (steak variation)."""
-        return "put the steak on the grill"
+        """RLBench's first description of the fixed variation (of variation 0 when drawn
+        per episode; the env names the episode's own)."""
+        return self.instructions(max(self.variation, 0))[0]
 
     # -- geometry ---------------------------------------------------------------------
 
     def meat_radius(self) -> float:
-        """Half diagonal of the meat's footprint, metres."""
-        return float(np.hypot(self.meat_half[0], self.meat_half[1]))
+        """Half diagonal of the larger meat's footprint (the chicken's), metres."""
+        return float(np.hypot(max(self.meat_half[0], self.chicken_length), self.meat_half[1]))
+
+    def half_extents(self, meat: str) -> tuple[float, float, float]:
+        """Half extents of ``meat``'s box (length, width, thickness), metres."""
+        _, width, thick = self.meat_half
+        return (self.chicken_length, width, thick) if meat == CHICKEN else self.meat_half
 
     def firebox_half(self) -> tuple[float, float]:
         """Half extents (x, y) of the firebox: the grate's plus the rim."""
@@ -222,7 +292,8 @@ class MeatOnGrill:
     def asset_xml(self) -> str:
         """``<material>`` elements of the meat and the grill."""
         return (
-            f'<material name="{MEAT}" rgba="{robot.fmt(*self.meat_rgb)} 1"/>\n'
+            f'<material name="{CHICKEN}" rgba="{robot.fmt(*self.chicken_rgb)} 1"/>\n'
+            f'<material name="{STEAK}" rgba="{robot.fmt(*self.meat_rgb)} 1"/>\n'
             f'<material name="grill_bar" rgba="{robot.fmt(*self.bar_rgb)} 1"/>\n'
             f'<material name="{GRILL}" rgba="{robot.fmt(*self.grill_rgb)} 1"/>'
         )
@@ -259,77 +330,95 @@ class MeatOnGrill:
         return "\n  ".join(out)
 
     def body_xml(self) -> str:
-        """The meat (free body) and the grill on ``GRILL_JOINTS`` from the table origin."""
+        """The chicken and the steak (free bodies), the grill on ``GRILL_JOINTS`` from the
+        table origin, the variation's body."""
         dmp = self.grill_damping
-        return f"""
-<body name="{MEAT}" pos="0 0 {self.meat_half[2]:.6g}">
-  <joint name="{MEAT}" type="free"/>
-  <geom name="{MEAT}" type="box" size="{robot.fmt(*self.meat_half)}" mass="{self.meat_mass:.6g}"
+        meats = "".join(
+            f"""
+<body name="{m}" pos="0 0 {self.meat_half[2]:.6g}">
+  <joint name="{m}" type="free"/>
+  <geom name="{m}" type="box" size="{robot.fmt(*self.half_extents(m))}" mass="{self.meat_mass:.6g}"
         contype="1" conaffinity="{1 | GRILL_BIT}" group="0" condim="3"
         friction="{self.meat_friction:.6g} 0.005 0.0001" solref="{robot.fmt(*self.meat_solref)}"
-        solimp="{robot.fmt(*self.meat_solimp)}" solmix="10" material="{MEAT}"/>
-</body>
+        solimp="{robot.fmt(*self.meat_solimp)}" solmix="10" material="{m}"/>
+</body>"""
+            for m in MEATS
+        )
+        return f"""{meats}
 <body name="{GRILL}" pos="0 0 0">
   <joint name="{GRILL_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" damping="{dmp:.6g}"/>
   <joint name="{GRILL_JOINTS[1]}" type="slide" axis="0 1 0" limited="false" damping="{dmp:.6g}"/>
   <joint name="{GRILL_JOINTS[2]}" type="hinge" axis="0 0 1" limited="false"
          damping="{0.1 * dmp:.6g}"/>
   {self._grill_geoms()}
-</body>"""
+</body>{variation_lib.body_xml()}"""
 
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> MeatLayout:
-        """A random layout: meat xy ~ U(meat region), meat yaw ~ U(+-max_meat_yaw), grill
-        xy ~ U(grill region), grill yaw ~ U(+-max_yaw); the regions are apart
-        (``validate``), so no draw overlaps."""
-        k_meat, k_meat_yaw, k_grill, k_yaw = jax.random.split(key, 4)
+        """A random layout: the meats' pair centre ~ U(meat region, y narrowed by half the
+        spacing), chicken at -y and steak at +y of it, each yaw ~ U(+-max_meat_yaw); grill
+        xy ~ U(grill region), grill yaw ~ U(+-max_yaw); the meat to grill ~ U(MEATS)
+        unless ``variation`` fixes it. The regions are apart (``validate``), so no draw
+        overlaps."""
+        k_meat, k_meat_yaw, k_grill, k_yaw, k_var = jax.random.split(key, 5)
 
         def uniform(k, rx, ry):
             lo = jnp.asarray([rx[0], ry[0]], jnp.float32)
             hi = jnp.asarray([rx[1], ry[1]], jnp.float32)
             return jax.random.uniform(k, (2,), minval=lo, maxval=hi)
 
-        meat_xy = uniform(k_meat, self.meat_region_x, self.meat_region_y)
+        half = 0.5 * self.meat_spacing
+        pair_y = (self.meat_region_y[0] + half, self.meat_region_y[1] - half)
+        centre = uniform(k_meat, self.meat_region_x, pair_y)
+        offsets = jnp.asarray([[0.0, -half], [0.0, half]], jnp.float32)  # chicken, steak
+        meat_xy = centre + offsets
         m = self.max_meat_yaw
-        meat_yaw = jax.random.uniform(k_meat_yaw, (1,), minval=-m, maxval=m)
+        meat_yaw = jax.random.uniform(k_meat_yaw, (2, 1), minval=-m, maxval=m)
         grill_xy = uniform(k_grill, self.grill_region_x, self.grill_region_y)
         yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
-        z = jnp.full((1,), self.meat_half[2], jnp.float32)
+        z = jnp.full((2, 1), self.meat_half[2], jnp.float32)
         return MeatLayout(
-            meat_pose=jnp.concatenate([meat_xy, z, meat_yaw]),
+            meat_pose=jnp.concatenate([meat_xy, z, meat_yaw], axis=1),
             grill_pose=jnp.concatenate([grill_xy, yaw]),
+            variation=variation_lib.choose(k_var, self.variation, self.num_variations),
         )
 
     def layout_qpos(self, layout: MeatLayout) -> jax.Array:
-        """The task's ``q`` [10]: meat position and yaw quaternion, grill x, y, yaw."""
-        pose = layout.meat_pose
-        return jnp.concatenate([pose[:3], yaw_quat(pose[3]), layout.grill_pose])
+        """The task's ``q`` [18]: chicken and steak positions and yaw quaternions, grill
+        x, y, yaw, the variation."""
+        meats = [jnp.concatenate([p[:3], yaw_quat(p[3])]) for p in layout.meat_pose]
+        return jnp.concatenate([*meats, layout.grill_pose, layout.variation[None]])
 
     def grate_centre(self, q: jax.Array) -> jax.Array:
         """World position [3] of the centre of the grate's top."""
-        return jnp.concatenate([q[7:9], jnp.full((1,), self.grate_height, q.dtype)])
+        return jnp.concatenate([q[14:16], jnp.full((1,), self.grate_height, q.dtype)])
 
     def object_pose(self, q: jax.Array) -> jax.Array:
-        """Meat centre (x, y, z) and yaw [4]."""
-        return jnp.concatenate([q[:3], yaw_of_quat(q[3:7])[None]])
+        """The episode's meat centre (x, y, z) and yaw [4]."""
+        meat = self.meat_q(q)
+        return jnp.concatenate([meat[:3], yaw_of_quat(meat[3:7])[None]])
 
     def target_pose(self, q: jax.Array) -> jax.Array:
         """The meat centre lying flat at the grate's centre and the grill yaw [4]."""
         z = jnp.full((1,), self.grate_height + self.meat_half[2], q.dtype)
-        return jnp.concatenate([q[7:9], z, q[9:10]])
+        return jnp.concatenate([q[14:16], z, q[16:17]])
 
     def over_grate(self, q: jax.Array) -> jax.Array:
-        """Whether the meat centre lies inside the grate's rectangle (grill frame), in xy."""
-        rel = q[:2] - q[7:9]
-        c, s = jnp.cos(q[9]), jnp.sin(q[9])
+        """Whether the episode's meat centre lies inside the grate's rectangle (grill
+        frame), in xy."""
+        rel = self.meat_q(q)[:2] - q[14:16]
+        c, s = jnp.cos(q[16]), jnp.sin(q[16])
         local = jnp.stack([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
         return jnp.all(jnp.abs(local) <= jnp.asarray(self.grate_half, q.dtype))
 
     def success(self, q: jax.Array) -> jax.Array:
-        """1.0 when the meat centre lies over the grate (inside its rectangle in the
-        grill frame) within ``rest_tol`` of the height of a steak lying flat on it; else 0.0."""
-        lying = jnp.abs(q[2] - self.grate_height - self.meat_half[2]) < self.rest_tol
+        """1.0 when the episode's meat centre lies over the grate (inside its rectangle in
+        the grill frame) within ``rest_tol`` of the height of the meat lying flat on it
+        (RLBench's ``DetectedCondition(meat, success_sensor)``; the other meat does not
+        count); else 0.0."""
+        z = self.meat_q(q)[2]
+        lying = jnp.abs(z - self.grate_height - self.meat_half[2]) < self.rest_tol
         return (self.over_grate(q) & lying).astype(jnp.float32)
 
     def reward(self, success: jax.Array) -> jax.Array:
@@ -366,14 +455,15 @@ def meat_waypoint(
     ``tabletop_expert.place_waypoint`` with the meat, carried ``carry_clearance`` above
     the grate to above its centre and let go ``place_clearance`` above it; a meat lying
     over the grate (above its top) and not held counts as placed."""
-    meat = q[:3]
+    meat_q = task.meat_q(q)
+    meat = meat_q[:3]
     centre = task.grate_centre(q)
     above_bottom = task.meat_half[2] + cfg.grasp_offset  # TCP above the meat's bottom
     carry_z = centre[2] + cfg.carry_clearance + above_bottom
     place_z = centre[2] + cfg.place_clearance + above_bottom
     on_grate = task.over_grate(q) & (meat[2] > task.grate_height)
     return tabletop_expert.place_waypoint(
-        tcp, yaw, width, meat, yaw_of_quat(q[3:7]), task.meat_half[1],
+        tcp, yaw, width, meat, yaw_of_quat(meat_q[3:7]), task.meat_half[1],
         centre, carry_z, place_z, on_grate, cfg,
     )  # fmt: skip
 
