@@ -103,7 +103,9 @@ class OpenDrawer:
       variation: the drawer to open, an index into ``DRAWERS``; -1 draws it per episode
         (``envs.tabletop.variation``).
       chest_half: outer half extents (depth along the chest's x, width, height) of the
-        carcass, metres.
+        carcass, metres; the height makes each drawer's slot 8.3 cm, room for the
+        expert's hand box between the handle it pulls and the one above
+        (``ExpertConfig.drop``).
       panel: carcass panel and drawer front thickness, metres.
       handle_standoff: handle bar axis in front of the drawer front, metres (room for
         the hand box between bar and front, ``ExpertConfig.hook``).
@@ -123,7 +125,7 @@ class OpenDrawer:
     """
 
     variation: int = -1
-    chest_half: tuple[float, float, float] = (0.11, 0.13, 0.12)
+    chest_half: tuple[float, float, float] = (0.11, 0.13, 0.135)
     panel: float = 0.01
     handle_standoff: float = 0.07
     handle_half_length: float = 0.045
@@ -364,7 +366,11 @@ class ExpertConfig:
         the TCP, 4.5 cm above it) clears both bar and front, so on its way down to a
         lower drawer it passes the handles above; the closed finger pads (1 cm either
         side) meet the bar once pulling.
-      drop: ``h`` of the TCP when hooked (the pads reach below the bar's axis).
+      drop: ``h`` of the TCP when hooked: the pads (0.9 cm below to 4.5 cm above the
+        TCP) span the bar, and the hand box (4.5-10.1 cm above the TCP) stays 6 mm
+        below the bar of the drawer above (``chest_half``'s 8.3 cm slots), so pulling
+        one drawer leaves the one above it in (with -0.6 cm the hand box caught it and
+        both drawers came out).
       travel_height: TCP height (world z) above the chest's top when moving over it.
       lead: while hooked, the TCP aims this far past the contact (pulling); under 1 cm,
         so no component of the position action clips and the pull stays on the
@@ -377,7 +383,7 @@ class ExpertConfig:
 
     contact: float = 0.016
     hook: float = 0.038
-    drop: float = -0.006
+    drop: float = -0.03
     travel_height: float = 0.32
     lead: float = 0.009
     overshoot: float = 0.012

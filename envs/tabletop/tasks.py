@@ -61,7 +61,11 @@ class Task(Protocol):
     which the env adds to ``success`` from the gripper's contacts
     (``envs.tabletop.grasp``): ``must_hold`` (body names grasped at success,
     ``GraspedCondition``) and ``must_release`` (graspable bodies none of which may be
-    grasped, ``NothingGrasped``).
+    grasped, ``NothingGrasped``). A task with RLBench's variations
+    (``envs.tabletop.variation``) has ``num_variations``, ``variation_names``, a
+    ``variation`` field (-1 drawn per episode), ``index(q)`` (the episode's variation,
+    kept in ``q``), ``instructions(k)`` (variation ``k``'s paraphrases) and, when its look
+    depends on the variation, ``episode_look(mj_model, q, render_variation)``.
     """
 
     name: ClassVar[str]
