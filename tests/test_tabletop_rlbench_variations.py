@@ -28,20 +28,28 @@ NUM_VARIATIONS = {"open_drawer": 3, "meat_on_grill": 2, "reach_and_drag": 20}
 NUM_RESETS = 400
 
 
+KEYS = jax.random.split(jax.random.PRNGKey(5), NUM_RESETS)
+
+
+def _reset_qpos_info(env: Tabletop) -> tuple:
+    """``(qpos, info)`` [NUM_RESETS, ...] (numpy) of ``env``'s resets from ``KEYS``."""
+    pick = lambda s: (s.pipeline_state.qpos, s.info)  # noqa: E731
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda k: pick(env.reset(k))))(KEYS))
+
+
 @pytest.fixture(scope="module")
 def resets():
-    """Per task: the env (variation drawn per episode) and its reset states of
-    ``NUM_RESETS`` keys, plus the same keys' states with variation 1 fixed."""
-    keys = jax.random.split(jax.random.PRNGKey(5), NUM_RESETS)
+    """Per task: the env (variation drawn per episode), its resets' ``(qpos, info)`` from
+    ``KEYS``, and the task ``q`` the same keys lay out with variation 1 fixed (the env's
+    reset draws the layout from the first half of its key)."""
     out = {}
     for name in TASKS:
         env = Tabletop(TabletopConfig(task=name, render=False))
-        fixed = Tabletop(TabletopConfig(task=name, render=False, variation=1))
-        # Kinematics only at reset: the task q and info are all these tests read.
-        pick = lambda s: (s.pipeline_state.qpos, s.info)  # noqa: E731
-        states = jax.jit(jax.vmap(lambda k, e=env: pick(e.reset(k))))(keys)
-        states_fixed = jax.jit(jax.vmap(lambda k, e=fixed: pick(e.reset(k))))(keys)
-        out[name] = (env, jax.tree.map(np.asarray, states), jax.tree.map(np.asarray, states_fixed))
+        fixed = Tabletop(TabletopConfig(task=name, render=False, variation=1)).task
+        layout_q = jax.jit(
+            jax.vmap(lambda k, t=fixed: t.layout_qpos(t.sample_layout(jax.random.split(k)[0])))
+        )
+        out[name] = (env, _reset_qpos_info(env), np.asarray(layout_q(KEYS)))
     return out
 
 
@@ -116,12 +124,22 @@ def test_variation_and_instruction_per_episode(resets, name):
 def test_fixed_variation_keeps_the_layout(resets, name):
     """``TabletopConfig.variation`` fixes the variation; the layout of a key is the same
     as when the variation is drawn (the variation has its own random stream)."""
-    env, (qpos, info), (qpos_fixed, info_fixed) = resets[name]
-    assert (info_fixed["task_variation"] == 1).all()
-    np.testing.assert_array_equal(qpos_fixed[:, -1], 1.0)
-    np.testing.assert_array_equal(qpos_fixed[:, :-1], qpos[:, :-1])
-    fixed_texts = {env.instruction_text(i) for i in info_fixed["instruction"]}
-    assert fixed_texts == set(env.task.instructions(1))
+    env, (qpos, _), q_fixed = resets[name]
+    np.testing.assert_array_equal(q_fixed[:, -1], 1.0)
+    # Equal up to float rounding (the two programs fuse the yaw quaternions differently).
+    np.testing.assert_allclose(q_fixed[:, :-1], qpos[:, robot.NQ : -1], atol=1e-6)
+
+
+def test_fixed_variation_episodes_and_instructions(resets):
+    """The env with ``variation`` fixed: every episode is that variation, the instructions
+    are its paraphrases (each of them drawn)."""
+    env = Tabletop(TabletopConfig(task="open_drawer", render=False, variation=2))
+    qpos, info = _reset_qpos_info(env)
+    assert (info["task_variation"] == 2).all()
+    np.testing.assert_array_equal(qpos[:, -1], 2.0)
+    texts = {env.instruction_text(i) for i in info["instruction"]}
+    assert texts == set(drawer.OpenDrawer.instructions(2))
+    assert env.instruction == "open top drawer"
 
 
 def test_bad_variation_settings_error():
@@ -215,7 +233,8 @@ def test_drag_frames_show_the_colour_from_qpos():
     under variation 4, every other pixel unchanged."""
     env = Tabletop(TabletopConfig(task="reach_and_drag", height=16, width=16, cameras=("front",)))
     base = env.default_variation(None)
-    q = np.asarray(env.reset(jax.random.PRNGKey(2)).pipeline_state.qpos)
+    layout = env.task.sample_layout(jax.random.PRNGKey(2))
+    q = np.concatenate([env.rest_qpos, np.asarray(env.task.layout_qpos(layout))])
     render = jax.jit(lambda qpos: env.render_qpos(qpos, base))
     red = render(jnp.asarray(q).at[-1].set(0.0))
     blue = render(jnp.asarray(q).at[-1].set(4.0))
