@@ -89,7 +89,8 @@ def test_stick_cube_and_target_in_mujoco(sim):
     d = mujoco.MjData(m)
     d.qpos[: robot.NQ] = env.rest_qpos
     c, s = np.cos(0.3), np.sin(0.3)  # stick yaw 0.6
-    d.qpos[robot.NQ :] = [0.1, 0.05, 0.025, 1, 0, 0, 0, -0.12, 0.02, 0.01, c, 0, 0, s, 0.01, 0.04, 0]
+    cube, stick = [0.1, 0.05, 0.025, 1, 0, 0, 0], [-0.12, 0.02, 0.01, c, 0, 0, s]
+    d.qpos[robot.NQ :] = cube + stick + [0.01, 0.04, 0]  # target x, y; variation 0
     mujoco.mj_kinematics(m, d)
     g = m.geom(drag.STICK).id
     assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE

@@ -30,7 +30,9 @@ def meat_qpos(qpos: np.ndarray) -> np.ndarray:
     """The episode's meat's free-joint coordinates [..., 7] of qpos [..., nq]: chicken at
     qpos[NQ:NQ+7], steak at qpos[NQ+7:NQ+14], chosen by the variation index."""
     k = np.round(qpos[..., VARIATION]).astype(int)[..., None]
-    return np.where(k == 0, qpos[..., robot.NQ : robot.NQ + 7], qpos[..., robot.NQ + 7 : robot.NQ + 14])
+    return np.where(
+        k == 0, qpos[..., robot.NQ : robot.NQ + 7], qpos[..., robot.NQ + 7 : robot.NQ + 14]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +119,8 @@ def test_grill_geometry_in_mujoco(sim):
     d = mujoco.MjData(m)
     d.qpos[: robot.NQ] = env.rest_qpos
     yaw = 0.4
-    d.qpos[robot.NQ :] = [0, -0.1, 0.012, 1, 0, 0, 0, 0, 0.1, 0.012, 1, 0, 0, 0, 0.17, -0.06, yaw, 1]
+    chicken, steak = [0, -0.1, 0.012, 1, 0, 0, 0], [0, 0.1, 0.012, 1, 0, 0, 0]
+    d.qpos[robot.NQ :] = chicken + steak + [0.17, -0.06, yaw, 1]  # grill; variation 1
     mujoco.mj_kinematics(m, d)
     centre = np.array([0.17, -0.06])
     along, across = np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)])

@@ -100,7 +100,9 @@ class TabletopConfig:
         if count:
             variation_lib.check(self.variation, count, f"{self.task} (--variation)")
         elif self.variation != -1:
-            raise ValueError(f"variation: task {self.task!r} has no variations, got {self.variation}")
+            raise ValueError(
+                f"variation: task {self.task!r} has no variations, got {self.variation}"
+            )
         if int(self.height) != self.height or int(self.width) != self.width:
             raise ValueError(f"image size must be integers, got {self.height}x{self.width}")
         if self.height < 1 or self.width < 1:
