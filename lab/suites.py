@@ -144,7 +144,7 @@ COLOSSEUM_PARTS: dict[str, dict[str, tuple[tuple[str, ...], ...]]] = {
     "reach_and_drag": {"object": ((tabletop_drag.STICK,),), "receiver": ((tabletop_drag.CUBE,),)},
     # [chicken_visual, steak_visual] / [grill_visual]
     "meat_on_grill": {
-        "object": ((tabletop_meat.MEAT,),),
+        "object": tuple((m,) for m in tabletop_meat.MEATS),
         "receiver": (tabletop_meat.GRILL_GEOMS,),
     },
     # [clothes_hanger_visual0] / the rack's six shapes (clothes_rack, clothes_rack0,
