@@ -34,40 +34,63 @@ def hold_actions(n: int) -> jax.Array:
     return jnp.tile(jnp.asarray([0.0] * 6 + [-1.0]), (n, 1))
 
 
-def expert_rollout(
-    task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int
-) -> SimpleNamespace:
+class ExpertRollout:
     """``num_episodes`` expert episodes of ``steps`` steps of the non-rendering ``task`` env
     (episode limit ``steps``), from ``PRNGKey(seed)``.
 
-    Returns ``env``, the jitted batched ``step_b``, the episode ``keys``, the ``start`` and
-    ``final`` states, and per step [E, T, ...] (numpy) ``success``, ``qpos``, the finger
-    opening ``width`` and the TCP position ``tcp``.
+    ``env``, the jitted batched ``step_b``, the episode ``keys`` and the ``start`` states
+    are there at once (a batched reset compiles in seconds); the rollout, which compiles
+    the env's step and the expert (most of a tabletop test module's time), runs on the
+    first read of its results: the ``final`` states and per step [E, T, ...] (numpy)
+    ``success``, ``qpos``, the finger opening ``width`` and the TCP position ``tcp``. So a
+    module's tests of the reset states, layouts and geometry run without it (the tier
+    that skips ``slow`` tests), and its expert tests share one rollout.
     """
-    env = Tabletop(TabletopConfig(task=task, render=False, episode_steps=steps))
-    expert = jax.jit(jax.vmap(make_expert(env)))
-    step_b = jax.jit(jax.vmap(env.step))
-    keys = jax.random.split(jax.random.PRNGKey(seed), num_episodes)
-    start = jax.jit(jax.vmap(env.reset))(keys)
-    success, qpos, width, tcp = [], [], [], []
-    state = start
-    for _ in range(steps):
-        state = step_b(state, expert(state, keys))
-        success.append(np.asarray(state.metrics["success"]))
-        qpos.append(np.asarray(state.pipeline_state.qpos))
-        width.append(np.asarray(state.obs["proprio"][:, 7]))
-        tcp.append(np.asarray(state.obs["proprio"][:, :3]))
-    return SimpleNamespace(
-        env=env,
-        step_b=step_b,
-        keys=keys,
-        start=start,
-        final=state,
-        success=np.stack(success, 1),
-        qpos=np.stack(qpos, 1),
-        width=np.stack(width, 1),
-        tcp=np.stack(tcp, 1),
-    )
+
+    def __init__(
+        self, task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int
+    ) -> None:
+        self.env = Tabletop(TabletopConfig(task=task, render=False, episode_steps=steps))
+        self.steps = steps
+        self.step_b = jax.jit(jax.vmap(self.env.step))
+        self.keys = jax.random.split(jax.random.PRNGKey(seed), num_episodes)
+        self.start = jax.jit(jax.vmap(self.env.reset))(self.keys)
+        self._make_expert = make_expert
+        self._rollout: SimpleNamespace | None = None
+
+    def _rolled_out(self) -> SimpleNamespace:
+        if self._rollout is None:
+            expert = jax.jit(jax.vmap(self._make_expert(self.env)))
+            success, qpos, width, tcp = [], [], [], []
+            state = self.start
+            for _ in range(self.steps):
+                state = self.step_b(state, expert(state, self.keys))
+                success.append(np.asarray(state.metrics["success"]))
+                qpos.append(np.asarray(state.pipeline_state.qpos))
+                width.append(np.asarray(state.obs["proprio"][:, 7]))
+                tcp.append(np.asarray(state.obs["proprio"][:, :3]))
+            self._rollout = SimpleNamespace(
+                final=state,
+                success=np.stack(success, 1),
+                qpos=np.stack(qpos, 1),
+                width=np.stack(width, 1),
+                tcp=np.stack(tcp, 1),
+            )
+        return self._rollout
+
+    final = property(lambda self: self._rolled_out().final)
+    success = property(lambda self: self._rolled_out().success)
+    qpos = property(lambda self: self._rolled_out().qpos)
+    width = property(lambda self: self._rolled_out().width)
+    tcp = property(lambda self: self._rolled_out().tcp)
+
+
+def expert_rollout(
+    task: str, make_expert: Callable, num_episodes: int, steps: int, seed: int
+) -> ExpertRollout:
+    """The expert rollout of ``ExpertRollout`` (its env and reset states at once, the
+    rollout on the first read of its results)."""
+    return ExpertRollout(task, make_expert, num_episodes, steps, seed)
 
 
 def colliding_pairs(m: mujoco.MjModel) -> set[tuple[str, str]]:

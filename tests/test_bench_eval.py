@@ -15,6 +15,7 @@ def test_max_mean_difference_by_hand():
     assert bench_eval.max_mean_difference(a, b) == {"success": 0.25}
 
 
+@pytest.mark.slow
 def test_eval_bench_times_both_settings_with_equal_results(tmp_path):
     out = tmp_path / "eval.json"
     cfg = bench_eval.EvalBench(

@@ -12,6 +12,7 @@ import pytest
 from eval import bench_train
 
 
+@pytest.mark.slow
 def test_train_bench_times_the_smoke_preset_and_writes_json(
     trained_run, tmp_path, compilation_cache
 ):

@@ -330,6 +330,7 @@ def test_out_of_memory_is_read_from_the_last_attempt_of_a_log(tmp_path):
     assert not campaign.ran_out_of_memory(tmp_path / "missing.log")
 
 
+@pytest.mark.slow
 def test_eval_stage_end_to_end_matches_a_direct_evaluation(trained_run, monkeypatch):
     """The campaign's eval stage on the shared trained run (linked in as its run): one
     ``eval.robustness`` child, then ``--merge`` writes the table with its numbers."""

@@ -38,6 +38,7 @@ def _inspect_args(run_dir, out, *extra):
             "--frames", "3", *extra]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_cli_writes_the_three_pictures(trained_run, tmp_path, capsys, compilation_cache):
     import imageio.v3 as iio
 
@@ -132,6 +133,7 @@ def test_frame_picks_and_camera_names():
         inspect_lib.camera_indices(["scene", "tool"], ("wrist",))
 
 
+@pytest.mark.slow
 def test_bad_run_dirs_and_flags_are_reported(trained_run):
     tmp, run_dir = trained_run
     with pytest.raises(ValueError, match="not a run directory"):

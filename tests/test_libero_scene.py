@@ -96,6 +96,7 @@ def test_category_yaw_is_the_heading_libero_s_quaternion_gives_the_x_axis():
 # -- placement and goal in the MJX scene -------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_placement_lands_where_the_sampler_says_and_rests(milk):
     env, reset, step, keys = milk
     task = env.task

@@ -27,6 +27,7 @@ def _rows(run_dir):
     return [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_two_devices_train_like_one(trained_run, tmp_path):
     """On the test run's smoke demos and compilation cache: the one-device run is the
     smoke run's own program, loaded rather than compiled again."""

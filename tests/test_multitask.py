@@ -237,6 +237,7 @@ def multitask_run(tmp_path_factory):
     return tmp, args
 
 
+@pytest.mark.slow
 def test_smoke_multitask_trains_on_separate_stores_and_resumes(multitask_run):
     from mjxrobust.data import load_store
 
@@ -310,6 +311,7 @@ def test_multitask_report_puts_the_runs_side_by_side_on_their_task_averages(tmp_
     assert paths["success"].stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask_run):
     tmp, _ = multitask_run
     run = tmp / "run"
@@ -344,6 +346,7 @@ def test_robustness_of_a_multitask_run_writes_per_task_and_mean_tables(multitask
     assert table[start + 4].startswith("| Nominal |")
 
 
+@pytest.mark.slow
 def test_robustness_reuses_a_task_only_under_the_same_settings(multitask_run, tmp_path):
     """``finished_result`` against a hand-edited results.json: every setting it compares
     invalidates it when changed; --tasks names are checked before anything runs."""

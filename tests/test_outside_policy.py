@@ -237,6 +237,7 @@ def test_torch_outputs_and_inputs_are_checked_too():
 # -- evaluation through the interface ---------------------------------------------------
 
 
+@pytest.mark.slow
 def test_jax_policy_wrapping_the_expert_reaches_the_experts_success(tmp_path):
     cfg = _cfg(tmp_path, ["make_expert_policy"], episodes=6, steps=EXPERT_STEPS)
     result = robustness.robustness(cfg, progress=False)
@@ -319,6 +320,7 @@ def test_torch_and_jax_mlps_give_the_same_evaluation(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_torch_policy_sees_the_conditions_camera_faults(tmp_path):
     pytest.importorskip("torch")
     SEEN_RGB.clear()

@@ -171,6 +171,7 @@ def test_cosine_geometry_by_hand_and_against_pairwise_loops():
         probe.cosine_geometry(x[:1])
 
 
+@pytest.mark.slow
 def test_probe_cli_on_the_smoke_run(trained_run, compilation_cache, tmp_path):
     tmp, run_dir = trained_run
     cfg = probe.ProbeConfig(run_dir=run_dir, out=tmp_path, states=60, chunk=32)

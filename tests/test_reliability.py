@@ -350,6 +350,7 @@ def test_a_torn_line_in_the_middle_is_an_error_naming_the_file(tmp_path):
 # -- 6: the smaller items ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_resuming_logs_no_row_twice_and_skips_a_damaged_checkpoint(demos, tmp_path, capsys):
     """A run whose last checkpoint (4) was lost after its rows 3 and 4 were logged resumes
     from 2 and logs 3 and 4 once; a truncated checkpoint 4 is skipped the same way, by

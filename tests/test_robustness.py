@@ -354,6 +354,7 @@ def _robustness_args(run_dir, *extra):
             "--seeds", "1", "--steps", "12", "--conditions", *CONDITIONS, *extra]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_robustness_cli_writes_reports_and_is_deterministic(trained_run):
     tmp, run_dir = trained_run
     _run(_robustness_args(run_dir, "--video", "1"), tmp)
@@ -442,6 +443,7 @@ def _check_videos(folder):
     assert diff[:96].mean() > 20 and diff[98:].mean() < 3
 
 
+@pytest.mark.slow
 def test_bad_run_dirs_and_flags_are_reported(trained_run):
     tmp, run_dir = trained_run
     with pytest.raises(ValueError, match="run directories in .*smoke"):

@@ -68,6 +68,7 @@ def _train_losses(compute_dtype: str, steps: int = 6) -> np.ndarray:
     return np.asarray(losses)
 
 
+@pytest.mark.slow
 def test_bfloat16_trunks_track_float32_losses():
     """Mixed precision changes rounding, not the optimisation: over two chunks of six
     updates from the same initial parameters, noise and batches, the mean losses of
@@ -234,6 +235,7 @@ def test_seeds_side_by_side_train_like_seeds_one_by_one():
     assert not np.allclose(metrics["train/loss"][0], metrics["train/loss"][1])
 
 
+@pytest.mark.slow
 def test_profile_bench_runs_rl_seeds_side_by_side_on_cpu(tmp_path):
     """The profile command end to end on the CPU (no device kernels to attribute there):
     two RL seeds in one program, their updates counted together."""
@@ -250,7 +252,7 @@ def test_profile_bench_runs_rl_seeds_side_by_side_on_cpu(tmp_path):
         bench_profile.run_profile_bench(dataclasses.replace(cfg, seeds=0))
 
 
-@pytest.mark.parametrize("encoder", ["resnet18", "cnn"])
+@pytest.mark.parametrize("encoder", [pytest.param("resnet18", marks=pytest.mark.slow), "cnn"])
 def test_batched_camera_encoders_equal_separate_encoders(encoder):
     """``camera_batching="batched"`` runs the C encoders as one vmapped computation over
     the camera axis; with the same parameter tree it gives the separate encoders'

@@ -151,6 +151,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_grasp_lifts_and_holds_the_ball_in_mjx(sim):
     """The grasp phases pick the ball and lift it 15 cm (>= 10 cm), and the closed
     gripper holds it there for over a second of sim time (mjx.step, 8 envs)."""
@@ -182,6 +183,7 @@ def test_grasp_lifts_and_holds_the_ball_in_mjx(sim):
     assert np.abs(drift).max() < 0.005
 
 
+@pytest.mark.slow
 def test_expert_puts_the_ball_in_the_hoop(sim):
     task = sim.env.task
     assert sim.success.max(axis=1).mean() >= 7 / NUM_EPISODES

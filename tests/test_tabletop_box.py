@@ -125,6 +125,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_closes_the_lid_in_most_episodes(sim):
     task = sim.env.task
     # The lid starts on its open stop (155 deg), so an expert that never touches it, or

@@ -157,6 +157,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_drags_the_cube_onto_the_target(sim):
     task = sim.env.task
     assert sim.success.max(axis=1).all()  # every episode got there ...

@@ -137,6 +137,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert np.all((q0[:, 0] >= task.region_x[0]) & (q0[:, 0] <= task.region_x[1]))
 
 
+@pytest.mark.slow
 def test_expert_opens_the_drawer_in_every_episode(sim):
     task = sim.env.task
     nq = robot.NQ

@@ -196,6 +196,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(jax.vmap(task.success)(q).max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_grasps_lifts_and_carries_the_hanger(sim):
     """The hanger goes up with the closed gripper until the whole of it, the frame's
     bottom bar too, is above the rails, and moves under 3 mm in the pads while carried."""
@@ -216,6 +217,7 @@ def test_expert_grasps_lifts_and_carries_the_hanger(sim):
         assert np.ptp(below[e][held]) < 0.003
 
 
+@pytest.mark.slow
 def test_expert_hangs_the_hanger_on_the_other_rail(sim):
     task = sim.env.task
     assert sim.success.max(axis=1).min() == 1.0

@@ -190,6 +190,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_pushes_the_ball_into_the_goal(sim):
     task = sim.env.task
     assert sim.success.max(axis=1).all()  # every episode got there ...

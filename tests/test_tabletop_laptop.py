@@ -78,6 +78,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_closes_the_lid_in_most_episodes(sim):
     task = sim.env.task
     # An expert that never touches the lid, or pushes it open, scores 0: the lid's

@@ -223,10 +223,12 @@ def _check_pick_and_place(sim):
             assert moved.max() < 0.01, (task.items[i].name, moved)
 
 
+@pytest.mark.slow
 def test_expert_puts_the_cream_cheese_on_the_plate(goal_sim):
     _check_pick_and_place(goal_sim)
 
 
+@pytest.mark.slow
 def test_expert_puts_the_milk_in_the_basket_grasped_below_its_top(milk_sim):
     _check_pick_and_place(milk_sim)
     task = milk_sim.env.task

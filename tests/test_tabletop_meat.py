@@ -163,6 +163,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_grasps_lifts_and_holds_the_meat(sim):
     """The meat goes up with the closed gripper, over the grate's height by the carry
     clearance, and slips under 3 mm in the pads while carried."""
@@ -177,6 +178,7 @@ def test_expert_grasps_lifts_and_holds_the_meat(sim):
         assert np.ptp(below[e][held]) < 0.003
 
 
+@pytest.mark.slow
 def test_expert_puts_the_meat_on_the_grill(sim):
     task = sim.env.task
     assert sim.success.max(axis=1).mean() >= 5 / NUM_EPISODES

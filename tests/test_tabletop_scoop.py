@@ -202,6 +202,7 @@ def test_layouts_in_range_and_unsolved(sim):
     assert float(succ.max()) == 0.0
 
 
+@pytest.mark.slow
 def test_expert_pushes_the_cube_onto_the_spatula_then_lifts_it(sim):
     """The expert pushes the cube onto the blade of the spatula lying on the table, then
     grasps the handle and lifts the loaded spatula: in 7 of these 8 episodes within 130

@@ -161,6 +161,7 @@ def test_demos_without_states_are_refused_by_name(tmp_path):
         imitation.task_arrays(cfg, load_store(path), env)
 
 
+@pytest.mark.slow
 def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     """The ``smoke`` CLI run of the session (collect, train, evaluate, report); the same
     command again resumes and, the run being finished, repeats no evaluation."""
@@ -185,6 +186,7 @@ def test_smoke_preset_end_to_end_and_resume(trained_run, smoke_command):
     assert bad.returncode != 0
 
 
+@pytest.mark.slow
 def test_a_finished_run_loads_no_demos_and_builds_no_model(trained_run, monkeypatch, tmp_path):
     """``train`` on the finished smoke run, moved to another directory (a copy), with
     ``trained_run``'s config and in process, returns its ``eval.json`` before touching
@@ -252,6 +254,7 @@ def test_method_presets_differ_from_their_kind_only_where_the_papers_say():
         make().policy.validate()
 
 
+@pytest.mark.slow
 def test_seeds_side_by_side_end_where_each_ends_alone(demos, tmp_path):
     """``seeds=(0, 5)`` trains both learners in one vmapped chunk on the same demos, each
     in its own run directory; stopped at step 2 and resumed to 4, seed 5 ends where

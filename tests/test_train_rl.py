@@ -94,6 +94,7 @@ def smoke(smoke_process):
 
 # First in the file, and ``resumed`` before ``smoke``: the resumed run trains while the smoke
 # subprocess does.
+@pytest.mark.slow
 def test_resume_matches_uninterrupted_run(resumed, smoke):
     _, run_dir, proc = smoke
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -109,6 +110,7 @@ def test_resume_matches_uninterrupted_run(resumed, smoke):
     )
 
 
+@pytest.mark.slow
 def test_smoke_preset_end_to_end(smoke):
     _, run_dir, proc = smoke
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -193,6 +195,7 @@ def test_bad_preset_and_misspelt_field_exit_with_a_message(tmp_path, capsys):
     assert code != 0 and "unknown suite 'insertion-nope'" in err
 
 
+@pytest.mark.slow
 def test_rl_robustness_table_on_the_smoke_run(smoke, compilation_cache):
     tmp, run_dir, proc = smoke
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -267,6 +270,7 @@ def test_model_families_group_stackable_variants():
     assert [c.layout for c in rl_lab.family(InsertionConfig(part=3, render=False))] == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_inspect_draws_the_fused_latents_of_the_smoke_run(smoke, capsys):
     import imageio.v3 as iio
 
@@ -288,6 +292,7 @@ def test_inspect_draws_the_fused_latents_of_the_smoke_run(smoke, capsys):
     assert code != 0 and "not a run directory" in err
 
 
+@pytest.mark.slow
 def test_seeds_side_by_side_end_where_each_ends_alone(smoke, tmp_path, capsys):
     """``--seeds 0 3`` trains both seeds in one vmapped program, each in its own run
     directory; stopped at 128 env steps and resumed, seed 0 ends where the smoke run
