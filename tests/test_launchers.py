@@ -85,6 +85,7 @@ def test_bench_render_only_reports_frames_and_the_renderers_scratch():
     assert 0 < run["scratch_mb"] < 64
 
 
+@pytest.mark.slow
 def test_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     proc = _run(

@@ -168,6 +168,7 @@ def test_goal_on_bowl_plate_on_hand_made_states():
 # -- the MJX scene ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_drawer_scene_rests_and_a_bowl_put_on_the_plate_succeeds(drawer):
     env, reset, step, keys = drawer
     task = env.task

@@ -163,6 +163,7 @@ def test_expert_succeeds_in_most_episodes(sim):
     np.testing.assert_allclose(z, sim.phys.task.block_half, atol=0.005)
 
 
+@pytest.mark.slow
 def test_collect_writes_a_store_with_summary_and_views(tmp_path):
     """``train.collect`` on the tabletop task: a store, a summary without Push-T's
     coverage, and the views re-rendered from the stored qpos."""
