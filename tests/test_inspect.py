@@ -29,8 +29,14 @@ def _run(args, capsys):
 
 
 @pytest.fixture(scope="module")
-def loaded(trained_run):
-    return runs.load_run(trained_run[1])
+def loaded(tmp_path_factory):
+    """A run of the smoke preset's policy (beso, two 16 px cameras, CNN + spatial softmax)
+    with random params, loaded by lab.runs: the saliency and keypoint tests check what
+    holds for any params, so they need no training (the smoke run is the slow tier's)."""
+    from lab.configs.imitation import PRESETS
+
+    policy = PRESETS["smoke"]().policy
+    return runs.load_run(_write_run(tmp_path_factory.mktemp("smoke") / "smoke", policy))
 
 
 def _inspect_args(run_dir, out, *extra):
