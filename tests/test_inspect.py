@@ -29,14 +29,19 @@ def _run(args, capsys):
 
 
 @pytest.fixture(scope="module")
-def loaded(tmp_path_factory):
-    """A run of the smoke preset's policy (beso, two 16 px cameras, CNN + spatial softmax)
-    with random params, loaded by lab.runs: the saliency and keypoint tests check what
-    holds for any params, so they need no training (the smoke run is the slow tier's)."""
+def random_smoke_run(tmp_path_factory):
+    """A run directory of the smoke preset's policy (beso, two 16 px cameras, CNN + spatial
+    softmax) with random params: the saliency, keypoint and refusal tests check what holds
+    for any params, so they need no training (the trained smoke run is the slow tier's)."""
     from lab.configs.imitation import PRESETS
 
     policy = PRESETS["smoke"]().policy
-    return runs.load_run(_write_run(tmp_path_factory.mktemp("smoke") / "smoke", policy))
+    return _write_run(tmp_path_factory.mktemp("smoke") / "smoke", policy)
+
+
+@pytest.fixture(scope="module")
+def loaded(random_smoke_run):
+    return runs.load_run(random_smoke_run)
 
 
 def _inspect_args(run_dir, out, *extra):
@@ -139,12 +144,11 @@ def test_frame_picks_and_camera_names():
         inspect_lib.camera_indices(["scene", "tool"], ("wrist",))
 
 
-@pytest.mark.slow
-def test_bad_run_dirs_and_flags_are_reported(trained_run):
-    tmp, run_dir = trained_run
+def test_bad_run_dirs_and_flags_are_reported(random_smoke_run, tmp_path):
+    run_dir = random_smoke_run
     with pytest.raises(ValueError, match="not a run directory"):
-        inspect_lib.inspect(inspect_lib.InspectConfig(run_dir=tmp / "nope"))
-    empty = tmp / "runs" / "empty"
+        inspect_lib.inspect(inspect_lib.InspectConfig(run_dir=tmp_path / "nope"))
+    empty = tmp_path / "runs" / "empty"
     (empty / "checkpoints").mkdir(parents=True)
     shutil.copy(run_dir / "config.json", empty / "config.json")
     with pytest.raises(ValueError, match="holds no checkpoint"):
