@@ -183,7 +183,9 @@ def test_contract_of_the_gym_pusht_interface():
     assert c["observation"]["pixels"]["shape"] == [96, 96, 3]
     assert c["observation"]["pixels"]["dtype"] == "uint8"
     assert c["observation"]["agent_pos"]["shape"] == [2]
-    assert c["action"]["range"] == [0, 512] and "gym-pusht's 512 x 512 frame" in c["action"]["units"]
+    assert (
+        c["action"]["range"] == [0, 512] and "gym-pusht's 512 x 512 frame" in c["action"]["units"]
+    )
     native = contract.contract("pusht-gym-look")
     assert native["observation"]["rgb"]["shape"] == [1, 96, 96, 3]
     assert native["action"]["range"] == [-0.256, 0.256] and native["action"]["units"] == "metres"
