@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -13,19 +14,11 @@ from envs.insertion import env as insertion_env
 from envs.insertion import expert as insertion_expert
 from envs.pusht import env as pusht_env
 from envs.pusht import expert as pusht_expert
-from envs.tabletop import basketball as tabletop_basketball
-from envs.tabletop import box as tabletop_box
 from envs.tabletop import boxplace as tabletop_boxplace
-from envs.tabletop import drag as tabletop_drag
-from envs.tabletop import drawer as tabletop_drawer
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
-from envs.tabletop import hanger as tabletop_hanger
-from envs.tabletop import hockey as tabletop_hockey
-from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero_scene as tabletop_libero_scene
-from envs.tabletop import meat as tabletop_meat
-from envs.tabletop import scoop as tabletop_scoop
+from envs.tabletop import tasks as tabletop_tasks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,15 +123,12 @@ TASKS: dict[str, TaskSpec] = {
         stl_interval=20,
         stl_inputs=tabletop_env.stl_inputs,
     ),
-    "close_laptop_lid": _tabletop(tabletop_laptop.CloseLaptopLid, tabletop_laptop),
-    "close_box": _tabletop(tabletop_box.CloseBox, tabletop_box),
-    "open_drawer": _tabletop(tabletop_drawer.OpenDrawer, tabletop_drawer),
-    "basketball_in_hoop": _tabletop(tabletop_basketball.BasketballInHoop, tabletop_basketball),
-    "reach_and_drag": _tabletop(tabletop_drag.ReachAndDrag, tabletop_drag),
-    "meat_on_grill": _tabletop(tabletop_meat.MeatOnGrill, tabletop_meat),
-    "move_hanger": _tabletop(tabletop_hanger.MoveHanger, tabletop_hanger),
-    "hockey": _tabletop(tabletop_hockey.Hockey, tabletop_hockey),
-    "scoop_with_spatula": _tabletop(tabletop_scoop.ScoopWithSpatula, tabletop_scoop),
+    # The other Colosseum tasks, from the task list: each task's module holds its expert.
+    **{
+        name: _tabletop(task, importlib.import_module(task.__module__))
+        for name, task in tabletop_tasks.TASKS.items()
+        if isinstance(task, type) and task is not tabletop_tasks.SlideBlockToTarget
+    },
     # The box pick-and-place stand-ins (``boxplace_object_milk`` ..), not LIBERO's tasks.
     **{name: _tabletop(task, tabletop_boxplace) for name, task in tabletop_boxplace.TASKS.items()},
     # LIBERO's own tasks from its files (``libero-object-00`` ..), on LIBERO's defaults:

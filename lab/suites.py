@@ -74,18 +74,9 @@ import mujoco
 import numpy as np
 
 from envs.pusht.env import PushT
-from envs.tabletop import basketball as tabletop_basketball
-from envs.tabletop import box as tabletop_box
 from envs.tabletop import boxplace as tabletop_boxplace
-from envs.tabletop import drag as tabletop_drag
-from envs.tabletop import drawer as tabletop_drawer
-from envs.tabletop import hanger as tabletop_hanger
-from envs.tabletop import hockey as tabletop_hockey
-from envs.tabletop import laptop as tabletop_laptop
 from envs.tabletop import libero_scene as tabletop_libero_scene
-from envs.tabletop import meat as tabletop_meat
 from envs.tabletop import scene as tabletop_scene
-from envs.tabletop import scoop as tabletop_scoop
 from envs.tabletop import tasks as tabletop_tasks
 from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
@@ -113,71 +104,20 @@ def _flat(parts: tuple[tuple[str, ...], ...]) -> tuple[str, ...]:
     return tuple(g for part in parts for g in part)
 
 
-# The Colosseum's object colour factors of the ten tasks (colosseum/assets/configs/
-# <task>.yaml): ``manip_obj_color`` recolours the manipulated object and
-# ``recv_obj_color`` the receiving one, each target shape its own colour. Per task and
-# role, one tuple of our geoms per target shape of theirs, in their order; the mapping is
-# in docs/tabletop.md, "Factors".
+# The Colosseum's object colour factors of its tasks, as each task declares them
+# (``colosseum_parts``: per role, "object" for ``manip_obj_color`` and "receiver" for
+# ``recv_obj_color``, one tuple of geoms per target shape of its config) and its
+# distractor count (``colosseum_distractors``). The mapping is in docs/tabletop.md,
+# "Factors".
 COLOSSEUM_PARTS: dict[str, dict[str, tuple[tuple[str, ...], ...]]] = {
-    "slide_block_to_target": {"object": ((tabletop_tasks.BLOCK,),)},  # [block]
-    # [base_visual, lid_visual, laptop_holder]: ours has no holder
-    "close_laptop_lid": {"object": ((tabletop_laptop.BASE,), (tabletop_laptop.LID,))},
-    # [box_base, box_lid]: the container's visible walls, the lid with its lip
-    "close_box": {"object": (tabletop_box.WALLS, (tabletop_box.LID, tabletop_box.LIP))},
-    # [ball] / [basket_ball_hoop_visual]
-    "basketball_in_hoop": {
-        "object": ((tabletop_basketball.BALL,),),
-        "receiver": (tabletop_basketball.HOOP_GEOMS,),
-    },
-    # [drawer_frame, drawer_legs, drawer_bottom, drawer_middle, drawer_top]
-    "open_drawer": {
-        "object": (
-            ("chest_top", "chest_side_left", "chest_side_right", "chest_back"),
-            ("chest_plinth",),
-        )
-        + tuple(
-            tuple(g for g in tabletop_drawer.visible_geoms() if g.startswith(f"drawer_{d}_"))
-            for d in ("bottom", "middle", "top")
-        )
-    },
-    # [stick] / [cube]
-    "reach_and_drag": {"object": ((tabletop_drag.STICK,),), "receiver": ((tabletop_drag.CUBE,),)},
-    # [chicken_visual, steak_visual] / [grill_visual]
-    "meat_on_grill": {
-        "object": tuple((m,) for m in tabletop_meat.MEATS),
-        "receiver": (tabletop_meat.GRILL_GEOMS,),
-    },
-    # [clothes_hanger_visual0] / the rack's six shapes (clothes_rack, clothes_rack0,
-    # clothes_rack_sub0..3): our two rails and four posts, one each
-    "move_hanger": {
-        "object": (tabletop_hanger.HANGER_GEOMS,),
-        "receiver": tuple((g,) for g in tabletop_hanger.RACK_GEOMS),
-    },
-    # [hockey_stick] / [hockey_ball]: the goal is not recoloured
-    "hockey": {
-        "object": ((tabletop_hockey.STICK, tabletop_hockey.BLADE),),
-        "receiver": ((tabletop_hockey.BALL,),),
-    },
-    # [spatula_visual] / [Cuboid]
-    "scoop_with_spatula": {
-        "object": (tabletop_scoop.SPATULA_GEOMS,),
-        "receiver": ((tabletop_scoop.CUBE,),),
-    },
+    name: dict(task.colosseum_parts)
+    for name, task in tabletop_tasks.TASKS.items()
+    if hasattr(task, "colosseum_parts")
 }
-
-# The Colosseum's distractor count per task: ``num_objects`` summed over the task's
-# ``distractor_object`` entries (one per spawn boundary) in its config.
 COLOSSEUM_DISTRACTORS: dict[str, int] = {
-    "slide_block_to_target": 2,
-    "close_laptop_lid": 2,
-    "close_box": 2,
-    "basketball_in_hoop": 4,  # 2 + 2 (two spawn boundaries)
-    "open_drawer": 2,
-    "reach_and_drag": 2,
-    "meat_on_grill": 2,
-    "move_hanger": 4,
-    "hockey": 2,
-    "scoop_with_spatula": 2,  # 1 + 1
+    name: int(task.colosseum_distractors)
+    for name, task in tabletop_tasks.TASKS.items()
+    if hasattr(task, "colosseum_distractors")
 }
 # The Colosseum's spacing of distractors (RLBench SpawnBoundary.sample's min_distance).
 DISTRACTOR_MIN_DISTANCE = 0.05
@@ -217,18 +157,8 @@ TASK_GEOMS.update(
 # camera see whole (``envs.tabletop.scene.DISTRACTOR_REGION``).
 TABLE_REGIONS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "pusht": ((-0.22, -0.22), (0.22, 0.30)),
-    "slide_block_to_target": tabletop_scene.DISTRACTOR_REGION,
-    "close_laptop_lid": tabletop_scene.DISTRACTOR_REGION,
-    "close_box": tabletop_scene.DISTRACTOR_REGION,
-    "basketball_in_hoop": tabletop_scene.DISTRACTOR_REGION,
-    "open_drawer": tabletop_scene.DISTRACTOR_REGION,
-    "reach_and_drag": tabletop_scene.DISTRACTOR_REGION,
-    "meat_on_grill": tabletop_scene.DISTRACTOR_REGION,
-    "move_hanger": tabletop_scene.DISTRACTOR_REGION,
-    "hockey": tabletop_scene.DISTRACTOR_REGION,
-    "scoop_with_spatula": tabletop_scene.DISTRACTOR_REGION,
-    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_boxplace.TASKS},
-    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_libero_scene.TASKS},
+    # every tabletop task: Colosseum's, the box stand-ins and LIBERO's
+    **{name: tabletop_scene.DISTRACTOR_REGION for name in tabletop_tasks.TASKS},
 }
 
 # DINOv2-DP colour tests. The paper's piece is white; "moderate" is a light
@@ -502,9 +432,9 @@ def _tabletop_task(env: Any, suite: str) -> str:
     if task not in TASK_GEOMS or task not in TABLE_REGIONS:
         known = sorted(set(TASK_GEOMS) & set(TABLE_REGIONS) - {"pusht"})
         raise ValueError(
-            f"suite {suite!r}: tabletop task {task!r} has no geom roles; add its object geoms "
-            f"to TASK_GEOMS and its table region to TABLE_REGIONS in lab/suites.py "
-            f"(tasks with both: {', '.join(known)})"
+            f"suite {suite!r}: tabletop task {task!r} has no geom roles; give its task class "
+            f"colosseum_parts and colosseum_distractors (envs.tabletop.tasks.Task) "
+            f"(tasks with roles: {', '.join(known)})"
         )
     return task
 

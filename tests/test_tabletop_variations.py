@@ -29,7 +29,8 @@ from mjxrobust import perturb
 from mjxrobust import render as render_lib
 
 SIDE = 24
-# Every registered tabletop task: a new one needs its geom roles in lab/suites.py.
+# Every registered tabletop task: a new one declares its Colosseum factor targets in its
+# task class (colosseum_parts, colosseum_distractors).
 TASK_NAMES = tuple(contact_sheet.tabletop_tasks())
 # The Colosseum's tasks, on DisDP's four cameras (the box pick-and-place stand-ins have
 # two and their own suites: tests/test_tabletop_boxplace.py).
@@ -369,7 +370,7 @@ def test_suites_refuse_the_wrong_task(envs):
         suites.make_suite("colosseum-mask", pusht)
     unknown = copy.copy(envs["slide_block_to_target"])
     unknown.task = SimpleNamespace(name="stack_cups")
-    with pytest.raises(ValueError, match="'stack_cups' has no geom roles; add"):
+    with pytest.raises(ValueError, match="'stack_cups' has no geom roles; give its task class"):
         suites.make_suite("colosseum-variations", unknown)
 
 

@@ -141,6 +141,15 @@ class BasketballInHoop:
     board_rgb: tuple[float, float, float] = (0.92, 0.92, 0.95)
 
     name: ClassVar[str] = "basketball_in_hoop"
+    # The Colosseum's object colour targets
+    # (colosseum/assets/configs/basketball_in_hoop.yaml, manip_obj_color / recv_obj_color:
+    # ball / basket_ball_hoop_visual), one tuple of our geoms per target shape, and its
+    # distractor count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": ((BALL,),),
+        "receiver": (HOOP_GEOMS,),
+    }
+    colosseum_distractors: ClassVar[int] = 4
     nq: ClassVar[int] = 10  # ball free joint [7]; hoop x, y, yaw
 
     def validate(self) -> None:

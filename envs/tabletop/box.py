@@ -125,6 +125,14 @@ class CloseBox:
     lid_rgb: tuple[float, float, float] = (0.42, 0.62, 0.86)
 
     name: ClassVar[str] = "close_box"
+    # The Colosseum's object colour targets (colosseum/assets/configs/close_box.yaml,
+    # manip_obj_color / recv_obj_color: box_base, box_lid: the visible walls, the lid with
+    # its lip), one tuple of our geoms per target shape, and its distractor count
+    # (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": (WALLS, (LID, LIP))
+    }
+    colosseum_distractors: ClassVar[int] = 2
     nq: ClassVar[int] = 4  # box x, y, yaw; lid angle
     max_angle: ClassVar[float] = float(np.deg2rad(165.0))  # largest open_angle (the stop)
 

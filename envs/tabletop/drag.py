@@ -186,6 +186,14 @@ class ReachAndDrag:
     variation: int = -1
 
     name: ClassVar[str] = "reach_and_drag"
+    # The Colosseum's object colour targets (colosseum/assets/configs/reach_and_drag.yaml,
+    # manip_obj_color / recv_obj_color: stick / cube), one tuple of our geoms per target
+    # shape, and its distractor count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": ((STICK,),),
+        "receiver": ((CUBE,),),
+    }
+    colosseum_distractors: ClassVar[int] = 2
     nq: ClassVar[int] = 17  # cube free joint [7]; stick free joint [7]; target x, y; variation
     num_variations: ClassVar[int] = len(COLORS)
     variation_names: ClassVar[tuple[str, ...]] = tuple(name for name, _ in COLORS)

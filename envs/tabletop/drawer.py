@@ -144,6 +144,21 @@ class OpenDrawer:
     handle_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
 
     name: ClassVar[str] = "open_drawer"
+    # The Colosseum's object colour targets (colosseum/assets/configs/open_drawer.yaml,
+    # manip_obj_color / recv_obj_color: drawer_frame, drawer_legs, drawer_bottom,
+    # drawer_middle, drawer_top), one tuple of our geoms per target shape, and its
+    # distractor count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": (
+            ("chest_top", "chest_side_left", "chest_side_right", "chest_back"),
+            ("chest_plinth",),
+        )
+        + tuple(
+            tuple(g for g in visible_geoms() if g.startswith(f"drawer_{d}_"))
+            for d in ("bottom", "middle", "top")
+        )
+    }
+    colosseum_distractors: ClassVar[int] = 2
     # chest x, y, yaw; openings of the bottom, middle, top drawers; variation index
     nq: ClassVar[int] = 7
     num_variations: ClassVar[int] = len(DRAWERS)

@@ -152,6 +152,15 @@ class MoveHanger:
     rack_rgb: tuple[float, float, float] = (0.6, 0.45, 0.3)
 
     name: ClassVar[str] = "move_hanger"
+    # The Colosseum's object colour targets (colosseum/assets/configs/move_hanger.yaml,
+    # manip_obj_color / recv_obj_color: clothes_hanger_visual0 / the rack's six shapes, our
+    # two rails and four posts one each), one tuple of our geoms per target shape, and its
+    # distractor count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": (HANGER_GEOMS,),
+        "receiver": tuple((g,) for g in RACK_GEOMS),
+    }
+    colosseum_distractors: ClassVar[int] = 4
     # RLBench's ``NothingGrasped``: the hanger is let go at success (``envs.tabletop.grasp``).
     must_release: ClassVar[tuple[str, ...]] = (HANGER,)
     nq: ClassVar[int] = 10  # hanger free joint [7]; rack x, y, yaw

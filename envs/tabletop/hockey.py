@@ -163,6 +163,15 @@ class Hockey:
     goal_rgb: tuple[float, float, float] = (0.9, 0.9, 0.9)
 
     name: ClassVar[str] = "hockey"
+    # The Colosseum's object colour targets (colosseum/assets/configs/hockey.yaml,
+    # manip_obj_color / recv_obj_color: hockey_stick / hockey_ball (the goal is not
+    # recoloured)), one tuple of our geoms per target shape, and its distractor count
+    # (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": ((STICK, BLADE),),
+        "receiver": ((BALL,),),
+    }
+    colosseum_distractors: ClassVar[int] = 2
     # RLBench's ``GraspedCondition``: the stick is held at success (``envs.tabletop.grasp``).
     must_hold: ClassVar[tuple[str, ...]] = (STICK,)
     nq: ClassVar[int] = 16  # ball free joint [7]; stick free joint [7]; goal x, y

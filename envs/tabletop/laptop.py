@@ -114,6 +114,14 @@ class CloseLaptopLid:
     lid_rgb: tuple[float, float, float] = (0.6, 0.62, 0.66)
 
     name: ClassVar[str] = "close_laptop_lid"
+    # The Colosseum's object colour targets (colosseum/assets/configs/close_laptop_lid.yaml,
+    # manip_obj_color / recv_obj_color: base_visual, lid_visual, laptop_holder: ours has no
+    # holder), one tuple of our geoms per target shape, and its distractor count
+    # (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": ((BASE,), (LID,))
+    }
+    colosseum_distractors: ClassVar[int] = 2
     nq: ClassVar[int] = 4  # base x, y, yaw; lid angle
     max_angle: ClassVar[float] = float(np.deg2rad(135.0))  # the lid hinge's open stop
 

@@ -172,6 +172,15 @@ class MeatOnGrill:
     grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
 
     name: ClassVar[str] = "meat_on_grill"
+    # The Colosseum's object colour targets (colosseum/assets/configs/meat_on_grill.yaml,
+    # manip_obj_color / recv_obj_color: chicken_visual, steak_visual / grill_visual), one
+    # tuple of our geoms per target shape, and its distractor count (num_objects over its
+    # spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": tuple((m,) for m in MEATS),
+        "receiver": (GRILL_GEOMS,),
+    }
+    colosseum_distractors: ClassVar[int] = 2
     # RLBench's ``NothingGrasped``: no meat is held at success (``envs.tabletop.grasp``).
     must_release: ClassVar[tuple[str, ...]] = MEATS
     nq: ClassVar[int] = 18  # chicken, steak free joints [7 + 7]; grill x, y, yaw; variation

@@ -189,6 +189,15 @@ class ScoopWithSpatula:
     solver_iterations: int = 10
 
     name: ClassVar[str] = "scoop_with_spatula"
+    # The Colosseum's object colour targets
+    # (colosseum/assets/configs/scoop_with_spatula.yaml, manip_obj_color / recv_obj_color:
+    # spatula_visual / Cuboid), one tuple of our geoms per target shape, and its distractor
+    # count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {
+        "object": (SPATULA_GEOMS,),
+        "receiver": ((CUBE,),),
+    }
+    colosseum_distractors: ClassVar[int] = 2
     # RLBench's ``GraspedCondition``: the spatula is held at success (``envs.tabletop.grasp``).
     must_hold: ClassVar[tuple[str, ...]] = (SPATULA,)
     nq: ClassVar[int] = 14  # cube free joint [7]; spatula free joint [7]

@@ -65,7 +65,11 @@ class Task(Protocol):
     (``envs.tabletop.variation``) has ``num_variations``, ``variation_names``, a
     ``variation`` field (-1 drawn per episode), ``index(q)`` (the episode's variation,
     kept in ``q``), ``instructions(k)`` (variation ``k``'s paraphrases) and, when its look
-    depends on the variation, ``episode_look(mj_model, q, render_variation)``.
+    depends on the variation, ``episode_look(mj_model, q, render_variation)``. A task of
+    The Colosseum declares its factors' targets: ``colosseum_parts`` (its config's
+    ``manip_obj_color`` / ``recv_obj_color`` shapes as our geom names, per role "object"
+    / "receiver") and ``colosseum_distractors`` (its distractor count); ``lab.suites``
+    derives the factor suites from them.
     """
 
     name: ClassVar[str]
@@ -140,6 +144,12 @@ class SlideBlockToTarget:
     target_rgb: tuple[float, float, float] = (0.15, 0.7, 0.2)
 
     name: ClassVar[str] = "slide_block_to_target"
+    # The Colosseum's object colour targets
+    # (colosseum/assets/configs/slide_block_to_target.yaml, manip_obj_color /
+    # recv_obj_color: block), one tuple of our geoms per target shape, and its distractor
+    # count (num_objects over its spawn boundaries).
+    colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {"object": ((BLOCK,),)}
+    colosseum_distractors: ClassVar[int] = 2
     nq: ClassVar[int] = 9  # block free joint [7], target x and y
     num_candidates: ClassVar[int] = (
         16  # target draws per episode; the first at a valid distance is kept
