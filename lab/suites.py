@@ -377,11 +377,17 @@ def geom_ids(env: Any, task: str, role: str) -> tuple[int, ...]:
     roles = TASK_GEOMS[task]
     if role not in roles:
         raise ValueError(f"unknown geom role {role!r}; roles: {sorted(roles)}")
+    return _name_ids(env, roles[role], f"{task} (TASK_GEOMS[{task!r}][{role!r}])")
+
+
+def _name_ids(env: Any, names: Sequence[str], where: str) -> tuple[int, ...]:
+    """Ids of the geoms ``names`` in ``env.mj_model``; ValueError naming ``where`` the
+    names came from when one is missing."""
     ids = []
-    for name in roles[role]:
+    for name in names:
         gid = mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, name)
         if gid < 0:
-            raise ValueError(f"{task} has no geom {name!r} (TASK_GEOMS[{task!r}][{role!r}])")
+            raise ValueError(f"no geom {name!r} in the scene: {where}")
         ids.append(int(gid))
     return tuple(ids)
 
@@ -535,17 +541,13 @@ def pusht_camera_noise(env: Any) -> Suite:
     return Suite("pusht-camera-noise", "pusht", "camera noise (0 < M < 1)", conditions)
 
 
-def _name_ids(env: Any, names: Sequence[str]) -> tuple[int, ...]:
-    return tuple(int(mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n)) for n in names)
-
-
 def _parts_colour(env: Any, task: str, role: str) -> perturb.PaletteColour | None:
     """The Colosseum's object colour of ``role`` ("object" or "receiver"): one palette
     draw per target shape (``COLOSSEUM_PARTS``); a task without parts draws one colour
     for the role's geoms; None when the task has no such role."""
     parts = COLOSSEUM_PARTS.get(task, {}).get(role)
     if parts:
-        ids = _name_ids(env, _flat(parts))
+        ids = _name_ids(env, _flat(parts), f"{task}'s colosseum_parts[{role!r}]")
         index = tuple(i for i, part in enumerate(parts) for _ in part)
         return perturb.PaletteColour(ids, parts=index)
     if role == "receiver":
@@ -559,7 +561,8 @@ def _kept_clear(env: Any, task: str, spares: tuple[int, ...]) -> tuple[int, ...]
     and fixtures), where the episode starts them (RLBench's spawn collision check)."""
     mj = env.mj_model
     skip = set(spares) | set(geom_ids(env, task, "table"))
-    skip |= set(_name_ids(env, tabletop_scene.ROOM_GEOMS)) if isinstance(env, Tabletop) else set()
+    if isinstance(env, Tabletop):
+        skip |= set(_name_ids(env, tabletop_scene.ROOM_GEOMS, "the tabletop room"))
     robot_root = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "panda_link0")
     out = []
     for g in range(mj.ngeom):
