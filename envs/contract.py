@@ -156,7 +156,7 @@ def contract(name: str, **overrides: Any) -> dict[str, Any]:
     out = {
         "env": name,
         "family": fam,
-        "cameras": list(getattr(env, "camera_names", ())) if "rgb" in observation else [],
+        "cameras": list(env.camera_names) if "rgb" in observation else [],
         "control_hz": round(1.0 / dt, 6),
         "observation": observation,
         "action": {"shape": [env.action_size], "dtype": "float32", **action},

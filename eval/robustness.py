@@ -84,6 +84,7 @@ from lab import cli, runs, suites
 from lab.policy import load_policy
 from mjxrobust import memory, perturb, sharding
 from mjxrobust import metrics as metrics_lib
+from mjxrobust.env import check_env
 from mjxrobust.policy_rollout import (
     ChunkSpec,
     host_chunk_rollout,
@@ -234,8 +235,7 @@ class PerturbationWrapper(Wrapper):
 
     def __init__(self, env: Env, sample_fn: SampleFn):
         super().__init__(env)
-        if not callable(getattr(env, "observe", None)):
-            raise TypeError(f"{type(env).__name__} has no observe(data, info) to re-render with")
+        check_env(env, "PerturbationWrapper")  # it re-renders with observe(data, info)
         self.sample_fn = sample_fn
 
     def reset(self, rng: jax.Array) -> State:
@@ -269,8 +269,7 @@ def perturbed_obs(state: State) -> dict[str, Any]:
 def make_suite_sample_fn(suite: suites.Suite, num_cams: int, cond: jax.Array) -> SampleFn:
     """``sample_fn`` of condition ``cond`` (a traced index) of the suite, via ``lax.switch``."""
     branches = [
-        (lambda key, base, xpos, c=c: c.sample(key, base, num_cams, xpos))
-        for c in suite.conditions
+        (lambda key, base, xpos, c=c: c.sample(key, base, num_cams, xpos)) for c in suite.conditions
     ]
 
     def sample_fn(key: jax.Array, base: Any, geom_xpos: jax.Array | None = None):
@@ -386,7 +385,7 @@ def make_eval_fn(
     (traced in like a run's; a torch policy takes ``HostLoopEval``).
     """
     spec = chunk_spec(run)
-    num_cams = len(getattr(env, "camera_names", ()))
+    num_cams = len(env.camera_names)
     _check_cameras(run, env, suite, num_video)
     obs_fn = perturbed_obs if suite.has_masks else None
     jax_outside = isinstance(run, outside.LoadedOutside)
@@ -436,7 +435,7 @@ class HostLoopEval:
         _check_cameras(run, env, suite, num_video)
         self.spec, self.steps, self.action_size = run.spec, steps, env.action_size
         self.policy_call = outside.torch_call(run.policy, batch_dims=2)
-        num_cams = len(getattr(env, "camera_names", ()))
+        num_cams = len(env.camera_names)
         obs_fn = perturbed_obs if suite.has_masks else None
         task = task_of(run)
 
@@ -510,8 +509,7 @@ def make_frames_fn(env: Env, masked: bool) -> Callable:
     observations of the rollout (the renderer is a pure function of qpos and
     the variation). Needs the env's ``render_qpos(qpos, variation)``.
     """
-    if not callable(getattr(env, "render_qpos", None)):
-        raise ValueError(f"{type(env).__name__} has no render_qpos(qpos, variation) for videos")
+    check_env(env, "videos")  # frames from render_qpos(qpos, variation)
 
     def episode(qpos, variation, faults):
         def frame(q, t):
@@ -814,7 +812,7 @@ def _evaluate_suite(cfg: RobustnessConfig, loaded: list, out_dir, progress: bool
     bar.close()
     steps = cfg.steps or envs[0].config.episode_steps
     result = report.results_dict(cfg, suite, loaded, per_run, steps,
-                                 coverage=getattr(envs[0], "coverage_method", None))  # fmt: skip
+                                 coverage=envs[0].coverage_method)  # fmt: skip
     made = {getattr(e.config, "mechanics", None) for e in envs}
     if len(made) > 1:
         raise ValueError(f"the runs' envs step different mechanics {sorted(map(str, made))}; "

@@ -160,7 +160,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     batch = _batch_size(cfg, env, steps)
     config = {"collect": {k: str(v) for k, v in dataclasses.asdict(cfg).items()}}
     config["env_config"] = dataclasses.asdict(env.config)
-    coverage_method = getattr(env, "coverage_method", None)
+    coverage_method = env.coverage_method
     if coverage_method is not None:  # how the stored coverage figures were computed
         config["coverage"] = coverage_method
     start = time.perf_counter()

@@ -53,6 +53,7 @@ from mjxrobust.data.batches import (
     per_task_batch_size,
     render_stored_frames,
 )
+from mjxrobust.env import ProprioFromQpos, TargetActions
 from mjxrobust.fileio import atomic_write_json, atomic_write_text, read_json
 from mjxrobust.logging import (
     JsonlLogger,
@@ -198,7 +199,7 @@ def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
                 "without them cannot train here); collect demos with `python -m train.collect`"
             )
     arrays = seq_lib.to_device(store.steps, ["qpos", "action"])
-    if hasattr(env, "action_from_target"):
+    if isinstance(env, TargetActions):
         stored_mode = store.config.get("env_config", {}).get("action_mode", "absolute")
         if stored_mode != "absolute":
             raise ValueError(
@@ -209,7 +210,7 @@ def task_arrays(cfg: ExperimentConfig, store, env) -> dict[str, Any]:
         arrays["action"] = to_action(arrays["qpos"], arrays["action"])
     # Otherwise the expert acted in the env's own action space: the stored actions are it.
     if cfg.obs_mode != "image":
-        if hasattr(env, "proprio_from_qpos"):
+        if isinstance(env, ProprioFromQpos):
             # Recomputed from the stored states, so one store serves every observation mode.
             proprio = jax.jit(jax.vmap(jax.vmap(env.proprio_from_qpos)))(arrays["qpos"])
         else:
@@ -549,7 +550,7 @@ def evaluate(
     seconds = time.perf_counter() - t0
     ep = {k: np.concatenate([p[k] for p in parts])[: cfg.eval.episodes] for k in parts[0]}
     summary = collect_lib.summarize_episodes(ep)
-    if getattr(env, "coverage_method", None) is not None:  # how the coverage was computed
+    if env.coverage_method is not None:  # how the coverage was computed
         summary["coverage"] = env.coverage_method
     summary.update(
         episodes=int(cfg.eval.episodes),

@@ -92,11 +92,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
 from envs.insertion import scene, variants
 from mjxrobust import render as render_lib
+from mjxrobust.env import MjxEnv
 from mjxrobust.metrics import wrap_angle
 
 CAMERA_NAMES = ("view1", "view2")
@@ -253,11 +254,11 @@ def outcome(
     return success.astype(jnp.float32), left.astype(jnp.float32), too_hard.astype(jnp.float32)
 
 
-class Insertion(Env):
+class Insertion(MjxEnv):
     """Through-hole insertion as a brax ``Env`` over an MJX model (unbatched).
 
-    ``sys`` is the MJX model (brax's name, so ``DomainRandomizationVmapWrapper``
-    can swap in a batched model, e.g. ``stack_models`` of several layouts).
+    ``model`` (brax's ``sys``) may be swapped for a batched model, e.g. ``stack_models`` of
+    several layouts, by brax's ``DomainRandomizationVmapWrapper``.
     """
 
     def __init__(self, config: InsertionConfig | None = None):
@@ -265,12 +266,7 @@ class Insertion(Env):
         self.config.validate()
         c = self.config
         self.object_spec, self.board_spec = variants.variant(c.part, c.layout, c.block)
-        self.mj_model = build_mj_model(c)
-        sim_dt = float(self.mj_model.opt.timestep)
-        self.n_substeps = round(c.control_dt / sim_dt)
-        if abs(self.n_substeps * sim_dt - c.control_dt) > 1e-9:
-            raise ValueError(f"control_dt must be a multiple of the physics step {sim_dt}")
-        self.sys = mjx.put_model(self.mj_model)
+        self.init_sim(build_mj_model(c), c.control_dt, CAMERA_NAMES, c.height, c.width, c.render)
         self._qadr = np.asarray(
             [self.mj_model.jnt_qposadr[self.mj_model.joint(j).id] for j in JOINTS]
         )
@@ -280,22 +276,11 @@ class Insertion(Env):
         s = self.mj_model.sensor
         self._force_adr = int(self.mj_model.sensor_adr[s("ft_force").id])
         self._torque_adr = int(self.mj_model.sensor_adr[s("ft_torque").id])
-        self.camera_names = CAMERA_NAMES
-        self.cameras = (
-            render_lib.make_cameras(self.mj_model, CAMERA_NAMES, c.height, c.width, textures=False)
-            if c.render
-            else None
-        )
         self.insert_depth = float(self.board_spec.insert_depth)
         # The insertion pose as (x, y, z, roll, pitch, yaw) in the world frame.
         self.target_pose = jnp.asarray([0.0, 0.0, -self.insert_depth, 0.0, 0.0, 0.0])
         self.action_scale = jnp.asarray(ACTION_SCALE, jnp.float32)
         self.stiffness = np.asarray(self.mj_model.actuator_gainprm[:, 0])  # [4] kp per axis
-
-    @property
-    def model(self) -> mjx.Model:
-        """The MJX model (alias of ``sys``)."""
-        return self.sys
 
     # -- brax Env API -----------------------------------------------------------------
 
@@ -310,10 +295,6 @@ class Insertion(Env):
     @property
     def action_size(self) -> int:
         return 4
-
-    @property
-    def backend(self) -> str:
-        return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
         """An episode from ``config.start_height`` (distributions in ``sample_init``)."""
@@ -339,19 +320,14 @@ class Insertion(Env):
     def state_at(self, tool_q: jax.Array, info: dict[str, Any]) -> State:
         """A resting state with TCP at ``tool_q`` [4] = (x, y, z, yaw), target = pose."""
         qpos = jnp.zeros(self.mj_model.nq).at[self._qadr].set(tool_q)
-        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=tool_q)
-        data = mjx.forward(self.sys, data)
+        data = mjx.make_data(self.model).replace(qpos=qpos, ctrl=tool_q)
+        data = mjx.forward(self.model, data)
         return self._finish(data, info, done=jnp.zeros(()), prev_done=jnp.zeros(()))
 
     def step(self, state: State, action: jax.Array) -> State:
         """Moves the target pose by ``action`` (see module doc) for one control step."""
         data = state.pipeline_state
-        data = data.replace(ctrl=self.target_from_action(data.ctrl, action))
-
-        def substep_body(d, _):
-            return mjx.step(self.sys, d), None
-
-        data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
+        data = self.advance(data.replace(ctrl=self.target_from_action(data.ctrl, action)))
         info = dict(state.info, step=state.info["step"] + 1)
         return self._finish(data, info, done=state.done, prev_done=state.done)
 
@@ -422,20 +398,20 @@ class Insertion(Env):
     def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:
         """The variant's own look: geom colours of the model, default light, no camera offsets.
 
-        Colours are read from ``sys.geom_rgba`` (the scene's geoms have no
+        Colours are read from ``model.geom_rgba`` (the scene's geoms have no
         materials), so under a batched model of several layouts each env renders
         its own layout's colours.
         """
         del key  # the nominal look is deterministic; perturbation suites sample their own
         var = render_lib.default_variation(self.mj_model, len(CAMERA_NAMES))
-        rgb = jnp.asarray(self.sys.geom_rgba)[:, :3].astype(jnp.float32)
+        rgb = jnp.asarray(self.model.geom_rgba)[:, :3].astype(jnp.float32)
         return var.replace(geom_rgb=rgb, geom_rgb2=0.6 * rgb)
 
     def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
         """Observation dict: ``rgb`` (with render), ``proprio``, ``twist``, ``force``."""
         obs: dict[str, jax.Array] = {}
         if self.config.render:
-            obs["rgb"] = render_lib.render(self.sys, data, self.cameras, info["variation"]).rgb
+            obs["rgb"] = self.render(data, info["variation"]).rgb
         obs["proprio"] = self.observed_pose(self.relative_pose(data), info["pose_error"])
         obs["twist"] = self.twist(data)
         obs["force"] = self.wrench(data)
@@ -444,10 +420,8 @@ class Insertion(Env):
     def _finish(
         self, data: mjx.Data, info: dict[str, Any], done: jax.Array, prev_done: jax.Array
     ) -> State:
-        # mjx.step leaves geom/camera poses at the pre-integration qpos: refresh them
-        # so the rendered frames match the reported pose.
-        if self.config.render:
-            data = mjx.camlight(self.sys, mjx.kinematics(self.sys, data))
+        # ``data`` is at its qpos (``mjx.forward`` at a start, ``advance`` after a step):
+        # poses, frames and the F/T reading all belong to the reported state.
         obs = self.observe(data, info)
         rel = self.relative_pose(data)  # the true pose: reward, success and failure
         success, left, too_hard = outcome(rel, obs["force"], self.config)

@@ -35,11 +35,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
 from envs.pusht import geometry, look, mechanics
 from mjxrobust import render as render_lib
+from mjxrobust.env import MjxEnv
 from mjxrobust.metrics import wrap_angle
 
 XML_PATH = pathlib.Path(__file__).with_name("pusht.xml")
@@ -153,7 +154,7 @@ def default_config() -> PushTConfig:
     return PushTConfig()
 
 
-class PushT(Env):
+class PushT(MjxEnv):
     """Push-T as a brax ``Env`` over an MJX model (unbatched; vmap it or use brax wrappers)."""
 
     # How ``metrics["coverage"]`` is computed, recorded beside the figures made from it.
@@ -162,14 +163,16 @@ class PushT(Env):
     def __init__(self, config: PushTConfig | None = None):
         self.config = config or default_config()
         self.config.validate()
-        self.mj_model = mujoco.MjModel.from_xml_path(str(XML_PATH))
-        if self.config.mechanics == "gym-pusht":
-            self.mj_model.opt.timestep = mechanics.DT
-        sim_dt = float(self.mj_model.opt.timestep)
-        self.n_substeps = round(self.config.control_dt / sim_dt)
-        if abs(self.n_substeps * sim_dt - self.config.control_dt) > 1e-9:
-            raise ValueError(f"control_dt must be a multiple of the physics step {sim_dt}")
-        self.model = mjx.put_model(self.mj_model)
+        c = self.config
+        mj_model = mujoco.MjModel.from_xml_path(str(XML_PATH))
+        if c.mechanics == "gym-pusht":
+            mj_model.opt.timestep = mechanics.DT
+        self.gym_look = c.look == "gym-pusht"
+        # gym-pusht's look draws its own frame: no ray-cast cameras then.
+        cameras = ("scene",) if self.gym_look else CAMERA_NAMES
+        self.init_sim(
+            mj_model, c.control_dt, cameras, c.height, c.width, c.render and not self.gym_look
+        )
         self._qadr = {
             name: int(self.mj_model.jnt_qposadr[self.mj_model.joint(name).id])
             for name in ("block_x", "block_y", "block_yaw", "tool_x", "tool_y")
@@ -177,19 +180,6 @@ class PushT(Env):
         self._dofadr = {
             name: int(self.mj_model.jnt_dofadr[self.mj_model.joint(name).id]) for name in self._qadr
         }
-        self.gym_look = self.config.look == "gym-pusht"
-        self.camera_names = ("scene",) if self.gym_look else CAMERA_NAMES
-        self.cameras = (
-            render_lib.make_cameras(
-                self.mj_model,
-                CAMERA_NAMES,
-                self.config.height,
-                self.config.width,
-                textures=False,
-            )
-            if self.config.render and not self.gym_look
-            else None
-        )
         self.goal_pose = jnp.asarray(GOAL_POSE, jnp.float32)
 
     # -- brax Env API -----------------------------------------------------------------
@@ -208,10 +198,6 @@ class PushT(Env):
     @property
     def action_size(self) -> int:
         return 2
-
-    @property
-    def backend(self) -> str:
-        return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
         """Draws block and tool poses (distributions in ``sample_init``) and renders."""
@@ -247,13 +233,11 @@ class PushT(Env):
         ctrl = jnp.clip(self.target_from_action(data.qpos, action), -WORKSPACE, WORKSPACE)
         data = data.replace(ctrl=ctrl)
         if self.config.mechanics == "gym-pusht":
+            # gym-pusht's mechanics set qpos directly: poses follow by kinematics.
             data = self._step_gym_pusht(data)
+            data = self.poses_at_qpos(data) if self.cameras is not None else data
         else:
-
-            def substep_body(d, _):
-                return mjx.step(self.model, d), None
-
-            data, _ = jax.lax.scan(substep_body, data, None, length=self.n_substeps)
+            data = self.advance(data)
         info = dict(state.info, step=state.info["step"] + 1)
         info["block_pose"] = self.block_pose(data.qpos)
         info["tool_pos"] = self.tool_pos(data.qpos)
@@ -341,7 +325,8 @@ class PushT(Env):
         return jnp.maximum(dp / self.config.success_pos_tol, dr / self.config.success_rot_tol)
 
     def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:
-        """The training look: colours of the MJCF, default light, no camera offsets."""
+        """The training look: colours of the MJCF, default light, no camera offsets (two
+        cameras' entries, under gym-pusht's look too)."""
         del key  # the nominal look is deterministic; perturbation suites sample their own
         return render_lib.default_variation(self.mj_model, len(CAMERA_NAMES))
 
@@ -357,8 +342,7 @@ class PushT(Env):
                 depth=jnp.full((c, h, w), jnp.inf, jnp.float32),
                 seg=jnp.full((c, h, w), -1, jnp.int32),
             )
-        data = self._refresh_poses(mjx.make_data(self.model).replace(qpos=qpos))
-        return render_lib.render(self.model, data, self.cameras, variation)
+        return super().render_qpos(qpos, variation)
 
     def gym_pusht_frame(self, qpos: jax.Array) -> jax.Array:
         """gym-pusht's observation frame [H, W, 3] uint8 of the state at ``qpos``."""
@@ -377,8 +361,7 @@ class PushT(Env):
         if self.config.render and self.gym_look:
             obs["rgb"] = self.gym_pusht_frame(data.qpos)[None]
         elif self.config.render:
-            frames = render_lib.render(self.model, data, self.cameras, info["variation"])
-            obs["rgb"] = frames.rgb
+            obs["rgb"] = self.render(data, info["variation"]).rgb
         if self.config.obs_mode != "image":
             obs["proprio"] = self.proprio_from_qpos(data.qpos)
         return obs
@@ -392,14 +375,9 @@ class PushT(Env):
         x, y, yaw = self.block_pose(qpos)
         return jnp.concatenate([tool, jnp.stack([x, y, jnp.cos(yaw), jnp.sin(yaw)])])
 
-    def _refresh_poses(self, data: mjx.Data) -> mjx.Data:
-        """Geom and camera poses at ``data.qpos`` (what the cameras must see)."""
-        return mjx.camlight(self.model, mjx.kinematics(self.model, data))
-
     def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
-        # mjx.step leaves geom/camera poses at the pre-integration qpos: refresh
-        # them so the rendered frames match the reported poses.
-        data = self._refresh_poses(data) if self.cameras is not None else data
+        # ``data``'s poses are at its qpos (``mjx.forward`` at a start, ``advance`` or
+        # kinematics after a step), so the frames match the reported poses.
         err = self.normalised_error(info["block_pose"], info["target_pose"])
         cov = geometry.coverage(info["block_pose"], info["target_pose"])
         success = (err < 1.0).astype(jnp.float32)

@@ -56,13 +56,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from mujoco import mjx
 
 from envs.tabletop import grasp, robot, scene, tasks
 from envs.tabletop import variation as variation_lib
 from mjxrobust import render as render_lib
-from mjxrobust import sim
+from mjxrobust.env import MjxEnv
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,10 +151,10 @@ def quat_canonical(q: jax.Array) -> jax.Array:
     return jnp.where(q[0] < 0.0, -q, q)
 
 
-class Tabletop(Env):
+class Tabletop(MjxEnv):
     """A tabletop task as a brax ``Env`` over an MJX model (unbatched).
 
-    ``sys`` is the MJX model (brax's name), ``ids`` the robot's addresses,
+    ``ids`` are the robot's addresses,
     ``controller`` the differential-IK settings of the action.
     """
 
@@ -177,9 +177,9 @@ class Tabletop(Env):
         self.instructions: tuple[str, ...] = sum(per_variation, ())
         self._paraphrases = np.asarray([len(p) for p in per_variation], np.int32)
         self._offsets = np.concatenate([[0], np.cumsum(self._paraphrases)[:-1]]).astype(np.int32)
-        self.mj_model = build_mj_model(self.task)
-        self.n_substeps = round(c.control_dt / robot.TIMESTEP)
-        self.sys = mjx.put_model(self.mj_model)
+        base = tuple(c.cameras) or tuple(getattr(self.task, "cameras", scene.CAMERA_ORDER))
+        cameras = base + ((scene.OVERHEAD,) if c.overhead else ())
+        self.init_sim(build_mj_model(self.task), c.control_dt, cameras, c.height, c.width, c.render)
         self.ids = robot.robot_ids(self.mj_model)
         self.controller = robot.ControllerConfig()
         robot_qpos = self.ids.arm_qpos + self.ids.finger_qpos
@@ -188,25 +188,11 @@ class Tabletop(Env):
                 f"task {self.task.name!r}: expected the robot's joints at qpos[:{robot.NQ}] and "
                 f"{self.task.nq} task coordinates after them, got nq={self.mj_model.nq}"
             )
-        base = tuple(c.cameras) or tuple(getattr(self.task, "cameras", scene.CAMERA_ORDER))
-        self.camera_names = base + ((scene.OVERHEAD,) if c.overhead else ())
-        self.cameras = (
-            render_lib.make_cameras(
-                self.mj_model, self.camera_names, c.height, c.width, textures=False
-            )
-            if c.render
-            else None
-        )
         self.rest_qpos = np.asarray(robot.REST_Q + (0.0, 0.0), np.float32)  # fingers closed
         hold = tuple(getattr(self.task, "must_hold", ()))
         release = tuple(getattr(self.task, "must_release", ()))
         self.hold_ids = grasp.grasp_ids(self.mj_model, hold) if hold else None
         self.release_ids = grasp.grasp_ids(self.mj_model, release) if release else None
-
-    @property
-    def model(self) -> mjx.Model:
-        """The MJX model (alias of ``sys``)."""
-        return self.sys
 
     # -- brax Env API -----------------------------------------------------------------
 
@@ -221,10 +207,6 @@ class Tabletop(Env):
     @property
     def action_size(self) -> int:
         return 7
-
-    @property
-    def backend(self) -> str:
-        return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
         """An episode: the arm at ``robot.REST_Q`` with the gripper closed, a random layout."""
@@ -261,18 +243,16 @@ class Tabletop(Env):
             instruction = jnp.asarray(self._offsets)[k]
         variation = self.episode_look(task_q, variation)
         qpos = jnp.concatenate([jnp.asarray(self.rest_qpos), task_q])
-        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=jnp.asarray(self.rest_qpos))
+        data = mjx.make_data(self.model).replace(qpos=qpos, ctrl=jnp.asarray(self.rest_qpos))
         # Kinematics only (no collision pass): contacts are found by the first
         # mjx.step, and a reset compiles in seconds instead of tens of seconds. Poses
-        # at qpos, as ``sim.advance`` leaves them after a step.
-        data = mjx.kinematics(self.sys, data)
+        # at qpos, as ``advance`` leaves them after a step.
+        data = self.poses_at_qpos(data)
         # No contact is known before the first step: every slot inactive, so a reset
         # state holds nothing (``envs.tabletop.grasp``).
         contact = data._impl.contact
         contact = contact.replace(dist=jnp.ones_like(contact.dist))
         data = data.replace(_impl=data._impl.replace(contact=contact))
-        if self.config.render:
-            data = mjx.camlight(self.sys, data)
         info = {
             "variation": variation,
             "step": jnp.zeros((), jnp.int32),
@@ -293,9 +273,9 @@ class Tabletop(Env):
         """Joint targets from ``action`` (module doc), then ``n_substeps`` physics steps."""
         data = state.pipeline_state
         ctrl = robot.ee_delta_to_joint_targets(
-            self.sys, data, action, self.ids, self.controller, poses_at_qpos=True
+            self.model, data, action, self.ids, self.controller, poses_at_qpos=True
         )
-        data = sim.advance(self.sys, data.replace(ctrl=ctrl), self.n_substeps)
+        data = self.advance(data.replace(ctrl=ctrl))
         info = dict(state.info, step=state.info["step"] + 1)
         return self._finish(data, info, done=state.done)
 
@@ -306,15 +286,11 @@ class Tabletop(Env):
         """The task's coordinates ``qpos[robot.NQ:]`` (``tasks.Task``)."""
         return qpos[robot.NQ :]
 
-    def render_qpos(self, qpos: jax.Array, variation: render_lib.RenderVariation):
-        """Renders the cameras at generalised positions ``qpos`` (e.g. stored demo states):
-        the arm, block and target all live in ``qpos``."""
-        if self.cameras is None:
-            raise ValueError("this env was built with render=False; build it with render=True")
-        data = mjx.kinematics(self.sys, mjx.make_data(self.sys).replace(qpos=qpos))
-        data = mjx.camlight(self.sys, data)
-        variation = self.episode_look(self.task_q(qpos), variation)
-        return render_lib.render(self.sys, data, self.cameras, variation)
+    def look_at(
+        self, qpos: jax.Array, variation: render_lib.RenderVariation
+    ) -> render_lib.RenderVariation:
+        """``episode_look`` of the task's coordinates in ``qpos`` (``render_qpos``)."""
+        return self.episode_look(self.task_q(qpos), variation)
 
     def proprio(self, data: mjx.Data) -> jax.Array:
         """TCP position [3], quaternion [4] (w >= 0) and finger opening [1]."""
@@ -333,22 +309,17 @@ class Tabletop(Env):
             ok = ok * grasp.nothing_grasped(data, self.release_ids)
         return ok
 
-    def default_variation(self, key: jax.Array) -> render_lib.RenderVariation:
-        """The nominal look: the model's materials, default light, no camera offsets."""
-        del key  # deterministic; perturbation suites sample their own
-        return render_lib.default_variation(self.mj_model, len(self.camera_names))
-
     def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
         """Observation dict: ``rgb`` (with render), ``proprio``, ``joints``."""
         obs: dict[str, jax.Array] = {}
         if self.config.render:
-            obs["rgb"] = render_lib.render(self.sys, data, self.cameras, info["variation"]).rgb
+            obs["rgb"] = self.render(data, info["variation"]).rgb
         obs["proprio"] = self.proprio(data)
         obs["joints"] = data.qpos[np.asarray(self.ids.arm_qpos + self.ids.finger_qpos)]
         return obs
 
     def _finish(self, data: mjx.Data, info: dict[str, Any], done: jax.Array) -> State:
-        # ``data``'s poses are at its qpos (``state_at``, ``sim.advance``), so frames and
+        # ``data``'s poses are at its qpos (``state_at``, ``advance``), so frames and
         # proprio match the reported state.
         q = self.task_q(data.qpos)
         success = self.success(data)
