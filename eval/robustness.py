@@ -95,6 +95,8 @@ from mjxrobust.rollout import episode_keys
 # fold_in stream of an episode key that draws its perturbation (the env's own
 # reset uses the key itself, so perturbed and nominal episodes start alike).
 PERTURB_STREAM = 0x9E37
+# fold_in stream that draws its physical variation (``mjxrobust.physics``).
+PHYSICS_STREAM = 0x5EED
 FAULTS = "camera_faults"
 # Per-episode results, in report order.
 METRICS = (
@@ -109,6 +111,7 @@ METRICS = (
 )
 
 SampleFn = Callable[[jax.Array, Any, Any], tuple[Any, jax.Array, jax.Array]]
+PhysicsFn = Callable[[jax.Array, Any], Any]
 # What is evaluated: a run directory of ours, or a policy trained elsewhere.
 Evaluated = runs.LoadedRun | outside.LoadedOutside
 # Default cap on the episodes of one jitted call when conditions are batched
@@ -230,13 +233,24 @@ class PerturbationWrapper(Wrapper):
     to ``state.info["camera_faults"]`` (``perturb.CameraFaults``), advanced every
     step, for ``perturbed_obs`` to apply between env and policy. The wrapped
     env must offer ``observe(data, info) -> obs``.
+
+    With ``physics_fn(key, nominal) -> PhysicsVariation`` (``mjxrobust.physics``, drawn
+    from the episode key's ``PHYSICS_STREAM``) the episode also gets its own object
+    sizes, frictions and masses: the env's ``with_physics(state, physics)`` keeps them
+    in its state, and its steps and renders use the model they give.
     """
 
-    def __init__(self, env: Env, sample_fn: SampleFn):
+    def __init__(self, env: Env, sample_fn: SampleFn, physics_fn: PhysicsFn | None = None):
         super().__init__(env)
         if not callable(getattr(env, "observe", None)):
             raise TypeError(f"{type(env).__name__} has no observe(data, info) to re-render with")
+        if physics_fn is not None and not callable(getattr(env, "with_physics", None)):
+            raise TypeError(
+                f"{type(env).__name__} has no with_physics(state, physics): it cannot take "
+                "physical factors (object size, friction, mass)"
+            )
         self.sample_fn = sample_fn
+        self.physics_fn = physics_fn
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
@@ -248,6 +262,10 @@ class PerturbationWrapper(Wrapper):
             mask=mask, noise_scale=noise_scale, key=k_noise, step=jnp.zeros((), jnp.int32)
         )
         info = dict(state.info, variation=variation, **{FAULTS: faults})
+        if self.physics_fn is not None:
+            k_phys = jax.random.fold_in(rng, PHYSICS_STREAM)
+            physics = self.physics_fn(k_phys, self.env.nominal_physics())
+            return self.env.with_physics(state.replace(info=info), physics)
         return state.replace(obs=self.env.observe(state.pipeline_state, info), info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -279,10 +297,31 @@ def make_suite_sample_fn(suite: suites.Suite, num_cams: int, cond: jax.Array) ->
     return sample_fn
 
 
+def make_suite_physics_fn(suite: suites.Suite, cond: jax.Array) -> PhysicsFn | None:
+    """``physics_fn`` of condition ``cond`` (a traced index) of the suite, via
+    ``lax.switch``; None for a suite without physical factors (the env stays nominal)."""
+    if not suite.has_physics:
+        return None
+    branches = [(lambda key, base, c=c: c.sample_physics(key, base)) for c in suite.conditions]
+
+    def physics_fn(key: jax.Array, base: Any):
+        return jax.lax.switch(cond, branches, key, base)
+
+    return physics_fn
+
+
+def suite_wrapper(env: Env, suite: suites.Suite, num_cams: int, cond: jax.Array) -> Env:
+    """The env under condition ``cond`` of the suite (``PerturbationWrapper``)."""
+    return PerturbationWrapper(
+        env, make_suite_sample_fn(suite, num_cams, cond), make_suite_physics_fn(suite, cond)
+    )
+
+
 def metrics_record(state: State, action: jax.Array) -> dict[str, Any]:
-    """Per-step record: metrics, info (without the variation and camera faults) and qpos."""
+    """Per-step record: metrics, info (without the variation, camera faults and physical
+    variation) and qpos."""
     del action
-    info = {k: v for k, v in state.info.items() if k not in ("variation", FAULTS)}
+    info = {k: v for k, v in state.info.items() if k not in ("variation", FAULTS, "physics")}
     return {"metrics": dict(state.metrics), "info": info, "qpos": state.pipeline_state.qpos}
 
 
@@ -368,6 +407,8 @@ def results_and_replay(task: str, init: State, final: State, records: Any, num_v
         "variation": first["variation"],
         "faults": first[FAULTS],
     }
+    if "physics" in first:
+        replay["physics"] = first["physics"]
     return results, replay
 
 
@@ -394,7 +435,7 @@ def make_eval_fn(
         raise TypeError(f"{run.name} is a {run.policy.framework} policy: use HostLoopEval")
 
     def eval_condition(params, keys, cond):
-        wrapped = PerturbationWrapper(env, make_suite_sample_fn(suite, num_cams, cond))
+        wrapped = suite_wrapper(env, suite, num_cams, cond)
         if jax_outside:  # (params, obs [E, To, ...], keys [E]) -> [E, H, Da]
             act_fn = functools.partial(run.policy.apply, params)
         else:
@@ -441,7 +482,7 @@ class HostLoopEval:
         task = task_of(run)
 
         def stepper(cond):
-            wrapped = PerturbationWrapper(env, make_suite_sample_fn(suite, num_cams, cond))
+            wrapped = suite_wrapper(env, suite, num_cams, cond)
             return make_chunk_stepper(wrapped, self.spec, metrics_record, obs_fn)
 
         def start(keys, conds):
@@ -513,9 +554,12 @@ def make_frames_fn(env: Env, masked: bool) -> Callable:
     if not callable(getattr(env, "render_qpos", None)):
         raise ValueError(f"{type(env).__name__} has no render_qpos(qpos, variation) for videos")
 
-    def episode(qpos, variation, faults):
+    def episode(qpos, variation, faults, physics):
         def frame(q, t):
-            obs = {"rgb": env.render_qpos(q, variation).rgb}
+            if physics is None:
+                obs = {"rgb": env.render_qpos(q, variation).rgb}
+            else:  # the episode's own object sizes
+                obs = {"rgb": env.render_qpos_under(q, variation, physics).rgb}
             if masked:
                 obs = perturb.perturb_observation(obs, faults.replace(step=t))
             return obs["rgb"]
@@ -523,7 +567,12 @@ def make_frames_fn(env: Env, masked: bool) -> Callable:
         return jax.vmap(frame)(qpos, jnp.arange(qpos.shape[0], dtype=jnp.int32))
 
     def frames(replay):
-        return jax.vmap(episode)(replay["qpos"], replay["variation"], replay["faults"])
+        physics = replay.get("physics")
+        if physics is None:
+            return jax.vmap(lambda q, v, f: episode(q, v, f, None))(
+                replay["qpos"], replay["variation"], replay["faults"]
+            )
+        return jax.vmap(episode)(replay["qpos"], replay["variation"], replay["faults"], physics)
 
     return jax.jit(frames)
 

@@ -39,7 +39,9 @@ e.g. ``slide_block_to_target``, ``close_laptop_lid``, ``close_box``), on DisDP's
   masks, 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3 and Appendix B).
 * ``colosseum-factors``: no variation + the factors of the task's Colosseum config,
   all cameras on: the seven and, for the six tasks whose configs recolour a receiving
-  object, receiver colour.
+  object, receiver colour; then, where the config lists them, its physical factors
+  (``mjxrobust.physics``, drawn per episode into the MJX model): object size, receiver
+  size, object friction and object mass (``COLOSSEUM_PHYSICS``).
 
 These four need DisDP's four cameras. LIBERO's tasks (``envs.tabletop.libero_scene``,
 ``libero-object-00`` .. ``libero-goal-09``) see through two, 0 agent view and 1
@@ -80,6 +82,7 @@ from envs.tabletop import scene as tabletop_scene
 from envs.tabletop import tasks as tabletop_tasks
 from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
+from mjxrobust import physics as physics_lib
 from mjxrobust import render as render_lib
 from mjxrobust.render import RenderVariation
 
@@ -118,6 +121,27 @@ COLOSSEUM_DISTRACTORS: dict[str, int] = {
     name: int(task.colosseum_distractors)
     for name, task in tabletop_tasks.TASKS.items()
     if hasattr(task, "colosseum_distractors")
+}
+# The Colosseum's physical factors of its tasks, as each task declares them
+# (``colosseum_physics``: factor -> entries (roles, low, high, same), one per entry of its
+# config; the roles' geoms as in ``colosseum_parts``), and those a task leaves out with
+# the reason (``colosseum_physics_left_out``). The mapping is in docs/tabletop.md.
+COLOSSEUM_PHYSICS: dict[str, dict[str, tuple[Any, ...]]] = {
+    name: dict(task.colosseum_physics)
+    for name, task in tabletop_tasks.TASKS.items()
+    if hasattr(task, "colosseum_physics")
+}
+COLOSSEUM_PHYSICS_LEFT_OUT: dict[str, dict[str, str]] = {
+    name: dict(task.colosseum_physics_left_out)
+    for name, task in tabletop_tasks.TASKS.items()
+    if hasattr(task, "colosseum_physics_left_out")
+}
+# Our names of The Colosseum's physical factors (its variation and name), in suite order.
+PHYSICS_FACTORS: dict[str, tuple[str, str]] = {
+    "object-size": ("Object size", "object_size, manip_obj_size"),
+    "receiver-size": ("Receiver size", "object_size, recv_obj_size"),
+    "object-friction": ("Object friction", "object_friction"),
+    "object-mass": ("Object mass", "object_mass"),
 }
 # The Colosseum's spacing of distractors (RLBench SpawnBoundary.sample's min_distance).
 DISTRACTOR_MIN_DISTANCE = 0.05
@@ -200,6 +224,8 @@ class Condition:
       axis: curve this condition belongs to in the noise plot (e.g. a camera
         name), or None.
       level: its abscissa there, the noise level 1 - M.
+      physics: physical factors (``mjxrobust.physics``) applied in order to the env's
+        nominal model, drawn per episode (``sample_physics``).
     """
 
     name: str
@@ -209,6 +235,7 @@ class Condition:
     noise_scale: float = perturb.DEFAULT_NOISE_SCALE
     axis: str | None = None
     level: float = 0.0
+    physics: tuple[Any, ...] = ()
 
     def __post_init__(self):
         if self.mask is not None and any(not 0.0 <= m <= 1.0 for m in self.mask):
@@ -232,12 +259,20 @@ class Condition:
             )
         return variation, jnp.asarray(mask, jnp.float32), jnp.float32(self.noise_scale)
 
+    def sample_physics(
+        self, key: jax.Array, base: physics_lib.PhysicsVariation
+    ) -> physics_lib.PhysicsVariation:
+        """One episode's physical variation of this condition (``base`` when it has no
+        physical factors)."""
+        return physics_lib.compose_sample(self.physics, key, base)
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready description (factors by their dataclass repr)."""
         return {
             "name": self.name,
             "label": self.label,
             "factors": [repr(f) for f in self.factors],
+            **({"physics": [repr(f) for f in self.physics]} if self.physics else {}),
             "mask": None if self.mask is None else list(self.mask),
             "noise_scale": self.noise_scale,
             "axis": self.axis,
@@ -263,6 +298,11 @@ class Suite:
     @property
     def condition_names(self) -> list[str]:
         return [c.name for c in self.conditions]
+
+    @property
+    def has_physics(self) -> bool:
+        """Whether any condition draws physical factors (else the model stays nominal)."""
+        return any(c.physics for c in self.conditions)
 
     @property
     def has_masks(self) -> bool:
@@ -358,6 +398,7 @@ def grid(variations: Sequence[Condition], masks: Sequence[Condition]) -> tuple[C
                 name=v.name if plain else f"{v.name} x {m.name}",
                 label=v.label if plain else f"{v.label}, {m.label}",
                 factors=v.factors + m.factors,
+                physics=v.physics + m.physics,
                 mask=m.mask,
                 noise_scale=m.noise_scale,
                 axis=m.axis,
@@ -575,6 +616,49 @@ def _kept_clear(env: Any, task: str, spares: tuple[int, ...]) -> tuple[int, ...]
     return tuple(out)
 
 
+def _role_bodies(env: Any, task: str, roles: Sequence[str]) -> tuple[int, ...]:
+    """The bodies of the roles' geoms (``COLOSSEUM_PARTS``), in order, once each."""
+    parts = COLOSSEUM_PARTS.get(task, {})
+    geoms = _flat(tuple(p for role in roles for p in parts.get(role, ())))
+    if not geoms:
+        raise ValueError(f"{task}'s colosseum_physics names roles {list(roles)} without parts")
+    ids = _name_ids(env, geoms, f"{task}'s colosseum_parts")
+    return tuple(dict.fromkeys(int(env.mj_model.geom_bodyid[g]) for g in ids))
+
+
+def _physical_factor(env: Any, task: str, factor: str, entry: tuple[Any, ...]) -> Any:
+    """One entry (roles, low, high, same) of a task's ``colosseum_physics[factor]`` as
+    a factor of ``mjxrobust.physics`` on the roles' bodies (friction: on all their geoms)."""
+    roles, low, high, same = entry
+    mj, bodies = env.mj_model, _role_bodies(env, task, roles)
+    if factor in ("object-size", "receiver-size"):
+        return physics_lib.ObjectSize.make(mj, bodies, low, high, same=same)
+    if factor == "object-mass":
+        return physics_lib.ObjectMass.make(mj, bodies, low, high, same=same)
+    if factor == "object-friction":
+        targets = tuple(tuple(int(g) for g in np.flatnonzero(mj.geom_bodyid == b)) for b in bodies)
+        return physics_lib.ObjectFriction(targets, low, high, same=same)
+    raise ValueError(f"{task}'s colosseum_physics: unknown factor {factor!r}; "
+                     f"factors: {', '.join(PHYSICS_FACTORS)}")  # fmt: skip
+
+
+def physics_conditions(env: Any, task: str) -> tuple[Condition, ...]:
+    """The physical factors of the task's Colosseum config (``COLOSSEUM_PHYSICS``), one
+    condition each, in ``PHYSICS_FACTORS`` order, the config's ranges as its task declares
+    them; none for a task whose config lists none."""
+    declared = COLOSSEUM_PHYSICS.get(task, {})
+    unknown = sorted(set(declared) - set(PHYSICS_FACTORS))
+    if unknown:
+        raise ValueError(f"{task}'s colosseum_physics: unknown factors {unknown}; "
+                         f"factors: {', '.join(PHYSICS_FACTORS)}")  # fmt: skip
+    out = []
+    for name, (label, _) in PHYSICS_FACTORS.items():
+        if name in declared:
+            factors = tuple(_physical_factor(env, task, name, e) for e in declared[name])
+            out.append(Condition(name, label, physics=factors))
+    return tuple(out)
+
+
 def colosseum_variations(env: Any, task: str, receiver: bool = False) -> tuple[Condition, ...]:
     """No variation + The Colosseum's factors, with its distributions (``perturb``).
 
@@ -727,10 +811,11 @@ def colosseum_variations_suite(env: Any) -> Suite:
 
 def colosseum_factors(env: Any) -> Suite:
     """No variation + The Colosseum's factors of the task's own config, all cameras on:
-    DisDP's seven and, where the config recolours a receiving object, receiver colour."""
+    DisDP's seven, where the config recolours a receiving object receiver colour, and
+    its physical factors (``physics_conditions``)."""
     task = _tabletop_task(env, "colosseum-factors")
     _require_disdp_cameras(env, "colosseum-factors")
-    conditions = colosseum_variations(env, task, receiver=True)
+    conditions = colosseum_variations(env, task, receiver=True) + physics_conditions(env, task)
     return Suite("colosseum-factors", task, "The Colosseum's factors of the task", conditions)
 
 

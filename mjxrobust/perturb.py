@@ -642,7 +642,7 @@ class Distractors:
         return out.replace(geom_pos_offset=out.geom_pos_offset.at[chosen].set(offset))
 
 
-def _half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
+def half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
     """Extent of a geom below its centre along world z (its centre's height when resting)."""
     up, gtype = xmat[2], int(gtype)  # world z in the geom frame
     if gtype == int(mujoco.mjtGeom.mjGEOM_SPHERE):
@@ -682,7 +682,7 @@ def distractor_placement(
         if mj_model.body_weldid[mj_model.geom_bodyid[gid]] != 0:
             raise ValueError(f"distractor geom {name!r} must be static (welded to the world)")
         xmat = data.geom_xmat[gid].reshape(3, 3)
-        heights.append(_half_height(mj_model.geom_type[gid], mj_model.geom_size[gid], xmat, name))
+        heights.append(half_height(mj_model.geom_type[gid], mj_model.geom_size[gid], xmat, name))
         parked.append(tuple(float(v) for v in data.geom_xpos[gid]))
     return tuple(parked), tuple(heights)
 

@@ -133,6 +133,11 @@ class CloseBox:
         "object": (WALLS, (LID, LIP))
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's close_box.yaml scales box_base (0.75-1.15); left out:
+    colosseum_physics_left_out: ClassVar[dict[str, str]] = {
+        "object-size": "the box (its lid on a hinge) is articulated (child bodies on joints), which "
+        "ObjectSize cannot scale",
+    }
     nq: ClassVar[int] = 4  # box x, y, yaw; lid angle
     max_angle: ClassVar[float] = float(np.deg2rad(165.0))  # largest open_angle (the stop)
 

@@ -194,6 +194,16 @@ class ReachAndDrag:
         "receiver": ((CUBE,),),
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's physical factors of colosseum/assets/configs/reach_and_drag.yaml: factor ->
+    # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
+    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+        "object-size": ((("object",), 0.8, 1.1, False),),
+        "receiver-size": ((("receiver",), 0.5, 1.0, False),),
+        "object-friction": ((("receiver",), 0.75, 1.0, True),),
+        "object-mass": ((("receiver",), 0.5, 2.5, False),),
+    }
+    # Success constants that follow an object's size (envs.tabletop.env: field -> geom).
+    size_fields: ClassVar[dict[str, str]] = {"cube_half": CUBE}
     nq: ClassVar[int] = 17  # cube free joint [7]; stick free joint [7]; target x, y; variation
     num_variations: ClassVar[int] = len(COLORS)
     variation_names: ClassVar[tuple[str, ...]] = tuple(name for name, _ in COLORS)

@@ -159,6 +159,11 @@ class OpenDrawer:
         )
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's open_drawer.yaml scales drawer_frame (0.75-1.0); left out:
+    colosseum_physics_left_out: ClassVar[dict[str, str]] = {
+        "object-size": "the chest (its drawers on slides) is articulated (child bodies on joints), which "
+        "ObjectSize cannot scale",
+    }
     # chest x, y, yaw; openings of the bottom, middle, top drawers; variation index
     nq: ClassVar[int] = 7
     num_variations: ClassVar[int] = len(DRAWERS)

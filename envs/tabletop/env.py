@@ -39,6 +39,12 @@ depends on the variation (reach and drag's target colour) sets it in the
 episode's render variation (``task.episode_look``), and ``render_qpos`` does the
 same from a stored ``qpos``.
 
+Physical variations (``mjxrobust.physics``): ``with_physics`` gives an episode its own
+object sizes, frictions and masses, kept in ``info["physics"]``; its steps and renders
+then use the model with those fields replaced (``sys_of``), and a task's success
+constants that follow an object's size (``size_fields``: field -> geom) are scaled by
+that geom's scale. Without it the env runs its nominal model.
+
 Reward: the task's, success-based (1 on a success step). ``done`` latches on
 success; ``episode_steps`` is the time limit (``done`` at that step too, and
 ``metrics["truncated"]``). ``info`` carries the task's ``object_pose`` and
@@ -61,6 +67,7 @@ from mujoco import mjx
 
 from envs.tabletop import grasp, robot, scene, tasks
 from envs.tabletop import variation as variation_lib
+from mjxrobust import physics as physics_lib
 from mjxrobust import render as render_lib
 from mjxrobust import sim
 
@@ -202,6 +209,11 @@ class Tabletop(Env):
         release = tuple(getattr(self.task, "must_release", ()))
         self.hold_ids = grasp.grasp_ids(self.mj_model, hold) if hold else None
         self.release_ids = grasp.grasp_ids(self.mj_model, release) if release else None
+        # A task's success constants that scale with an object (field -> geom id).
+        self.size_fields = {
+            field: _geom_id(self.mj_model, geom, f"{self.task.name}.size_fields[{field!r}]")
+            for field, geom in dict(getattr(self.task, "size_fields", {})).items()
+        }
 
     @property
     def model(self) -> mjx.Model:
@@ -291,13 +303,53 @@ class Tabletop(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         """Joint targets from ``action`` (module doc), then ``n_substeps`` physics steps."""
-        data = state.pipeline_state
+        data, sys = state.pipeline_state, self.sys_of(state.info)
         ctrl = robot.ee_delta_to_joint_targets(
-            self.sys, data, action, self.ids, self.controller, poses_at_qpos=True
+            sys, data, action, self.ids, self.controller, poses_at_qpos=True
         )
-        data = sim.advance(self.sys, data.replace(ctrl=ctrl), self.n_substeps)
+        data = sim.advance(sys, data.replace(ctrl=ctrl), self.n_substeps)
         info = dict(state.info, step=state.info["step"] + 1)
         return self._finish(data, info, done=state.done)
+
+    # -- physical variations ------------------------------------------------------------
+
+    def nominal_physics(self) -> physics_lib.PhysicsVariation:
+        """The model's own sizes, frictions and masses (``mjxrobust.physics.nominal``)."""
+        return physics_lib.nominal(self.mj_model)
+
+    def sys_of(self, info: dict[str, Any]) -> mjx.Model:
+        """The model an episode steps and renders under: ``sys`` with the episode's
+        physical variation applied, or ``sys`` itself for an episode without one."""
+        if "physics" not in info:
+            return self.sys
+        return physics_lib.apply(self.sys, info["physics"])
+
+    def with_physics(self, state: State, physics: physics_lib.PhysicsVariation) -> State:
+        """The reset ``state`` under the physical variation ``physics``: kept in
+        ``info["physics"]``, the reset ``qpos`` moved by its ``qpos_offset`` (a scaled
+        object resting on its support), poses, observation and success recomputed."""
+        info = dict(state.info, physics=physics)
+        sys = self.sys_of(info)
+        data = state.pipeline_state
+        data = mjx.kinematics(sys, data.replace(qpos=data.qpos + physics.qpos_offset))
+        if self.config.render:
+            data = mjx.camlight(sys, data)
+        return self._finish(data, info, done=state.done)
+
+    def task_of(self, info: dict[str, Any]) -> tasks.Task:
+        """The task with its size-dependent constants (``size_fields``) scaled by the
+        episode's object sizes (``info["physics"].geom_scale``)."""
+        if "physics" not in info or not self.size_fields:
+            return self.task
+        scale = info["physics"].geom_scale
+
+        def scaled(value, s):  # a length, or a tuple of them (half extents)
+            return tuple(v * s for v in value) if isinstance(value, tuple) else value * s
+
+        return dataclasses.replace(
+            self.task,
+            **{f: scaled(getattr(self.task, f), scale[g]) for f, g in self.size_fields.items()},
+        )
 
     # -- pieces -----------------------------------------------------------------------
 
@@ -311,10 +363,21 @@ class Tabletop(Env):
         the arm, block and target all live in ``qpos``."""
         if self.cameras is None:
             raise ValueError("this env was built with render=False; build it with render=True")
-        data = mjx.kinematics(self.sys, mjx.make_data(self.sys).replace(qpos=qpos))
-        data = mjx.camlight(self.sys, data)
+        return self.render_qpos_under(qpos, variation, None)
+
+    def render_qpos_under(
+        self,
+        qpos: jax.Array,
+        variation: render_lib.RenderVariation,
+        physics: physics_lib.PhysicsVariation | None,
+    ):
+        """``render_qpos`` under an episode's physical variation (None: nominal); ``qpos``
+        as the episode's states hold it (its ``qpos_offset`` already applied)."""
+        sys = self.sys if physics is None else physics_lib.apply(self.sys, physics)
+        data = mjx.kinematics(sys, mjx.make_data(sys).replace(qpos=qpos))
+        data = mjx.camlight(sys, data)
         variation = self.episode_look(self.task_q(qpos), variation)
-        return render_lib.render(self.sys, data, self.cameras, variation)
+        return render_lib.render(sys, data, self.cameras, variation)
 
     def proprio(self, data: mjx.Data) -> jax.Array:
         """TCP position [3], quaternion [4] (w >= 0) and finger opening [1]."""
@@ -323,10 +386,12 @@ class Tabletop(Env):
         width = data.qpos[np.asarray(self.ids.finger_qpos)].sum()
         return jnp.concatenate([pos, quat, width[None]])
 
-    def success(self, data: mjx.Data) -> jax.Array:
+    def success(self, data: mjx.Data, info: dict[str, Any] | None = None) -> jax.Array:
         """1.0 on a success state, else 0.0: the task's condition on ``qpos`` and its
-        grasp conditions on ``data``'s contacts (module doc)."""
-        ok = self.task.success(self.task_q(data.qpos))
+        grasp conditions on ``data``'s contacts (module doc); ``info``: the episode's, for
+        its physical variation (``task_of``)."""
+        task = self.task if info is None else self.task_of(info)
+        ok = task.success(self.task_q(data.qpos))
         if self.hold_ids is not None:
             ok = ok * grasp.grasped(data, self.hold_ids)
         if self.release_ids is not None:
@@ -342,7 +407,8 @@ class Tabletop(Env):
         """Observation dict: ``rgb`` (with render), ``proprio``, ``joints``."""
         obs: dict[str, jax.Array] = {}
         if self.config.render:
-            obs["rgb"] = render_lib.render(self.sys, data, self.cameras, info["variation"]).rgb
+            sys = self.sys_of(info)
+            obs["rgb"] = render_lib.render(sys, data, self.cameras, info["variation"]).rgb
         obs["proprio"] = self.proprio(data)
         obs["joints"] = data.qpos[np.asarray(self.ids.arm_qpos + self.ids.finger_qpos)]
         return obs
@@ -351,7 +417,7 @@ class Tabletop(Env):
         # ``data``'s poses are at its qpos (``state_at``, ``sim.advance``), so frames and
         # proprio match the reported state.
         q = self.task_q(data.qpos)
-        success = self.success(data)
+        success = self.success(data, info)
         truncated = (info["step"] >= self.config.episode_steps).astype(jnp.float32)
         done = jnp.maximum(done, jnp.maximum(success, truncated))
         info = dict(
@@ -359,6 +425,13 @@ class Tabletop(Env):
         )
         metrics = {"success": success, "truncated": truncated}
         return State(data, self.observe(data, info), self.task.reward(success), done, metrics, info)
+
+
+def _geom_id(mj_model: mujoco.MjModel, name: str, where: str) -> int:
+    gid = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_GEOM, name)
+    if gid < 0:
+        raise ValueError(f"no geom {name!r} in the scene: {where}")
+    return int(gid)
 
 
 def stl_inputs(info: dict) -> tuple:

@@ -172,6 +172,16 @@ class Hockey:
         "receiver": ((BALL,),),
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's physical factors of colosseum/assets/configs/hockey.yaml: factor ->
+    # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
+    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+        "object-size": ((("object",), 0.95, 1.05, False),),
+        "receiver-size": ((("receiver",), 0.75, 1.25, False),),
+        "object-friction": ((("receiver",), 0.75, 1.0, True),),
+        "object-mass": ((("receiver",), 0.1, 0.5, False),),
+    }
+    # Success constants that follow an object's size (envs.tabletop.env: field -> geom).
+    size_fields: ClassVar[dict[str, str]] = {"ball_radius": BALL}
     # RLBench's ``GraspedCondition``: the stick is held at success (``envs.tabletop.grasp``).
     must_hold: ClassVar[tuple[str, ...]] = (STICK,)
     nq: ClassVar[int] = 16  # ball free joint [7]; stick free joint [7]; goal x, y

@@ -122,6 +122,11 @@ class CloseLaptopLid:
         "object": ((BASE,), (LID,))
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's close_laptop_lid.yaml scales laptop_holder and base (0.75-1.0); left out:
+    colosseum_physics_left_out: ClassVar[dict[str, str]] = {
+        "object-size": "the laptop (its lid on a hinge) is articulated (child bodies on joints), which "
+        "ObjectSize cannot scale",
+    }
     nq: ClassVar[int] = 4  # base x, y, yaw; lid angle
     max_angle: ClassVar[float] = float(np.deg2rad(135.0))  # the lid hinge's open stop
 

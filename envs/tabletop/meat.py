@@ -181,6 +181,13 @@ class MeatOnGrill:
         "receiver": (GRILL_GEOMS,),
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's physical factors of colosseum/assets/configs/meat_on_grill.yaml: factor ->
+    # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
+    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+        "object-size": ((("object",), 0.65, 1.15, True),),
+    }
+    # Success constants that follow an object's size (envs.tabletop.env: field -> geom).
+    size_fields: ClassVar[dict[str, str]] = {"meat_half": STEAK, "chicken_length": CHICKEN}
     # RLBench's ``NothingGrasped``: no meat is held at success (``envs.tabletop.grasp``).
     must_release: ClassVar[tuple[str, ...]] = MEATS
     nq: ClassVar[int] = 18  # chicken, steak free joints [7 + 7]; grill x, y, yaw; variation

@@ -198,6 +198,19 @@ class ScoopWithSpatula:
         "receiver": ((CUBE,),),
     }
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's physical factors of colosseum/assets/configs/scoop_with_spatula.yaml: factor ->
+    # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
+    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+        "receiver-size": ((("receiver",), 0.75, 1.5, False),),
+        "object-friction": ((("receiver", "object"), 0.75, 1.0, True),),
+        "object-mass": ((("receiver",), 1.0, 5.0, False), (("object",), 0.1, 1.0, False)),
+    }
+    colosseum_physics_left_out: ClassVar[dict[str, str]] = {
+        "object-size": "the success check's blade frame (blade_centre, blade_top) is "
+        "computed from the nominal spatula's dimensions on the host",
+    }
+    # Success constants that follow an object's size (envs.tabletop.env: field -> geom).
+    size_fields: ClassVar[dict[str, str]] = {"cube_half": CUBE}
     # RLBench's ``GraspedCondition``: the spatula is held at success (``envs.tabletop.grasp``).
     must_hold: ClassVar[tuple[str, ...]] = (SPATULA,)
     nq: ClassVar[int] = 14  # cube free joint [7]; spatula free joint [7]

@@ -150,6 +150,13 @@ class SlideBlockToTarget:
     # count (num_objects over its spawn boundaries).
     colosseum_parts: ClassVar[dict[str, tuple[tuple[str, ...], ...]]] = {"object": ((BLOCK,),)}
     colosseum_distractors: ClassVar[int] = 2
+    # The Colosseum's physical factors of colosseum/assets/configs/slide_block_to_target.yaml: factor ->
+    # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
+    # (its object_size entry is commented out there).
+    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+        "object-friction": ((("object",), 0.75, 1.0, True),),
+        "object-mass": ((("object",), 1.0, 15.0, False),),
+    }
     nq: ClassVar[int] = 9  # block free joint [7], target x and y
     num_candidates: ClassVar[int] = (
         16  # target draws per episode; the first at a valid distance is kept
