@@ -16,6 +16,15 @@ LIBERO's two cameras (0 agent view, 1 eye-in-hand), labelled by task and instruc
 
     python -m eval.contact_sheet --suite libero-goal --resolution 128 \
         --out docs/pictures/libero/libero-goal.png
+
+``--factor object-size`` (or another of ``lab.suites.PHYSICS_FACTORS`` that the task's
+config lists) draws instead the nominal model, that physical factor
+(``mjxrobust.physics``) at the two ends of its range and ``--draws`` episodes of it,
+sorted by their draw, at one reset state (each episode's
+scaled objects resting where it puts them), labelled by the draw::
+
+    python -m eval.contact_sheet --env basketball_in_hoop --factor object-size \
+        --resolution 128 --out docs/pictures/colosseum/object_size.png
 """
 
 from __future__ import annotations
@@ -51,6 +60,9 @@ class ContactSheetConfig:
       seed: seed of the layout and of each factor's draw.
       suite: a LIBERO suite (``lab.suites.LIBERO_SUITE_TASKS``): one row per task of it
         at a reset state, nominal look, instead of the variation rows (``env`` unused).
+      factor: a physical factor (``lab.suites.PHYSICS_FACTORS``): rows of the nominal
+        model and ``draws`` episodes of that factor instead of the variation rows.
+      draws: episodes of ``factor`` shown.
     """
 
     env: tuple[str, ...] = ()
@@ -58,6 +70,8 @@ class ContactSheetConfig:
     resolution: int = 64
     seed: int = 0
     suite: str = ""
+    factor: str = ""
+    draws: int = 4
 
     def validate(self) -> None:
         """Raises ValueError on unknown or non-tabletop tasks and bad sizes."""
@@ -68,6 +82,13 @@ class ContactSheetConfig:
             )
         if self.suite and self.env:
             raise ValueError("--suite draws its own tasks: give --suite or --env, not both")
+        if self.factor and self.factor not in suites.PHYSICS_FACTORS:
+            raise ValueError(
+                f"--factor {self.factor!r}: not a physical factor; factors: "
+                f"{', '.join(suites.PHYSICS_FACTORS)}"
+            )
+        if self.factor and (self.suite or not self.env or self.draws < 1):
+            raise ValueError("--factor needs --env TASK (no --suite) and --draws >= 1")
         for name in self.env:
             if not issubclass(registry.spec(name).config_cls, tabletop_env.TabletopConfig):
                 raise ValueError(
@@ -127,6 +148,56 @@ def render_rows(env: tabletop_env.Tabletop, seed: int) -> tuple[list[str], np.nd
     return labels, np.asarray(render_fn(qpos, variations))
 
 
+def _draw_label(cond: suites.Condition, env: Any, physics: Any) -> str:
+    """What one draw of a physical factor set, for the row's label."""
+    values = []
+    for f in cond.physics:
+        if hasattr(f, "geom_ids"):  # ObjectSize: the scale of each body
+            values += [float(physics.geom_scale[gs[0]]) for gs in f.geom_ids]
+        elif hasattr(f, "targets"):  # ObjectFriction: each target's friction
+            values += [float(physics.geom_friction[t[0], 0]) for t in f.targets]
+        else:  # ObjectMass: each body's mass, kg
+            values += [float(physics.body_mass[b]) for b in f.body_ids]
+    return f"{cond.label} " + ", ".join(f"{v:.2f}" for v in dict.fromkeys(values))
+
+
+def physics_rows(
+    env: tabletop_env.Tabletop, factor: str, seed: int, draws: int
+) -> tuple[list[str], np.ndarray]:
+    """Row labels [3 + draws] and images [3 + draws, C, H, W, 3] uint8: one reset state
+    under the nominal model, the physical ``factor`` at the low and the high end of its
+    range, then ``draws`` episodes of it (sorted by their draw), in the nominal look."""
+    task = suites.task_of(env)
+    conds = {c.name: c for c in suites.physics_conditions(env, task)}
+    if factor not in conds:
+        raise ValueError(
+            f"--factor {factor!r}: {task}'s Colosseum config lists "
+            f"{sorted(conds) or 'no physical factors'}"
+            + (f" ({suites.COLOSSEUM_PHYSICS_LEFT_OUT[task][factor]})"
+               if factor in suites.COLOSSEUM_PHYSICS_LEFT_OUT.get(task, {}) else "")
+        )  # fmt: skip
+    k_layout, k_variation, k_physics = jax.random.split(jax.random.key(seed), 3)
+    qpos = reset_qpos(env, k_layout)
+    nominal, cond = env.nominal_physics(), conds[factor]
+    drawn = [cond.sample_physics(jax.random.fold_in(k_physics, i), nominal) for i in range(draws)]
+    labels = [_draw_label(cond, env, p) for p in drawn]
+    order = sorted(range(draws), key=lambda i: labels[i])
+    # the range's two ends (every entry of the factor at its low, then its high bound)
+    ends = []
+    for end in ("low", "high"):
+        at_end = [dataclasses.replace(f, low=getattr(f, end), high=getattr(f, end))
+                  for f in cond.physics]  # fmt: skip
+        ends.append(dataclasses.replace(cond, physics=tuple(at_end)).sample_physics(k_physics, nominal))
+    end_labels = [f"{_draw_label(cond, env, e)} ({end} end)" for e, end in zip(ends, ("low", "high"))]
+    rows = [nominal, *ends] + [drawn[i] for i in order]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *rows)
+    variation = env.default_variation(k_variation)
+    render_fn = jax.jit(
+        jax.vmap(lambda p: env.render_qpos_under(qpos + p.qpos_offset, variation, p).rgb)
+    )
+    return ["Nominal", *end_labels] + [labels[i] for i in order], np.asarray(render_fn(stacked))
+
+
 def task_row(env: tabletop_env.Tabletop, seed: int) -> np.ndarray:
     """Images [C, H, W, 3] uint8 of one reset state of the env's task in its nominal look
     (layout and look drawn from ``seed`` as ``Tabletop.reset`` draws them)."""
@@ -157,7 +228,10 @@ def contact_sheet(cfg: ContactSheetConfig, progress: bool = True) -> pathlib.Pat
     titles, frames, cameras = [], [], ()
     for name in tqdm(names, unit="task", desc="contact sheet", disable=not progress):
         env = registry.make(name, height=cfg.resolution, width=cfg.resolution, render=True)
-        labels, images = render_rows(env, cfg.seed)
+        if cfg.factor:
+            labels, images = physics_rows(env, cfg.factor, cfg.seed, cfg.draws)
+        else:
+            labels, images = render_rows(env, cfg.seed)
         titles += [f"{name}\n{label}" if len(names) > 1 else label for label in labels]
         frames.append(images)
         cameras = env.camera_names
