@@ -28,10 +28,17 @@ and resolution asked for:
 - render: camera frames/s of the renderer alone on fixed states, and of its
   bare ``mjx.ray`` casts (the rest is normals, textures and shading).
 
+With ``--physics`` every env draws, per episode, all the physical factors of the
+task's Colosseum config at once (object size, friction, mass: ``lab.suites.
+physics_conditions``) and steps and renders under its own model, as an evaluation of
+those factors runs it (``eval.robustness.suite_wrapper``); timing a task with and
+without the flag gives their cost.
+
 Each figure is the best of ``--repeats`` timed calls of one jitted function,
 after a warm-up call that compiles it. Example::
 
     python -m eval.bench env --env pusht --num-envs 1024 4096 --resolution 64 96
+    python -m eval.bench env --env hockey --num-envs 1024 --resolution 64 --physics
 """
 
 from __future__ import annotations
@@ -74,6 +81,8 @@ class EnvBench:
         the renderer's cost when a variation puts the spare geoms in view.
       textures: cameras that draw procedural textures (``render.Cameras.textures``),
         the renderer's cost when a variation textures geoms; by default they draw flat.
+      physics: every env under its own draw of all the physical factors of the task's
+        Colosseum config (object size, friction, mass; a tabletop task that lists some).
     """
 
     env: str = "pusht"
@@ -85,6 +94,34 @@ class EnvBench:
     skip_render: bool = False
     show_groups: tuple[int, ...] = ()
     textures: bool = False
+    physics: bool = False
+
+
+def with_physics_factors(env: Any) -> Any:
+    """``env`` whose every episode draws all the physical factors of its task's Colosseum
+    config (``lab.suites.physics_conditions``), through the evaluation's wrapper;
+    ValueError for a task whose config lists none."""
+    from eval import robustness
+    from lab import suites
+
+    task = suites.task_of(env)
+    conds = suites.physics_conditions(env, task) if task in suites.COLOSSEUM_PARTS else ()
+    if not conds:
+        with_physics = sorted(suites.COLOSSEUM_PHYSICS)
+        raise ValueError(f"--physics: {task!r} has no physical factors; tasks with some: "
+                         f"{', '.join(with_physics)}")  # fmt: skip
+    every = suites.Condition(
+        "physics", "all physical factors", physics=tuple(f for c in conds for f in c.physics)
+    )
+    suite = suites.Suite("bench-physics", task, "all physical factors", (every,))
+    return robustness.suite_wrapper(env, suite, len(env.camera_names), jnp.int32(0))
+
+
+def physics_factor_names(name: str) -> list[str]:
+    """The physical factors ``--physics`` turns on for task ``name``."""
+    from lab import suites
+
+    return sorted(suites.COLOSSEUM_PHYSICS.get(name, {}))
 
 
 def rendering_env(
@@ -137,14 +174,18 @@ def _stepper(env: Any, num_envs: int, steps: int) -> Callable[[], Any]:
     return lambda: run(state, key)
 
 
-def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[str, float]:
-    """Env and MJX physics steps/s with rendering off."""
+def bench_physics(
+    name: str, num_envs: int, steps: int, repeats: int, physics: bool = False
+) -> dict[str, float]:
+    """Env and MJX physics steps/s with rendering off (``physics``: under the task's
+    physical factors, ``with_physics_factors``)."""
     env = registry.make(name, render=False)
+    env = with_physics_factors(env) if physics else env
     compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
     env_steps = num_envs * steps / best
     return {
         "env_steps_per_s": env_steps,
-        "physics_steps_per_s": env_steps * env.n_substeps,
+        "physics_steps_per_s": env_steps * env.n_substeps,  # a wrapper hands it on
         "substeps": env.n_substeps,
         "compile_s": compile_s,
     }
@@ -221,21 +262,24 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
         "jax": jax.__version__,
         "python": platform.python_version(),
         "steps": cfg.steps,
+        "physics_factors": physics_factor_names(cfg.env) if cfg.physics else [],
         "runs": [],
     }
     for n in cfg.num_envs:
-        run = {"num_envs": n, "physics": bench_physics(cfg.env, n, cfg.steps, cfg.repeats)}
+        physics = bench_physics(cfg.env, n, cfg.steps, cfg.repeats, cfg.physics)
+        run = {"num_envs": n, "physics": physics}
         results_lib.record(cfg.out, results, run)
         if cfg.skip_render:
             continue
         for res in cfg.resolution:
             env = rendering_env(cfg.env, res, cfg.show_groups, cfg.textures)
+            stepped = with_physics_factors(env) if cfg.physics else env
             run = {
                 "num_envs": n,
                 "resolution": res,
                 "show_groups": list(cfg.show_groups),
                 "textures": cfg.textures,
-                "env_with_render": bench_env_render(env, n, cfg.steps, cfg.repeats),
+                "env_with_render": bench_env_render(stepped, n, cfg.steps, cfg.repeats),
                 "render_only": bench_render_only(env, n, cfg.repeats),
                 "ray_only": bench_ray_only(env, n, cfg.repeats),
             }

@@ -252,3 +252,38 @@ def test_env_episodes_under_the_size_factor():
     nxt = jax.jit(jax.vmap(wrapped.step))(state, hold)
     # a resting cube stays put on the table at its own height
     np.testing.assert_allclose(np.asarray(nxt.pipeline_state.qpos)[:, 11], 0.025 * s, atol=1e-3)
+
+
+def test_contact_sheet_and_bench_flags_are_checked():
+    from envs.tabletop.env import Tabletop, TabletopConfig
+    from eval import bench
+    from eval import contact_sheet as cs
+
+    with pytest.raises(ValueError, match="not a physical factor"):
+        cs.ContactSheetConfig(env=("hockey",), factor="object-color").validate()
+    with pytest.raises(ValueError, match="needs --env"):
+        cs.ContactSheetConfig(factor="object-size").validate()
+    env = Tabletop(TabletopConfig(task="move_hanger", render=False))
+    with pytest.raises(ValueError, match="'move_hanger' has no physical factors"):
+        bench.with_physics_factors(env)
+    env = Tabletop(TabletopConfig(task="close_box", render=False))
+    with pytest.raises(ValueError, match="articulated"):
+        cs.physics_rows(env, "object-size", 0, 1)
+    assert bench.physics_factor_names("hockey") == [
+        "object-friction", "object-mass", "object-size", "receiver-size"
+    ]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_contact_sheet_of_object_size_shows_the_range_ends():
+    from envs import registry
+    from eval import contact_sheet as cs
+
+    env = registry.make("basketball_in_hoop", height=24, width=24, render=True)
+    labels, images = cs.physics_rows(env, "object-size", 0, 1)
+    assert labels[:3] == ["Nominal", "Object size 0.75 (low end)", "Object size 1.25 (high end)"]
+    assert images.shape == (4, 4, 24, 24, 3)
+    # the ball's orange covers more pixels the larger it is (every camera together)
+    orange = (images[..., 0] > 150) & (images[..., 1] < 120) & (images[..., 2] < 80)
+    low, nominal, high = orange[1].sum(), orange[0].sum(), orange[2].sum()
+    assert low < nominal < high, (low, nominal, high)
