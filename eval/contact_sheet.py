@@ -187,8 +187,13 @@ def physics_rows(
     for end in ("low", "high"):
         at_end = [dataclasses.replace(f, low=getattr(f, end), high=getattr(f, end))
                   for f in cond.physics]  # fmt: skip
-        ends.append(dataclasses.replace(cond, physics=tuple(at_end)).sample_physics(k_physics, nominal))
-    end_labels = [f"{_draw_label(cond, env, e)} ({end} end)" for e, end in zip(ends, ("low", "high"))]
+        ends.append(
+            dataclasses.replace(cond, physics=tuple(at_end)).sample_physics(k_physics, nominal)
+        )
+    end_labels = [
+        f"{_draw_label(cond, env, e)} ({end} end)"
+        for e, end in zip(ends, ("low", "high"), strict=True)
+    ]
     rows = [nominal, *ends] + [drawn[i] for i in order]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *rows)
     variation = env.default_variation(k_variation)

@@ -142,8 +142,10 @@ def reweigh(
         out = out.replace(
             body_subtreemass=out.body_subtreemass.at[b].add(dm).at[0].add(dm),
             body_invweight0=out.body_invweight0.at[b].multiply(ratio),
-            dof_invweight0=out.dof_invweight0.at[dof : dof + 3].multiply(r_t)
-            .at[dof + 3 : dof + 6].multiply(r_r),
+            dof_invweight0=out.dof_invweight0.at[dof : dof + 3]
+            .multiply(r_t)
+            .at[dof + 3 : dof + 6]
+            .multiply(r_r),
         )
     return out
 
@@ -159,7 +161,9 @@ def _check_range(what: str, low: float, high: float, positive: bool = True) -> N
 
 def _draws(key: jax.Array, n: int, low: float, high: float, same: bool) -> jax.Array:
     """[n] values ~ U(low, high): one shared draw (``same``) or one per target."""
-    return jnp.broadcast_to(_uniform(key, 1, low, high), (n,)) if same else _uniform(key, n, low, high)
+    return (
+        jnp.broadcast_to(_uniform(key, 1, low, high), (n,)) if same else _uniform(key, n, low, high)
+    )
 
 
 @dataclasses.dataclass(frozen=True)

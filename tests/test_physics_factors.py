@@ -222,7 +222,11 @@ def test_colosseum_factors_suite_conditions():
     assert names[-4:] == ["object-size", "receiver-size", "object-friction", "object-mass"]
     assert suite.has_physics and not suite.select(["light-colour"]).has_physics
     (mass,) = suite.conditions[-1].physics
-    assert (mass.low, mass.high, mass.body_ids) == (0.1, 0.5, (env.mj_model.body("hockey_ball").id,))
+    assert (mass.low, mass.high, mass.body_ids) == (
+        0.1,
+        0.5,
+        (env.mj_model.body("hockey_ball").id,),
+    )
     env = Tabletop(TabletopConfig(task="move_hanger", render=False))
     assert not suites.make_suite("colosseum-factors", env).has_physics
 

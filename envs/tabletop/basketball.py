@@ -152,14 +152,18 @@ class BasketballInHoop:
     colosseum_distractors: ClassVar[int] = 4
     # The Colosseum's physical factors of colosseum/assets/configs/basketball_in_hoop.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "object-size": ((("object",), 0.75, 1.25, False),),
         "receiver-size": ((("receiver",), 0.75, 1.15, False),),
     }
     # Success constants that follow an object's size (envs.tabletop.env: field -> geom):
     # the hoop scales about its origin on the table, its ring and net with it.
     size_fields: ClassVar[dict[str, str]] = {
-        "ring_radius": RING_GEOMS[0], "ring_height": RING_GEOMS[0], "net_depth": RING_GEOMS[0],
+        "ring_radius": RING_GEOMS[0],
+        "ring_height": RING_GEOMS[0],
+        "net_depth": RING_GEOMS[0],
     }
     nq: ClassVar[int] = 10  # ball free joint [7]; hoop x, y, yaw
 

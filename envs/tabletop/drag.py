@@ -196,7 +196,9 @@ class ReachAndDrag:
     colosseum_distractors: ClassVar[int] = 2
     # The Colosseum's physical factors of colosseum/assets/configs/reach_and_drag.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "object-size": ((("object",), 0.8, 1.1, False),),
         "receiver-size": ((("receiver",), 0.5, 1.0, False),),
         "object-friction": ((("receiver",), 0.75, 1.0, True),),

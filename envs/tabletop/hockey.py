@@ -174,7 +174,9 @@ class Hockey:
     colosseum_distractors: ClassVar[int] = 2
     # The Colosseum's physical factors of colosseum/assets/configs/hockey.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "object-size": ((("object",), 0.95, 1.05, False),),
         "receiver-size": ((("receiver",), 0.75, 1.25, False),),
         "object-friction": ((("receiver",), 0.75, 1.0, True),),

@@ -183,7 +183,9 @@ class MeatOnGrill:
     colosseum_distractors: ClassVar[int] = 2
     # The Colosseum's physical factors of colosseum/assets/configs/meat_on_grill.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "object-size": ((("object",), 0.65, 1.15, True),),
     }
     # Success constants that follow an object's size (envs.tabletop.env: field -> geom).

@@ -200,7 +200,9 @@ class ScoopWithSpatula:
     colosseum_distractors: ClassVar[int] = 2
     # The Colosseum's physical factors of colosseum/assets/configs/scoop_with_spatula.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "receiver-size": ((("receiver",), 0.75, 1.5, False),),
         "object-friction": ((("receiver", "object"), 0.75, 1.0, True),),
         "object-mass": ((("receiver",), 1.0, 5.0, False), (("object",), 0.1, 1.0, False)),

@@ -68,8 +68,11 @@ class Task(Protocol):
     depends on the variation, ``episode_look(mj_model, q, render_variation)``. A task of
     The Colosseum declares its factors' targets: ``colosseum_parts`` (its config's
     ``manip_obj_color`` / ``recv_obj_color`` shapes as our geom names, per role "object"
-    / "receiver") and ``colosseum_distractors`` (its distractor count); ``lab.suites``
-    derives the factor suites from them.
+    / "receiver") and ``colosseum_distractors`` (its distractor count), and where its
+    config lists object size, friction or mass, ``colosseum_physics`` (factor -> entries
+    of roles, range and shared draw), ``colosseum_physics_left_out`` (factor -> why not)
+    and ``size_fields`` (success constants that follow an object's size: field -> geom,
+    ``envs.tabletop.env``); ``lab.suites`` derives the factor suites from them.
     """
 
     name: ClassVar[str]
@@ -153,7 +156,9 @@ class SlideBlockToTarget:
     # The Colosseum's physical factors of colosseum/assets/configs/slide_block_to_target.yaml: factor ->
     # entries (roles of colosseum_parts, low, high, same draw), lab.suites COLOSSEUM_PHYSICS.
     # (its object_size entry is commented out there).
-    colosseum_physics: ClassVar[dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]] = {
+    colosseum_physics: ClassVar[
+        dict[str, tuple[tuple[tuple[str, ...], float, float, bool], ...]]
+    ] = {
         "object-friction": ((("object",), 0.75, 1.0, True),),
         "object-mass": ((("object",), 1.0, 15.0, False),),
     }
