@@ -250,7 +250,7 @@ def test_env_episodes_under_the_size_factor():
     np.testing.assert_allclose(state.info["physics"].geom_size[:, cube, 0], 0.025 * s, rtol=1e-6)
     q = np.asarray(state.pipeline_state.qpos)[:, 9:12]  # the cube's free joint position
     np.testing.assert_allclose(q[:, 2], 0.025 * s, atol=1e-6)  # resting on the table
-    halves = jax.vmap(lambda info: env.task_of(info).cube_half)(state.info)
+    halves = jax.vmap(lambda info: env.episode_task(info).cube_half)(state.info)
     np.testing.assert_allclose(halves, 0.025 * s, rtol=1e-6)
     hold = jnp.tile(jnp.asarray([0.0] * 6 + [-1.0]), (3, 1))
     nxt = jax.jit(jax.vmap(wrapped.step))(state, hold)

@@ -336,7 +336,7 @@ class Tabletop(Env):
             data = mjx.camlight(sys, data)
         return self._finish(data, info, done=state.done)
 
-    def task_of(self, info: dict[str, Any]) -> tasks.Task:
+    def episode_task(self, info: dict[str, Any]) -> tasks.Task:
         """The task with its size-dependent constants (``size_fields``) scaled by the
         episode's object sizes (``info["physics"].geom_scale``)."""
         if "physics" not in info or not self.size_fields:
@@ -389,8 +389,8 @@ class Tabletop(Env):
     def success(self, data: mjx.Data, info: dict[str, Any] | None = None) -> jax.Array:
         """1.0 on a success state, else 0.0: the task's condition on ``qpos`` and its
         grasp conditions on ``data``'s contacts (module doc); ``info``: the episode's, for
-        its physical variation (``task_of``)."""
-        task = self.task if info is None else self.task_of(info)
+        its physical variation (``episode_task``)."""
+        task = self.task if info is None else self.episode_task(info)
         ok = task.success(self.task_q(data.qpos))
         if self.hold_ids is not None:
             ok = ok * grasp.grasped(data, self.hold_ids)
