@@ -653,7 +653,12 @@ def half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> fl
         return float(np.linalg.norm(up * size))
     if gtype == int(mujoco.mjtGeom.mjGEOM_BOX):
         return float(np.sum(np.abs(up) * size))
-    raise ValueError(f"distractor geom {name!r}: only spheres, capsules, ellipsoids and boxes")
+    if gtype == int(mujoco.mjtGeom.mjGEOM_CYLINDER):  # radius * |sin tilt| + half length * |cos|
+        return float(size[0] * np.hypot(up[0], up[1]) + size[1] * abs(up[2]))
+    raise ValueError(
+        f"geom {name!r}: only spheres, capsules, cylinders, ellipsoids and boxes have a "
+        "closed-form extent"
+    )
 
 
 def distractor_placement(

@@ -42,6 +42,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from mjxrobust.perturb import half_height  # closed-form extents of the primitive geoms
+
 # Fields of the MJX model a PhysicsVariation replaces (all of them, whatever the factor).
 MODEL_FIELDS = (
     "geom_size",
@@ -254,8 +256,6 @@ def _rest_height(mj_model: mujoco.MjModel, body: int) -> float:
     """Height of the body's origin above its lowest point, body upright (its frame's z
     along world z): how far a body scaled by s about its origin must rise, times s - 1,
     to keep resting on the same plane."""
-    from mjxrobust.perturb import half_height  # the closed-form extents of the geom types
-
     lowest = 0.0
     for g in np.flatnonzero(mj_model.geom_bodyid == body):
         mat = np.zeros(9)
