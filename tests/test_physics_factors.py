@@ -229,6 +229,12 @@ def test_colosseum_factors_suite_conditions():
     )
     env = Tabletop(TabletopConfig(task="move_hanger", render=False))
     assert not suites.make_suite("colosseum-factors", env).has_physics
+    # every task's declared entries build (its roles name bodies the factors can take)
+    for task, declared in suites.COLOSSEUM_PHYSICS.items():
+        env = Tabletop(TabletopConfig(task=task, render=False))
+        conds = suites.physics_conditions(env, task)
+        assert {c.name for c in conds} == set(declared), task
+        assert all(len(c.physics) == len(declared[c.name]) for c in conds), task
 
 
 @pytest.mark.slow
