@@ -345,11 +345,11 @@ def family_model(config: InsertionConfig) -> Any:
     )
 
 
-def with_model(env: Env, sys: Any) -> Env:
-    """A shallow copy of the insertion env stepping the MJX model ``sys`` (e.g. a traced
+def with_model(env: Env, model: Any) -> Env:
+    """A shallow copy of the insertion env stepping the MJX model ``model`` (e.g. a traced
     argument, so one compiled rollout serves several variants of one structure)."""
     out = copy.copy(env)
-    out.sys = sys
+    out.model = model
     return out
 
 

@@ -83,31 +83,45 @@ class MjxEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
-    def advance(self, data: mjx.Data) -> mjx.Data:
-        """One control step of physics towards ``data.ctrl`` (``sim.advance``)."""
-        return sim.advance(self.model, data, self.n_substeps)
+    def advance(self, data: mjx.Data, model: mjx.Model | None = None) -> mjx.Data:
+        """One control step of physics towards ``data.ctrl`` (``sim.advance``) under
+        ``model`` (default: the env's; an episode's own, e.g. physical factors)."""
+        return sim.advance(self.model if model is None else model, data, self.n_substeps)
 
-    def poses_at_qpos(self, data: mjx.Data) -> mjx.Data:
+    def poses_at_qpos(self, data: mjx.Data, model: mjx.Model | None = None) -> mjx.Data:
         """``data`` with geom, site and (when rendering) camera poses at its ``qpos``:
         kinematics only, no collision pass."""
-        data = mjx.kinematics(self.model, data)
-        return mjx.camlight(self.model, data) if self.cameras is not None else data
+        model = self.model if model is None else model
+        data = mjx.kinematics(model, data)
+        return mjx.camlight(model, data) if self.cameras is not None else data
 
-    def render(self, data: mjx.Data, variation: render_lib.RenderVariation) -> render_lib.Frames:
+    def render(
+        self,
+        data: mjx.Data,
+        variation: render_lib.RenderVariation,
+        model: mjx.Model | None = None,
+    ) -> render_lib.Frames:
         """The cameras' frames of ``data`` (its poses must be at its ``qpos``)."""
         if self.cameras is None:
             raise ValueError("this env was built with render=False; build it with render=True")
-        return render_lib.render(self.model, data, self.cameras, variation)
+        return render_lib.render(
+            self.model if model is None else model, data, self.cameras, variation
+        )
 
     def render_qpos(
-        self, qpos: jax.Array, variation: render_lib.RenderVariation
+        self,
+        qpos: jax.Array,
+        variation: render_lib.RenderVariation,
+        model: mjx.Model | None = None,
     ) -> render_lib.Frames:
         """The cameras' frames at generalised positions ``qpos`` (e.g. stored demo states:
-        everything an env shows lives in its ``qpos``)."""
+        everything an env shows lives in its ``qpos``), under ``model`` (default: the
+        env's)."""
         if self.cameras is None:
             raise ValueError("this env was built with render=False; build it with render=True")
-        data = self.poses_at_qpos(mjx.make_data(self.model).replace(qpos=qpos))
-        return self.render(data, self.look_at(qpos, variation))
+        model = self.model if model is None else model
+        data = self.poses_at_qpos(mjx.make_data(model).replace(qpos=qpos), model)
+        return self.render(data, self.look_at(qpos, variation), model)
 
     def look_at(
         self, qpos: jax.Array, variation: render_lib.RenderVariation
@@ -171,6 +185,14 @@ class ProprioFromQpos(Protocol):
     recomputes it from stored states for any observation mode (Push-T)."""
 
     def proprio_from_qpos(self, qpos: jax.Array) -> jax.Array: ...
+
+
+@runtime_checkable
+class PhysicalFactors(Protocol):
+    """An env whose episodes may carry their own object sizes, frictions and masses
+    (``mjxrobust.physics``; the tabletop): ``with_physics`` puts them in a reset state."""
+
+    def with_physics(self, state: State, physics: Any) -> State: ...
 
 
 _BATCH_ENV_NAMES = (

@@ -642,7 +642,7 @@ class Distractors:
         return out.replace(geom_pos_offset=out.geom_pos_offset.at[chosen].set(offset))
 
 
-def _half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
+def half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> float:
     """Extent of a geom below its centre along world z (its centre's height when resting)."""
     up, gtype = xmat[2], int(gtype)  # world z in the geom frame
     if gtype == int(mujoco.mjtGeom.mjGEOM_SPHERE):
@@ -653,7 +653,12 @@ def _half_height(gtype: int, size: np.ndarray, xmat: np.ndarray, name: str) -> f
         return float(np.linalg.norm(up * size))
     if gtype == int(mujoco.mjtGeom.mjGEOM_BOX):
         return float(np.sum(np.abs(up) * size))
-    raise ValueError(f"distractor geom {name!r}: only spheres, capsules, ellipsoids and boxes")
+    if gtype == int(mujoco.mjtGeom.mjGEOM_CYLINDER):  # radius * |sin tilt| + half length * |cos|
+        return float(size[0] * np.hypot(up[0], up[1]) + size[1] * abs(up[2]))
+    raise ValueError(
+        f"geom {name!r}: only spheres, capsules, cylinders, ellipsoids and boxes have a "
+        "closed-form extent"
+    )
 
 
 def distractor_placement(
@@ -682,7 +687,7 @@ def distractor_placement(
         if mj_model.body_weldid[mj_model.geom_bodyid[gid]] != 0:
             raise ValueError(f"distractor geom {name!r} must be static (welded to the world)")
         xmat = data.geom_xmat[gid].reshape(3, 3)
-        heights.append(_half_height(mj_model.geom_type[gid], mj_model.geom_size[gid], xmat, name))
+        heights.append(half_height(mj_model.geom_type[gid], mj_model.geom_size[gid], xmat, name))
         parked.append(tuple(float(v) for v in data.geom_xpos[gid]))
     return tuple(parked), tuple(heights)
 
