@@ -113,3 +113,34 @@ def colliding_pairs(m: mujoco.MjModel) -> set[tuple[str, str]]:
         for j in range(i + 1, m.ngeom)
         if ((ct[i] & ca[j]) or (ct[j] & ca[i])) and body[i] != body[j]
     }
+
+
+def check_whole_layout(
+    world: np.ndarray,
+    pieces: np.ndarray,
+    region_x: tuple[float, float],
+    region_y: tuple[float, float],
+    yaw_bounds: tuple[float, float],
+) -> np.ndarray:
+    """Checks layouts placed as a whole (``geometry.place_layout``) with numpy: the base
+    recovered from the first piece of each layout ``world`` [N, n, 3] (x, y, yaw) lies in
+    the region and the yaw bounds, spread over them (where they are not a point), and
+    every piece is ``pieces`` [n, 3] of the base frame rotated and moved with it (a
+    piece without a yaw of its own, a target patch, has NaN for it in ``world``).
+    Returns the bases [N, 3]."""
+    world, pieces = np.asarray(world, np.float64), np.asarray(pieces, np.float64)
+    yaw = world[:, 0, 2] - pieces[0, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # [N, 2, 2]
+    xy = world[:, 0, :2] - np.einsum("nij,j->ni", rot, pieces[0, :2])
+    for values, (lo, hi) in ((xy[:, 0], region_x), (xy[:, 1], region_y), (yaw, yaw_bounds)):
+        assert values.min() >= lo - 1e-5 and values.max() <= hi + 1e-5
+        if hi > lo:
+            assert np.ptp(values) > 0.8 * (hi - lo)  # actually random over the range
+    expect = xy[:, None, :] + np.einsum("nij,kj->nki", rot, pieces[:, :2])
+    np.testing.assert_allclose(world[:, :, :2], expect, atol=1e-5)
+    has_yaw = ~np.isnan(world[0, :, 2])
+    np.testing.assert_allclose(
+        world[:, has_yaw, 2], yaw[:, None] + pieces[None, has_yaw, 2], atol=1e-5
+    )
+    return np.concatenate([xy, yaw[:, None]], axis=1)

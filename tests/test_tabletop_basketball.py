@@ -10,12 +10,14 @@ module), so the step compiles once.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import check_whole_layout, colliding_pairs, expert_rollout
 
 from envs.tabletop import basketball, robot
 from envs.tabletop import expert as tabletop_expert
@@ -130,8 +132,32 @@ def test_colliding_pairs(sim):
         assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: ball and ring centre ``spacing`` apart along the base's x, the
+    # hoop's yaw the base's, placed and turned as one within +-pi/4; no episode starts
+    # solved.
     task = sim.env.task
+    assert task.placement == "whole" and task.base_yaw == (-np.pi / 4, np.pi / 4)
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    ball, hoop = np.asarray(lay.ball_pos), np.asarray(lay.hoop_pose)
+    nan = np.full(len(ball), np.nan)
+    world = np.stack([np.stack([ball[:, 0], ball[:, 1], nan], -1), hoop], axis=1)
+    half = task.spacing / 2
+    # The ball has no yaw: the base's is read off the hoop (the second piece) first.
+    check_whole_layout(
+        world[:, ::-1],
+        np.asarray([[half, 0.0, 0.0], [-half, 0.0, 0.0]]),
+        task.base_region_x,
+        task.base_region_y,
+        task.base_yaw,
+    )
+    np.testing.assert_allclose(ball[:, 2], task.ball_radius)  # on the table
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     ball, hoop = np.asarray(lay.ball_pos), np.asarray(lay.hoop_pose)
     for values, (lo, hi) in (

@@ -9,12 +9,14 @@ module), so the step compiles once.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import check_whole_layout, colliding_pairs, expert_rollout
 
 from envs.tabletop import drag, robot
 
@@ -127,8 +129,36 @@ def test_colliding_pairs(sim):
     assert len(pairs) == 5 + 1 + len(robot.COLLISION_GEOMS)
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: target, cube and stick at fixed offsets along the base's x
+    # (the stick across it), placed and turned as one; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole"
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    cube, stick, target = (
+        np.asarray(lay.cube_pose),
+        np.asarray(lay.stick_pose),
+        np.asarray(lay.target_pos),
+    )
+    nan = np.full(len(cube), np.nan)
+    world = np.stack(
+        [cube[:, [0, 1, 3]], stick, np.stack([target[:, 0], target[:, 1], nan], -1)], axis=1
+    )
+    pieces = np.asarray(
+        [
+            [task.cube_offset, 0.0, 0.0],
+            [task.stick_offset, 0.0, np.pi / 2],
+            [task.target_offset, 0.0, 0.0],
+        ]
+    )
+    check_whole_layout(world, pieces, task.base_region_x, task.base_region_y, task.base_yaw)
+    np.testing.assert_allclose(cube[:, 2], task.cube_half)
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     cube, stick, target = (
         np.asarray(lay.cube_pose),

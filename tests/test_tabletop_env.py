@@ -7,12 +7,14 @@ expert rollout (8 episodes) is one jitted scan.
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tabletop_sim import check_whole_layout
 
 from envs import registry
 from envs.tabletop import expert as tabletop_expert
@@ -139,8 +141,26 @@ def test_stl_counts_a_block_resting_on_the_target_at_any_yaw():
         assert float(stl["success"][0]) == expected
 
 
-def test_layouts_start_unsolved_and_in_range(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: block and target ``spacing`` apart along the base's x, the
+    # pair placed and turned as one, the block's yaw the base's; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole"
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    b, t = np.asarray(lay.block_pose), np.asarray(lay.target_pos)
+    world = np.stack(
+        [b[:, [0, 1, 3]], np.stack([t[:, 0], t[:, 1], np.full(len(t), np.nan)], -1)], axis=1
+    )
+    half = task.spacing / 2
+    pieces = np.asarray([[-half, 0.0, 0.0], [half, 0.0, 0.0]])
+    check_whole_layout(world, pieces, task.base_region_x, task.base_region_y, task.base_yaw)
+    np.testing.assert_allclose(b[:, 2], task.block_half)
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_layouts_start_unsolved_and_in_range(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     dist = np.linalg.norm(np.asarray(lay.block_pose[:, :2] - lay.target_pos[:, :2]), axis=-1)
     assert dist.min() >= task.min_distance - 1e-6 and dist.max() <= task.max_distance + 1e-6

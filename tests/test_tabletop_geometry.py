@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -39,3 +40,46 @@ def test_hand_yaw_of_the_rest_pose_turned(turn):
     assert float(geometry.hand_yaw(turned)) == pytest.approx(turn, abs=1e-5)
     # At rest the pads close along world y (the hand's y axis, the fingers' slide axis).
     np.testing.assert_allclose(np.abs(np.asarray(rest[:, 1])), [0, 1, 0], atol=1e-6)
+
+
+def test_transform_layout_by_hand():
+    # A base at (0.1, -0.2) turned a quarter turn: the base frame's x is world +y, its y
+    # world -x. A piece 0.3 along the base's x, 0.1 along its y, yaw 0.5, lands at
+    # (0.1 - 0.1, -0.2 + 0.3) with yaw pi/2 + 0.5.
+    base = jnp.asarray([0.1, -0.2, np.pi / 2])
+    pieces = jnp.asarray([[0.3, 0.1, 0.5], [0.0, 0.0, 0.0], [-0.2, 0.0, -1.0]])
+    np.testing.assert_allclose(
+        np.asarray(geometry.transform_layout(base, pieces)),
+        [[0.0, 0.1, np.pi / 2 + 0.5], [0.1, -0.2, np.pi / 2], [0.1, -0.4, np.pi / 2 - 1.0]],
+        atol=1e-6,
+    )
+
+
+def test_place_layout_against_numpy():
+    # Random bases, the pieces transformed by a numpy rotation matrix: the placed layout
+    # is rigid (distances kept), its base within the region and the yaw bounds, spread
+    # over them.
+    pieces = np.asarray([[-0.08, 0.0, 0.0], [0.08, 0.02, np.pi / 2]], np.float32)
+    rx, ry, yaw = (0.0, 0.1), (-0.1, 0.1), (-np.pi / 8, np.pi / 4)
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    world, base = jax.vmap(lambda k: geometry.place_layout(k, pieces, rx, ry, yaw))(keys)
+    world, base = np.asarray(world), np.asarray(base)
+    for values, (lo, hi) in ((base[:, 0], rx), (base[:, 1], ry), (base[:, 2], yaw)):
+        assert values.min() >= lo - 1e-6 and values.max() <= hi + 1e-6
+        assert np.ptp(values) > 0.8 * (hi - lo)
+    for b, w in zip(base, world, strict=True):
+        c, s = np.cos(b[2]), np.sin(b[2])
+        rot = np.asarray([[c, -s], [s, c]])
+        np.testing.assert_allclose(w[:, :2], b[:2] + pieces[:, :2] @ rot.T, atol=1e-6)
+        np.testing.assert_allclose(w[:, 2], pieces[:, 2] + b[2], atol=1e-6)
+    # The same key gives the same base as ``sample_base`` alone.
+    np.testing.assert_allclose(base[0], np.asarray(geometry.sample_base(keys[0], rx, ry, yaw)))
+
+
+def test_placement_and_bounds_refused():
+    with pytest.raises(ValueError, match="placement"):
+        geometry.check_placement("scattered", "hockey")
+    with pytest.raises(ValueError, match="base_yaw"):
+        geometry.check_bounds("base_yaw", (0.5, -0.5))
+    with pytest.raises(ValueError, match="base_yaw"):
+        geometry.check_bounds("base_yaw", (-4.0, 0.0))

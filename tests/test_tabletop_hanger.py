@@ -10,6 +10,8 @@ so the step compiles once.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -175,8 +177,28 @@ def test_hook_centres_itself_on_a_rail(sim):
     assert float(env.task.success(jnp.asarray(d.qpos[robot.NQ :]))) == 1.0
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_static_rack_and_the_hanger_slid_along_its_rail(sim):
+    # RLBench's move_hanger keeps its scene where it is (is_static_workspace) and moves
+    # the hanger only: the rack at ``static_rack``, the hanger U(offset_range) along the
+    # first rail, turned with the rack; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole"
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    pose, rack = np.asarray(lay.hanger_pose), np.asarray(lay.rack_pose)
+    np.testing.assert_allclose(rack, np.broadcast_to(task.static_rack, rack.shape), atol=1e-7)
+    np.testing.assert_allclose(pose[:, 2], REST, atol=1e-6)  # resting on a rail
+    np.testing.assert_allclose(pose[:, 3], rack[:, 2])  # turned with the rack
+    q = jax.vmap(task.layout_qpos)(lay)
+    local = np.asarray(jax.vmap(lambda q: task.rail_frame(q, 0))(q))
+    np.testing.assert_allclose(local[:, 0], 0.0, atol=1e-6)  # on the first rail's axis
+    lo, hi = task.offset_range
+    assert local[:, 1].min() >= lo - 1e-6 and local[:, 1].max() <= hi + 1e-6
+    assert np.ptp(local[:, 1]) > 0.8 * (hi - lo)
+    assert float(jax.vmap(task.success)(q).max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     pose, rack = np.asarray(lay.hanger_pose), np.asarray(lay.rack_pose)
     for values, (lo, hi) in (

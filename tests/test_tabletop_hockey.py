@@ -9,12 +9,14 @@ so the step compiles once.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import check_whole_layout, colliding_pairs, expert_rollout
 
 from envs.tabletop import hockey, robot
 
@@ -40,8 +42,10 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     stick = jnp.asarray([-0.12, 0.0, np.pi / 2])
     state_at = jax.jit(env.state_at)  # one compile for the states, not op by op
 
-    def state(ball):
-        layout = hockey.HockeyLayout(jnp.asarray(ball, jnp.float32), stick, goal)
+    def state(ball, goal_yaw=0.0):
+        layout = hockey.HockeyLayout(
+            jnp.asarray(ball, jnp.float32), stick, goal, jnp.float32(goal_yaw)
+        )
         return state_at(layout, var)
 
     # The success box about the goal's centre: x from -0.05 + 0.02 (a ball radius past
@@ -65,6 +69,12 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
     ):
         s = state(ball)
         assert in_goal(s) == 0.0 and float(s.reward) == 0.0
+    # The goal turned a quarter turn (its mouth towards world -y): the box turns with
+    # it, so a ball 0.025 m along world +y and 0.065 m along world -x of the centre is
+    # in (goal frame x 0.025, y 0.065), one 0.035 m along world -y straddles the mouth.
+    assert in_goal(state([0.19 - 0.065, -0.02 + 0.025, r], np.pi / 2)) == 1.0
+    assert in_goal(state([0.19 - 0.025, -0.02 + 0.065, r], np.pi / 2)) == 0.0
+    assert in_goal(state([0.19, -0.02 - 0.035, r], np.pi / 2)) == 0.0
 
 
 def test_poses_by_hand():
@@ -73,12 +83,13 @@ def test_poses_by_hand():
         ball_pos=jnp.asarray([0.02, 0.03, 0.02], jnp.float32),
         stick_pose=jnp.asarray([-0.12, 0.01, np.pi / 2], jnp.float32),
         goal_pos=jnp.asarray([0.19, -0.02, 0.0], jnp.float32),
+        goal_yaw=jnp.float32(0.4),
     )
     q = task.layout_qpos(layout)
     # The ball unturned; the stick's yaw quaternion (cos(pi / 4), 0, 0, sin(pi / 4)) =
     # (0.707107, 0, 0, 0.707107); the stick lies on the table (z = r).
     expected = [0.02, 0.03, 0.02, 1, 0, 0, 0]
-    expected += [-0.12, 0.01, 0.01, 0.707107, 0, 0, 0.707107, 0.19, -0.02]
+    expected += [-0.12, 0.01, 0.01, 0.707107, 0, 0, 0.707107, 0.19, -0.02, 0.4]
     np.testing.assert_allclose(np.asarray(q), expected, atol=1e-6)
     np.testing.assert_allclose(np.asarray(task.object_pose(q)), [0.02, 0.03, 0.02, 0.0], atol=1e-6)
     np.testing.assert_allclose(np.asarray(task.target_pose(q)), [0.19, -0.02, 0.02, 0.0])
@@ -109,7 +120,7 @@ def test_ball_stick_and_goal_in_mujoco(sim):
     d = mujoco.MjData(m)
     d.qpos[: robot.NQ] = env.rest_qpos
     c, s = np.cos(0.3), np.sin(0.3)  # stick yaw 0.6
-    d.qpos[robot.NQ :] = [0.0, 0.05, 0.02, 1, 0, 0, 0, -0.12, 0.02, 0.01, c, 0, 0, s, 0.18, 0.04]
+    d.qpos[robot.NQ :] = [0.0, 0.05, 0.02, 1, 0, 0, 0, -0.12, 0.02, 0.01, c, 0, 0, s, 0.18, 0.04, 0]
     mujoco.mj_kinematics(m, d)
     g = m.geom(hockey.STICK).id
     assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
@@ -133,6 +144,12 @@ def test_ball_stick_and_goal_in_mujoco(sim):
     np.testing.assert_allclose(d.geom_xpos[back], [0.18 + 0.055, 0.04, 0.025], atol=1e-6)
     left = m.geom(hockey.GOAL_GEOMS[1]).id
     np.testing.assert_allclose(d.geom_xpos[left], [0.18, 0.04 + 0.075, 0.025], atol=1e-6)
+    # The goal's hinge turns the walls about its centre: a quarter turn puts the back
+    # wall at +y of it and the left wall at -x.
+    d.qpos[robot.NQ + 16] = np.pi / 2
+    mujoco.mj_kinematics(m, d)
+    np.testing.assert_allclose(d.geom_xpos[back], [0.18, 0.04 + 0.055, 0.025], atol=1e-6)
+    np.testing.assert_allclose(d.geom_xpos[left], [0.18 - 0.075, 0.04, 0.025], atol=1e-6)
     assert mujoco.mjtGeom.mjGEOM_CYLINDER not in set(m.geom_type)
 
 
@@ -156,8 +173,44 @@ def test_colliding_pairs(sim):
     assert len(pairs) == 5 + 2 + 1 + 3 + len(robot.COLLISION_GEOMS)
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: goal, ball and stick at fixed offsets along the base's x (the
+    # stick across it, blade at the base's +y), the goal's yaw the base's, placed and
+    # turned as one; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole"
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    ball, stick, goal, goal_yaw = (
+        np.asarray(lay.ball_pos),
+        np.asarray(lay.stick_pose),
+        np.asarray(lay.goal_pos),
+        np.asarray(lay.goal_yaw),
+    )
+    nan = np.full(len(ball), np.nan)
+    world = np.stack(
+        [
+            np.stack([goal[:, 0], goal[:, 1], goal_yaw], -1),
+            stick,
+            np.stack([ball[:, 0], ball[:, 1], nan], -1),
+        ],
+        axis=1,
+    )
+    pieces = np.asarray(
+        [
+            [task.goal_offset, 0.0, 0.0],
+            [task.stick_offset, 0.0, np.pi / 2],
+            [task.ball_offset, 0.0, 0.0],
+        ]
+    )
+    check_whole_layout(world, pieces, task.base_region_x, task.base_region_y, task.base_yaw)
+    np.testing.assert_allclose(ball[:, 2], task.ball_radius)  # on the table
+    q = jax.vmap(task.layout_qpos)(lay)
+    np.testing.assert_allclose(np.asarray(q[:, 16]), goal_yaw)  # the goal's hinge
+    assert float(jax.vmap(task.success)(q).max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     ball, stick, goal = (
         np.asarray(lay.ball_pos),

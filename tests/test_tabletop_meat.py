@@ -10,12 +10,14 @@ placement tests read. Under pytest-xdist the module stays on one worker
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import check_whole_layout, colliding_pairs, expert_rollout
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import meat, robot
@@ -165,8 +167,32 @@ def test_colliding_pairs(sim):
         assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: the meats side by side and the grill at fixed offsets along
+    # the base's x, placed and turned as one; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole" and task.base_yaw == (-np.pi, np.pi)
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    pose, grill = np.asarray(lay.meat_pose), np.asarray(lay.grill_pose)
+    world = np.concatenate([grill[:, None], pose[:, :, [0, 1, 3]]], axis=1)
+    half = task.meat_spacing / 2
+    pieces = np.asarray(
+        [
+            [task.grill_offset, 0.0, 0.0],
+            [task.meat_offset, -half, 0.0],
+            [task.meat_offset, half, 0.0],
+        ]
+    )
+    check_whole_layout(world, pieces, task.base_region_x, task.base_region_y, task.base_yaw)
+    np.testing.assert_allclose(pose[:, :, 2], task.meat_half[2])  # lying flat on the table
+    counts = np.bincount(np.asarray(lay.variation).astype(int), minlength=2)
+    assert counts.min() > 200  # chicken or steak ~ U: each about half of 512
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     pose, grill = np.asarray(lay.meat_pose), np.asarray(lay.grill_pose)
     # Chicken and steak side by side, meat_spacing apart along y.

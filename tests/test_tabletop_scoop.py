@@ -9,12 +9,14 @@ step compiles once.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import check_whole_layout, colliding_pairs, expert_rollout
 
 from envs.tabletop import robot, scoop, tasks
 from envs.tabletop.env import build_mj_model
@@ -175,8 +177,23 @@ def test_colliding_pairs(sim):
     assert len(pairs) == 4 + 5 + 4 + 1 + 4 + len(robot.COLLISION_GEOMS) == 21
 
 
-def test_layouts_in_range_and_unsolved(sim):
+def test_whole_layouts_turn_the_fixed_layout(sim):
+    # RLBench's placement: cube and spatula at fixed offsets along the base's x (the
+    # blade pointing at the cube), placed and turned as one; no episode starts solved.
     task = sim.env.task
+    assert task.placement == "whole"
+    lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
+    cube, spatula = np.asarray(lay.cube_pose), np.asarray(lay.spatula_pose)
+    world = np.stack([spatula, cube[:, [0, 1, 3]]], axis=1)
+    pieces = np.asarray([[task.spatula_offset, 0.0, 0.0], [task.cube_offset, 0.0, 0.0]])
+    check_whole_layout(world, pieces, task.base_region_x, task.base_region_y, task.base_yaw)
+    np.testing.assert_allclose(cube[:, 2], task.cube_half)  # on the table
+    succ = jax.vmap(lambda lay: task.success(task.layout_qpos(lay)))(lay)
+    assert float(succ.max()) == 0.0
+
+
+def test_layouts_in_range_and_unsolved(sim):
+    task = dataclasses.replace(sim.env.task, placement="independent")  # the earlier sampler
     lay = jax.vmap(task.sample_layout)(jax.random.split(jax.random.PRNGKey(3), 512))
     cube, spatula = np.asarray(lay.cube_pose), np.asarray(lay.spatula_pose)
     for values, (lo, hi) in (

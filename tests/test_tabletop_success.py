@@ -187,7 +187,10 @@ def test_hockey_goal_needs_the_stick_held():
     r = env.task.ball_radius
     goal = jnp.asarray([0.19, -0.02, 0.0])
     layout = hockey.HockeyLayout(
-        jnp.asarray([0.19, -0.02, r], jnp.float32), jnp.asarray([-0.05, 0.1, 0.0]), goal
+        jnp.asarray([0.19, -0.02, r], jnp.float32),
+        jnp.asarray([-0.05, 0.1, 0.0]),
+        goal,
+        jnp.float32(0.0),
     )
     qpos = _qpos(env, layout)
     qpos[robot.NQ + 9] = 0.08  # the stick lifted off the table, where the hand holds it

@@ -58,6 +58,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop.geometry import check_bounds, check_placement, place_layout
 
 BALL = "ball"  # body (free joint of the same name) and geom of the ball
 HOOP = "hoop"  # body of the hoop, on the slide/hinge joints HOOP_JOINTS
@@ -117,6 +118,15 @@ class BasketballInHoop:
       max_yaw: hoop yaw ~ U(-max_yaw, max_yaw), radians (the board stays behind
         the ring as the robot sees it).
       ball_rgb, hoop_rgb, board_rgb: colours (RLBench's ball is orange).
+      placement: "whole" (RLBench's: the fixed layout, ball at ``-spacing / 2`` and
+        ring centre at ``+spacing / 2`` along the base's x, the hoop's yaw the base's,
+        placed and turned as one, ``geometry.place_layout``) or "independent" (the
+        earlier sampler: ball, hoop and its yaw drawn on their own in the regions above).
+      spacing: ball-to-ring-centre distance of the fixed layout, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base (the
+        midpoint of ball and ring centre), metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's ``base_rotation_bounds``,
+        +-pi/4 in ``basketball_in_hoop.py``).
     """
 
     ball_radius: float = 0.025
@@ -139,6 +149,11 @@ class BasketballInHoop:
     ball_rgb: tuple[float, float, float] = (0.9, 0.45, 0.1)
     hoop_rgb: tuple[float, float, float] = (0.8, 0.1, 0.1)
     board_rgb: tuple[float, float, float] = (0.92, 0.92, 0.95)
+    placement: str = "whole"
+    spacing: float = 0.2
+    base_region_x: tuple[float, float] = (0.03, 0.07)
+    base_region_y: tuple[float, float] = (-0.1, 0.1)
+    base_yaw: tuple[float, float] = (-float(np.pi / 4), float(np.pi / 4))
 
     name: ClassVar[str] = "basketball_in_hoop"
     # The Colosseum's object colour targets
@@ -197,6 +212,20 @@ class BasketballInHoop:
             )
         if not 0.0 <= self.max_yaw <= np.pi / 3:
             raise ValueError(f"max_yaw must be in [0, pi/3], got {self.max_yaw}")
+        check_placement(self.placement, self.name)
+        check_bounds("base_yaw", self.base_yaw)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        if self.spacing < self.ring_radius + 2 * self.tube_radius + self.ball_radius:
+            raise ValueError(
+                f"spacing must keep the ball clear of the ring (at least "
+                f"{self.ring_radius + 2 * self.tube_radius + self.ball_radius:.3f} m), got "
+                f"{self.spacing}"
+            )
 
     @property
     def instruction(self) -> str:
@@ -282,7 +311,20 @@ class BasketballInHoop:
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> BasketballLayout:
-        """A random layout: ball xy ~ U(ball region), hoop xy ~ U(hoop region), hoop
+        """A random layout (``placement``): RLBench's, ball and hoop ``spacing`` apart,
+        placed and turned as one (``geometry.place_layout``), or the earlier
+        independent draws (``sample_independent``)."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        pieces = jnp.asarray([[-self.spacing / 2, 0.0, 0.0], [self.spacing / 2, 0.0, 0.0]])
+        (ball, hoop), _ = place_layout(
+            key, pieces, self.base_region_x, self.base_region_y, self.base_yaw
+        )
+        ball = jnp.concatenate([ball[:2], jnp.full((1,), self.ball_radius, jnp.float32)])
+        return BasketballLayout(ball_pos=ball, hoop_pose=hoop)
+
+    def sample_independent(self, key: jax.Array) -> BasketballLayout:
+        """The earlier layout: ball xy ~ U(ball region), hoop xy ~ U(hoop region), hoop
         yaw ~ U(+-max_yaw); the regions are apart (``validate``), so no draw overlaps."""
         k_ball, k_hoop, k_yaw = jax.random.split(key, 3)
 

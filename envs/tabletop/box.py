@@ -54,6 +54,7 @@ from brax.envs.base import State
 from flax import struct
 
 from envs.tabletop import laptop, robot
+from envs.tabletop.geometry import place_layout
 
 BOX = "box"  # body of the container, on the slide/hinge joints BOX_JOINTS
 LID = "box_lid"  # body of the lid, on the hinge LID_JOINT; also its plate geom
@@ -231,13 +232,11 @@ class CloseBox:
     def sample_layout(self, key: jax.Array) -> BoxLayout:
         """A random layout: box xy ~ U(region), yaw ~ U(+-max_yaw); the lid on its open
         stop at ``open_angle``."""
-        k_xy, k_yaw = jax.random.split(key)
-        lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
-        hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
-        xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)  # box centre ~ U(region)
-        yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
+        (base,), _ = place_layout(
+            key, jnp.zeros((1, 3)), self.region_x, self.region_y, (-self.max_yaw, self.max_yaw)
+        )
         lid = jnp.float32(self.open_angle)  # RLBench's fixed start (module doc)
-        return BoxLayout(box_pose=jnp.concatenate([xy, yaw]), lid_angle=lid)
+        return BoxLayout(box_pose=base, lid_angle=lid)
 
     def layout_qpos(self, layout: BoxLayout) -> jax.Array:
         """The task's ``q`` [4]: box x, y, yaw, lid angle."""

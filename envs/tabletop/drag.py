@@ -68,7 +68,14 @@ from flax import struct
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 from envs.tabletop import variation as variation_lib
-from envs.tabletop.geometry import grasp_yaw_in_reach, wrap_half_turn, yaw_quat
+from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
+    grasp_yaw_in_reach,
+    place_layout,
+    wrap_half_turn,
+    yaw_quat,
+)
 
 CUBE = "cube"  # body (free joint of the same name) and geom of the dragged cube
 STICK = "stick"  # body (free joint of the same name) and geom of the stick
@@ -160,6 +167,16 @@ class ReachAndDrag:
       cube_rgb, stick_rgb: colours (the target's is the variation's, ``COLORS``).
       variation: the target colour, an index into ``COLORS``; -1 draws it per episode
         (``envs.tabletop.variation``).
+      placement: "whole" (RLBench's: the fixed layout, target at ``target_offset``, cube
+        at ``cube_offset`` and the stick's middle at ``stick_offset`` along the base's x,
+        the stick across it, placed and turned as one, ``geometry.place_layout``) or
+        "independent" (the earlier sampler: target, cube and stick drawn on their own in
+        the regions above).
+      target_offset, cube_offset, stick_offset: x in the base frame of the target
+        centre, the cube centre and the stick's middle, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base, metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's default ``base_rotation_bounds``
+        +-pi: ``reach_and_drag.py`` does not narrow it).
     """
 
     cube_half: float = 0.025
@@ -184,6 +201,13 @@ class ReachAndDrag:
     cube_rgb: tuple[float, float, float] = (0.2, 0.4, 0.85)
     stick_rgb: tuple[float, float, float] = (0.9, 0.75, 0.15)
     variation: int = -1
+    placement: str = "whole"
+    target_offset: float = 0.005
+    cube_offset: float = 0.125
+    stick_offset: float = -0.14
+    base_region_x: tuple[float, float] = (-0.01, 0.01)
+    base_region_y: tuple[float, float] = (-0.05, 0.05)
+    base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
     name: ClassVar[str] = "reach_and_drag"
     # The Colosseum's object colour targets (colosseum/assets/configs/reach_and_drag.yaml,
@@ -274,6 +298,15 @@ class ReachAndDrag:
                 f"{self.max_cube_yaw}, {self.max_stick_yaw}"
             )
 
+        check_placement(self.placement, self.name)
+        check_bounds("base_yaw", self.base_yaw)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+
     @property
     def instruction(self) -> str:
         """RLBench's first description of the fixed variation (of variation 0 when drawn
@@ -325,7 +358,31 @@ class ReachAndDrag:
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> DragLayout:
-        """A random layout: target xy ~ U(target region); cube = target + U(offset) with
+        """A random layout (``placement``): RLBench's, target, cube and stick placed and
+        turned as one (``geometry.place_layout``), or the earlier independent draws
+        (``sample_independent``); the colour ~ U(COLORS) unless ``variation`` fixes it."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        pieces = jnp.asarray(
+            [
+                [self.target_offset, 0.0, 0.0],
+                [self.cube_offset, 0.0, 0.0],
+                [self.stick_offset, 0.0, np.pi / 2],
+            ]
+        )
+        k_var = jax.random.fold_in(key, 5)
+        (target, cube, stick), _ = place_layout(
+            key, pieces, self.base_region_x, self.base_region_y, self.base_yaw
+        )
+        return DragLayout(
+            cube_pose=jnp.concatenate([cube[:2], jnp.full((1,), self.cube_half), cube[2:]]),
+            stick_pose=stick,
+            target_pos=jnp.concatenate([target[:2], jnp.zeros((1,), jnp.float32)]),
+            variation=variation_lib.choose(k_var, self.variation, self.num_variations),
+        )
+
+    def sample_independent(self, key: jax.Array) -> DragLayout:
+        """The earlier layout: target xy ~ U(target region); cube = target + U(offset) with
         yaw ~ U(+-max_cube_yaw); stick middle ~ U(stick region), yaw ~ pi/2 +
         U(+-max_stick_yaw); the colour ~ U(COLORS) unless ``variation`` fixes it. The
         regions are apart (``validate``), so no draw overlaps."""

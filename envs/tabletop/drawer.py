@@ -55,6 +55,7 @@ from flax import struct
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 from envs.tabletop import variation as variation_lib
+from envs.tabletop.geometry import place_layout
 
 CHEST = "chest"  # body of the carcass, on the slide/hinge joints CHEST_JOINTS
 CHEST_JOINTS = ("chest_x", "chest_y", "chest_yaw")
@@ -317,14 +318,12 @@ class OpenDrawer:
     def sample_layout(self, key: jax.Array) -> ChestLayout:
         """A random layout: chest xy ~ U(region), yaw ~ U(+-max_yaw); drawers shut; the
         drawer to open ~ U{bottom, middle, top} unless ``variation`` fixes it."""
-        k_xy, k_yaw = jax.random.split(key)
         k_var = jax.random.fold_in(key, 2)
-        lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
-        hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
-        xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)  # chest centre ~ U(region)
-        yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
+        (chest,), _ = place_layout(
+            key, jnp.zeros((1, 3)), self.region_x, self.region_y, (-self.max_yaw, self.max_yaw)
+        )
         var = variation_lib.choose(k_var, self.variation, self.num_variations)
-        return ChestLayout(chest_pose=jnp.concatenate([xy, yaw]), variation=var)
+        return ChestLayout(chest_pose=chest, variation=var)
 
     def layout_qpos(self, layout: ChestLayout) -> jax.Array:
         """The task's ``q`` [7]: chest x, y, yaw, the three openings (0, shut), the

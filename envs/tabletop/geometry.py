@@ -45,3 +45,72 @@ def hand_yaw(mat: jax.Array) -> jax.Array:
     rest_rot = robot.panda_fk_dh(jnp.asarray(robot.REST_Q), tcp=True)[:3, :3]
     rel = mat @ rest_rot.T
     return jnp.arctan2(rel[1, 0], rel[0, 0])
+
+
+# How a task's start state is drawn (``placement`` field of the Colosseum tasks):
+# "whole" is RLBench's, the task's fixed layout moved and turned as one
+# (``place_layout``); "independent" is the earlier sampler of each task, every object
+# drawn on its own in a small region, kept so that earlier runs and demo stores can be
+# reproduced.
+PLACEMENTS = ("whole", "independent")
+
+
+def check_placement(placement: str, task: str) -> None:
+    """ValueError unless ``placement`` is one of ``PLACEMENTS``."""
+    if placement not in PLACEMENTS:
+        raise ValueError(f"{task}: placement must be one of {PLACEMENTS}, got {placement!r}")
+
+
+def check_bounds(label: str, bounds: tuple[float, float], max_abs: float = np.pi) -> None:
+    """ValueError unless ``bounds`` is (min, max) with min <= max within +-``max_abs``."""
+    lo, hi = bounds
+    if not -max_abs - 1e-9 <= lo <= hi <= max_abs + 1e-9:
+        raise ValueError(
+            f"{label} must be (min, max) with -{max_abs:.4g} <= min <= max <= {max_abs:.4g}, "
+            f"got {tuple(bounds)}"
+        )
+
+
+def transform_layout(base: jax.Array, pieces: jax.Array) -> jax.Array:
+    """The poses (x, y, yaw) [n, 3] in the world of ``pieces`` [n, 3], poses (x, y, yaw)
+    in a base frame, the base at ``base`` (x, y, yaw) [3]: positions rotated by the base's
+    yaw and moved to its position, yaws added to it."""
+    c, s = jnp.cos(base[2]), jnp.sin(base[2])
+    px, py = pieces[:, 0], pieces[:, 1]
+    x = base[0] + c * px - s * py
+    y = base[1] + s * px + c * py
+    return jnp.stack([x, y, pieces[:, 2] + base[2]], axis=-1)
+
+
+def sample_base(
+    key: jax.Array,
+    region_x: tuple[float, float],
+    region_y: tuple[float, float],
+    yaw_bounds: tuple[float, float],
+) -> jax.Array:
+    """A task base pose (x, y, yaw) [3]: xy ~ U(region), yaw ~ U(yaw_bounds), as RLBench
+    places a task (``Scene._place_task``: ``SpawnBoundary.sample`` of the task's base in
+    the workspace, the yaw within ``Task.base_rotation_bounds``, +-pi unless the task
+    narrows it)."""
+    k_xy, k_yaw = jax.random.split(key)
+    lo = jnp.asarray([region_x[0], region_y[0]], jnp.float32)
+    hi = jnp.asarray([region_x[1], region_y[1]], jnp.float32)
+    xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)
+    yaw = jax.random.uniform(k_yaw, (1,), minval=yaw_bounds[0], maxval=yaw_bounds[1])
+    return jnp.concatenate([xy, yaw])
+
+
+def place_layout(
+    key: jax.Array,
+    pieces: jax.Array,
+    region_x: tuple[float, float],
+    region_y: tuple[float, float],
+    yaw_bounds: tuple[float, float],
+) -> tuple[jax.Array, jax.Array]:
+    """RLBench's start state: the task's fixed layout placed and turned as a whole.
+
+    ``pieces`` [n, 3] are the layout's rigid pieces, (x, y, yaw) in the task's base
+    frame; the base is drawn by ``sample_base`` and the pieces moved with it
+    (``transform_layout``). Returns (the pieces' world poses [n, 3], the base [3])."""
+    base = sample_base(key, region_x, region_y, yaw_bounds)
+    return transform_layout(base, jnp.asarray(pieces, jnp.float32)), base

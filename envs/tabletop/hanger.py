@@ -62,7 +62,14 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import wrap_half_turn, yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
+    transform_layout,
+    wrap_half_turn,
+    yaw_of_quat,
+    yaw_quat,
+)
 
 HANGER = "hanger"  # body (free joint of the same name) of the hanger
 HOOK = "hanger_hook"  # the grip bar at the hook's apex: held by the gripper
@@ -124,6 +131,16 @@ class MoveHanger:
       max_offset: the hanger starts U(-max_offset, max_offset) along the first rail
         from its middle, metres.
       hanger_rgb, rack_rgb: colours.
+      placement: "whole" (RLBench's: ``move_hanger.py`` keeps the task where its scene
+        puts it, ``is_static_workspace``, and moves only the hanger along x by
+        U(-0.1, 0.3) m: here the rack stands at ``static_rack`` every episode and the
+        hanger starts U(``offset_range``) along the first rail, ``geometry
+        .transform_layout``) or "independent" (the earlier sampler: the rack drawn in
+        the region above, turned within ``max_yaw``, the hanger within ``max_offset``).
+      static_rack: the rack's (x, y, yaw) under "whole", metres / radians.
+      offset_range: (min, max) of the hanger's start along the first rail from its
+        middle under "whole", metres (RLBench's 40 cm of travel does not fit our 18 cm
+        rail: the hook's arms stay on it).
     """
 
     hook_radius: float = 0.005
@@ -150,6 +167,9 @@ class MoveHanger:
     max_offset: float = 0.03
     hanger_rgb: tuple[float, float, float] = (0.2, 0.35, 0.8)
     rack_rgb: tuple[float, float, float] = (0.6, 0.45, 0.3)
+    placement: str = "whole"
+    static_rack: tuple[float, float, float] = (0.04, 0.0, 0.0)
+    offset_range: tuple[float, float] = (-0.04, 0.04)
 
     name: ClassVar[str] = "move_hanger"
     # The Colosseum's object colour targets (colosseum/assets/configs/move_hanger.yaml,
@@ -225,6 +245,15 @@ class MoveHanger:
             )
         if not 0.0 <= self.max_yaw <= np.pi / 3:
             raise ValueError(f"max_yaw must be in [0, pi/3], got {self.max_yaw}")
+        check_placement(self.placement, self.name)
+        reach = self.rail_half_length - 2 * self.arm_half_width
+        lo, hi = self.offset_range
+        if not -reach - 1e-9 <= lo <= hi <= reach + 1e-9:
+            raise ValueError(
+                f"offset_range must be (min, max) within +-(rail_half_length - 2 "
+                f"arm_half_width) = +-{reach:.3f} m, got {tuple(self.offset_range)}"
+            )
+        check_bounds("static_rack yaw", (self.static_rack[2], self.static_rack[2]))
 
     @property
     def instruction(self) -> str:
@@ -337,7 +366,26 @@ class MoveHanger:
         return rack[:2] + jnp.stack([c * local_x - s * along, s * local_x + c * along])
 
     def sample_layout(self, key: jax.Array) -> HangerLayout:
-        """A random layout: rack xy ~ U(rack region), yaw ~ U(+-max_yaw); the hanger rests
+        """A random layout (``placement``): RLBench's, the rack at ``static_rack`` and the
+        hanger on its first rail U(``offset_range``) from the middle, or the earlier
+        independent draws (``sample_independent``)."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        lo, hi = self.offset_range
+        along = jax.random.uniform(key, (), minval=lo, maxval=hi)
+        # The layout in the rack's frame: the rack itself and the hanger's apex on the
+        # first rail, its plane across the rails.
+        pieces = jnp.stack(
+            [jnp.zeros(3), jnp.stack([jnp.float32(-0.5 * self.rail_gap), along, jnp.float32(0.0)])]
+        )
+        rack, hanger = transform_layout(jnp.asarray(self.static_rack, jnp.float32), pieces)
+        z = jnp.full((1,), self.rest_height(), jnp.float32)
+        return HangerLayout(
+            hanger_pose=jnp.concatenate([hanger[:2], z, hanger[2:]]), rack_pose=rack
+        )
+
+    def sample_independent(self, key: jax.Array) -> HangerLayout:
+        """The earlier layout: rack xy ~ U(rack region), yaw ~ U(+-max_yaw); the hanger rests
         on the first rail, U(+-max_offset) along it from its middle, turned with the rack
         (its plane across the rails)."""
         k_rack, k_yaw, k_offset = jax.random.split(key, 3)

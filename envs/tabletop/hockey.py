@@ -18,8 +18,8 @@ held.
 
 Coordinates (``q``, the task's part of ``qpos``): the ball's free joint [7]
 (position, quaternion), the stick's free joint [7], then the goal's x and y on two
-slide joints from the table origin (as ``ReachAndDrag``'s target), so the whole
-scene is in ``qpos``. The goal's slide joints carry a large armature and damping,
+slide joints and its yaw on a hinge from the table origin, so the whole
+scene is in ``qpos``. The goal's joints carry a large armature and damping,
 so the ball's knocks do not move it.
 
 Collision: the shaft touches the table, the gripper (hand box and pads) and the
@@ -65,13 +65,20 @@ from flax import struct
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 from envs.tabletop.drag import stick_axis
-from envs.tabletop.geometry import grasp_yaw_in_reach, wrap_half_turn, yaw_quat
+from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
+    grasp_yaw_in_reach,
+    place_layout,
+    wrap_half_turn,
+    yaw_quat,
+)
 
 BALL = "hockey_ball"  # body (free joint of the same name) and geom of the ball
 STICK = "hockey_stick"  # body (free joint of the same name) and geom of the shaft
 BLADE = "hockey_blade"  # the stick's blade geom, at its body's +x end
-GOAL = "hockey_goal"  # body of the goal, on slide joints GOAL_JOINTS
-GOAL_JOINTS = ("hockey_goal_x", "hockey_goal_y")
+GOAL = "hockey_goal"  # body of the goal, on slide and hinge joints GOAL_JOINTS
+GOAL_JOINTS = ("hockey_goal_x", "hockey_goal_y", "hockey_goal_yaw")
 GOAL_GEOMS = ("hockey_goal_back", "hockey_goal_left", "hockey_goal_right")
 # The ball's solmix: its own (MuJoCo's default) contact softness prevails against the
 # stick's stiff one (solmix 10), as ``drag.CUBE_SOLMIX``.
@@ -87,11 +94,13 @@ class HockeyLayout:
       stick_pose: [3] float32 stick (x, y, yaw) lying on the table; yaw is that of its
         body's x axis, which points from the middle to the blade.
       goal_pos: [3] float32 centre of the goal's inner floor on the table.
+      goal_yaw: [] float32 the goal's yaw (its mouth faces its -x axis), radians.
     """
 
     ball_pos: jax.Array
     stick_pose: jax.Array
     goal_pos: jax.Array
+    goal_yaw: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +139,17 @@ class Hockey:
       max_stick_yaw: stick yaw ~ +-pi/2 (the blade at +y or -y, either at random) +
         U(-max_stick_yaw, max_stick_yaw), radians.
       ball_rgb, stick_rgb, goal_rgb: colours.
+      placement: "whole" (RLBench's: the fixed layout, goal centre at ``goal_offset``,
+        ball at ``ball_offset`` and the stick's middle at ``stick_offset`` along the
+        base's x, the stick across it with the blade at the base's +y, placed and turned
+        as one, ``geometry.place_layout``) or "independent" (the earlier sampler: goal,
+        ball and stick drawn on their own in the regions above, the blade's side at
+        random).
+      goal_offset, ball_offset, stick_offset: x in the base frame of the goal's centre,
+        the ball and the stick's middle, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base, metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's default ``base_rotation_bounds``
+        +-pi: ``hockey.py`` does not narrow it).
     """
 
     ball_radius: float = 0.02
@@ -161,6 +181,13 @@ class Hockey:
     ball_rgb: tuple[float, float, float] = (0.95, 0.45, 0.1)
     stick_rgb: tuple[float, float, float] = (0.55, 0.35, 0.2)
     goal_rgb: tuple[float, float, float] = (0.9, 0.9, 0.9)
+    placement: str = "whole"
+    goal_offset: float = 0.16
+    ball_offset: float = -0.015
+    stick_offset: float = -0.155
+    base_region_x: tuple[float, float] = (0.02, 0.04)
+    base_region_y: tuple[float, float] = (-0.04, 0.04)
+    base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
     name: ClassVar[str] = "hockey"
     # The Colosseum's object colour targets (colosseum/assets/configs/hockey.yaml,
@@ -174,7 +201,7 @@ class Hockey:
     colosseum_distractors: ClassVar[int] = 2
     # RLBench's ``GraspedCondition``: the stick is held at success (``envs.tabletop.grasp``).
     must_hold: ClassVar[tuple[str, ...]] = (STICK,)
-    nq: ClassVar[int] = 16  # ball free joint [7]; stick free joint [7]; goal x, y
+    nq: ClassVar[int] = 17  # ball free joint [7]; stick free joint [7]; goal x, y, yaw
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -258,6 +285,15 @@ class Hockey:
                 f"{ball_back:.3f} m"
             )
 
+        check_placement(self.placement, self.name)
+        check_bounds("base_yaw", self.base_yaw)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+
     @property
     def instruction(self) -> str:
         """The language goal, RLBench's ``hockey`` description."""
@@ -337,13 +373,38 @@ class Hockey:
          damping="100"/>
   <joint name="{GOAL_JOINTS[1]}" type="slide" axis="0 1 0" limited="false" armature="10"
          damping="100"/>
+  <joint name="{GOAL_JOINTS[2]}" type="hinge" axis="0 0 1" limited="false" armature="1"
+         damping="10"/>
 {walls}
 </body>"""
 
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> HockeyLayout:
-        """A random layout: goal xy ~ U(goal region); ball = goal + U(offset); stick
+        """A random layout (``placement``): RLBench's, goal, ball and stick placed and
+        turned as one (``geometry.place_layout``), or the earlier independent draws
+        (``sample_independent``)."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        pieces = jnp.asarray(
+            [
+                [self.goal_offset, 0.0, 0.0],
+                [self.ball_offset, 0.0, 0.0],
+                [self.stick_offset, 0.0, np.pi / 2],
+            ]
+        )
+        (goal, ball, stick), _ = place_layout(
+            key, pieces, self.base_region_x, self.base_region_y, self.base_yaw
+        )
+        return HockeyLayout(
+            ball_pos=jnp.concatenate([ball[:2], jnp.full((1,), self.ball_radius)]),
+            stick_pose=stick,
+            goal_pos=jnp.concatenate([goal[:2], jnp.zeros((1,), jnp.float32)]),
+            goal_yaw=goal[2],
+        )
+
+    def sample_independent(self, key: jax.Array) -> HockeyLayout:
+        """The earlier layout: goal xy ~ U(goal region); ball = goal + U(offset); stick
         middle ~ U(stick region), yaw ~ +-pi/2 (blade side at random) +
         U(+-max_stick_yaw). The regions are apart (``validate``), so no draw overlaps."""
         k_goal, k_ball, k_stick, k_side, k_stick_yaw = jax.random.split(key, 5)
@@ -365,12 +426,13 @@ class Hockey:
             ball_pos=jnp.concatenate([ball_xy, ball_z]),
             stick_pose=jnp.concatenate([stick_xy, stick_yaw]),
             goal_pos=jnp.concatenate([goal_xy, jnp.zeros((1,), jnp.float32)]),
+            goal_yaw=jnp.float32(0.0),
         )
 
     def layout_qpos(self, layout: HockeyLayout) -> jax.Array:
-        """The task's ``q`` [16] at rest in ``layout``: ball position and identity
-        quaternion, stick position (on the table) and yaw quaternion, then the goal's x
-        and y."""
+        """The task's ``q`` [17] at rest in ``layout``: ball position and identity
+        quaternion, stick position (on the table) and yaw quaternion, then the goal's x,
+        y and yaw."""
         stick = layout.stick_pose
         stick_z = jnp.full((1,), self.stick_radius, jnp.float32)
         return jnp.concatenate(
@@ -381,6 +443,7 @@ class Hockey:
                 stick_z,
                 yaw_quat(stick[2]),
                 layout.goal_pos[:2],
+                layout.goal_yaw[None],
             ]
         )
 
@@ -394,10 +457,18 @@ class Hockey:
         z = jnp.full((1,), self.ball_radius, q.dtype)
         return jnp.concatenate([q[14:16], z, jnp.zeros((1,), q.dtype)])
 
+    def goal_frame(self, q: jax.Array, local: jax.Array) -> jax.Array:
+        """World xy [2] of the point ``local`` [2] of the goal's frame (x from the mouth
+        to the back wall, origin the goal's centre)."""
+        c, s = jnp.cos(q[16]), jnp.sin(q[16])
+        return q[14:16] + jnp.stack([c * local[0] - s * local[1], s * local[0] + c * local[1]])
+
     def in_goal(self, q: jax.Array, margin: float = 0.0) -> jax.Array:
         """Whether the ball centre lies ``margin`` inside the goal's success box: at
         least ``ball_radius`` past the mouth, within the back wall and the side walls."""
-        rel = q[:2] - q[14:16]
+        c, s = jnp.cos(q[16]), jnp.sin(q[16])
+        d = q[:2] - q[14:16]
+        rel = jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1]])  # in the goal's frame
         past_mouth = rel[0] >= -self.goal_half_depth + self.ball_radius + margin
         before_back = rel[0] <= self.goal_half_depth - margin
         within = jnp.abs(rel[1]) <= self.goal_half_width - margin
@@ -474,10 +545,10 @@ def _stick_waypoint(
     normal of ``d`` (keeping the blade on its side), so a stick turned in the hand is
     still brought square.
     """
-    ball, stick, goal = q[:2], q[7:10], q[14:16]
+    ball, stick = q[:2], q[7:10]
     axis = stick_axis(q[10:14])[:2]
     e = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)  # middle to blade
-    aim = goal + jnp.asarray([cfg.aim_depth, 0.0])
+    aim = task.goal_frame(q, jnp.asarray([cfg.aim_depth, 0.0]))
     diff = aim - ball
     dist = jnp.linalg.norm(diff)
     d = diff / jnp.maximum(dist, 1e-6)

@@ -50,6 +50,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
+from envs.tabletop.geometry import place_layout
 
 BASE = "laptop_base"  # body of the base, on the slide/hinge joints BASE_JOINTS
 LID = "laptop_lid"  # body of the lid, on the hinge LID_JOINT
@@ -89,7 +90,9 @@ class CloseLaptopLid:
       base_damping: damping of the base's slide (N s / m) and yaw (N m s / rad) joints.
       region_x: (min, max) world x of the base centre, metres.
       region_y: (min, max) world y of the base centre, metres.
-      max_yaw: base yaw ~ U(-max_yaw, max_yaw), radians.
+      max_yaw: base yaw ~ U(-max_yaw, max_yaw), radians (RLBench's default
+        ``base_rotation_bounds`` +-pi: ``close_laptop_lid.py`` does not narrow it; 20 deg
+        before, for earlier runs).
       open_angle: the lid's initial angle from closed, every episode, radians (past
         upright, so gravity holds the lid open; more than ``travel``).
       travel: success is the lid's travel from ``open_angle`` above this, radians
@@ -107,7 +110,7 @@ class CloseLaptopLid:
     base_damping: float = 1000.0
     region_x: tuple[float, float] = (-0.04, 0.04)
     region_y: tuple[float, float] = (-0.1, 0.1)
-    max_yaw: float = float(np.deg2rad(20.0))
+    max_yaw: float = float(np.pi)
     open_angle: float = 1.9
     travel: float = 1.79
     base_rgb: tuple[float, float, float] = (0.25, 0.25, 0.28)
@@ -179,13 +182,11 @@ class CloseLaptopLid:
     def sample_layout(self, key: jax.Array) -> LaptopLayout:
         """A random layout: base xy ~ U(region), yaw ~ U(+-max_yaw); the lid at
         ``open_angle``."""
-        k_xy, k_yaw = jax.random.split(key)
-        lo = jnp.asarray([self.region_x[0], self.region_y[0]], jnp.float32)
-        hi = jnp.asarray([self.region_x[1], self.region_y[1]], jnp.float32)
-        xy = jax.random.uniform(k_xy, (2,), minval=lo, maxval=hi)
-        yaw = jax.random.uniform(k_yaw, (1,), minval=-self.max_yaw, maxval=self.max_yaw)
+        (base,), _ = place_layout(
+            key, jnp.zeros((1, 3)), self.region_x, self.region_y, (-self.max_yaw, self.max_yaw)
+        )
         lid = jnp.float32(self.open_angle)  # RLBench's fixed start (module doc)
-        return LaptopLayout(base_pose=jnp.concatenate([xy, yaw]), lid_angle=lid)
+        return LaptopLayout(base_pose=base, lid_angle=lid)
 
     def layout_qpos(self, layout: LaptopLayout) -> jax.Array:
         """The task's ``q`` [4]: base x, y, yaw, lid angle."""

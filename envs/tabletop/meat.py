@@ -70,7 +70,13 @@ from flax import struct
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 from envs.tabletop import variation as variation_lib
-from envs.tabletop.geometry import yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
+    place_layout,
+    yaw_of_quat,
+    yaw_quat,
+)
 
 CHICKEN = "chicken"  # body (free joint of the same name) and geom of the chicken
 STEAK = "steak"  # body (free joint of the same name) and geom of the steak
@@ -142,6 +148,18 @@ class MeatOnGrill:
       max_yaw: grill yaw ~ U(-max_yaw, max_yaw), radians (the lid stays behind the
         grate as the robot sees it).
       meat_rgb, chicken_rgb, bar_rgb, grill_rgb: colours (``meat_rgb`` the steak's).
+      placement: "whole" (RLBench's: the fixed layout, the meats side by side
+        ``meat_spacing`` apart at ``meat_offset`` along the base's x, their length
+        along it, and the grate centre at ``grill_offset``, the grill's yaw the
+        base's, placed and turned as one, ``geometry.place_layout``) or "independent"
+        (the earlier sampler: the meats' pair, their yaws and the grill drawn on their
+        own in the regions above).
+      meat_offset, grill_offset: x in the base frame of the meats' pair centre and of
+        the grate centre, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base,
+        metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's default ``base_rotation_bounds``
+        +-pi: ``meat_on_grill.py`` does not narrow it).
     """
 
     variation: int = -1
@@ -170,6 +188,12 @@ class MeatOnGrill:
     chicken_rgb: tuple[float, float, float] = (0.85, 0.62, 0.35)
     bar_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
     grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
+    placement: str = "whole"
+    meat_offset: float = -0.12
+    grill_offset: float = 0.12
+    base_region_x: tuple[float, float] = (0.03, 0.07)
+    base_region_y: tuple[float, float] = (-0.05, 0.05)
+    base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
     name: ClassVar[str] = "meat_on_grill"
     # The Colosseum's object colour targets (colosseum/assets/configs/meat_on_grill.yaml,
@@ -260,6 +284,21 @@ class MeatOnGrill:
             raise ValueError(f"max_yaw must be in [0, pi/3], got {self.max_yaw}")
         if not 0.0 <= self.max_meat_yaw <= np.pi / 2:
             raise ValueError(f"max_meat_yaw must be in [0, pi/2], got {self.max_meat_yaw}")
+        check_placement(self.placement, self.name)
+        check_bounds("base_yaw", self.base_yaw)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        # The meats lie clear of the firebox in the fixed layout.
+        need = self.firebox_half()[0] + self.chicken_length + 0.02
+        if self.grill_offset - self.meat_offset < need:
+            raise ValueError(
+                f"grill_offset - meat_offset must be at least {need:.3f} m (the meats clear "
+                f"of the grill), got {self.grill_offset - self.meat_offset:.3f}"
+            )
         # The meat starts clear of the grill's footprint at any pair of yaws.
         gap = self.grill_region_x[0] - self.meat_region_x[1]
         need = self.footprint_reach() + self.meat_radius()
@@ -365,7 +404,31 @@ class MeatOnGrill:
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> MeatLayout:
-        """A random layout: the meats' pair centre ~ U(meat region, y narrowed by half the
+        """A random layout (``placement``): RLBench's, the meats and the grill placed and
+        turned as one (``geometry.place_layout``), or the earlier independent draws
+        (``sample_independent``); the meat to grill ~ U(MEATS) unless ``variation``
+        fixes it."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        half = 0.5 * self.meat_spacing
+        pieces = jnp.asarray(
+            [
+                [self.meat_offset, -half, 0.0],  # chicken
+                [self.meat_offset, half, 0.0],  # steak
+                [self.grill_offset, 0.0, 0.0],
+            ]
+        )
+        k_var = jax.random.fold_in(key, 2)
+        world, _ = place_layout(key, pieces, self.base_region_x, self.base_region_y, self.base_yaw)
+        z = jnp.full((2, 1), self.meat_half[2], jnp.float32)
+        return MeatLayout(
+            meat_pose=jnp.concatenate([world[:2, :2], z, world[:2, 2:]], axis=1),
+            grill_pose=world[2],
+            variation=variation_lib.choose(k_var, self.variation, self.num_variations),
+        )
+
+    def sample_independent(self, key: jax.Array) -> MeatLayout:
+        """The earlier layout: the meats' pair centre ~ U(meat region, y narrowed by half the
         spacing), chicken at -y and steak at +y of it, each yaw ~ U(+-max_meat_yaw); grill
         xy ~ U(grill region), grill yaw ~ U(+-max_yaw); the meat to grill ~ U(MEATS)
         unless ``variation`` fixes it. The regions are apart (``validate``), so no draw

@@ -49,8 +49,11 @@ from flax import struct
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
 from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
     grasp_yaw_in_reach,
     hand_yaw,
+    place_layout,
     wrap_half_turn,
     yaw_of_quat,
     yaw_quat,
@@ -146,6 +149,16 @@ class ScoopWithSpatula:
       max_spatula_yaw: spatula yaw ~ U(-max_spatula_yaw, max_spatula_yaw) (the blade
         pointing away from the robot), radians.
       cube_rgb, handle_rgb, blade_rgb: colours.
+      placement: "whole" (RLBench's: the fixed layout, the cube at ``cube_offset`` and
+        the handle's centre at ``spatula_offset`` along the base's x, the blade pointing
+        at the cube, placed and turned as one, ``geometry.place_layout``) or
+        "independent" (the earlier sampler: cube and spatula drawn on their own in the
+        regions above).
+      cube_offset, spatula_offset: x in the base frame of the cube centre and the
+        handle's centre, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base, metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's default ``base_rotation_bounds``
+        +-pi: ``scoop_with_spatula.py`` does not narrow it).
       solver_iterations: the constraint solver's iterations (and line-search
         iterations) in this task's scene (``env.build_mj_model``); the scene's default
         4 threw the cube off the bevel (docs/tabletop.md).
@@ -187,6 +200,12 @@ class ScoopWithSpatula:
     handle_rgb: tuple[float, float, float] = (0.2, 0.2, 0.22)
     blade_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
     solver_iterations: int = 10
+    placement: str = "whole"
+    cube_offset: float = 0.14
+    spatula_offset: float = -0.14
+    base_region_x: tuple[float, float] = (-0.015, 0.005)
+    base_region_y: tuple[float, float] = (-0.04, 0.04)
+    base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
     name: ClassVar[str] = "scoop_with_spatula"
     # The Colosseum's object colour targets
@@ -271,6 +290,15 @@ class ScoopWithSpatula:
                 f"the cube, got the blade's far corner at {reach:.3f} m, the cube's back at "
                 f"{cube_back:.3f} m"
             )
+
+        check_placement(self.placement, self.name)
+        check_bounds("base_yaw", self.base_yaw)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
 
     @property
     def instruction(self) -> str:
@@ -409,7 +437,22 @@ class ScoopWithSpatula:
     # -- layout, poses, success ---------------------------------------------------------
 
     def sample_layout(self, key: jax.Array) -> ScoopLayout:
-        """A random layout: cube xy ~ U(cube region), yaw ~ U(+-max_cube_yaw); handle
+        """A random layout (``placement``): RLBench's, cube and spatula placed and turned
+        as one (``geometry.place_layout``), or the earlier independent draws
+        (``sample_independent``)."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        pieces = jnp.asarray([[self.cube_offset, 0.0, 0.0], [self.spatula_offset, 0.0, 0.0]])
+        (cube, spatula), _ = place_layout(
+            key, pieces, self.base_region_x, self.base_region_y, self.base_yaw
+        )
+        return ScoopLayout(
+            cube_pose=jnp.concatenate([cube[:2], jnp.full((1,), self.cube_half), cube[2:]]),
+            spatula_pose=spatula,
+        )
+
+    def sample_independent(self, key: jax.Array) -> ScoopLayout:
+        """The earlier layout: cube xy ~ U(cube region), yaw ~ U(+-max_cube_yaw); handle
         centre ~ U(spatula region), yaw ~ U(+-max_spatula_yaw). The regions are apart
         (``validate``), so no draw overlaps."""
         k_cube, k_cube_yaw, k_spatula, k_yaw = jax.random.split(key, 4)

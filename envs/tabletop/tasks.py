@@ -35,7 +35,13 @@ from envs.tabletop.basketball import BasketballInHoop
 from envs.tabletop.box import CloseBox
 from envs.tabletop.drag import ReachAndDrag
 from envs.tabletop.drawer import OpenDrawer
-from envs.tabletop.geometry import yaw_of_quat, yaw_quat
+from envs.tabletop.geometry import (
+    check_bounds,
+    check_placement,
+    place_layout,
+    yaw_of_quat,
+    yaw_quat,
+)
 from envs.tabletop.hanger import MoveHanger
 from envs.tabletop.hockey import Hockey
 from envs.tabletop.laptop import CloseLaptopLid
@@ -129,6 +135,16 @@ class SlideBlockToTarget:
       max_block_yaw: initial block yaw ~ U(-max_block_yaw, max_block_yaw), radians.
       block_rgb: cube colour.
       target_rgb: target colour (The Colosseum's default green).
+      placement: "whole" (RLBench's: the fixed layout, block at ``-spacing / 2`` and
+        target at ``+spacing / 2`` along the base's x, placed and turned as one,
+        ``geometry.place_layout``) or "independent" (the earlier sampler: block and
+        target drawn on their own in ``region_x`` x ``region_y``, the block's yaw
+        within ``max_block_yaw``).
+      spacing: block-to-target distance of the fixed layout, metres.
+      base_region_x, base_region_y: (min, max) world x / y of the layout's base (the
+        midpoint of block and target), metres.
+      base_yaw: (min, max) base yaw, radians (RLBench's default ``base_rotation_bounds``
+        +-pi: ``slide_block_to_target.py`` does not narrow it).
     """
 
     block_half: float = 0.025
@@ -142,6 +158,11 @@ class SlideBlockToTarget:
     max_block_yaw: float = float(np.pi / 4)
     block_rgb: tuple[float, float, float] = (0.85, 0.15, 0.12)
     target_rgb: tuple[float, float, float] = (0.15, 0.7, 0.2)
+    placement: str = "whole"
+    spacing: float = 0.16
+    base_region_x: tuple[float, float] = (0.0, 0.1)
+    base_region_y: tuple[float, float] = (-0.1, 0.1)
+    base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
     name: ClassVar[str] = "slide_block_to_target"
     # The Colosseum's object colour targets
@@ -174,6 +195,19 @@ class SlideBlockToTarget:
         span = np.hypot(np.diff(self.region_x)[0], np.diff(self.region_y)[0])
         if self.min_distance >= span:
             raise ValueError(f"min_distance {self.min_distance} does not fit the region")
+        check_placement(self.placement, self.name)
+        for label, (lo, hi) in (
+            ("base_region_x", self.base_region_x),
+            ("base_region_y", self.base_region_y),
+        ):
+            if not lo <= hi:
+                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        check_bounds("base_yaw", self.base_yaw)
+        if not self.target_half * np.sqrt(2.0) < self.spacing:
+            raise ValueError(
+                f"spacing must exceed target_half * sqrt(2) (so no episode starts solved), "
+                f"got {self.spacing}"
+            )
 
     @property
     def instruction(self) -> str:
@@ -206,7 +240,22 @@ class SlideBlockToTarget:
 </body>"""
 
     def sample_layout(self, key: jax.Array) -> Layout:
-        """A random layout: block xy ~ U(region), yaw ~ U(+-max_block_yaw); target xy ~
+        """A random layout (``placement``): RLBench's, the block and the target
+        ``spacing`` apart, placed and turned as one (``geometry.place_layout``), or the
+        earlier independent draws (``sample_independent``)."""
+        if self.placement == "independent":
+            return self.sample_independent(key)
+        pieces = jnp.asarray([[-self.spacing / 2, 0.0, 0.0], [self.spacing / 2, 0.0, 0.0]])
+        (block, target), _ = place_layout(
+            key, pieces, self.base_region_x, self.base_region_y, self.base_yaw
+        )
+        return Layout(
+            block_pose=jnp.stack([block[0], block[1], jnp.float32(self.block_half), block[2]]),
+            target_pos=jnp.stack([target[0], target[1], jnp.float32(0.0)]),
+        )
+
+    def sample_independent(self, key: jax.Array) -> Layout:
+        """The earlier layout: block xy ~ U(region), yaw ~ U(+-max_block_yaw); target xy ~
         U(region), the first of ``num_candidates`` draws whose distance to the block is in
         [min_distance, max_distance] (the last draw, clipped to that ring, if none is)."""
         k_block, k_yaw, k_target = jax.random.split(key, 3)
