@@ -205,7 +205,7 @@ class ReachAndDrag:
     target_offset: float = 0.005
     cube_offset: float = 0.125
     stick_offset: float = -0.14
-    base_region_x: tuple[float, float] = (-0.01, 0.01)
+    base_region_x: tuple[float, float] = (0.03, 0.05)
     base_region_y: tuple[float, float] = (-0.05, 0.05)
     base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 

@@ -75,7 +75,10 @@ class Task(Protocol):
     The Colosseum declares its factors' targets: ``colosseum_parts`` (its config's
     ``manip_obj_color`` / ``recv_obj_color`` shapes as our geom names, per role "object"
     / "receiver") and ``colosseum_distractors`` (its distractor count); ``lab.suites``
-    derives the factor suites from them.
+    derives the factor suites from them. The Colosseum's tasks draw their start state as
+    RLBench places a task, the fixed layout moved and turned as a whole within the task's
+    ``base_rotation_bounds`` (``geometry.place_layout``; ``placement`` selects the
+    earlier independent draws where a task has several pieces).
     """
 
     name: ClassVar[str]
