@@ -203,7 +203,7 @@ class ScoopWithSpatula:
     placement: str = "whole"
     cube_offset: float = 0.14
     spatula_offset: float = -0.14
-    base_region_x: tuple[float, float] = (-0.015, 0.005)
+    base_region_x: tuple[float, float] = (0.025, 0.045)
     base_region_y: tuple[float, float] = (-0.04, 0.04)
     base_yaw: tuple[float, float] = (-float(np.pi), float(np.pi))
 
