@@ -196,11 +196,14 @@ def test_expert_drags_the_cube_onto_the_target(sim):
     assert sim.success[:, -1].all()  # ... and the cube is still on the target at the end
     q0, q = np.asarray(sim.start.pipeline_state.qpos), sim.qpos
     # The stick was picked up and carried above the cube (centre higher than the cube's
-    # top), and dragged the cube towards the robot by the sampled 10-14 cm, less the
-    # target's half side at most.
+    # top).
     assert (q[:, :, STICK][..., 2].max(axis=1) > 2 * task.cube_half + task.stick_radius).all()
-    moved = q0[:, CUBE][:, 0] - q[:, -1, CUBE][:, 0]
-    assert (moved > task.offset_x[0] - task.target_half).all(), moved
+    # Dragged onto the target from its start ``cube_offset - target_offset`` away (the
+    # direction turns with the layout).
+    start_gap = np.linalg.norm(q0[:, CUBE][:, :2] - q0[:, TARGET], axis=1)
+    end_gap = np.linalg.norm(q[:, -1, CUBE][:, :2] - q[:, -1, TARGET], axis=1)
+    np.testing.assert_allclose(start_gap, task.cube_offset - task.target_offset, atol=1e-5)
+    assert (start_gap - end_gap > start_gap - task.target_half * np.sqrt(2.0)).all()
     # The cube slid on the table, never carried or thrown: its centre stayed within 3 cm
     # of its resting height. (It may hop a little, up to 2 cm in these episodes, as the
     # solver's few iterations spread the stiff stick contact's forces, see
