@@ -249,16 +249,23 @@ def test_expert_pushes_the_ball_into_the_goal(sim):
     assert sim.success.max(axis=1).all()  # every episode got there ...
     assert sim.success[:, -1].all()  # ... and the ball is still in the goal at the end
     q0, q = np.asarray(sim.start.pipeline_state.qpos), sim.qpos
-    # The stick was picked up and carried above the ball, and the ball pushed forwards
-    # (away from the robot) from in front of the mouth to past it.
+    # The stick was picked up and carried above the ball.
     assert (q[:, :, STICK][..., 2].max(axis=1) > 2 * task.ball_radius + task.stick_radius).all()
-    moved = q[:, -1, BALL][:, 0] - q0[:, BALL][:, 0]
-    assert (moved > -task.offset_x[1] - task.goal_half_depth).all(), moved
+    # In the goal's frame (it turns with the layout): the ball pushed from in front of
+    # the mouth to past it, and inside the walls at the end.
+    yaw = q0[:, robot.NQ + 16]
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # world to goal
+    start = np.einsum("nij,nj->ni", rot, q0[:, BALL][:, :2] - q0[:, GOAL])
+    final = np.einsum(
+        "nij,nj->ni", rot, np.asarray(sim.final.info["object_pose"])[:, :2] - q[:, -1, GOAL]
+    )
+    assert (start[:, 0] + task.ball_radius < -task.goal_half_depth).all()
     # The ball stayed on the table (never carried or thrown).
     assert np.abs(q[:, :, BALL][..., 2] - task.ball_radius).max() < 0.01
-    final = np.asarray(sim.final.info["object_pose"])[:, :2] - q[:, -1, GOAL]
     assert (final[:, 0] > -task.goal_half_depth + task.ball_radius).all()
     assert (np.abs(final[:, 1]) < task.goal_half_width).all()
+    np.testing.assert_allclose(q[:, -1, robot.NQ + 16], yaw, atol=2e-3)  # the goal unturned
     # The stick brought it there: at the first success the gripper is closed on the
     # shaft (opening about its 2 cm width), the stick low, the ball by its blade.
     first = sim.success.argmax(axis=1)

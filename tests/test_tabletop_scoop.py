@@ -222,10 +222,9 @@ def test_layouts_in_range_and_unsolved(sim):
 @pytest.mark.slow
 def test_expert_pushes_the_cube_onto_the_spatula_then_lifts_it(sim):
     """The expert pushes the cube onto the blade of the spatula lying on the table, then
-    grasps the handle and lifts the loaded spatula: in 7 of these 8 episodes within 130
-    steps (``docs/results.md`` gives the rates over 32 and 1,000; the
-    eighth cube starts 14 cm aside of the spatula's axis, passes beside the blade and is
-    pushed on past it)."""
+    grasps the handle and lifts the loaded spatula: in at least 7 of these 8 episodes
+    (``docs/tabletop.md`` gives the rate over 100 under RLBench's start states, and
+    ``docs/results.md`` the earlier ones over 32 and 1,000)."""
     task, q = sim.env.task, sim.qpos
     succeeded = sim.success.any(axis=1)
     assert succeeded.sum() >= NUM_EPISODES - 1, succeeded
