@@ -233,8 +233,11 @@ def test_drag_frames_show_the_colour_from_qpos():
     under variation 4, every other pixel unchanged."""
     env = Tabletop(TabletopConfig(task="reach_and_drag", height=16, width=16, cameras=("front",)))
     base = env.default_variation(None)
-    layout = env.task.sample_layout(jax.random.PRNGKey(2))
-    q = np.concatenate([env.rest_qpos, np.asarray(env.task.layout_qpos(layout))])
+    # The earlier sampler's layout of this key shows the target to the 16 px front view
+    # (in RLBench's turned layouts the cube or the stick may hide it).
+    task = dataclasses.replace(env.task, placement="independent")
+    layout = task.sample_layout(jax.random.PRNGKey(2))
+    q = np.concatenate([env.rest_qpos, np.asarray(task.layout_qpos(layout))])
     render = jax.jit(lambda qpos: env.render_qpos(qpos, base))
     red = render(jnp.asarray(q).at[-1].set(0.0))
     blue = render(jnp.asarray(q).at[-1].set(4.0))

@@ -161,11 +161,17 @@ def test_camera_pose_moves_the_fixed_cameras_only(block):
 
 
 def _model_without(task, bodies):
-    """The task's scene with ``bodies`` deleted: the model as it was before them."""
+    """The task's scene with ``bodies`` deleted: the model as it was before them, with
+    the solver iterations ``env.build_mj_model`` gives the task's scene."""
     spec = mujoco.MjSpec.from_string(scene.build_xml(task.asset_xml(), task.body_xml()))
     for name in bodies:
         spec.delete(spec.body(name))
-    return spec.compile()
+    m = spec.compile()
+    iterations = getattr(task, "solver_iterations", None)
+    if iterations is not None:
+        m.opt.iterations = max(m.opt.iterations, iterations)
+        m.opt.ls_iterations = max(m.opt.ls_iterations, iterations)
+    return m
 
 
 def test_room_and_distractors_are_static_visual_geoms_appended_last(block):
