@@ -6,7 +6,8 @@ thresholds, the MJX scene at rest with the drawer and the knob moved by hand, an
 slow, the experts.
 
 One module fixture builds "open the top drawer and put the bowl inside" (no rendering)
-and compiles its batched reset and step once.
+and compiles its batched reset and step once; another compiles the experts' rollouts
+once per scene (``ls.scene_groups``: four programs for the ten tasks).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from envs import registry
 from envs.tabletop import bddl, boxplace, robot, tasks
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
-from envs.tabletop.env import build_mj_model
+from envs.tabletop.env import Tabletop, build_mj_model
 
 SUITE = ls.SUITES["libero_goal"]
 DRAWER = "libero-goal-03"  # open the top drawer and put the bowl inside
@@ -334,11 +335,73 @@ def test_goal_scene_rests_and_its_drawer_and_knob_hold_where_set(drawer):
 # -- the experts ---------------------------------------------------------------------------
 
 
+def _solved(t: ls.LiberoTask, q: jax.Array) -> jax.Array:
+    """``q`` with task ``t``'s goal met by hand (the joint driven, the plate pushed onto
+    its region, or the object put where it goes)."""
+    if t.goal_joint is not None and "pick" not in t.task_kind:
+        return _set_joint(t, q, t.goal_joint, ls.GOAL_JOINT_Q[t.goal_joint])
+    if t.task_kind == "push":
+        a = t.q_index[t.target]
+        return q.at[a : a + 2].set(jnp.asarray(t.zone_centre()))
+    if t.goal_joint is not None:
+        q = _set_joint(t, q, t.goal_joint, -0.155)
+    return _put(t, q)
+
+
+def test_goals_of_one_scene_share_a_program_each_with_its_own_goal():
+    """The seven goals that move no joint build one MJCF and placement (``scene_key``),
+    so their experts share one compiled rollout; in it, ``_as_member`` gives each task's
+    success, reward, done and poses as that task's own env does (``Tabletop._finish``),
+    on a state that meets that task's goal (success), on one that meets the next task's
+    goal, and at reset."""
+    groups = ls.scene_groups([t.name for t in SUITE])
+    shared = tuple(f"libero-goal-{i:02d}" for i in (1, 2, 4, 5, 6, 8, 9))
+    assert groups == [("libero-goal-00",), shared, ("libero-goal-03",), ("libero-goal-07",)]
+    members = tuple(ls.TASKS[n] for n in shared)
+    envs = [Tabletop(ls.make_config_cls()(task=n, render=False)) for n in shared]
+    state = jax.jit(envs[0].reset)(jax.random.PRNGKey(1))
+    zero = jnp.zeros_like(state.done)
+    as_member = jax.jit(lambda s, i: ls._as_member(envs[0], s, zero, i, members))
+    q0 = envs[0].task_q(state.pipeline_state.qpos)
+    n = len(members)
+    for i, t in enumerate(members):
+        solved = _solved(t, q0)
+        for j, q in ((i, solved), ((i + 1) % n, solved), (i, q0)):
+            data = state.pipeline_state.replace(
+                qpos=state.pipeline_state.qpos.at[robot.NQ :].set(q)
+            )
+            got = as_member(state.replace(pipeline_state=data), j)
+            want = envs[j]._finish(data, dict(state.info), done=zero)
+            assert float(got.metrics["success"]) == float(j == i and q is solved), (t.name, j)
+            for a, b in ((got.metrics, want.metrics), (got.info, want.info)):
+                assert a.keys() == b.keys()
+                jax.tree.map(np.testing.assert_array_equal, a, b)
+            assert float(got.reward) == float(want.reward) and float(got.done) == float(want.done)
+
+
+@pytest.fixture(scope="module")
+def goal_programs():
+    """``goal_programs(name)``: the compiled expert rollout of ``name``'s scene
+    (``ls.compile_experts``, 4 episodes a batch), compiled once for every task of it."""
+    groups = ls.scene_groups([t.name for t in SUITE])
+    compiled: dict[tuple[str, ...], ls.ExpertPrograms] = {}
+
+    def get(name: str) -> ls.ExpertPrograms:
+        group = next(g for g in groups if name in g)
+        if group not in compiled:
+            compiled[group] = ls.compile_experts(group, 4)
+        return compiled[group]
+
+    return get
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("index", range(10))
-def test_expert_solves_each_goal_task(index):
+def test_expert_solves_each_goal_task(index, goal_programs):
     """Each kind's expert (open, turn on, push, pick-and-place onto the burner, the
     cabinet's top, the plate, the bowl, the wine rack, open then place in the drawer):
-    at least 3 of 4 episodes (seed 3; the measured rates are in docs/libero.md)."""
-    r = ls.measure_expert(SUITE[index].name, episodes=4, seed=3, batch=4)
-    assert r["successes"] >= 3, r
+    at least 3 of 4 episodes (seed 3; the measured rates are in docs/libero.md). The
+    seven goals of one scene run in their shared program (``ls.scene_groups``)."""
+    name = SUITE[index].name
+    r = ls.run_expert(goal_programs(name), episodes=4, seed=3, name=name)
+    assert r["task"] == name and r["successes"] >= 3, r

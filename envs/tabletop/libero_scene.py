@@ -1276,14 +1276,18 @@ def goal_waypoint(
     raise ValueError(f"{task.name}: no expert for {kind!r}")
 
 
-def make_expert(env, config: ExpertConfig | None = None) -> Callable[[State, jax.Array], jax.Array]:
+def make_expert(
+    env, config: ExpertConfig | None = None, task: LiberoTask | None = None
+) -> Callable[[State, jax.Array], jax.Array]:
     """The expert ``(state, key) -> action [7]`` of a LIBERO env (key unused): the goal's
     object into the basket, the named bowl onto the plate, or LIBERO-Goal's law of the
-    task's kind (``goal_waypoint``)."""
+    task's kind (``goal_waypoint``). ``task`` (default ``env.task``): a task of the env's
+    scene (``scene_key``) whose law drives the arm."""
     cfg = config or ExpertConfig()
+    task = env.task if task is None else task
     return tabletop_expert.make_turning_expert(
         env,
-        lambda tcp, yaw, width, q: goal_waypoint(env.task, tcp, yaw, width, q, cfg),
+        lambda tcp, yaw, width, q: goal_waypoint(task, tcp, yaw, width, q, cfg),
         cfg.gain,
     )
 
@@ -1312,22 +1316,53 @@ def make_config_cls() -> type:
 # -- measuring the experts ------------------------------------------------------------------
 
 
+def scene_key(task: LiberoTask) -> tuple:
+    """What a task's compiled reset and step depend on besides its goal and its expert:
+    its MJCF (which collides only the handle or knob bar its goal moves with the gripper)
+    and its placement plan less the file it came from. Tasks of one key share one
+    compiled rollout (``compile_experts``): LIBERO-Goal's seven goals that move no joint
+    (the pick-and-place ones and the push) are one scene, each of its three goals that
+    open a drawer or turn the knob its own."""
+    from envs.tabletop import scene
+
+    plan = task.plan
+    rest = tuple(
+        (f.name, np.asarray(v).tobytes() if isinstance(v, np.ndarray) else v)
+        for f in dataclasses.fields(plan)
+        if f.name != "problem"
+        for v in (getattr(plan, f.name),)
+    )
+    xml = scene.build_xml(task.asset_xml(), task.body_xml())
+    return xml, rest, task.goal.joints, getattr(task, "solver_iterations", None)
+
+
+def scene_groups(names: Sequence[str]) -> list[tuple[str, ...]]:
+    """``names`` grouped by ``scene_key``, each group and the groups in the order of
+    their first task."""
+    groups: dict[tuple, list[str]] = {}
+    for n in names:
+        groups.setdefault(scene_key(TASKS[n]), []).append(n)
+    return [tuple(g) for g in groups.values()]
+
+
 @dataclasses.dataclass(frozen=True)
 class ExpertPrograms:
-    """One task's compiled expert rollout pieces for a batch of ``batch`` episodes.
+    """The compiled expert rollout pieces of the tasks of one scene (``scene_groups``)
+    for a batch of ``batch`` episodes: one program for all of them, the task an input.
 
     Attributes:
-      name: the registered task.
+      names: the registered tasks, in the order of the ``task`` index.
       batch: episodes per call.
       steps: the episode's step limit (LIBERO's 260).
-      start: ``keys [B] -> (state, placement_ok [B])``: the reset states and whether the
-        sampler found a free place for every object (``Env.reset`` splits its key into
-        (layout, variation): the same layout key here).
-      act: ``(state, keys [B]) -> state``: one expert action and env step of every episode.
+      start: ``(keys [B], task [B] int32) -> (state, placement_ok [B])``: the reset
+        states and whether the sampler found a free place for every object
+        (``Env.reset`` splits its key into (layout, variation): the same layout key here).
+      act: ``(state, keys [B], task [B] int32) -> state``: one expert action and env step
+        of every episode.
       compile_seconds: the seconds building the env and compiling both took.
     """
 
-    name: str
+    names: tuple[str, ...]
     batch: int
     steps: int
     start: Callable
@@ -1335,31 +1370,78 @@ class ExpertPrograms:
     compile_seconds: float
 
 
-def compile_expert(name: str, batch: int) -> ExpertPrograms:
-    """``ExpertPrograms`` of task ``name`` compiled ahead of time (no rendering)."""
+def _as_member(env, state: State, done: jax.Array, i: jax.Array, members) -> State:
+    """``state`` of ``env`` (whose task is ``members[0]``) as the env of ``members[i]``
+    builds it: the same physics (one ``scene_key``), that task's success, reward and
+    object and target poses, and ``done`` latched on its success (``Tabletop._finish``
+    on ``done``, the state's done before the step)."""
+    q = env.task_q(state.pipeline_state.qpos)
+
+    def branch(t):
+        def member(q):
+            success = t.success(q)
+            return success, t.reward(success), t.object_pose(q), t.target_pose(q)
+
+        return member
+
+    success, reward, obj, target = jax.lax.switch(i, [branch(t) for t in members], q)
+    done = jnp.maximum(done, jnp.maximum(success, state.metrics["truncated"]))
+    return state.replace(
+        reward=reward,
+        done=done,
+        metrics=dict(state.metrics, success=success),
+        info=dict(state.info, object_pose=obj, target_pose=target),
+    )
+
+
+def compile_experts(names: Sequence[str], batch: int) -> ExpertPrograms:
+    """``ExpertPrograms`` of the tasks ``names``, which must share a ``scene_key``,
+    compiled ahead of time (no rendering). One task compiles its env's own reset and step;
+    several compile the first one's, with each task's expert and goal (its success, reward
+    and poses, ``_as_member``) chosen by the ``task`` input."""
     from envs.tabletop.env import Tabletop
 
+    names = tuple(names)
+    members = tuple(TASKS[n] for n in names)
+    if len({scene_key(t) for t in members}) != 1:
+        raise ValueError(f"{names}: not one scene (scene_groups); compile each group apart")
     t0 = time.perf_counter()
-    env = Tabletop(make_config_cls()(task=name, render=False))
-    expert = jax.vmap(make_expert(env))
+    env = Tabletop(make_config_cls()(task=names[0], render=False))
+    if env.hold_ids is not None or env.release_ids is not None:
+        raise ValueError(f"{names[0]}: success reads grasps; _as_member does not")
+    laws = [make_expert(env, task=t) for t in members]
 
-    def start(keys):
-        layout_keys = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
-        return jax.vmap(env.reset)(keys), jax.vmap(env.task.sample_layout)(layout_keys).ok
+    def one_start(key, i):
+        state = env.reset(key)
+        if len(members) > 1:
+            state = _as_member(env, state, jnp.zeros_like(state.done), i, members)
+        return state, env.task.sample_layout(jax.random.split(key)[0]).ok
 
-    def act(state, keys):
-        return jax.vmap(env.step)(state, expert(state, keys))
+    def one_act(state, key, i):
+        if len(members) == 1:
+            return env.step(state, laws[0](state, key))
+        action = jax.lax.switch(i, laws, state, key)
+        return _as_member(env, env.step(state, action), state.done, i, members)
 
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    start_c = jax.jit(start).lower(keys).compile()
-    act_c = jax.jit(act).lower(start_c.out_info[0], keys).compile()
+    task = jnp.zeros((batch,), jnp.int32)
+    start_c = jax.jit(jax.vmap(one_start)).lower(keys, task).compile()
+    act_c = jax.jit(jax.vmap(one_act)).lower(start_c.out_info[0], keys, task).compile()
     seconds = time.perf_counter() - t0
-    return ExpertPrograms(name, batch, env.config.episode_steps, start_c, act_c, seconds)
+    return ExpertPrograms(names, batch, env.config.episode_steps, start_c, act_c, seconds)
 
 
-def run_expert(programs: ExpertPrograms, episodes: int, seed: int = 0, start: int = 0) -> dict:
-    """The expert's success over ``episodes`` episodes of the 260-step limit, ``batch`` at a
-    time, the batch of episodes ``first ..`` drawn from ``fold_in(PRNGKey(seed), first)``,
+def compile_expert(name: str, batch: int) -> ExpertPrograms:
+    """``ExpertPrograms`` of task ``name`` alone."""
+    return compile_experts((name,), batch)
+
+
+def run_expert(
+    programs: ExpertPrograms, episodes: int, seed: int = 0, start: int = 0, name: str = ""
+) -> dict:
+    """The expert's success on task ``name`` (one of ``programs.names``; the only one
+    by default) over ``episodes`` episodes of the 260-step limit, ``batch`` at a time, the
+    batch of episodes ``first ..`` drawn from ``fold_in(PRNGKey(seed), first)``,
     ``first`` counted from ``start`` (so runs of disjoint ranges add up to one larger
     measurement): a host loop of compiled steps that ends a batch
     once every episode in it is done (``done`` latches on success, so the rest of a
@@ -1369,16 +1451,21 @@ def run_expert(programs: ExpertPrograms, episodes: int, seed: int = 0, start: in
     success_rate, mean_steps_to_success, placement_ok (scenes whose sampler found a free
     place for every object)}.
     """
-    batch, task = programs.batch, TASKS[programs.name]
+    if not name and len(programs.names) == 1:
+        name = programs.names[0]
+    if name not in programs.names:
+        raise ValueError(f"task {name!r}: not one of these programs' {programs.names}")
+    batch, task = programs.batch, TASKS[name]
+    ids = jnp.full((batch,), programs.names.index(name), jnp.int32)
     successes, steps_to, placed = 0, [], 0
     for first in range(start, start + episodes, batch):
         n = min(batch, start + episodes - first)
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), first), batch)
-        state, ok = programs.start(keys)
+        state, ok = programs.start(keys, ids)
         placed += int(np.asarray(ok)[:n].sum())
         first_success = np.full(batch, -1)
         for t in range(programs.steps):
-            state = programs.act(state, keys)
+            state = programs.act(state, keys, ids)
             s = np.asarray(state.metrics["success"]) > 0
             first_success = np.where((first_success < 0) & s, t + 1, first_success)
             if bool(np.asarray(state.done).all()):
@@ -1387,7 +1474,7 @@ def run_expert(programs: ExpertPrograms, episodes: int, seed: int = 0, start: in
         successes += int(won.sum())
         steps_to.extend(first_success[:n][won].tolist())
     return {
-        "task": programs.name,
+        "task": name,
         "suite": task.suite,
         "index": task.index,
         "instruction": task.instruction,
@@ -1420,10 +1507,10 @@ def measure_experts(
     on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """``run_expert`` rows of every task of ``names``, in that order, each with the
-    ``seconds`` its episodes took, the ``compile_seconds`` of its programs and the
-    ``backend``. The tasks' programs compile
-    ``workers`` at a time in threads (XLA compiles outside Python's lock), while the
-    tasks compiled so far run, one after the other; ``batch`` 0 runs all of a task's
+    ``seconds`` its episodes took, the ``compile_seconds`` of its programs (shared by
+    the tasks of one scene, ``scene_groups``) and the ``backend``. The scenes' programs
+    compile ``workers`` at a time in threads (XLA compiles outside Python's lock), while
+    the tasks compiled so far run, one after the other; ``batch`` 0 runs all of a task's
     episodes in one batch on an accelerator, 50 at a time on a CPU. ``on_row`` gets each
     row as it is measured (to keep partial results)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -1439,23 +1526,25 @@ def measure_experts(
             f"{workers}"
         )
     batch = min(batch or (50 if jax.default_backend() == "cpu" else episodes), episodes)
-    rows = []
+    groups = scene_groups(names)
+    rows: dict[str, dict] = {}
     bar = tqdm(total=len(names), unit="task", desc="LIBERO experts", disable=not progress)
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(compile_expert, n, batch) for n in names]
+        futures = [pool.submit(compile_experts, g, batch) for g in groups]
         for future in futures:
             programs = future.result()
-            bar.set_postfix_str(programs.name)
-            t0 = time.perf_counter()
-            row = run_expert(programs, episodes, seed, start)
-            row |= {"seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
-                    "compile_seconds": programs.compile_seconds}  # fmt: skip
-            rows.append(row)
-            if on_row is not None:
-                on_row(row)
-            bar.update(1)
+            for name in programs.names:
+                bar.set_postfix_str(name)
+                t0 = time.perf_counter()
+                row = run_expert(programs, episodes, seed, start, name)
+                row |= {"seconds": time.perf_counter() - t0, "backend": jax.default_backend(),
+                        "compile_seconds": programs.compile_seconds}  # fmt: skip
+                rows[name] = row
+                if on_row is not None:
+                    on_row(row)
+                bar.update(1)
     bar.close()
-    return rows
+    return [rows[n] for n in names]
 
 
 def experts_markdown(rows: Sequence[dict]) -> str:
