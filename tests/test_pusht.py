@@ -27,6 +27,14 @@ def jit_fns(env):
     return jax.jit(env.reset), jax.jit(env.step)
 
 
+@pytest.fixture(scope="module")
+def plain():
+    """The env without frames (absolute actions) and its jitted reset and step, compiled
+    once for the tests that read poses, not pixels."""
+    env = PushT(PushTConfig(render=False))
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
 # -- geometry -------------------------------------------------------------------------
 
 
@@ -124,24 +132,24 @@ def test_state_mode_observes_tool_and_block_without_frames():
     assert "rgb" not in s.obs
 
 
-def test_delta_actions_command_the_same_targets_as_absolute_ones():
-    absolute = PushT(PushTConfig(render=False))
+def test_delta_actions_command_the_same_targets_as_absolute_ones(plain):
+    absolute, reset, step = plain
     delta = PushT(PushTConfig(render=False, action_mode="delta"))
-    s = jax.jit(absolute.reset)(jax.random.key(4))
+    s = reset(jax.random.key(4))
     target = s.info["tool_pos"] + jnp.array([0.02, -0.01])
     a = delta.action_from_target(s.pipeline_state.qpos, target)
     np.testing.assert_allclose(a, [0.02, -0.01], atol=1e-6)
     np.testing.assert_allclose(delta.target_from_action(s.pipeline_state.qpos, a), target)
     np.testing.assert_allclose(absolute.action_from_target(s.pipeline_state.qpos, target), target)
-    s_abs = jax.jit(absolute.step)(s, target)
+    s_abs = step(s, target)
     s_del = jax.jit(delta.step)(s, a)
     np.testing.assert_allclose(s_abs.pipeline_state.qpos, s_del.pipeline_state.qpos, atol=1e-6)
 
 
-def test_expert_speaks_the_env_action_mode():
-    absolute = PushT(PushTConfig(render=False))
+def test_expert_speaks_the_env_action_mode(plain):
+    absolute, reset, _ = plain
     delta = PushT(PushTConfig(render=False, action_mode="delta"))
-    s = jax.jit(absolute.reset)(jax.random.key(5))
+    s = reset(jax.random.key(5))
     key = jax.random.key(0)
     target = registry.make_expert("pusht", absolute)(s, key)
     offset = registry.make_expert("pusht", delta)(s, key)
@@ -161,7 +169,8 @@ def test_bad_config_is_rejected():
         registry.make("push-t")
 
 
-def test_initial_poses_in_range_and_not_solved(env):
+def test_initial_poses_in_range_and_not_solved(plain):
+    env = plain[0]  # the layouts do not depend on rendering: no frames to compile
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(3), 64))
     block = np.asarray(states.info["block_pose"])
     tool = np.asarray(states.info["tool_pos"])
@@ -234,9 +243,9 @@ def test_expert_first_push_moves_block_toward_goal():
     assert float(u[best, 0]) < -0.5
 
 
-def test_expert_solves_episodes():
+def test_expert_solves_episodes(plain):
     """12 random episodes, 300 steps: the expert solves at least 11 (measured 100 %)."""
-    env = PushT(PushTConfig(render=False))
+    env = plain[0]
     expert = registry.make_expert("pusht", env)
     rollout = jax.jit(make_rollout(env, expert, 300, lambda s, a: s.metrics["success"]))
     _, final, success = rollout(episode_keys(7, "eval", 0, 12))

@@ -56,11 +56,12 @@ def test_block_moves_only_while_pushed():
     """One env step: a pending twist moves the block for one 10 ms substep, then the
     cleared velocity stops it (damping 0); the tool far away follows its PD law."""
     env = PushT(PushTConfig(render=False, obs_mode="state"))
-    state = env.reset(jax.random.key(0))
+    # Jitted: compiling reset and step costs a fraction of dispatching them op by op.
+    state = jax.jit(env.reset)(jax.random.key(0))
     block, tool = jnp.array([0.0, 0.0, 0.3]), jnp.array([0.2, 0.2])
     qvel = jnp.zeros(env.mj_model.nv).at[jnp.arange(3)].set(jnp.array([0.05, 0.0, 0.0]))
     data = state.pipeline_state.replace(qpos=env.qpos_from(block, tool), qvel=qvel)
-    nxt = env.step(state.replace(pipeline_state=data), tool)
+    nxt = jax.jit(env.step)(state.replace(pipeline_state=data), tool)
     np.testing.assert_allclose(nxt.info["block_pose"], [0.05 * mechanics.DT, 0.0, 0.3], atol=1e-7)
     np.testing.assert_allclose(nxt.info["tool_pos"], tool, atol=1e-7)
 

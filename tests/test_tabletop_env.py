@@ -106,7 +106,10 @@ def test_success_false_at_reset_true_on_hand_set_state(sim):
         jnp.asarray([0.1 + task.target_half + 0.01, -0.05, task.block_half, 0.0]), target
     )
     var = env.default_variation(jax.random.PRNGKey(0))
-    s_on, s_off = env.state_at(on, var), env.state_at(off, var)
+    # Jitted: one compile (4 s on a 2-core CPU) for both states, where op-by-op
+    # dispatch of the kinematics and the frames takes 16 s.
+    state_at = jax.jit(env.state_at)
+    s_on, s_off = state_at(on, var), state_at(off, var)
     assert float(s_on.metrics["success"]) == 1.0 and float(s_on.reward) == 1.0
     assert float(s_on.done) == 1.0
     assert float(s_off.metrics["success"]) == 0.0 and float(s_off.reward) == 0.0
