@@ -25,6 +25,7 @@ from lab import rundir
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import viz
 from mjxrobust.data import StoreWriter, load_store
+from mjxrobust.env import BatchEnv
 from mjxrobust.fileio import atomic_write_json, atomic_write_text
 from mjxrobust.rollout import default_record, episode_keys, make_rollout
 
@@ -91,7 +92,7 @@ def env_overrides(task: str, mechanics: str, variation: int = -1) -> dict[str, A
     return out
 
 
-def _batch_size(cfg: CollectConfig, env: Any, steps: int) -> int:
+def _batch_size(cfg: CollectConfig, env: BatchEnv, steps: int) -> int:
     size = cfg.batch_size or (50 if jax.default_backend() == "cpu" else 4096)
     if cfg.frames:
         per_episode = steps * int(np.prod(env.observation_size["rgb"]))

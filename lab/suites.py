@@ -84,6 +84,7 @@ from envs.tabletop.env import Tabletop
 from mjxrobust import perturb
 from mjxrobust import physics as physics_lib
 from mjxrobust import render as render_lib
+from mjxrobust.env import BatchEnv
 from mjxrobust.render import RenderVariation
 
 
@@ -333,24 +334,24 @@ def revealed_groups(conditions: Sequence[Condition], mj_model: mujoco.MjModel) -
     }))  # fmt: skip
 
 
-def textures_hidden(conditions: Sequence[Condition], env: Any) -> bool:
+def textures_hidden(conditions: Sequence[Condition], env: BatchEnv) -> bool:
     """Whether the conditions texture geoms (``perturb.draws_textures``) that ``env``'s
     cameras draw flat."""
-    cams = getattr(env, "cameras", None)
+    cams = env.cameras
     if cams is None or cams.textures:
         return False
     return any(perturb.draws_textures(f) for c in conditions for f in c.factors)
 
 
-def hidden_groups(conditions: Sequence[Condition], env: Any) -> tuple[int, ...]:
+def hidden_groups(conditions: Sequence[Condition], env: BatchEnv) -> tuple[int, ...]:
     """``revealed_groups`` that ``env``'s cameras do not see."""
-    cams = getattr(env, "cameras", None)
+    cams = env.cameras
     if cams is None:
         return ()
     return tuple(g for g in revealed_groups(conditions, env.mj_model) if not cams.geomgroup[g])
 
 
-def env_for(conditions: Suite | Sequence[Condition], env: Any) -> Any:
+def env_for(conditions: Suite | Sequence[Condition], env: BatchEnv) -> Any:
     """``env``, or a shallow copy of it whose cameras also see the spare geoms and draw
     the textures that the conditions (a suite's, or a list) put in view.
 
@@ -371,7 +372,7 @@ def env_for(conditions: Suite | Sequence[Condition], env: Any) -> Any:
     return shown
 
 
-def check_env_shows(suite: Suite, env: Any) -> None:
+def check_env_shows(suite: Suite, env: BatchEnv) -> None:
     """ValueError when ``env``'s cameras hide geoms, or draw flat the textures, that the
     suite's conditions show."""
     hidden = hidden_groups(suite.conditions, env)
@@ -411,7 +412,7 @@ def grid(variations: Sequence[Condition], masks: Sequence[Condition]) -> tuple[C
 # -- what the suites need from the env ---------------------------------------------------
 
 
-def geom_ids(env: Any, task: str, role: str) -> tuple[int, ...]:
+def geom_ids(env: BatchEnv, task: str, role: str) -> tuple[int, ...]:
     """Ids of the task's geoms playing ``role`` (``TASK_GEOMS``) in ``env.mj_model``."""
     if task not in TASK_GEOMS:
         raise ValueError(f"no geom roles for task {task!r}; tasks: {sorted(TASK_GEOMS)}")
@@ -421,7 +422,7 @@ def geom_ids(env: Any, task: str, role: str) -> tuple[int, ...]:
     return _name_ids(env, roles[role], f"{task} (TASK_GEOMS[{task!r}][{role!r}])")
 
 
-def _name_ids(env: Any, names: Sequence[str], where: str) -> tuple[int, ...]:
+def _name_ids(env: BatchEnv, names: Sequence[str], where: str) -> tuple[int, ...]:
     """Ids of the geoms ``names`` in ``env.mj_model``; ValueError naming ``where`` the
     names came from when one is missing."""
     ids = []
@@ -433,7 +434,7 @@ def _name_ids(env: Any, names: Sequence[str], where: str) -> tuple[int, ...]:
     return tuple(ids)
 
 
-def camera_index(env: Any, name: str) -> int:
+def camera_index(env: BatchEnv, name: str) -> int:
     """Index of camera ``name`` in the env's observation order."""
     names = list(env.camera_names)
     if name not in names:
@@ -441,7 +442,7 @@ def camera_index(env: Any, name: str) -> int:
     return names.index(name)
 
 
-def _mask(env: Any, reliability: dict[str, float]) -> tuple[float, ...]:
+def _mask(env: BatchEnv, reliability: dict[str, float]) -> tuple[float, ...]:
     return tuple(float(reliability.get(c, 1.0)) for c in env.camera_names)
 
 
@@ -449,7 +450,7 @@ def nominal() -> Condition:
     return Condition("nominal", "Nominal")
 
 
-def task_of(env: Any) -> str:
+def task_of(env: BatchEnv) -> str:
     """The registry name of the env's task: ``env.task.name`` for a tabletop env,
     ``"pusht"`` for Push-T, else the env's class name."""
     if isinstance(env, Tabletop):
@@ -459,7 +460,7 @@ def task_of(env: Any) -> str:
     return type(env).__name__
 
 
-def _require_pusht(env: Any, suite: str) -> None:
+def _require_pusht(env: BatchEnv, suite: str) -> None:
     if not isinstance(env, PushT):
         raise ValueError(
             f"suite {suite!r} is for Push-T, not {task_of(env)!r}; the tabletop tasks' "
@@ -467,7 +468,7 @@ def _require_pusht(env: Any, suite: str) -> None:
         )
 
 
-def _tabletop_task(env: Any, suite: str) -> str:
+def _tabletop_task(env: BatchEnv, suite: str) -> str:
     """The env's tabletop task, checked to have geom roles (ValueError otherwise)."""
     if not isinstance(env, Tabletop):
         raise ValueError(
@@ -489,7 +490,7 @@ def _tabletop_task(env: Any, suite: str) -> str:
 # -- suite builders ----------------------------------------------------------------------
 
 
-def pusht_ood(env: Any) -> Suite:
+def pusht_ood(env: BatchEnv) -> Suite:
     """Nominal + the DINOv2-DP OOD conditions on Push-T."""
     _require_pusht(env, "pusht-ood")
     block, mj = geom_ids(env, "pusht", "object"), env.mj_model
@@ -531,7 +532,7 @@ def pusht_ood(env: Any) -> Suite:
     return Suite("pusht-ood", "pusht", "DINOv2-DP OOD tests (colour, viewpoint)", conditions)
 
 
-def _drop_conditions(env: Any) -> tuple[Condition, ...]:
+def _drop_conditions(env: BatchEnv) -> tuple[Condition, ...]:
     """Each camera dropped, then all of them (DisDP Tables 3-4)."""
     cams = list(env.camera_names)
     out = [Condition(f"mask:{c}", f"{c} dropped", mask=_mask(env, {c: 0.0})) for c in cams]
@@ -541,7 +542,7 @@ def _drop_conditions(env: Any) -> tuple[Condition, ...]:
     return tuple(out)
 
 
-def pusht_camera_mask(env: Any) -> Suite:
+def pusht_camera_mask(env: BatchEnv) -> Suite:
     """Nominal, each camera dropped, all dropped."""
     _require_pusht(env, "pusht-camera-mask")
     conditions = (nominal(),) + _drop_conditions(env)
@@ -549,7 +550,7 @@ def pusht_camera_mask(env: Any) -> Suite:
 
 
 def _noise_conditions(
-    env: Any, groups: Sequence[str | Sequence[str]], columns: bool = False
+    env: BatchEnv, groups: Sequence[str | Sequence[str]], columns: bool = False
 ) -> tuple[Condition, ...]:
     """Each group of cameras (a name, or several noisy together) at every reliability of
     ``NOISE_LEVELS``: the noise plot's curves, one per group, abscissa 1 - M. With
@@ -575,14 +576,14 @@ def _noise_conditions(
     return tuple(out)
 
 
-def pusht_camera_noise(env: Any) -> Suite:
+def pusht_camera_noise(env: BatchEnv) -> Suite:
     """Nominal and every camera at each reliability of ``NOISE_LEVELS``."""
     _require_pusht(env, "pusht-camera-noise")
     conditions = (nominal(),) + _noise_conditions(env, env.camera_names)
     return Suite("pusht-camera-noise", "pusht", "camera noise (0 < M < 1)", conditions)
 
 
-def _parts_colour(env: Any, task: str, role: str) -> perturb.PaletteColour | None:
+def _parts_colour(env: BatchEnv, task: str, role: str) -> perturb.PaletteColour | None:
     """The Colosseum's object colour of ``role`` ("object" or "receiver"): one palette
     draw per target shape (``COLOSSEUM_PARTS``); a task without parts draws one colour
     for the role's geoms; None when the task has no such role."""
@@ -596,7 +597,7 @@ def _parts_colour(env: Any, task: str, role: str) -> perturb.PaletteColour | Non
     return perturb.PaletteColour(geom_ids(env, task, role))
 
 
-def _kept_clear(env: Any, task: str, spares: tuple[int, ...]) -> tuple[int, ...]:
+def _kept_clear(env: BatchEnv, task: str, spares: tuple[int, ...]) -> tuple[int, ...]:
     """Geoms the distractors keep clear of: every visible geom of the task's scene that
     is not the table, the room, the robot or a spare (its objects, receivers, targets
     and fixtures), where the episode starts them (RLBench's spawn collision check)."""
@@ -616,7 +617,7 @@ def _kept_clear(env: Any, task: str, spares: tuple[int, ...]) -> tuple[int, ...]
     return tuple(out)
 
 
-def _role_bodies(env: Any, task: str, roles: Sequence[str]) -> tuple[int, ...]:
+def _role_bodies(env: BatchEnv, task: str, roles: Sequence[str]) -> tuple[int, ...]:
     """The bodies of the roles' geoms (``COLOSSEUM_PARTS``), in order, once each."""
     parts = COLOSSEUM_PARTS.get(task, {})
     geoms = _flat(tuple(p for role in roles for p in parts.get(role, ())))
@@ -626,7 +627,7 @@ def _role_bodies(env: Any, task: str, roles: Sequence[str]) -> tuple[int, ...]:
     return tuple(dict.fromkeys(int(env.mj_model.geom_bodyid[g]) for g in ids))
 
 
-def _physical_factor(env: Any, task: str, factor: str, entry: tuple[Any, ...]) -> Any:
+def _physical_factor(env: BatchEnv, task: str, factor: str, entry: tuple[Any, ...]) -> Any:
     """One entry (roles, low, high, same) of a task's ``colosseum_physics[factor]`` as
     a factor of ``mjxrobust.physics`` on the roles' bodies (friction: on all their geoms)."""
     roles, low, high, same = entry
@@ -642,7 +643,7 @@ def _physical_factor(env: Any, task: str, factor: str, entry: tuple[Any, ...]) -
                      f"factors: {', '.join(PHYSICS_FACTORS)}")  # fmt: skip
 
 
-def physics_conditions(env: Any, task: str) -> tuple[Condition, ...]:
+def physics_conditions(env: BatchEnv, task: str) -> tuple[Condition, ...]:
     """The physical factors of the task's Colosseum config (``COLOSSEUM_PHYSICS``), one
     condition each, in ``PHYSICS_FACTORS`` order, the config's ranges as its task declares
     them; none for a task whose config lists none."""
@@ -659,7 +660,7 @@ def physics_conditions(env: Any, task: str) -> tuple[Condition, ...]:
     return tuple(out)
 
 
-def colosseum_variations(env: Any, task: str, receiver: bool = False) -> tuple[Condition, ...]:
+def colosseum_variations(env: BatchEnv, task: str, receiver: bool = False) -> tuple[Condition, ...]:
     """No variation + The Colosseum's factors, with its distributions (``perturb``).
 
     Object colour recolours the manipulated object, each of its parts its own colour;
@@ -720,14 +721,14 @@ def colosseum_variations(env: Any, task: str, receiver: bool = False) -> tuple[C
     return tuple(out)
 
 
-def pusht_colosseum(env: Any) -> Suite:
+def pusht_colosseum(env: BatchEnv) -> Suite:
     """No variation + The Colosseum's factors that Push-T can show."""
     _require_pusht(env, "pusht-colosseum")
     conditions = colosseum_variations(env, "pusht")
     return Suite("pusht-colosseum", "pusht", "The Colosseum's variation factors", conditions)
 
 
-def pusht_colosseum_mask(env: Any) -> Suite:
+def pusht_colosseum_mask(env: BatchEnv) -> Suite:
     """Those variations x {all cameras, each camera dropped} (DisDP Fig. 3)."""
     _require_pusht(env, "pusht-colosseum-mask")
     masks = (nominal(),) + _drop_conditions(env)[:-1]  # each single camera dropped
@@ -738,7 +739,7 @@ def pusht_colosseum_mask(env: Any) -> Suite:
 # -- tabletop (The Colosseum's tasks) ------------------------------------------------
 
 
-def _require_disdp_cameras(env: Any, suite: str) -> None:
+def _require_disdp_cameras(env: BatchEnv, suite: str) -> None:
     missing = [c for c in DISDP_CAMERAS if c not in env.camera_names]
     if missing:
         hint = ""
@@ -752,17 +753,17 @@ def _require_disdp_cameras(env: Any, suite: str) -> None:
         )
 
 
-def _is_libero(env: Any) -> bool:
+def _is_libero(env: BatchEnv) -> bool:
     """Whether the env runs one of LIBERO's own tasks (``envs.tabletop.libero_scene``)."""
     return isinstance(env, Tabletop) and isinstance(env.task, tabletop_libero_scene.LiberoTask)
 
 
-def _is_boxplace(env: Any) -> bool:
+def _is_boxplace(env: BatchEnv) -> bool:
     """Whether the env runs a box pick-and-place stand-in (``envs.tabletop.boxplace``)."""
     return isinstance(env, Tabletop) and isinstance(env.task, tabletop_boxplace.PickPlace)
 
 
-def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
+def _colosseum_masks(env: BatchEnv) -> tuple[Condition, ...]:
     """DisDP Table 3's dropouts: cameras 0, 1, 2, 3 singly, then the pairs 01 and 12.
     A column names the cameras masked (M = 0); the others stay reliable."""
     cams = DISDP_CAMERAS
@@ -781,7 +782,7 @@ def _colosseum_masks(env: Any) -> tuple[Condition, ...]:
     return tuple(out)
 
 
-def colosseum_noise(env: Any) -> Suite:
+def colosseum_noise(env: BatchEnv) -> Suite:
     """Nominal + each of DisDP's four cameras, then the pairs 01 and 12, noisy at M in
     ``NOISE_LEVELS`` (the rows of Table 2)."""
     task = _tabletop_task(env, "colosseum-noise")
@@ -792,7 +793,7 @@ def colosseum_noise(env: Any) -> Suite:
     return Suite("colosseum-noise", task, "camera noise (0 < M < 1), DisDP Table 2", conditions)
 
 
-def colosseum_mask(env: Any) -> Suite:
+def colosseum_mask(env: BatchEnv) -> Suite:
     """Nominal + cameras 0, 1, 2, 3 and the pairs 01, 12 dropped (DisDP Table 3)."""
     task = _tabletop_task(env, "colosseum-mask")
     _require_disdp_cameras(env, "colosseum-mask")
@@ -800,7 +801,7 @@ def colosseum_mask(env: Any) -> Suite:
     return Suite("colosseum-mask", task, "camera dropout (M = 0), DisDP Table 3", conditions)
 
 
-def colosseum_variations_suite(env: Any) -> Suite:
+def colosseum_variations_suite(env: BatchEnv) -> Suite:
     """No variation + The Colosseum's 7 factors, x {all cameras, DisDP Table 3's
     dropouts}: 8 x 7 conditions (DisDP Sec. 4.2 RQ4, Fig. 3)."""
     task = _tabletop_task(env, "colosseum-variations")
@@ -809,7 +810,7 @@ def colosseum_variations_suite(env: Any) -> Suite:
     return Suite("colosseum-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
-def colosseum_factors(env: Any) -> Suite:
+def colosseum_factors(env: BatchEnv) -> Suite:
     """No variation + The Colosseum's factors of the task's own config, all cameras on:
     DisDP's seven, where the config recolours a receiving object receiver colour, and
     its physical factors (``physics_conditions``)."""
@@ -821,13 +822,13 @@ def colosseum_factors(env: Any) -> Suite:
 
 # The task families seen through LIBERO's two cameras: (test of an env, what it holds,
 # its camera-dropout suite).
-TWO_CAMERA_FAMILIES: dict[str, tuple[Callable[[Any], bool], str, str]] = {
+TWO_CAMERA_FAMILIES: dict[str, tuple[Callable[[BatchEnv], bool], str, str]] = {
     "libero": (_is_libero, "LIBERO's tasks (libero-object-00 .. libero-goal-09)", "libero-mask"),
     "boxplace": (_is_boxplace, "the box pick-and-place stand-ins (boxplace_*)", "boxplace-mask"),
 }
 
 
-def _libero_masks(env: Any) -> tuple[Condition, ...]:
+def _libero_masks(env: BatchEnv) -> tuple[Condition, ...]:
     """Camera 0 (agent view) dropped, then camera 1 (eye-in-hand) (M = 0): DisDP Table 4's
     columns 0 and 1."""
     labels = ("agent view", "eye-in-hand")
@@ -837,7 +838,7 @@ def _libero_masks(env: Any) -> tuple[Condition, ...]:
     )
 
 
-def _two_camera_task(env: Any, suite: str, family: str) -> str:
+def _two_camera_task(env: BatchEnv, suite: str, family: str) -> str:
     """The env's task, checked to be of ``family`` (``TWO_CAMERA_FAMILIES``) and seen
     through LIBERO's two cameras (ValueError otherwise, naming the suite for what the
     env runs)."""
@@ -858,14 +859,14 @@ def _two_camera_task(env: Any, suite: str, family: str) -> str:
     return task
 
 
-def libero_task_suite(name: str) -> Callable[[Any], Suite]:
+def libero_task_suite(name: str) -> Callable[[BatchEnv], Suite]:
     """The builder of suite ``name`` (``libero-spatial``, ``libero-object``,
     ``libero-goal``): one condition, every camera reliable, for each of the LIBERO suite's
     ten tasks (``LIBERO_SUITE_TASKS``; a multi-task run over them is reported per task
     and as their mean, DisDP Table 1's cell)."""
     members = LIBERO_SUITE_TASKS[name]
 
-    def build(env: Any) -> Suite:
+    def build(env: BatchEnv) -> Suite:
         task = _two_camera_task(env, name, "libero")
         if task not in members:
             raise ValueError(
@@ -878,7 +879,7 @@ def libero_task_suite(name: str) -> Callable[[Any], Suite]:
     return build
 
 
-def libero_mask(env: Any) -> Suite:
+def libero_mask(env: BatchEnv) -> Suite:
     """Nominal + camera 0 (agent view) dropped + camera 1 (eye-in-hand) dropped (M = 0),
     for any of LIBERO's 30 tasks (DisDP Table 4's rows of one suite: None, 0, 1)."""
     task = _two_camera_task(env, "libero-mask", "libero")
@@ -886,14 +887,14 @@ def libero_mask(env: Any) -> Suite:
     return Suite("libero-mask", task, "camera dropout (M = 0), DisDP Table 4", conditions)
 
 
-def boxplace_mask(env: Any) -> Suite:
+def boxplace_mask(env: BatchEnv) -> Suite:
     """``libero-mask``'s conditions on a box pick-and-place stand-in."""
     task = _two_camera_task(env, "boxplace-mask", "boxplace")
     conditions = (nominal(),) + _libero_masks(env)
     return Suite("boxplace-mask", task, "camera dropout (M = 0), LIBERO cameras", conditions)
 
 
-def boxplace_variations(env: Any) -> Suite:
+def boxplace_variations(env: BatchEnv) -> Suite:
     """No variation + The Colosseum's 7 factors, x {both cameras, each dropped}: 8 x 3
     conditions on a box pick-and-place stand-in."""
     task = _two_camera_task(env, "boxplace-variations", "boxplace")
@@ -901,7 +902,7 @@ def boxplace_variations(env: Any) -> Suite:
     return Suite("boxplace-variations", task, "The Colosseum's variations x dropout", conditions)
 
 
-TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
+TABLETOP_SUITES: dict[str, Callable[[BatchEnv], Suite]] = {
     "colosseum-noise": colosseum_noise,
     "colosseum-mask": colosseum_mask,
     "colosseum-variations": colosseum_variations_suite,
@@ -912,7 +913,7 @@ TABLETOP_SUITES: dict[str, Callable[[Any], Suite]] = {
     "boxplace-variations": boxplace_variations,
 }
 
-SUITES: dict[str, Callable[[Any], Suite]] = {
+SUITES: dict[str, Callable[[BatchEnv], Suite]] = {
     "pusht-ood": pusht_ood,
     "pusht-camera-mask": pusht_camera_mask,
     "pusht-camera-noise": pusht_camera_noise,
@@ -941,7 +942,7 @@ def default_episodes(name: str) -> int:
     return LIBERO_EPISODES if libero else DEFAULT_EPISODES
 
 
-def make_suite(name: str, env: Any) -> Suite:
+def make_suite(name: str, env: BatchEnv) -> Suite:
     """Builds suite ``name`` for ``env``; ValueError listing the suites for an unknown one."""
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r}; suites: {', '.join(names())}")
