@@ -266,13 +266,14 @@ class ParamsBench:
 
 def preset_param_counts(preset: str) -> dict[str, Any]:
     """Total and learnable parameters of a preset's policy, whole and per camera encoder."""
+    from lab import imitation
     from lab.configs.imitation import PRESETS
     from mjxrobust.agents.imitation import networks
     from mjxrobust.nets import projection
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
-    policy = dataclasses.replace(PRESETS[preset]().policy, dinov2_pretrained=False)
+    policy = imitation.resolve(PRESETS[preset]())[0].policy.replace(dinov2_pretrained=False)
     obs, actions, level = networks.dummy_inputs(policy)
     shapes = jax.eval_shape(
         lambda: networks.PolicyNet(policy).init(
@@ -286,7 +287,7 @@ def preset_param_counts(preset: str) -> dict[str, Any]:
     return {
         "preset": preset,
         "kind": policy.kind,
-        "encoder": policy.encoder,
+        "encoder": policy.encoder.kind,
         "num_cams": policy.num_cams,
         "total": total,
         "learnable": learnable,

@@ -69,11 +69,12 @@ class EvalBench:
 def random_run(preset: str, task: str = "", image_size: int = 0) -> runs.LoadedRun:
     """A ``LoadedRun`` of ``preset`` with freshly initialised params and unit action
     limits, narrowed to ``task`` (default the first) if the preset is multi-task."""
+    from lab import imitation
     from lab.configs.imitation import PRESETS
 
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(sorted(PRESETS))}")
-    cfg = PRESETS[preset]()
+    cfg, _ = imitation.resolve(PRESETS[preset]())
     policy = cfg.policy
     if image_size:
         policy = dataclasses.replace(policy, image_size=image_size)

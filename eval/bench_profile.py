@@ -290,7 +290,7 @@ def _imitation_chunk(cfg: ProfileBench):
         camera_batching=cfg.camera_batching,
         head_dtype=cfg.head_dtype,
     )
-    built = bench_train.build_chunk(tb, cfg.compute_dtype or exp.policy.compute_dtype,
+    built = bench_train.build_chunk(tb, cfg.compute_dtype or exp.policy.encoder.compute_dtype,
                                     cfg.frame_cache, 1, seeds=cfg.seeds)  # fmt: skip
     chunk, state, data, batch = built["chunk"], built["state"], built["data"], built["batch"]
 

@@ -103,8 +103,7 @@ def experiment(
         if unknown:
             raise ValueError(f"--tasks {unknown} are not tasks of {cfg.preset}: {exp.data.tasks}")
         data = dataclasses.replace(data, env=cfg.tasks[0], tasks=cfg.tasks)
-        overrides["num_tasks"] = len(cfg.tasks)
-    policy = dataclasses.replace(exp.policy, **overrides).validate()
+    policy = exp.policy.replace(**overrides).validate()
     return dataclasses.replace(
         exp,
         policy=policy,
@@ -134,7 +133,7 @@ def build_chunk(
     exp = experiment(cfg, compute_dtype, frame_cache, num_devices)
     mesh = sharding.make_mesh(jax.devices()[:num_devices])
     sharding.check_divisible(exp.train.batch_size, mesh, "--batch-size")
-    envs = [imitation.make_env(exp, t) for t in exp.task_names]
+    exp, envs = imitation.resolve(exp)
     stores = [imitation.load_demos(exp, t) for t in exp.task_names]
     t0 = time.perf_counter()
     if exp.data.tasks:
@@ -183,8 +182,8 @@ def bench_one(
     return {
         "compute_dtype": compute_dtype,
         "frame_cache": frame_cache,
-        "camera_batching": exp.policy.camera_batching,
-        "head_dtype": exp.policy.head_dtype,
+        "camera_batching": exp.policy.encoder.camera_batching,
+        "head_dtype": exp.policy.head.dtype,
         "seeds": cfg.seeds,
         "num_devices": num_devices,
         "batch_size": exp.train.batch_size,

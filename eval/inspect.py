@@ -296,7 +296,7 @@ def keypoints(policy: Any, params: Any, rgb: jax.Array) -> jax.Array | None:
       [N, C, K, 2] ``(column, row)`` pixel positions, or None when the encoder
       has no spatial-softmax head.
     """
-    if policy.encoder == "dinov2":
+    if policy.encoder.kind == "dinov2":
         return dino_keypoints(policy, params, rgb)
     _, state = PolicyNet(policy).apply(
         {"params": params},
@@ -586,7 +586,7 @@ def write_pictures(
         rows=[f"ep {k}, t={t}" for k, t in picks],
         cams=cams,
         names=[camera_names[j] for j in cams],
-        label=f"{run.name} ({run.policy.kind}, {run.policy.encoder}, step {run.step})",
+        label=f"{run.name} ({run.policy.kind}, {run.policy.encoder.kind}, step {run.step})",
         out=cfg.out or run.run_dir / "inspect",
     )
     written = {"saliency": _write_saliency(shown)}
@@ -619,9 +619,9 @@ def _write_keypoints(s: _Shown) -> pathlib.Path | None:
     p = s.run.policy
     kps = keypoints(p, s.run.params, jnp.asarray(s.frames))
     if kps is None:
-        print(f"keypoints skipped: encoder pool '{p.encoder_pool}' has no soft-argmax")
+        print(f"keypoints skipped: encoder pool '{p.encoder.pool}' has no soft-argmax")
         return None
-    if p.encoder == "dinov2":
+    if p.encoder.kind == "dinov2":
         h, w = patch_grid(p, s.frames.shape[2:4])
         what = f"DINOv2 head's soft-argmax keypoints, {h}x{w} patch grid\n"
     else:

@@ -291,7 +291,7 @@ def probe(cfg: ProbeConfig) -> dict[str, Any]:
     geometry = {name: cosine_geometry(reps[k]) for k, name in kinds.items() if k in reps}
     result = {
         "run": run.name, "run_dir": str(run.run_dir), "checkpoint_step": run.step,
-        "task": task, "representation": run.policy.representation,
+        "task": task, "representation": run.policy.representation.kind,
         "targets": [lab for lab, v in zip(labels, varies, strict=True) if v],
         "fit_states": len(fit), "test_states": len(test), "ridge": cfg.ridge,
         "episodes": int(e), "rows": rows, "cameras": names, "geometry": geometry,

@@ -8,7 +8,7 @@ same command resumes from the latest checkpoint; a finished run whose
 settings is not evaluated again. A second command on a run directory in use is
 refused, naming the process that holds it; a latest checkpoint that does not restore is
 skipped for the newest one that does (and moved to ``checkpoints-skipped/``); and
-``--train.steps`` past ``--policy.total-steps`` (where the cosine schedule's rate is 0)
+``--train.steps`` past ``--policy.optim.total-steps`` (where the cosine schedule's rate is 0)
 is refused unless ``--train.override-schedule``. Camera frames are rendered
 from the stored demo states inside the jitted training step, so image
 datasets cost no disk; the final evaluation runs every episode of a batch as
@@ -38,6 +38,7 @@ from envs import registry
 from envs.pusht.geometry import COVERAGE_METHOD
 from lab import collect as collect_lib
 from lab import loop, rundir
+from lab.configs import imitation as configs
 from lab.configs.imitation import LEGACY_VALUES, ExperimentConfig
 from mjxrobust import metrics as metrics_lib
 from mjxrobust import sharding
@@ -69,8 +70,8 @@ RESUMABLE_CHANGES = (
 
 
 def resumable_changes(cfg: ExperimentConfig) -> tuple[str, ...]:
-    """``RESUMABLE_CHANGES``, and ``policy.total_steps`` with ``train.override_schedule``."""
-    extra = ("policy.total_steps",) if cfg.train.override_schedule else ()
+    """``RESUMABLE_CHANGES``, and ``policy.optim.total_steps`` with ``train.override_schedule``."""
+    extra = ("policy.optim.total_steps",) if cfg.train.override_schedule else ()
     return RESUMABLE_CHANGES + extra
 
 
@@ -97,16 +98,20 @@ def check_counts(cfg: ExperimentConfig) -> None:
 
 
 def check_schedule(cfg: ExperimentConfig) -> None:
-    """ValueError when the run would train past ``policy.total_steps``, where the cosine
+    """ValueError when the run would train past ``policy.optim.total_steps``, where the cosine
     schedule's learning rate is 0, unless ``train.override_schedule`` says so."""
     p, t = cfg.policy, cfg.train
-    if p.lr_schedule == "cosine" and t.steps > p.total_steps and not t.override_schedule:
+    if (
+        p.optim.lr_schedule == "cosine"
+        and t.steps > p.optim.total_steps
+        and not t.override_schedule
+    ):
         raise ValueError(
-            f"--train.steps {t.steps} exceeds --policy.total-steps {p.total_steps}, where the "
+            f"--train.steps {t.steps} exceeds --policy.optim.total-steps {p.optim.total_steps}, where the "
             "cosine learning-rate schedule reaches 0, so the steps after it would not train: "
-            f"pass --policy.total-steps {t.steps} for a new run, or --train.override-schedule "
+            f"pass --policy.optim.total-steps {t.steps} for a new run, or --train.override-schedule "
             "to train past the schedule's end (or, resuming a run, to give it another "
-            "--policy.total-steps from here on)"
+            "--policy.optim.total-steps from here on)"
         )
 
 
@@ -355,9 +360,20 @@ def _on_mesh(sampler: Sampler, mesh) -> Sampler:
     )
 
 
+def resolve(cfg: ExperimentConfig) -> tuple[ExperimentConfig, list]:
+    """``(cfg, envs)``: the config resolved against each task's env
+    (``lab.configs.imitation.resolve``: the sizes the envs fix filled in, or checked),
+    and those envs."""
+    envs = [make_env(cfg, t) for t in cfg.task_names]
+    for task, env in zip(cfg.task_names, envs, strict=True):
+        cfg = configs.resolve(cfg, env, task)
+    return cfg, envs
+
+
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
     cfg.validate()
+    cfg, envs = resolve(cfg)
     check_counts(cfg)
     check_schedule(cfg)
     if cfg.multitask:
@@ -365,22 +381,22 @@ def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     runs = cfg.seed_runs()
     run_dirs = [prepare_run_dir(c, write=False) for c in runs]
     with rundir.lock_all(run_dirs):
-        results = _train(runs, run_dirs, progress)
+        results = _train(runs, run_dirs, envs, progress)
     return rundir.seeds_summary(cfg, results) if cfg.seeds else results[0]
 
 
 def _train(
-    cfgs: tuple[ExperimentConfig, ...], run_dirs: list[pathlib.Path], progress: bool
+    cfgs: tuple[ExperimentConfig, ...], run_dirs: list[pathlib.Path], envs: list, progress: bool
 ) -> list[dict[str, Any]]:
     """Trains the runs ``cfgs`` (one, or the seeds of one experiment stacked on a leading
-    axis and trained by one ``vmap``-ed chunk on the same data), then evaluates each."""
+    axis and trained by one ``vmap``-ed chunk on the same data, resolved against ``envs``,
+    the tasks' envs), then evaluates each."""
     done = [finished_run(d, c) for c, d in zip(cfgs, run_dirs, strict=True)]
     if all(r is not None for r in done):
         return done
     cfg = cfgs[0]
     mesh = sharding.make_mesh()
     sharding.check_divisible(cfg.train.batch_size, mesh, "--train.batch-size")
-    envs = [make_env(cfg, t) for t in cfg.task_names]
     stores = [load_demos(cfg, t) for t in cfg.task_names]
     if cfg.multitask:
         sampler, norms = build_multitask_data(cfg, stores, envs, mesh)

@@ -17,7 +17,9 @@ reader of every run kind (``run_kind``). Fields added since a run was written ge
 value by one scheme, the config module's ``LEGACY_VALUES`` ("field" or
 "section.field" -> the value that reproduces runs from before), both when a run
 resumes (``with_new_defaults``) and when it is loaded; other added fields take
-today's default.
+today's default. Configs saved before the policy's fields moved into sections
+(``policy.lr`` -> ``policy.optim.lr``) are read in today's layout by ``upgrade``, for
+both as well.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxrobust import configtree
 from mjxrobust.fileio import FileLock, atomic_write_json, read_json
 
 
@@ -48,14 +51,15 @@ def as_json(cfg: Any) -> dict[str, Any]:
 
 
 def drop_fields(d: dict[str, Any], fields: Iterable[str]) -> dict[str, Any]:
-    """A copy of ``d`` without ``fields`` ("section" or "section.key")."""
+    """A copy of ``d`` without ``fields`` ("key", "section.key", "policy.optim.lr", ...)."""
     d = copy.deepcopy(d)
     for field in fields:
-        part, _, key = field.partition(".")
-        if key:
-            d.get(part, {}).pop(key, None)
-        else:
-            d.pop(part, None)
+        *parents, key = field.split(".")
+        node = d
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(key, None)
     return d
 
 
@@ -64,43 +68,68 @@ def with_new_defaults(
     new: dict[str, Any],
     defaults: dict[str, Any],
     legacy: dict[str, Any] | None = None,
+    where: str = "",
 ) -> dict[str, Any]:
     """``old`` (a saved config) with the fields added to the configs since it was written,
     where ``new`` holds their default (``defaults``), so runs from before still resume.
 
-    ``legacy`` ("key" or "section.key" -> value) names added fields whose default changes
-    what a run does, with the value that reproduces runs from before: those take that
-    value, so resuming such a run with the new default is a different experiment
-    (ValueError in ``prepare``) unless the command passes the legacy value."""
+    ``legacy`` (a field's dotted path, "key" or "section.key" -> value) names added
+    fields whose default changes what a run does, with the value that reproduces runs
+    from before: those take that value, so resuming such a run with the new default is
+    a different experiment (ValueError in ``prepare``) unless the command passes the
+    legacy value."""
     legacy = legacy or {}
     out = dict(old)
-    for key, value in new.items():  # top-level fields
-        if key not in old and key in legacy:
-            out[key] = legacy[key]
-        elif key not in old and key in defaults and not isinstance(value, dict):
-            if defaults[key] == value:
-                out[key] = value
-    for section, fields in new.items():
-        if not isinstance(fields, dict) or not isinstance(old.get(section), dict):
-            continue
-        out[section] = dict(old[section])
-        base = defaults.get(section, {})
-        for key, value in fields.items():
-            if key in old[section] or key not in base:
-                continue
-            if f"{section}.{key}" in legacy:
-                out[section][key] = legacy[f"{section}.{key}"]
-            elif base[key] == value:
-                out[section][key] = value
+    for key, value in new.items():
+        path = f"{where}.{key}" if where else key
+        if isinstance(value, dict):
+            if isinstance(old.get(key), dict):
+                base = defaults.get(key)
+                base = base if isinstance(base, dict) else {}
+                out[key] = with_new_defaults(old[key], value, base, legacy, path)
+        elif key not in old and path in legacy:
+            out[key] = legacy[path]
+        elif key not in old and key in defaults and defaults[key] == value:
+            out[key] = value
     return out
 
 
 def _saved_has(saved: dict[str, Any], field: str) -> bool:
-    """Whether a saved config holds ``field`` ("key" or "section.key")."""
-    part, _, key = field.partition(".")
-    if not key:
-        return part in saved
-    return isinstance(saved.get(part), dict) and key in saved[part]
+    """Whether a saved config holds ``field`` (a dotted path)."""
+    node: Any = saved
+    for part in field.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def upgrade(cls: type, data: Any) -> Any:
+    """A saved config's JSON ``data`` in today's layout of dataclass ``cls``: at every
+    level, the flat keys of a config that has since gained sections (``PolicyConfig``'s
+    ``lr`` -> ``optim.lr``) moved into them (``mjxrobust.configtree.nest``). The one
+    migration of layouts, for loading a run and for resuming it alike."""
+    if not isinstance(data, dict) or not dataclasses.is_dataclass(cls):
+        return data
+    hints = typing.get_type_hints(cls)
+    subs = configtree.sections(cls)
+    flat = set(data) - set(hints) or any(
+        k in subs and not isinstance(v, dict) for k, v in data.items()
+    )
+    if subs and flat:
+        try:
+            data = configtree.nest(cls, data)
+        except TypeError:  # sections of sections: no flat layout to come from
+            pass
+    return {k: upgrade(_dataclass_of(hints[k]), v) if k in hints else v for k, v in data.items()}
+
+
+def _dataclass_of(tp: Any) -> Any:
+    """The dataclass of a field's type (``X`` or ``X | None``), else the type itself."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0] if len(args) == 1 else tp
+    return tp
 
 
 def _differences(old: Any, new: Any, where: str = "") -> list[str]:
@@ -142,7 +171,7 @@ def prepare(
             "experiment they belong to; restore its config.json, or pass another --run-dir"
         )
     if path.exists():
-        saved = read_json(path)
+        saved = upgrade(type(cfg), read_json(path))
         old = with_new_defaults(saved, new, as_json(defaults), legacy)
         old, cur = drop_fields(old, resumable), drop_fields(new, resumable)
         if old != cur:
@@ -332,7 +361,7 @@ def load_config(
     except json.JSONDecodeError as err:
         raise ValueError(f"{run_dir / 'config.json'} is not valid JSON ({err})") from None
     defaulted: list[str] = []
-    cfg = from_json(cls, data, legacy, "", defaulted)
+    cfg = from_json(cls, upgrade(cls, data), legacy, "", defaulted)
     return cfg, tuple(defaulted)
 
 

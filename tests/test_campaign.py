@@ -154,13 +154,16 @@ def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
     """``NAME=PRESET FLAGS`` (an ablation) trains the preset into runs/NAME with its flags
     after --train-args (so they win), and goes into the tables under NAME."""
     demos = tmp_path / "demos"
-    cfg = _cfg(tmp_path, "pusht-bc-hybrid", "quick-lr=pusht-bc-hybrid --policy.lr 1e-3",
+    cfg = _cfg(tmp_path, "pusht-bc-hybrid", "quick-lr=pusht-bc-hybrid --policy.optim.lr 1e-3",
                suites=("pusht-camera-mask",), dry_run=True,
-               train_args=f"--data.demos {demos} --policy.lr 5e-4")  # fmt: skip
+               train_args=f"--data.demos {demos} --policy.optim.lr 5e-4")  # fmt: skip
     assert [(r.name, r.preset, r.flags) for r in cfg.runs] == [
-        ("pusht-bc-hybrid", "pusht-bc-hybrid", ()), ("quick-lr", "pusht-bc-hybrid", ("--policy.lr", "1e-3"))]  # fmt: skip
+        ("pusht-bc-hybrid", "pusht-bc-hybrid", ()), ("quick-lr", "pusht-bc-hybrid", ("--policy.optim.lr", "1e-3"))]  # fmt: skip
     configs = campaign.resolve_runs(cfg)
-    assert (configs["pusht-bc-hybrid"].policy.lr, configs["quick-lr"].policy.lr) == (5e-4, 1e-3)
+    assert (configs["pusht-bc-hybrid"].policy.optim.lr, configs["quick-lr"].policy.optim.lr) == (
+        5e-4,
+        1e-3,
+    )
     said: list[str] = []
     campaign.campaign(cfg, said.append)
     runs = tmp_path / "c" / "runs"
@@ -168,11 +171,11 @@ def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
     assert "== collect: 1 process(es)" in said
     start = said.index("== train: 2 process(es)") + 1
     train = [shlex.split(line)[1:] for line in said[start : start + 2]]
-    common = ["--data.demos", str(demos), "--policy.lr", "5e-4"]
+    common = ["--data.demos", str(demos), "--policy.optim.lr", "5e-4"]
     assert train == [
         ["-m", "train.imitation", "pusht-bc-hybrid", "--run-dir", str(runs / "pusht-bc-hybrid"), *common],
         ["-m", "train.imitation", "pusht-bc-hybrid", "--run-dir", str(runs / "quick-lr"), *common,
-         "--policy.lr", "1e-3"],
+         "--policy.optim.lr", "1e-3"],
     ]  # fmt: skip
     probes = [shlex.split(line) for line in said if " eval.probe " in line]
     assert [p[3] for p in probes] == [str(runs / "pusht-bc-hybrid"), str(runs / "quick-lr")]
@@ -184,11 +187,11 @@ def test_a_variant_is_a_preset_under_its_own_name_with_its_own_flags(tmp_path):
         with pytest.raises(ValueError, match=match):
             campaign.resolve_runs(_cfg(tmp_path, *runs, suites=("pusht-camera-mask",)))
 
-    refused("=pusht-bc-hybrid --policy.lr 1e-3", match="NAME=PRESET")
-    refused("pusht-bc-hybrid --policy.lr 1e-3", match="NAME=PRESET")
+    refused("=pusht-bc-hybrid --policy.optim.lr 1e-3", match="NAME=PRESET")
+    refused("pusht-bc-hybrid --policy.optim.lr 1e-3", match="NAME=PRESET")
     refused("x=", match="names no preset")
     refused("x=pusht-quik", match="unknown preset")
-    refused("pusht-quick", "pusht-quick=pusht-quick --policy.lr 1e-3", match="given twice")
+    refused("pusht-quick", "pusht-quick=pusht-quick --policy.optim.lr 1e-3", match="given twice")
     refused("x=pusht-bc-hybrid --run-dir y", match="--run-dir")
     refused("x=pusht-bc-hybrid --policy.no-such 1", match="do not parse for x")
     assert not (tmp_path / "c").exists()

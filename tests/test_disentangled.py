@@ -128,9 +128,12 @@ def test_encode_shapes_and_heads(compiled, kind):
     cfg, params = c.config, c.state1.params
     assert {"shared_head", "private_head0", "private_head1"} == set(params["disentangle"])
     if cfg.proprio_dim:  # the proprio token has the width of v and u
-        assert params["obs_encoder"]["proprio_proj"]["kernel"].shape == (3, cfg.disent_dim)
+        assert params["obs_encoder"]["proprio_proj"]["kernel"].shape == (
+            3,
+            cfg.representation.disent_dim,
+        )
     tokens, (v, u) = c.encode(params, c.batch["obs"], _ones_mask(cfg))
-    d = cfg.disent_dim
+    d = cfg.representation.disent_dim
     assert tokens.shape == (B, cfg.num_obs_tokens, d)
     assert v.shape == u.shape == (B, cfg.obs_horizon, cfg.num_cams, d)
     for x in (tokens, v, u):
@@ -175,12 +178,16 @@ def test_total_loss_is_eq14_from_the_contrastive_functions(compiled, kind):
     # update's loss key is split(state.key)[0]; camera dropout takes a camera key off it first.
     key = jax.random.split(c.state0.key)[0]
     mask = _ones_mask(cfg)
-    if cfg.camera_dropout > 0:
+    if cfg.representation.camera_dropout > 0:
         key, key_cameras = jax.random.split(key)
         mask = im.sample_camera_mask(cfg, key_cameras, B)
         assert 0 < float(jnp.mean(mask)) < 1  # this batch does drop cameras
     _, (v, u) = c.encode(params, obs, mask)
-    m, tau, steps = np.asarray(mask), cfg.contrastive_temperature, range(cfg.obs_horizon)
+    m, tau, steps = (
+        np.asarray(mask),
+        cfg.representation.contrastive_temperature,
+        range(cfg.obs_horizon),
+    )
     # Eq. 10, 11, 13 per observation step, then the mean over the To steps.
     shared = np.mean(
         [contrastive.shared_contrastive_loss(v[:, t], m[:, t], temperature=tau) for t in steps]
@@ -194,7 +201,7 @@ def test_total_loss_is_eq14_from_the_contrastive_functions(compiled, kind):
     np.testing.assert_allclose(got["loss_private"], private, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(got["loss_ortho"], ortho, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(got["loss_disent"], shared + private, rtol=1e-5, atol=1e-6)
-    if cfg.camera_dropout > 0:
+    if cfg.representation.camera_dropout > 0:
         np.testing.assert_allclose(got["camera_dropped"], 1.0 - m.mean(), rtol=1e-6)
     policy = got["loss_policy"]
     total = policy + LAMBDA_DISENT * (shared + private) + LAMBDA_ORTHO * ortho
@@ -204,7 +211,7 @@ def test_total_loss_is_eq14_from_the_contrastive_functions(compiled, kind):
 def _loss_key_and_mask(c: Compiled) -> tuple[jax.Array, jax.Array]:
     """update's loss key after the camera key, and the camera mask it drew."""
     key = jax.random.split(c.state0.key)[0]
-    if c.config.camera_dropout == 0:
+    if c.config.representation.camera_dropout == 0:
         return key, _ones_mask(c.config)
     key, key_cameras = jax.random.split(key)
     return key, im.sample_camera_mask(c.config, key_cameras, B)
@@ -236,7 +243,7 @@ def test_embedding_gradient_of_the_policy_loss_by_hand(compiled):
     DisBC here has no proprio), from the decoder alone."""
     c = compiled["bc"]
     cfg, params = c.config, c.state0.params
-    assert cfg.proprio_dim == 0 and cfg.num_tasks == 0 and cfg.dropout == 0
+    assert cfg.proprio_dim == 0 and cfg.num_tasks == 0 and cfg.head.dropout == 0
     key, mask = _loss_key_and_mask(c)
     cond, _ = c.encode(params, c.batch["obs"], mask)
     model = im.PolicyNet(cfg)
@@ -246,7 +253,7 @@ def test_embedding_gradient_of_the_policy_loss_by_hand(compiled):
         return jnp.mean((pred - c.batch["action"]) ** 2)
 
     g = np.asarray(jax.grad(bc_loss)(cond))
-    assert g.shape == (B, cfg.obs_horizon * 2 * cfg.num_cams, cfg.disent_dim)
+    assert g.shape == (B, cfg.obs_horizon * 2 * cfg.num_cams, cfg.representation.disent_dim)
     want = np.sqrt(np.sum(np.square(g)))  # every token is a v or a u
     np.testing.assert_allclose(float(c.metrics1["train/grad_norm_embed_policy"]), want, rtol=1e-4)
     # The split as embedding_gradients lays it out: step t, camera k, v then u.
@@ -261,7 +268,7 @@ def test_embedding_gradient_of_the_policy_loss_by_hand(compiled):
 def test_embedding_gradients_skip_the_task_and_proprio_tokens():
     """One task token first, then per step v0, u0, v1, u1, proprio."""
     cfg = im.tiny_config("beso", representation="disentangled", num_tasks=3, proprio_dim=3)
-    t, c, d = cfg.obs_horizon, cfg.num_cams, cfg.disent_dim
+    t, c, d = cfg.obs_horizon, cfg.num_cams, cfg.representation.disent_dim
     assert cfg.num_obs_tokens == 1 + t * (2 * c + 1)
     tokens = np.arange(cfg.num_obs_tokens, dtype=np.float32)
     g = jnp.broadcast_to(tokens[None, :, None], (2, cfg.num_obs_tokens, d))
@@ -382,7 +389,7 @@ def test_camera_dropout_is_zeroed_images_on_the_plain_loss():
     """BESO-ACT-dropout: the loss at rate p is the plain loss on images zeroed by the
     sampled mask (as ``perturb`` zeroes a dropped camera), on the key after the camera key."""
     plain = im.tiny_config("beso", dropout=0.0, **SMALL)
-    dropout = dataclasses.replace(plain, camera_dropout=0.5).validate()
+    dropout = plain.replace(camera_dropout=0.5).validate()
     params = _random_params(plain, 2)
     batch, key = _random_batch(plain, jax.random.key(3)), jax.random.key(9)
 
@@ -467,7 +474,7 @@ def test_image_shift_is_the_plain_loss_on_shifted_images():
     from mjxrobust.representation import augment
 
     plain = im.tiny_config("beso", dropout=0.0, **SMALL)
-    shifted = dataclasses.replace(plain, image_shift=2).validate()
+    shifted = plain.replace(image_shift=2).validate()
     params = _random_params(plain, 2)
     batch, key = _random_batch(plain, jax.random.key(3)), jax.random.key(9)
 
@@ -499,4 +506,4 @@ def test_compute_dtype_bounds():
     with pytest.raises(ValueError, match="compute_dtype"):
         im.tiny_config("beso", encoder="resnet18", compute_dtype="float16")
     ok = im.tiny_config("beso", encoder="resnet18", resnet_widths=(16, 16, 16, 16))
-    assert dataclasses.replace(ok, compute_dtype="bfloat16").validate().compute_dtype == "bfloat16"
+    assert ok.replace(compute_dtype="bfloat16").validate().encoder.compute_dtype == "bfloat16"

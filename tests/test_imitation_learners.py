@@ -103,7 +103,7 @@ def test_update_contract(compiled, kind):
         assert value.shape == () and np.isfinite(value), name
     assert float(c.metrics1["train/grad_norm"]) > 0.0
     # No warm-up in the contract configs: step 0 runs at the peak rate.
-    np.testing.assert_allclose(c.metrics1["train/lr"], c.config.lr, rtol=1e-6)
+    np.testing.assert_allclose(c.metrics1["train/lr"], c.config.optim.lr, rtol=1e-6)
     assert int(c.state1.step) == 1
     assert jax.tree.structure(c.state1.params) == jax.tree.structure(c.state0.params)
     assert not np.array_equal(jax.random.key_data(c.state1.key), jax.random.key_data(c.state0.key))
@@ -120,7 +120,7 @@ def test_update_contract(compiled, kind):
 def test_ema_after_one_update(compiled, kind):
     """ema_1 = d * ema_0 + (1 - d) * params_1, with ema_0 = params_0."""
     c = compiled[kind]
-    d = c.config.ema_decay
+    d = c.config.optim.ema_decay
     ema0, p1 = _leaves(c.state0.ema_params), _leaves(c.state1.params)
     for a, b in zip(_leaves(c.state0.params), ema0, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -191,7 +191,7 @@ def test_separate_camera_encoders(compiled):
     apply = _jit(lambda p, obs: encoder.apply({"params": p}, obs)[0])
     obs = c.batch["obs"]
     feats = apply(enc_params, obs)
-    assert feats.shape == (B, c.config.obs_horizon, 2, c.config.feature_dim)
+    assert feats.shape == (B, c.config.obs_horizon, 2, c.config.encoder.feature_dim)
     new_rgb = obs["rgb"].at[:, :, 1].set(255 - obs["rgb"][:, :, 1])
     feats2 = apply(enc_params, {"rgb": new_rgb})
     np.testing.assert_array_equal(feats2[:, :, 0], feats[:, :, 0])
@@ -224,7 +224,10 @@ def test_resnet18_encoder_wires_up():
     assert sorted(encoders) == ["cam0", "proprio_proj"]
     cam0 = encoders["cam0"]
     assert {"stem_conv", "stage4_block2", "spatial_softmax", "out"} <= set(cam0)
-    assert cam0["out"]["kernel"].shape == (2 * config.num_keypoints, config.feature_dim)
+    assert cam0["out"]["kernel"].shape == (
+        2 * config.encoder.num_keypoints,
+        config.encoder.feature_dim,
+    )
     # Trunk by hand (bias-free convs, GroupNorm scale + bias = 2C): a block c -> c is
     # 2 * (9 c^2 + 2c); a strided or widening block adds a 1x1 shortcut c_in * c + 2c.
     # stem 7*7*3*16 + 32 = 2384; stage1 2 * 4672 = 9344; stage2 (4672 + 288) + 4672 = 9632;

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import shutil
 import sys
@@ -33,9 +32,10 @@ def random_smoke_run(tmp_path_factory):
     """A run directory of the smoke preset's policy (beso, two 16 px cameras, CNN + spatial
     softmax) with random params: the saliency, keypoint and refusal tests check what holds
     for any params, so they need no training (the trained smoke run is the slow tier's)."""
+    from lab import imitation
     from lab.configs.imitation import PRESETS
 
-    policy = PRESETS["smoke"]().policy
+    policy = imitation.resolve(PRESETS["smoke"]())[0].policy
     return _write_run(tmp_path_factory.mktemp("smoke") / "smoke", policy)
 
 
@@ -104,7 +104,7 @@ def test_keypoints_lie_on_the_image_and_follow_the_head(loaded):
     policy, params = loaded.policy, loaded.params
     frames = _frames(policy, n=3, seed=1)
     kps = np.asarray(inspect_lib.keypoints(policy, params, jnp.asarray(frames)))
-    assert kps.shape == (3, policy.num_cams, policy.num_keypoints, 2)
+    assert kps.shape == (3, policy.num_cams, policy.encoder.num_keypoints, 2)
     assert np.all(kps >= -0.5) and np.all(kps <= policy.image_size - 0.5)
     # Different images move the keypoints; the same image twice gives the same ones.
     assert not np.allclose(kps[0], kps[1])
@@ -113,7 +113,7 @@ def test_keypoints_lie_on_the_image_and_follow_the_head(loaded):
 
 
 def test_no_keypoints_for_a_flatten_head(loaded):
-    policy = dataclasses.replace(loaded.policy, encoder_pool="flatten")
+    policy = loaded.policy.replace(encoder_pool="flatten")
     frames = jnp.asarray(_frames(policy, n=1))
     params = PolicyNet(policy).init(
         jax.random.key(0), {"rgb": frames[:, None], "proprio": jnp.zeros((1, 1, policy.proprio_dim))},
@@ -260,7 +260,7 @@ def test_disentangled_pictures_and_the_points_of_the_projection(
 
     # The shared/private projection gets 2 C M = 2 * 2 * 4 points: every v, then every u,
     # frame-major, each equal to the policy's own encode_with_embeddings (To = 1).
-    m, c, d = 4, 2, run.policy.disent_dim
+    m, c, d = 4, 2, run.policy.representation.disent_dim
     x = projected[1]
     assert x.shape == (2 * c * m, d)
     obs = {"rgb": jnp.asarray(video[0][:, None]), "proprio": jnp.zeros((m, 1, 2))}
@@ -379,20 +379,20 @@ def test_dinov2_keypoints_are_patch_centres_in_image_pixels(dino):
     policy, params = dino
     assert inspect_lib.patch_grid(policy, (28, 28)) == (2, 2)
     assert inspect_lib.patch_grid(policy, (32, 32)) == (2, 2)  # 32 -> 28
-    assert inspect_lib.patch_grid(dataclasses.replace(policy, vit_image_size=42), (28, 28)) == (
+    assert inspect_lib.patch_grid(policy.replace(vit_image_size=42), (28, 28)) == (
         3,
         3,
     )
     frames = _frames(policy, n=2, seed=4)  # [2, C, 28, 28, 3]
     fn = jax.jit(inspect_lib.keypoints, static_argnums=0)
     kps = np.asarray(fn(policy, params, jnp.asarray(frames)))
-    assert kps.shape == (2, 2, policy.vit_dim, 2)  # one keypoint per token channel
+    assert kps.shape == (2, 2, policy.encoder.vit_dim, 2)  # one keypoint per token channel
     # The head's own soft-argmax, [-1, 1] over the 2x2 patch grid, mapped by hand:
     # pixel = 6.5 + (x + 1) / 2 * 14 (patch centres 6.5 and 20.5).
     for c in range(2):
         encoder = projection.FrozenDinoEncoder(
             vit=vit.ViTConfig(embed_dim=64, depth=1, num_heads=2),
-            head=projection.HeadConfig(out_dim=policy.feature_dim),
+            head=projection.HeadConfig(out_dim=policy.encoder.feature_dim),
         )
         cam = {"params": params["obs_encoder"][f"cam{c}"]}
         apply = jax.jit(functools.partial(encoder.apply, method="keypoints"))

@@ -18,6 +18,7 @@ from envs.tabletop import boxplace
 from envs.tabletop import libero_scene as ls
 from eval import robustness
 from lab import imitation, suites
+from lab.configs import imitation as configs
 from lab.configs.imitation import PRESETS, ExperimentConfig
 from mjxrobust import perturb
 
@@ -139,7 +140,10 @@ def test_stand_ins_are_renamed_and_their_old_names_refused():
 def test_libero_presets_follow_disdps_recipe(suite, method):
     cfg: ExperimentConfig = PRESETS[f"libero-{suite}-{method}"]().validate()
     assert cfg.data.tasks == suites.suite_tasks(f"libero-{suite}")
-    assert cfg.policy.num_tasks == 10 and cfg.policy.num_cams == 2
+    # The sizes the envs fix are left to ``resolve``: ten tasks, LIBERO's two cameras.
+    assert cfg.policy.num_tasks is None and cfg.policy.num_cams is None
+    sizes = configs.env_sizes(cfg, imitation.make_env(cfg, cfg.data.tasks[0]))
+    assert sizes == {"num_tasks": 10, "num_cams": 2, "proprio_dim": 0, "action_dim": 7}
     assert cfg.policy.image_size == 128 and cfg.obs_mode == "image"
     # LIBERO's 50 demos per task collected, 60 % of them (30) trained on.
     assert cfg.data.collect_demos == 50 and cfg.data.num_demos == 30
@@ -148,10 +152,10 @@ def test_libero_presets_follow_disdps_recipe(suite, method):
     p = cfg.policy
     windows = 260 - p.pred_horizon + p.obs_horizon + p.action_horizon - 1
     assert windows == 253 and cfg.train.batch_size == 640
-    assert cfg.train.steps == p.total_steps == 50 * math.ceil(10 * 30 * windows / 640) == 5950
+    assert cfg.train.steps == p.optim.total_steps == 50 * math.ceil(10 * 30 * windows / 640) == 5950
     assert cfg.eval.episodes == 75  # 25 rollouts x 3 seeds per task
     assert registry.make(cfg.data.tasks[0], render=False).config.episode_steps == 260
-    assert (p.representation == "disentangled") == (method == "disdp")
+    assert (p.representation.kind == "disentangled") == (method == "disdp")
 
 
 def test_collect_demos_below_num_demos_is_refused():

@@ -164,8 +164,8 @@ def test_colosseum_presets_cover_the_registered_disdp_tasks():
     assert tasks == DISDP_TASKS and len(tasks) == 10
     for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
         cfg = PRESETS[f"colosseum-{method}"]().validate()
-        assert cfg.data.tasks == tasks and cfg.policy.num_tasks == len(tasks)
-        assert cfg.policy.num_cams == 4 and cfg.data.num_demos == 100
+        assert cfg.data.tasks == tasks and cfg.data.num_demos == 100
+        assert cfg.policy.num_tasks is None and cfg.policy.num_cams is None  # from the envs
         assert cfg.train.batch_size % len(tasks) == 0
     bad = PRESETS["smoke-multitask"]()
     with pytest.raises(ValueError, match="num-tasks"):

@@ -211,8 +211,8 @@ def test_representations_of_a_disentangled_policy_are_its_encoder_and_head_outpu
     rgb = jax.random.randint(jax.random.key(1), (3, c, size, size, 3), 0, 256).astype("uint8")
     reps = probe.representations(config, params, rgb)
     assert set(reps) == {"f", "v", "u"}
-    assert reps["f"].shape == (3, c, config.feature_dim)
-    assert reps["v"].shape == reps["u"].shape == (3, c, config.disent_dim)
+    assert reps["f"].shape == (3, c, config.encoder.feature_dim)
+    assert reps["v"].shape == reps["u"].shape == (3, c, config.representation.disent_dim)
     v, u = inspect.shared_private_embeddings(config, params, rgb)
     np.testing.assert_array_equal(reps["v"], v)
     np.testing.assert_array_equal(reps["u"], u)

@@ -71,7 +71,7 @@ def demos(smoke_demos):
 
 
 def _cfg(demos, run_dir, steps, **train):
-    cfg = PRESETS["smoke"]()
+    cfg, _ = imitation.resolve(PRESETS["smoke"]())  # the sizes Push-T fixes filled in
     fields = dict(steps=steps, batch_size=4, chunk=1, log_every=1, checkpoint_every=2, keep=3)
     return dataclasses.replace(
         cfg,
@@ -107,7 +107,7 @@ def _steps(run_dir) -> list[int]:
 def test_training_past_the_cosine_schedule_is_refused_unless_asked(tmp_path, no_loading):
     cfg = _replace(PRESETS["smoke"](), "train", steps=300)
     cfg = dataclasses.replace(cfg, run_dir=tmp_path / "r")
-    with pytest.raises(ValueError, match="--train.steps 300 exceeds --policy.total-steps 40"):
+    with pytest.raises(ValueError, match="--train.steps 300 exceeds --policy.optim.total-steps 40"):
         imitation.train(cfg, progress=False)
     assert not (tmp_path / "r" / "config.json").exists()
     imitation.check_schedule(_replace(cfg, "train", override_schedule=True))
@@ -116,7 +116,7 @@ def test_training_past_the_cosine_schedule_is_refused_unless_asked(tmp_path, no_
     # The schedule's end changes on resume only with the flag.
     imitation.prepare_run_dir(_replace(cfg, "train", steps=40))
     longer = _replace(cfg, "policy", total_steps=300)
-    with pytest.raises(ValueError, match=r"policy.total_steps: 40 in the run, 300 now"):
+    with pytest.raises(ValueError, match=r"policy.optim.total_steps: 40 in the run, 300 now"):
         imitation.prepare_run_dir(longer)
     imitation.prepare_run_dir(_replace(longer, "train", override_schedule=True))
 
@@ -126,8 +126,8 @@ def test_the_logged_rate_is_not_zero_inside_the_schedule():
     up to ``total_steps`` and 0 after it, so only a run within it trains throughout."""
     policy = PRESETS["smoke"]().policy
     lr = learner.make_lr_schedule(policy)
-    assert all(float(lr(s)) > 0 for s in range(1, policy.total_steps))
-    assert float(lr(policy.total_steps + 10)) == 0.0
+    assert all(float(lr(s)) > 0 for s in range(1, policy.optim.total_steps))
+    assert float(lr(policy.optim.total_steps + 10)) == 0.0
 
 
 # -- 2: a damaged latest checkpoint ---------------------------------------------------------
@@ -386,7 +386,7 @@ def test_a_refusal_names_each_field_and_both_values(tmp_path):
     with pytest.raises(ValueError) as err:
         imitation.prepare_run_dir(other)
     assert "data.action_noise: 0.0 in the run, 0.01 now" in str(err.value)
-    assert f"policy.lr: {cfg.policy.lr} in the run, 0.0005 now" in str(err.value)
+    assert f"policy.optim.lr: {cfg.policy.optim.lr} in the run, 0.0005 now" in str(err.value)
 
 
 def test_checkpoints_without_config_json_are_refused(tmp_path):

@@ -31,7 +31,7 @@ def test_auto_compute_dtype_is_bfloat16_on_accelerators_only():
     with pytest.raises(ValueError, match="compute_dtype"):
         dataclasses.replace(SACConfig(), compute_dtype="half").validate()
     # The default is "auto" for every encoder: "bfloat16" stays ResNet-only.
-    assert im.tiny_config("beso").validate().compute_dtype == "auto"
+    assert im.tiny_config("beso").validate().encoder.compute_dtype == "auto"
 
 
 def _train_losses(compute_dtype: str, steps: int = 6) -> np.ndarray:
@@ -102,7 +102,7 @@ def test_head_dtype_reaches_the_action_head(kind):
 
 
 def test_head_dtype_is_checked_and_float32_by_default():
-    assert im.tiny_config("beso").validate().head_dtype == "float32"
+    assert im.tiny_config("beso").validate().head.dtype == "float32"
     with pytest.raises(ValueError, match="head_dtype must be"):
         im.tiny_config("beso", head_dtype="half").validate()
 
@@ -120,7 +120,7 @@ def test_conv_encoder_in_bfloat16_keeps_float32_params_and_output():
 
 
 def test_frame_cache_is_chosen_by_the_device_when_not_set(capsys):
-    cfg = PRESETS["smoke"]()
+    cfg, _ = imitation.resolve(PRESETS["smoke"]())
     parts = [{"qpos": np.zeros((10, 30, 5), np.float32)}]
     need = imitation.frame_cache_bytes(cfg, parts)  # 300 states x 2 cams x 16 x 16 x 3
     assert need == 300 * 2 * 16 * 16 * 3 and cfg.data.frame_cache is None
@@ -269,8 +269,8 @@ def test_batched_camera_encoders_equal_separate_encoders(encoder):
     }
     if encoder == "cnn":
         kw.update(encoder_pool="spatial_softmax", cnn_filters=(8, 16), cnn_strides=(2, 1))
-    sep = dataclasses.replace(base, camera_batching="separate", **kw).validate()
-    bat = dataclasses.replace(sep, camera_batching="batched").validate()
+    sep = base.replace(camera_batching="separate", **kw).validate()
+    bat = sep.replace(camera_batching="batched").validate()
     rgb = jax.random.randint(jax.random.key(0), (2, 2, 3, 16, 16, 3), 0, 256).astype(jnp.uint8)
     obs = {"rgb": rgb}
     params = ObservationEncoder(sep, project_proprio=False).init(jax.random.key(1), obs)
@@ -287,7 +287,7 @@ def test_batched_camera_encoders_equal_separate_encoders(encoder):
         return ObservationEncoder(cfg, project_proprio=False).apply(p, obs)[0]
 
     f_sep, f_bat = features(sep, params), features(bat, params)
-    assert f_bat.shape == (2, 2, 3, sep.feature_dim) and float(jnp.std(f_sep)) > 1e-3
+    assert f_bat.shape == (2, 2, 3, sep.encoder.feature_dim) and float(jnp.std(f_sep)) > 1e-3
     np.testing.assert_allclose(f_bat, f_sep, rtol=1e-5, atol=1e-5)
     # Each camera's features come from its own encoder: permuting the cameras'
     # parameters permutes the features.

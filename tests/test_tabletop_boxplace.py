@@ -273,11 +273,11 @@ def test_boxplace_presets():
         for method in ("bc", "disbc", "beso", "beso-dropout", "disdp"):
             cfg = PRESETS[f"boxplace-{suite}-{method}"]()
             members = tuple(t.name for t in boxplace.SUITES[f"boxplace_{suite}"])
-            assert cfg.data.tasks == members and cfg.policy.num_tasks == 4
-            assert cfg.policy.num_cams == 2 and cfg.policy.image_size == 128
+            assert cfg.data.tasks == members and cfg.policy.num_tasks is None  # from the envs
+            assert cfg.policy.num_cams is None and cfg.policy.image_size == 128
             assert cfg.data.num_demos == 50 and cfg.eval.episodes == 50
-    assert PRESETS["boxplace-goal-disdp"]().policy.representation == "disentangled"
-    assert PRESETS["boxplace-goal-beso-dropout"]().policy.camera_dropout == 0.1
+    assert PRESETS["boxplace-goal-disdp"]().policy.representation.kind == "disentangled"
+    assert PRESETS["boxplace-goal-beso-dropout"]().policy.representation.camera_dropout == 0.1
 
 
 def test_bad_task_settings_error():

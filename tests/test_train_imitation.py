@@ -23,7 +23,7 @@ def demos(smoke_demos):
 
 
 def _cfg(demos, run_dir, steps):
-    cfg = PRESETS["smoke"]()
+    cfg, _ = imitation.resolve(PRESETS["smoke"]())  # the sizes Push-T fixes filled in
     return dataclasses.replace(
         cfg,
         run_dir=run_dir,
@@ -233,21 +233,28 @@ def test_finished_evaluation_needs_the_same_step_and_eval_settings(tmp_path):
 def test_method_presets_differ_from_their_kind_only_where_the_papers_say():
     """DisDP's five methods and DINOv2-DP's two encoders on Push-T, per observation mode."""
     expected = {
-        "disbc": ("bc", {"representation": "disentangled"}),
-        "disdp": ("beso", {"representation": "disentangled"}),
-        "beso-dropout": ("beso", {"camera_dropout": 0.1}),
+        "disbc": ("bc", {"representation.kind": "disentangled"}),
+        "disdp": ("beso", {"representation.kind": "disentangled"}),
+        "beso-dropout": ("beso", {"representation.camera_dropout": 0.1}),
         "dp-resnet": ("dp-unet", {}),
         "dp-dinov2": (
             "dp-unet",
-            {"encoder": "dinov2", "encoder_pool": "projection", "feature_dim": 256},
+            {"encoder.kind": "dinov2", "encoder.pool": "projection", "encoder.feature_dim": 256},
         ),
     }
+
+    def leaves(policy):  # "section.field" -> value
+        out = {}
+        for k, v in dataclasses.asdict(policy).items():
+            out.update({f"{k}.{f}": x for f, x in v.items()} if isinstance(v, dict) else {k: v})
+        return out
+
     for method, (base, fields) in expected.items():
         for mode in ("image", "hybrid"):
             cfg, ref = PRESETS[f"pusht-{method}-{mode}"](), PRESETS[f"pusht-{base}-{mode}"]()
             assert cfg.name == f"pusht-{method}-{mode}" and cfg.obs_mode == mode
-            got = dataclasses.asdict(cfg.policy)
-            diff = {k: v for k, v in got.items() if v != dataclasses.asdict(ref.policy)[k]}
+            got, want = leaves(cfg.policy), leaves(ref.policy)
+            diff = {k: v for k, v in got.items() if v != want[k]}
             assert diff == fields, method
         assert f"pusht-{method}-state" not in PRESETS  # these need cameras
     for make in PRESETS.values():
@@ -275,7 +282,7 @@ def test_seeds_side_by_side_end_where_each_ends_alone(demos, tmp_path):
     # Equal up to what Adam makes of rounding: the vmapped convolutions round
     # differently, and where a gradient is ~0 its sign (so Adam's step of about lr) can
     # flip; the other seed, initialised elsewhere, differs by orders of magnitude more.
-    lr, far = alone.policy.lr, 0.0
+    lr, far = alone.policy.optim.lr, 0.0
     for x, y, z in zip(jax.tree.leaves(s5.params), jax.tree.leaves(ref.params),
                        jax.tree.leaves(s0.params), strict=True):  # fmt: skip
         np.testing.assert_allclose(x, y, rtol=1e-3, atol=2 * 4 * lr)

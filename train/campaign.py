@@ -7,7 +7,7 @@ Example (DisDP Tables 1-2 on the Colosseum-style suite, one GPU)::
         --suites colosseum-mask colosseum-noise --episodes 20 --seeds 2
 
 A run given as ``NAME=PRESET FLAGS`` (one word: quote it) is a variant, for an
-ablation beside its preset: ``"disbc-ld0.1=pusht-disbc-image --policy.lambda-disent
+ablation beside its preset: ``"disbc-ld0.1=pusht-disbc-image --policy.representation.lambda-disent
 0.1"`` trains ``pusht-disbc-image`` with that flag after ``--train-args`` (so it wins)
 into ``OUT/runs/disbc-ld0.1``, and the tables name the run ``disbc-ld0.1``.
 
@@ -282,7 +282,7 @@ def probe_commands(cfg: CampaignConfig, configs: dict[str, ExperimentConfig]) ->
             ),
         )
         for p, exp in configs.items()
-        if exp.policy.num_cams > 0
+        if exp.obs_mode != "state"  # resolve gives a policy cameras unless it sees state
     ]
 
 

@@ -17,21 +17,26 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 from envs import registry
 from envs.tabletop import boxplace as tabletop_boxplace
 from envs.tabletop import libero_scene as tabletop_libero_scene
 from lab import rundir
-from mjxrobust.agents.imitation.config import PolicyConfig, default_config, tiny_config
+from mjxrobust.agents.imitation.config import (
+    ENV_SIZES,
+    PolicyConfig,
+    default_config,
+    tiny_config,
+)
 
 ObsMode = Literal["image", "hybrid", "state"]
 ActionMode = Literal["absolute", "delta"]
 # Fields added since runs began whose value changes what a run does, with the value that
 # reproduces runs from before (``lab.rundir``: resuming and loading a run alike).
 LEGACY_VALUES = {"action_mode": "absolute"}
-
-PROPRIO_DIM = {"image": 0, "hybrid": 2, "state": 6}
+# A preset's policy leaves the sizes the env fixes to ``resolve``.
+FROM_ENV = dict.fromkeys(ENV_SIZES)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,9 +96,9 @@ class TrainConfig:
       max_minutes: wall-clock budget of this invocation's training loop (0 = none);
         when it runs out the loop checkpoints and moves on to the evaluation, and
         re-running the command resumes towards ``steps``.
-      override_schedule: let ``steps`` and ``policy.total_steps`` (where a cosine schedule's
+      override_schedule: let ``steps`` and ``policy.optim.total_steps`` (where a cosine schedule's
         learning rate reaches 0) disagree: train past the schedule's end, and change
-        ``policy.total_steps`` when resuming. Off, such a command is refused.
+        ``policy.optim.total_steps`` when resuming. Off, such a command is refused.
     """
 
     steps: int = 20_000
@@ -196,7 +201,7 @@ class ExperimentConfig:
             )
         if len(set(tasks)) != len(tasks):
             raise ValueError(f"--data.tasks repeats a task: {list(tasks)}")
-        if n != len(tasks):
+        if n is not None and n != len(tasks):
             raise ValueError(
                 f"--policy.num-tasks {n} must equal the {len(tasks)} tasks of --data.tasks "
                 f"{list(tasks)} (0 for a single-task policy)"
@@ -224,6 +229,55 @@ class ExperimentConfig:
         return self
 
 
+def env_sizes(cfg: ExperimentConfig, env: Any) -> dict[str, int]:
+    """The policy sizes (``ENV_SIZES``) that the env and the data fix: the cameras of
+    the env's observation spec (``env.observation_size["rgb"]``; none with
+    ``obs_mode="state"``), its proprio features (none with ``obs_mode="image"``), its
+    ``action_size``, and the tasks of ``data.tasks``.
+
+    Raises:
+      ValueError: when the observations the ``obs_mode`` needs are not in the spec.
+    """
+    spec = env.observation_size
+    sizes = {"action_dim": int(env.action_size), "num_tasks": len(cfg.data.tasks)}
+    for key, field, skip in (("rgb", "num_cams", "state"), ("proprio", "proprio_dim", "image")):
+        if cfg.obs_mode == skip:
+            sizes[field] = 0
+        elif key not in spec:
+            raise ValueError(
+                f"--obs-mode {cfg.obs_mode} needs {key!r} observations, which the env "
+                f"{type(env).__name__} does not give (its observations: {sorted(spec)})"
+            )
+        else:
+            sizes[field] = int(spec[key][0])
+    return sizes
+
+
+def resolve(cfg: ExperimentConfig, env: Any, task: str | None = None) -> ExperimentConfig:
+    """``cfg`` with the policy sizes the env fixes (``env_sizes``) filled in, validated:
+    what a run records in ``config.json``. A size the config already sets must equal
+    the env's; resolving against every task's env in turn checks that they agree.
+
+    Raises:
+      ValueError: naming each flag whose value contradicts the env (``task``, or
+        ``data.env``, named as the env), or any other invalid setting.
+    """
+    sizes = env_sizes(cfg, env)
+    policy = cfg.policy
+    wrong = [
+        f"--policy.{name.replace('_', '-')} {getattr(policy, name)} "
+        f"({'--data.tasks' if name == 'num_tasks' else 'the env'} gives {value})"
+        for name, value in sizes.items()
+        if getattr(policy, name) is not None and getattr(policy, name) != value
+    ]
+    if wrong:
+        raise ValueError(
+            f"{'; '.join(wrong)}: the env {task or cfg.data.env} fixes these sizes "
+            f"(obs mode {cfg.obs_mode!r}); leave them out, they are filled in from it"
+        )
+    return dataclasses.replace(cfg, policy=policy.replace(**sizes).validate()).validate()
+
+
 def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
     """The papers' policy on Push-T, executing Ta = 4 of the H = 16 predicted actions.
 
@@ -233,13 +287,8 @@ def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
     Policy trains Push-T on random crops. The measurements behind both:
     ``docs/pusht.md``, "Action chunks and image shifts".
     """
-    policy = default_config(kind)
-    policy = dataclasses.replace(
-        policy,
-        num_cams=0 if obs_mode == "state" else 2,
+    policy = default_config(kind).replace(
         image_size=96,
-        proprio_dim=PROPRIO_DIM[obs_mode],
-        action_dim=2,
         action_horizon=4,
         image_shift=0 if obs_mode == "state" else 4,
         total_steps=TrainConfig().steps,
@@ -249,10 +298,7 @@ def _pusht(name: str, kind: str, obs_mode: ObsMode) -> ExperimentConfig:
 
 def smoke() -> ExperimentConfig:
     """A run that finishes in about a minute on a CPU: tiny nets, a few demos and steps."""
-    policy = dataclasses.replace(
-        tiny_config("beso"), num_cams=2, image_size=16, proprio_dim=2, action_dim=2
-    )
-    policy = dataclasses.replace(policy, total_steps=40, warmup_steps=5)
+    policy = tiny_config("beso", **FROM_ENV, image_size=16, total_steps=40, warmup_steps=5)
     return ExperimentConfig(
         name="smoke",
         obs_mode="hybrid",
@@ -275,25 +321,25 @@ def pusht_quick() -> ExperimentConfig:
     batch 64 on 500 expert demos with DART noise of 1 cm. On a GPU the image presets are
     the ones to run.
     """
-    policy = PolicyConfig(
-        kind="bc",
-        num_cams=0,
-        proprio_dim=PROPRIO_DIM["state"],
-        # The gym-pusht tool lags its target (a PD law): the policy sees its velocity
-        # over a few steps (docs/pusht.md, "The default experiment").
-        obs_horizon=4,
-        pred_horizon=8,
-        action_horizon=4,
-        action_dim=2,
-        embed_dim=64,
-        num_heads=4,
-        num_encoder_layers=2,
-        num_decoder_layers=2,
-        dropout=0.0,
-        lr=1e-3,
-        warmup_steps=100,
-        total_steps=10_000,
-    ).validate()
+    policy = (
+        PolicyConfig(kind="bc")
+        .replace(
+            # The gym-pusht tool lags its target (a PD law): the policy sees its velocity
+            # over a few steps (docs/pusht.md, "The default experiment").
+            obs_horizon=4,
+            pred_horizon=8,
+            action_horizon=4,
+            embed_dim=64,
+            num_heads=4,
+            num_encoder_layers=2,
+            num_decoder_layers=2,
+            dropout=0.0,
+            lr=1e-3,
+            warmup_steps=100,
+            total_steps=10_000,
+        )
+        .validate()
+    )
     return ExperimentConfig(
         name="pusht-quick",
         obs_mode="state",
@@ -330,8 +376,7 @@ _IMAGE_ONLY = ("disbc", "disdp", "beso-dropout", "dp-resnet", "dp-dinov2")
 def _method(method: str, obs_mode: ObsMode) -> ExperimentConfig:
     kind, overrides = METHODS[method]
     cfg = _pusht(f"pusht-{method}-{obs_mode}", kind, obs_mode)
-    policy = dataclasses.replace(cfg.policy, **overrides).validate()
-    return dataclasses.replace(cfg, policy=policy)
+    return dataclasses.replace(cfg, policy=cfg.policy.replace(**overrides).validate())
 
 
 # DisDP Sec. 4.2's ten Colosseum tasks, by registry name.
@@ -380,7 +425,6 @@ def _multitask(
     method: str,
     tasks: tuple[str, ...],
     *,
-    num_cams: int,
     image_size: int,
     num_demos: int,
     demos: pathlib.Path,
@@ -394,18 +438,10 @@ def _multitask(
     every task's ``num_demos`` demos of ``episode_steps`` steps, of ``collect_demos``
     collected)."""
     kind, overrides = METHODS[method]
-    policy = dataclasses.replace(
-        default_config(kind),
-        num_cams=num_cams,
-        image_size=image_size,
-        proprio_dim=0,
-        action_dim=7,
-        num_tasks=len(tasks),
-        **overrides,
-    )
+    policy = default_config(kind).replace(image_size=image_size, **overrides)
     batch = COLOSSEUM_TASK_BATCH * len(tasks)
     steps = epochs * _epoch_steps(policy, batch, num_demos, tasks, episode_steps)
-    policy = dataclasses.replace(policy, total_steps=steps).validate()
+    policy = policy.replace(total_steps=steps).validate()
     return ExperimentConfig(
         name=name,
         obs_mode="image",
@@ -444,7 +480,6 @@ def colosseum(method: str) -> ExperimentConfig:
         f"colosseum-{method}",
         method,
         colosseum_tasks(),
-        num_cams=4,
         image_size=128,
         num_demos=100,
         demos=pathlib.Path("data/colosseum"),
@@ -477,7 +512,6 @@ def libero(suite: str, method: str) -> ExperimentConfig:
         f"libero-{suite}-{method}",
         method,
         tasks,
-        num_cams=len(tabletop_libero_scene.CAMERAS),
         image_size=LIBERO_IMAGE,
         num_demos=LIBERO_TRAIN_DEMOS,
         demos=pathlib.Path(f"data/libero-{suite}"),
@@ -499,7 +533,6 @@ def boxplace(suite: str, method: str) -> ExperimentConfig:
         f"boxplace-{suite}-{method}",
         method,
         tasks,
-        num_cams=len(tabletop_boxplace.CAMERAS),
         image_size=LIBERO_IMAGE,
         num_demos=LIBERO_DEMOS,
         demos=pathlib.Path(f"data/boxplace-{suite}"),
@@ -512,10 +545,7 @@ def smoke_multitask() -> ExperimentConfig:
     16 px, tiny nets, 1 demo of 24 steps per task, 4 steps of batch 4, 2 eval episodes of 24 steps
     (the STL metrics need more than one 20-step interval)."""
     tasks = ("slide_block_to_target", "close_laptop_lid")
-    policy = tiny_config(
-        "beso", num_cams=4, proprio_dim=0, action_dim=7, num_tasks=len(tasks),
-        total_steps=4, warmup_steps=1,
-    )  # fmt: skip
+    policy = tiny_config("beso", **FROM_ENV, total_steps=4, warmup_steps=1)
     return ExperimentConfig(
         name="smoke-multitask",
         obs_mode="image",

@@ -1,10 +1,13 @@
 """Configuration of the imitation policies: BC, BESO-ACT (EDM) and Diffusion Policy (DDPM).
 
-One frozen dataclass covers the three kinds; fields a kind does not use are
-ignored by it (the UNet sizes by the transformer kinds, the EDM settings by
-``dp_unet``, ...). ``representation="disentangled"`` turns the transformer
+One frozen dataclass covers the three kinds, one section per concern (``encoder``,
+``head``, ``diffusion``, ``optim``, ``representation``; ``mjxrobust.configtree`` names
+their fields by the flat names of earlier versions too); fields a kind does not use
+are ignored by it (the UNet sizes by the transformer kinds, the EDM settings by
+``dp_unet``, ...). The sizes the env fixes (``ENV_SIZES``) are None until an
+experiment is resolved against its env. ``representation.kind="disentangled"`` turns the transformer
 kinds into DisDP's shared/private policies (DisDP Sec. 3.3: "beso" -> DisDP,
-"bc" -> DisBC); ``camera_dropout=0.1`` on a plain "beso" is the
+"bc" -> DisBC); ``representation.camera_dropout=0.1`` on a plain "beso" is the
 BESO-ACT-dropout baseline (Sec. 4.1). ``validate`` checks the whole config at
 once and names every problem with the field to change. Presets are plain functions:
 ``default_config(kind)`` gives the papers' sizes, ``tiny_config(kind)`` a model
@@ -19,6 +22,7 @@ from typing import Literal
 
 import jax
 
+from mjxrobust import configtree
 from mjxrobust.diffusion import ddpm, edm
 
 Kind = Literal["bc", "beso", "dp_unet"]
@@ -32,6 +36,8 @@ ComputeDtype = Literal["auto", "float32", "bfloat16"]
 CameraBatching = Literal["separate", "batched"]
 
 KINDS = ("bc", "beso", "dp_unet")
+# Sizes fixed by the env and the data (None until the experiment is resolved against them).
+ENV_SIZES = ("num_cams", "proprio_dim", "action_dim", "num_tasks")
 ENCODERS = ("resnet18", "cnn", "dinov2")
 SAMPLERS = ("ddim", "euler", "euler_ancestral")
 REPRESENTATIONS = ("plain", "disentangled")
@@ -44,21 +50,13 @@ POOLS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class PolicyConfig:
-    """Observation, network, diffusion and optimiser settings of one imitation policy.
+class EncoderConfig:
+    """The image encoder of every camera (one per camera, its parameters ``cam<c>``)."""
 
-    Shapes follow Diffusion Policy's schema: an observation history of ``To``
-    steps of ``C`` cameras (``[B, To, C, H, W, 3]`` uint8) and optional
-    proprioception (``[B, To, Dp]``), and a predicted chunk ``[B, H, Da]`` of
-    which ``action[To-1 : To-1+Ta]`` is executed.
-    """
-
-    kind: Kind = "beso"
-    """Policy: "bc" (MSE chunk regression), "beso" (EDM score diffusion) or "dp_unet" (DDPM)."""
-    encoder: Encoder = "resnet18"
+    kind: Encoder = "resnet18"
     """Image encoder per camera: "resnet18" (GroupNorm), the small "cnn" or a frozen
     "dinov2" ViT with a trainable spatial projection head (DINOv2-DP Sec. II-C)."""
-    encoder_pool: Pool = "spatial_softmax"
+    pool: Pool = "spatial_softmax"
     """Encoder head: "spatial_softmax" (Diffusion Policy), "avg" (resnet18), "flatten"
     (cnn) or "projection" (dinov2: bottleneck block + soft-argmax + Dense, Fig. 2)."""
     feature_dim: int = 64
@@ -86,20 +84,24 @@ class PolicyConfig:
     path of ``mjxrobust.nets.dinov2_weights.default_weights_path``."""
     dinov2_pretrained: bool = True
     """dinov2: load the pretrained backbone at init (False keeps it random: tests, ablations)."""
-    num_cams: int = 2
-    """C, cameras per observation step (0 = proprio-only)."""
-    image_size: int = 96
-    """Image height = width in pixels."""
-    proprio_dim: int = 0
-    """Dp, proprioceptive features per step (0 = image-only, > 0 = hybrid)."""
-    obs_horizon: int = 2
-    """To, observation steps the policy conditions on."""
-    pred_horizon: int = 16
-    """H, actions predicted per chunk."""
-    action_horizon: int = 8
-    """Ta, actions executed per chunk (``action[To-1 : To-1+Ta]``)."""
-    action_dim: int = 2
-    """Da, action dimensions."""
+    compute_dtype: ComputeDtype = "auto"
+    """Compute dtype of the ResNet-18 trunks: "bfloat16" runs their convs and norms in
+    mixed precision (parameters, statistics, pooling and everything after the trunk stay
+    float32), which the accelerators' tensor cores run faster; "auto" is bfloat16 on an
+    accelerator and float32 on a CPU (``mjxrobust.precision``). Other encoders stay
+    float32 under "auto"; "bfloat16" is for ResNet-18 only."""
+    camera_batching: CameraBatching = "separate"
+    """How the per-camera encoders run: "separate" calls each camera's encoder on its own
+    images (C graphs); "batched" runs all C as one computation over a stacked camera
+    axis (``jax.vmap`` over the cameras' parameters and images, which XLA lowers to
+    grouped convolutions). The parameters (``cam0 .. cam{C-1}``) and the outputs are
+    the same either way; only the speed differs (``docs/benchmarks.md``)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class HeadConfig:
+    """The action head: BESO-ACT's transformer (bc, beso) or Diffusion Policy's 1-D UNet (dp_unet)."""
+
     embed_dim: int = 256
     """Transformer width D (bc, beso)."""
     num_heads: int = 4
@@ -122,6 +124,18 @@ class PolicyConfig:
     """UNet GroupNorm groups (must divide every entry of ``down_dims``)."""
     step_embed_dim: int = 128
     """UNet diffusion-step embedding size (even, >= 4)."""
+    dtype: ComputeDtype = "float32"
+    """Compute dtype of the action head (the BESO/BC transformer's attention and MLPs, or
+    the DP UNet's convolutions, norms and FiLM): "bfloat16" or "auto" (bfloat16 on an
+    accelerator) run them in mixed precision, with float32 parameters, residual stream,
+    LayerNorms, attention softmax and output; float32 until a GPU run shows that the
+    policies' success holds with it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DiffusionConfig:
+    """The noise processes: EDM's (beso, Karras et al. 2022) and DDPM's (dp_unet)."""
+
     sigma_data: float = 0.5
     """EDM data standard deviation (beso)."""
     sigma_min: float = 0.005
@@ -140,6 +154,12 @@ class PolicyConfig:
     """DDPM training steps T (Diffusion Policy: 100)."""
     num_inference_steps: int = 10
     """DDIM steps at inference for dp_unet (1 .. T)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """AdamW, its learning-rate schedule, gradient clipping and the EMA of the parameters."""
+
     lr: float = 1e-4
     """Peak AdamW learning rate."""
     weight_decay: float = 1e-6
@@ -158,7 +178,14 @@ class PolicyConfig:
     """Clip gradients to this global norm."""
     ema_decay: float = 0.999
     """EMA decay d: ``ema <- d * ema + (1 - d) * params`` after every update."""
-    representation: Representation = "plain"
+
+
+@dataclasses.dataclass(frozen=True)
+class RepresentationConfig:
+    """The observation tokens and the training-time augmentations that make them robust
+    (DisDP's disentangled embeddings, camera dropout, image shifts)."""
+
+    kind: Representation = "plain"
     """Observation tokens (bc, beso): "plain", one per camera feature, or
     "disentangled", a shared ``v`` and a private ``u`` embedding per camera (DisDP
     Eq. 5) trained with the losses of Eq. 10-14 (bc -> DisBC, beso -> DisDP)."""
@@ -177,32 +204,42 @@ class PolicyConfig:
     """Training-time camera dropout: each camera of each sample is dropped (its images
     of all ``To`` steps zeroed, Eq. 2 with M = 0) with this probability, and one
     dropped camera is restored when all would be (BESO-ACT-dropout: 0.1)."""
-    compute_dtype: ComputeDtype = "auto"
-    """Compute dtype of the ResNet-18 trunks: "bfloat16" runs their convs and norms in
-    mixed precision (parameters, statistics, pooling and everything after the trunk stay
-    float32), which the accelerators' tensor cores run faster; "auto" is bfloat16 on an
-    accelerator and float32 on a CPU (``mjxrobust.precision``). Other encoders stay
-    float32 under "auto"; "bfloat16" is for ResNet-18 only."""
-    head_dtype: ComputeDtype = "float32"
-    """Compute dtype of the action head (the BESO/BC transformer's attention and MLPs, or
-    the DP UNet's convolutions, norms and FiLM): "bfloat16" or "auto" (bfloat16 on an
-    accelerator) run them in mixed precision, with float32 parameters, residual stream,
-    LayerNorms, attention softmax and output; float32 until a GPU run shows that the
-    policies' success holds with it."""
-    camera_batching: CameraBatching = "separate"
-    """How the per-camera encoders run: "separate" calls each camera's encoder on its own
-    images (C graphs); "batched" runs all C as one computation over a stacked camera
-    axis (``jax.vmap`` over the cameras' parameters and images, which XLA lowers to
-    grouped convolutions). The parameters (``cam0 .. cam{C-1}``) and the outputs are
-    the same either way; only the speed differs (``docs/benchmarks.md``)."""
     image_shift: int = 0
     """Training-time random shift of the camera images by up to this many pixels each way
     (DrQ's edge-padded crop, ``representation.augment.random_shift``; one draw per sample,
     shared by its cameras and ``To`` steps). Diffusion Policy trains Push-T on random
     84 px crops of 96 px frames for the same reason: 200 demonstrations are few frames.
     0 turns it off; evaluation always sees the frames unshifted."""
-    num_tasks: int = 0
-    """Tasks of a multi-task policy (0: single-task). When > 0 the observation carries
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Observation, network, diffusion and optimiser settings of one imitation policy.
+
+    Shapes follow Diffusion Policy's schema: an observation history of ``To``
+    steps of ``C`` cameras (``[B, To, C, H, W, 3]`` uint8) and optional
+    proprioception (``[B, To, Dp]``), and a predicted chunk ``[B, H, Da]`` of
+    which ``action[To-1 : To-1+Ta]`` is executed.
+    """
+
+    kind: Kind = "beso"
+    """Policy: "bc" (MSE chunk regression), "beso" (EDM score diffusion) or "dp_unet" (DDPM)."""
+    num_cams: int | None = None
+    """C, cameras per observation step (0 = proprio-only); None: the env's (``ENV_SIZES``)."""
+    image_size: int = 96
+    """Image height = width in pixels."""
+    proprio_dim: int | None = None
+    """Dp, proprioceptive features per step (0 = image-only, > 0 = hybrid); None: the env's."""
+    obs_horizon: int = 2
+    """To, observation steps the policy conditions on."""
+    pred_horizon: int = 16
+    """H, actions predicted per chunk."""
+    action_horizon: int = 8
+    """Ta, actions executed per chunk (``action[To-1 : To-1+Ta]``)."""
+    action_dim: int | None = None
+    """Da, action dimensions; None: the env's."""
+    num_tasks: int | None = None
+    """Tasks of a multi-task policy (0: single-task; None: those of the experiment). When > 0 the observation carries
     ``obs["task"]`` [B] int32, the task's index, and a learned embedding row per task
     (``nn.Embed``, DisDP Sec. 3.1's language instruction ``L_k`` as an offline stand-in,
     as LIBERO's task ids) enters the network: one extra observation token of the
@@ -210,16 +247,26 @@ class PolicyConfig:
     dropout never touch it."""
     seed: int = 0
     """Seed of ``jax.random.key`` for init, noise, dropout and batch sampling."""
+    encoder: EncoderConfig = EncoderConfig()
+    """The image encoder of each camera."""
+    head: HeadConfig = HeadConfig()
+    """The action head (transformer or UNet)."""
+    diffusion: DiffusionConfig = DiffusionConfig()
+    """The noise processes of beso (EDM) and dp_unet (DDPM)."""
+    optim: OptimConfig = OptimConfig()
+    """The optimiser, its schedule and the EMA."""
+    representation: RepresentationConfig = RepresentationConfig()
+    """The observation tokens and their training-time augmentations."""
 
     @property
     def disentangled(self) -> bool:
         """Whether the cameras give shared and private embeddings (DisDP, DisBC)."""
-        return self.representation == "disentangled"
+        return self.representation.kind == "disentangled"
 
     @property
     def token_dim(self) -> int:
         """Width of the transformer's observation tokens: ``disent_dim`` or F."""
-        return self.disent_dim if self.disentangled else self.feature_dim
+        return self.representation.disent_dim if self.disentangled else self.encoder.feature_dim
 
     @property
     def num_obs_tokens(self) -> int:
@@ -233,7 +280,31 @@ class PolicyConfig:
     def global_cond_dim(self) -> int:
         """Size of dp_unet's global condition: ``To * (C * F + Dp)`` (+ F with tasks)."""
         task = self.token_dim if self.num_tasks > 0 else 0
-        return self.obs_horizon * (self.num_cams * self.feature_dim + self.proprio_dim) + task
+        return (
+            self.obs_horizon * (self.num_cams * self.encoder.feature_dim + self.proprio_dim) + task
+        )
+
+    def replace(self, **changes) -> PolicyConfig:
+        """A copy with fields replaced, each by its flat name (``lr=1e-3``,
+        ``encoder="cnn"``, ``num_cams=4``) or a whole section (``optim=OptimConfig()``);
+        ``mjxrobust.configtree.replace``. Not validated."""
+        return configtree.replace(self, **changes)
+
+    @property
+    def resolved(self) -> bool:
+        """Whether every size the env fixes (``ENV_SIZES``) is set."""
+        return all(getattr(self, name) is not None for name in ENV_SIZES)
+
+    def require_resolved(self) -> PolicyConfig:
+        """The config if ``resolved``, else ValueError naming the sizes still unset."""
+        unset = [name for name in ENV_SIZES if getattr(self, name) is None]
+        if unset:
+            raise ValueError(
+                f"policy sizes {unset} are unset: they come from the env, filled in when the "
+                "experiment is resolved against it (lab.configs.imitation.resolve), or pass "
+                "them (tiny_config's defaults, --policy.num-cams ...)"
+            )
+        return self
 
     def validate(self) -> PolicyConfig:
         """Checks the config; returns it unchanged when valid.
@@ -248,6 +319,7 @@ class PolicyConfig:
             + _check_diffusion(self)
             + _check_optimiser(self)
             + _check_representation(self)
+            + _check_dtypes(self)
         )
         if problems:
             raise ValueError("invalid PolicyConfig:\n  - " + "\n  - ".join(problems))
@@ -258,36 +330,38 @@ def _check_choices(c: PolicyConfig) -> list[str]:
     out = []
     if c.kind not in KINDS:
         out.append(f"kind must be one of {KINDS}; got {c.kind!r}")
-    if c.encoder not in ENCODERS:
-        out.append(f"encoder must be one of {ENCODERS}; got {c.encoder!r}")
-    elif c.encoder_pool not in POOLS[c.encoder]:
+    if c.encoder.kind not in ENCODERS:
+        out.append(f"encoder.kind must be one of {ENCODERS}; got {c.encoder.kind!r}")
+    elif c.encoder.pool not in POOLS[c.encoder.kind]:
         out.append(
-            f"encoder_pool for {c.encoder!r} must be one of {POOLS[c.encoder]}; "
-            f"got {c.encoder_pool!r}"
+            f"encoder.pool for {c.encoder.kind!r} must be one of {POOLS[c.encoder.kind]}; "
+            f"got {c.encoder.pool!r}"
         )
-    if c.sampler not in SAMPLERS:
-        out.append(f"sampler must be one of {SAMPLERS}; got {c.sampler!r}")
-    if c.lr_schedule not in ("cosine", "constant"):
-        out.append(f"lr_schedule must be 'cosine' or 'constant'; got {c.lr_schedule!r}")
-    if c.noise_cond not in ("add", "token"):
-        out.append(f"noise_cond must be 'add' or 'token'; got {c.noise_cond!r}")
+    if c.diffusion.sampler not in SAMPLERS:
+        out.append(f"sampler must be one of {SAMPLERS}; got {c.diffusion.sampler!r}")
+    if c.optim.lr_schedule not in ("cosine", "constant"):
+        out.append(f"lr_schedule must be 'cosine' or 'constant'; got {c.optim.lr_schedule!r}")
+    if c.head.noise_cond not in ("add", "token"):
+        out.append(f"noise_cond must be 'add' or 'token'; got {c.head.noise_cond!r}")
     return out
 
 
 def _check_observations(c: PolicyConfig) -> list[str]:
     out = []
-    if c.num_tasks < 0:
+    if c.num_tasks is not None and c.num_tasks < 0:
         out.append(f"num_tasks must be >= 0 (0 = single-task); got {c.num_tasks}")
-    if c.num_cams < 0 or c.proprio_dim < 0:
-        out.append(f"num_cams and proprio_dim must be >= 0; got {c.num_cams}, {c.proprio_dim}")
-    elif c.num_cams < 1 and c.proprio_dim < 1:
+    cams, proprio = c.num_cams, c.proprio_dim
+    if (cams is not None and cams < 0) or (proprio is not None and proprio < 0):
+        out.append(f"num_cams and proprio_dim must be >= 0; got {cams}, {proprio}")
+    elif cams == 0 and proprio == 0:
         out.append("the policy observes nothing: set num_cams >= 1 or proprio_dim >= 1")
-    if c.num_cams > 0 and c.image_size < 1:
+    if cams != 0 and c.image_size < 1:
         out.append(f"image_size must be >= 1; got {c.image_size}")
-    if c.obs_horizon < 1 or c.action_horizon < 1 or c.action_dim < 1:
+    if c.action_dim is not None and c.action_dim < 1:
+        out.append(f"action_dim must be >= 1; got {c.action_dim}")
+    if c.obs_horizon < 1 or c.action_horizon < 1:
         out.append(
-            "obs_horizon, action_horizon and action_dim must be >= 1; got "
-            f"{c.obs_horizon}, {c.action_horizon}, {c.action_dim}"
+            f"obs_horizon and action_horizon must be >= 1; got {c.obs_horizon}, {c.action_horizon}"
         )
     elif c.pred_horizon < c.obs_horizon - 1 + c.action_horizon:
         out.append(
@@ -300,48 +374,61 @@ def _check_observations(c: PolicyConfig) -> list[str]:
 
 def _check_networks(c: PolicyConfig) -> list[str]:
     out = []
-    if c.feature_dim < 1 or c.num_keypoints < 1:
+    if c.encoder.feature_dim < 1 or c.encoder.num_keypoints < 1:
         out.append(
-            f"feature_dim and num_keypoints must be >= 1; got {c.feature_dim}, {c.num_keypoints}"
+            f"feature_dim and num_keypoints must be >= 1; got {c.encoder.feature_dim}, {c.encoder.num_keypoints}"
         )
-    if c.encoder == "resnet18" and (
-        len(c.resnet_widths) != 4 or any(w < 16 or w % 16 for w in c.resnet_widths)
+    if c.encoder.kind == "resnet18" and (
+        len(c.encoder.resnet_widths) != 4 or any(w < 16 or w % 16 for w in c.encoder.resnet_widths)
     ):
-        out.append(f"resnet_widths must be 4 multiples of 16; got {c.resnet_widths}")
-    if c.encoder == "cnn" and (not c.cnn_filters or len(c.cnn_filters) != len(c.cnn_strides)):
+        out.append(f"resnet_widths must be 4 multiples of 16; got {c.encoder.resnet_widths}")
+    if c.encoder.kind == "cnn" and (
+        not c.encoder.cnn_filters or len(c.encoder.cnn_filters) != len(c.encoder.cnn_strides)
+    ):
         out.append(
             f"cnn_filters and cnn_strides must be non-empty and of equal length; got "
-            f"{c.cnn_filters} and {c.cnn_strides}"
+            f"{c.encoder.cnn_filters} and {c.encoder.cnn_strides}"
         )
-    if c.encoder == "dinov2":
-        if c.vit_dim < 1 or c.vit_heads < 1 or c.vit_dim % c.vit_heads or c.vit_depth < 1:
+    if c.encoder.kind == "dinov2":
+        if (
+            c.encoder.vit_dim < 1
+            or c.encoder.vit_heads < 1
+            or c.encoder.vit_dim % c.encoder.vit_heads
+            or c.encoder.vit_depth < 1
+        ):
             out.append(
-                f"vit_heads={c.vit_heads} must divide vit_dim={c.vit_dim}, vit_depth >= 1; "
-                f"got depth {c.vit_depth}"
+                f"vit_heads={c.encoder.vit_heads} must divide vit_dim={c.encoder.vit_dim}, vit_depth >= 1; "
+                f"got depth {c.encoder.vit_depth}"
             )
-        if c.vit_dim % 64:
+        if c.encoder.vit_dim % 64:
             # The head's bottleneck has vit_dim / 4 channels under GroupNorm(channels // 16).
-            out.append(f"vit_dim must be a multiple of 64; got {c.vit_dim}")
-        if c.vit_image_size < 0 or c.vit_image_size % 14:
-            out.append(f"vit_image_size must be 0 or a multiple of 14; got {c.vit_image_size}")
+            out.append(f"vit_dim must be a multiple of 64; got {c.encoder.vit_dim}")
+        if c.encoder.vit_image_size < 0 or c.encoder.vit_image_size % 14:
+            out.append(
+                f"vit_image_size must be 0 or a multiple of 14; got {c.encoder.vit_image_size}"
+            )
     if c.kind in ("bc", "beso"):
-        if c.embed_dim < 1 or c.num_heads < 1 or c.embed_dim % c.num_heads:
-            out.append(f"num_heads={c.num_heads} must divide embed_dim={c.embed_dim} (both >= 1)")
-        if not 0.0 <= c.dropout < 1.0:
-            out.append(f"dropout must be in [0, 1); got {c.dropout}")
+        if c.head.embed_dim < 1 or c.head.num_heads < 1 or c.head.embed_dim % c.head.num_heads:
+            out.append(
+                f"num_heads={c.head.num_heads} must divide embed_dim={c.head.embed_dim} (both >= 1)"
+            )
+        if not 0.0 <= c.head.dropout < 1.0:
+            out.append(f"dropout must be in [0, 1); got {c.head.dropout}")
     if c.kind == "dp_unet":
-        factor = 2 ** (len(c.down_dims) - 1)
-        if not c.down_dims:
+        factor = 2 ** (len(c.head.down_dims) - 1)
+        if not c.head.down_dims:
             out.append("down_dims must have at least one level")
         elif c.pred_horizon % factor:
             out.append(
                 f"pred_horizon H={c.pred_horizon} must be divisible by {factor}: the UNet with "
-                f"{len(c.down_dims)} down_dims halves the time axis {len(c.down_dims) - 1} times"
+                f"{len(c.head.down_dims)} down_dims halves the time axis {len(c.head.down_dims) - 1} times"
             )
-        if c.n_groups < 1 or any(d % c.n_groups for d in c.down_dims):
-            out.append(f"n_groups={c.n_groups} must divide every down_dims entry {c.down_dims}")
-        if c.step_embed_dim < 4 or c.step_embed_dim % 2:
-            out.append(f"step_embed_dim must be even and >= 4; got {c.step_embed_dim}")
+        if c.head.n_groups < 1 or any(d % c.head.n_groups for d in c.head.down_dims):
+            out.append(
+                f"n_groups={c.head.n_groups} must divide every down_dims entry {c.head.down_dims}"
+            )
+        if c.head.step_embed_dim < 4 or c.head.step_embed_dim % 2:
+            out.append(f"step_embed_dim must be even and >= 4; got {c.head.step_embed_dim}")
     return out
 
 
@@ -352,76 +439,101 @@ def _check_diffusion(c: PolicyConfig) -> list[str]:
             edm_config(c)
         except ValueError as err:
             out.append(f"EDM settings (sigma_*, rho, sigma_density): {err}")
-        if c.num_sampling_steps < 2:
-            out.append(f"num_sampling_steps must be >= 2; got {c.num_sampling_steps}")
-    if c.kind == "dp_unet" and not 1 <= c.num_inference_steps <= c.num_train_timesteps:
+        if c.diffusion.num_sampling_steps < 2:
+            out.append(f"num_sampling_steps must be >= 2; got {c.diffusion.num_sampling_steps}")
+    if (
+        c.kind == "dp_unet"
+        and not 1 <= c.diffusion.num_inference_steps <= c.diffusion.num_train_timesteps
+    ):
         out.append(
-            f"num_inference_steps must be in 1..num_train_timesteps={c.num_train_timesteps}; "
-            f"got {c.num_inference_steps}"
+            f"num_inference_steps must be in 1..num_train_timesteps={c.diffusion.num_train_timesteps}; "
+            f"got {c.diffusion.num_inference_steps}"
         )
     return out
 
 
 def _check_optimiser(c: PolicyConfig) -> list[str]:
     out = []
-    if not (math.isfinite(c.lr) and c.lr > 0 and c.weight_decay >= 0 and c.grad_clip > 0):
+    if not (
+        math.isfinite(c.optim.lr)
+        and c.optim.lr > 0
+        and c.optim.weight_decay >= 0
+        and c.optim.grad_clip > 0
+    ):
         out.append(
-            f"need lr > 0, weight_decay >= 0, grad_clip > 0; got {c.lr}, {c.weight_decay}, "
-            f"{c.grad_clip}"
+            f"need lr > 0, weight_decay >= 0, grad_clip > 0; got {c.optim.lr}, {c.optim.weight_decay}, "
+            f"{c.optim.grad_clip}"
         )
-    if not (0 <= c.adam_b1 < 1 and 0 <= c.adam_b2 < 1):
-        out.append(f"adam_b1 and adam_b2 must be in [0, 1); got {c.adam_b1}, {c.adam_b2}")
-    if not 0 <= c.warmup_steps < c.total_steps:
-        out.append(f"need 0 <= warmup_steps < total_steps; got {c.warmup_steps}, {c.total_steps}")
-    if not 0.0 <= c.ema_decay < 1.0:
-        out.append(f"ema_decay must be in [0, 1); got {c.ema_decay}")
+    if not (0 <= c.optim.adam_b1 < 1 and 0 <= c.optim.adam_b2 < 1):
+        out.append(
+            f"adam_b1 and adam_b2 must be in [0, 1); got {c.optim.adam_b1}, {c.optim.adam_b2}"
+        )
+    if not 0 <= c.optim.warmup_steps < c.optim.total_steps:
+        out.append(
+            f"need 0 <= warmup_steps < total_steps; got {c.optim.warmup_steps}, {c.optim.total_steps}"
+        )
+    if not 0.0 <= c.optim.ema_decay < 1.0:
+        out.append(f"ema_decay must be in [0, 1); got {c.optim.ema_decay}")
     return out
 
 
 def _check_representation(c: PolicyConfig) -> list[str]:
     out = []
-    if c.representation not in REPRESENTATIONS:
-        out.append(f"representation must be one of {REPRESENTATIONS}; got {c.representation!r}")
+    r, cams = c.representation, c.num_cams
+    if r.kind not in REPRESENTATIONS:
+        out.append(f"representation.kind must be one of {REPRESENTATIONS}; got {r.kind!r}")
     elif c.disentangled:
         if c.kind not in ("bc", "beso"):
             out.append(
-                "representation='disentangled' needs kind 'bc' (DisBC) or 'beso' (DisDP); "
+                "representation.kind='disentangled' needs kind 'bc' (DisBC) or 'beso' (DisDP); "
                 f"got kind={c.kind!r}"
             )
-        if c.num_cams < 2:
+        if cams is not None and cams < 2:
             out.append(
-                "representation='disentangled' needs num_cams >= 2 (shared embeddings are "
-                f"contrasted across cameras); got num_cams={c.num_cams}"
+                "representation.kind='disentangled' needs num_cams >= 2 (shared embeddings are "
+                f"contrasted across cameras); got num_cams={cams}"
             )
-        if c.disent_dim < 1:
-            out.append(f"disent_dim must be >= 1; got {c.disent_dim}")
-    weights = {"lambda_disent": c.lambda_disent, "lambda_ortho": c.lambda_ortho}
-    for name, value in weights.items():
+        if r.disent_dim < 1:
+            out.append(f"representation.disent_dim must be >= 1; got {r.disent_dim}")
+    for name in ("lambda_disent", "lambda_ortho"):
+        value = getattr(r, name)
         if not (math.isfinite(value) and value >= 0):
-            out.append(f"{name} must be finite and >= 0; got {value}")
-    tau = c.contrastive_temperature
+            out.append(f"representation.{name} must be finite and >= 0; got {value}")
+    tau = r.contrastive_temperature
     if not (math.isfinite(tau) and tau > 0):
-        out.append(f"contrastive_temperature must be finite and > 0; got {tau}")
-    if c.compute_dtype not in ("auto", "float32", "bfloat16"):
+        out.append(f"representation.contrastive_temperature must be finite and > 0; got {tau}")
+    if r.image_shift < 0 or (r.image_shift and 2 * r.image_shift >= c.image_size):
         out.append(
-            f"compute_dtype must be 'auto', 'float32' or 'bfloat16'; got {c.compute_dtype!r}"
+            f"representation.image_shift must be in [0, image_size / 2); got {r.image_shift}"
         )
-    elif c.compute_dtype == "bfloat16" and c.encoder != "resnet18":
-        out.append(f"compute_dtype={c.compute_dtype!r} applies to the resnet18 encoder only")
-    if c.head_dtype not in ("auto", "float32", "bfloat16"):
-        out.append(f"head_dtype must be 'auto', 'float32' or 'bfloat16'; got {c.head_dtype!r}")
-    if c.camera_batching not in ("separate", "batched"):
-        out.append(f"camera_batching must be 'separate' or 'batched'; got {c.camera_batching!r}")
-    if c.image_shift < 0 or (c.image_shift and 2 * c.image_shift >= c.image_size):
-        out.append(f"image_shift must be in [0, image_size / 2); got {c.image_shift}")
-    elif c.image_shift and c.num_cams < 1:
-        out.append(f"image_shift={c.image_shift} needs cameras (num_cams >= 1)")
-    if not 0.0 <= c.camera_dropout < 1.0:
-        out.append(f"camera_dropout must be in [0, 1); got {c.camera_dropout}")
-    elif c.camera_dropout > 0 and c.num_cams < 2:
+    elif r.image_shift and cams == 0:
+        out.append(f"representation.image_shift={r.image_shift} needs cameras (num_cams >= 1)")
+    if not 0.0 <= r.camera_dropout < 1.0:
+        out.append(f"representation.camera_dropout must be in [0, 1); got {r.camera_dropout}")
+    elif r.camera_dropout > 0 and cams is not None and cams < 2:
         out.append(
-            f"camera_dropout={c.camera_dropout} needs num_cams >= 2 (one camera always "
-            f"stays, so a single camera is never dropped); got num_cams={c.num_cams}"
+            f"representation.camera_dropout={r.camera_dropout} needs num_cams >= 2 (one camera "
+            f"always stays, so a single camera is never dropped); got num_cams={cams}"
+        )
+    return out
+
+
+def _check_dtypes(c: PolicyConfig) -> list[str]:
+    out = []
+    e = c.encoder
+    if e.compute_dtype not in ("auto", "float32", "bfloat16"):
+        out.append(
+            f"encoder.compute_dtype must be 'auto', 'float32' or 'bfloat16'; got {e.compute_dtype!r}"
+        )
+    elif e.compute_dtype == "bfloat16" and e.kind != "resnet18":
+        out.append(
+            f"encoder.compute_dtype={e.compute_dtype!r} applies to the resnet18 encoder only"
+        )
+    if c.head.dtype not in ("auto", "float32", "bfloat16"):
+        out.append(f"head.dtype must be 'auto', 'float32' or 'bfloat16'; got {c.head.dtype!r}")
+    if e.camera_batching not in ("separate", "batched"):
+        out.append(
+            f"encoder.camera_batching must be 'separate' or 'batched'; got {e.camera_batching!r}"
         )
     return out
 
@@ -436,11 +548,11 @@ def edm_config(config: PolicyConfig) -> edm.EDMConfig:
       ``edm.EDMConfig`` with its sigma_data, sigma_min, sigma_max, rho and density.
     """
     return edm.EDMConfig(
-        sigma_data=config.sigma_data,
-        sigma_min=config.sigma_min,
-        sigma_max=config.sigma_max,
-        rho=config.rho,
-        sigma_density=config.sigma_density,
+        sigma_data=config.diffusion.sigma_data,
+        sigma_min=config.diffusion.sigma_min,
+        sigma_max=config.diffusion.sigma_max,
+        rho=config.diffusion.rho,
+        sigma_density=config.diffusion.sigma_density,
     )
 
 
@@ -451,7 +563,7 @@ def ddpm_schedule(config: PolicyConfig) -> ddpm.DDPMSchedule:
     through the host, which a tracer cannot).
     """
     with jax.ensure_compile_time_eval():
-        return ddpm.make_schedule(config.num_train_timesteps)
+        return ddpm.make_schedule(config.diffusion.num_train_timesteps)
 
 
 def default_config(kind: Kind) -> PolicyConfig:
@@ -468,7 +580,7 @@ def default_config(kind: Kind) -> PolicyConfig:
       The validated config.
     """
     pool = "spatial_softmax" if kind == "dp_unet" else "avg"
-    return PolicyConfig(kind=kind, encoder_pool=pool).validate()
+    return PolicyConfig(kind=kind).replace(encoder_pool=pool).validate()
 
 
 def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
@@ -480,13 +592,13 @@ def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
 
     Args:
       kind: "bc", "beso" or "dp_unet".
-      **overrides: fields to replace (a misspelt name is a TypeError).
+      **overrides: fields to replace, by their flat names (``PolicyConfig.replace``; a
+        misspelt name is a TypeError).
 
     Returns:
       The validated config.
     """
-    base = PolicyConfig(
-        kind=kind,
+    base = PolicyConfig(kind=kind).replace(
         encoder="cnn",
         encoder_pool="spatial_softmax",
         feature_dim=16,
@@ -514,5 +626,6 @@ def tiny_config(kind: Kind, **overrides) -> PolicyConfig:
         total_steps=1000,
         ema_decay=0.9,
         disent_dim=16,
+        num_tasks=0,
     )
-    return dataclasses.replace(base, **overrides).validate()
+    return base.replace(**overrides).validate()

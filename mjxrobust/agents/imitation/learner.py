@@ -76,16 +76,16 @@ def make_lr_schedule(config: PolicyConfig) -> optax.Schedule:
     """Linear warm-up from 0 to ``lr`` over ``warmup_steps``, then cosine to 0 at
     ``total_steps`` ("cosine", Diffusion Policy) or a constant ``lr`` ("constant",
     for runs bounded by time rather than steps; the EMA weights do the averaging)."""
-    if config.lr_schedule == "constant":
-        warmup = optax.linear_schedule(0.0, config.lr, max(config.warmup_steps, 1))
+    if config.optim.lr_schedule == "constant":
+        warmup = optax.linear_schedule(0.0, config.optim.lr, max(config.optim.warmup_steps, 1))
         return optax.join_schedules(
-            [warmup, optax.constant_schedule(config.lr)], [config.warmup_steps]
+            [warmup, optax.constant_schedule(config.optim.lr)], [config.optim.warmup_steps]
         )
     return optax.warmup_cosine_decay_schedule(
         init_value=0.0,
-        peak_value=config.lr,
-        warmup_steps=config.warmup_steps,
-        decay_steps=config.total_steps,
+        peak_value=config.optim.lr,
+        warmup_steps=config.optim.warmup_steps,
+        decay_steps=config.optim.total_steps,
         end_value=0.0,
     )
 
@@ -101,16 +101,16 @@ def make_optimizer(config: PolicyConfig) -> optax.GradientTransformation:
       The optax transformation.
     """
     opt = optax.chain(
-        optax.clip_by_global_norm(config.grad_clip),
+        optax.clip_by_global_norm(config.optim.grad_clip),
         optax.adamw(
             make_lr_schedule(config),
-            b1=config.adam_b1,
-            b2=config.adam_b2,
+            b1=config.optim.adam_b1,
+            b2=config.optim.adam_b2,
             eps=1e-8,
-            weight_decay=config.weight_decay,
+            weight_decay=config.optim.weight_decay,
         ),
     )
-    if config.encoder != "dinov2":
+    if config.encoder.kind != "dinov2":
         return opt
     # The frozen ViT gets zero gradient already (stop_gradient); the mask also keeps
     # AdamW's weight decay off it and keeps its moments out of the optimiser state.
@@ -139,13 +139,13 @@ def init(config: PolicyConfig, key: jax.Array) -> TrainState:
     Returns:
       The state at step 0; ``ema_params`` starts as a copy of ``params``.
     """
-    config.validate()
+    config.require_resolved().validate()
     key_params, key_train = jax.random.split(_typed_key(key))
     obs, actions, level = dummy_inputs(config)
     params = PolicyNet(config).init({"params": key_params}, obs, actions, level, False)["params"]
-    if config.encoder == "dinov2" and config.dinov2_pretrained:
+    if config.encoder.kind == "dinov2" and config.encoder.dinov2_pretrained:
         backbone = dinov2_weights.load_dinov2_params(
-            config.dinov2_weights or None, vit_config(config)
+            config.encoder.dinov2_weights or None, vit_config(config)
         )
         params = projection.with_pretrained_backbone(params, backbone)
     return TrainState(
@@ -223,7 +223,7 @@ def _denoiser(config: PolicyConfig, params: Any, cond: jax.Array, train: bool, r
             {"params": params}, cond, x_in, c_noise, train, rngs=rngs, method=PolicyNet.decode
         )
 
-    return functools.partial(edm.denoise, model_fn, sigma_data=config.sigma_data)
+    return functools.partial(edm.denoise, model_fn, sigma_data=config.diffusion.sigma_data)
 
 
 def _eps_predictor(config: PolicyConfig, params: Any, cond: jax.Array):
@@ -256,7 +256,7 @@ def sample_camera_mask(config: PolicyConfig, key: jax.Array, batch_size: int) ->
     """
     key_drop, key_keep = jax.random.split(key)
     shape = (batch_size, config.num_cams)
-    dropped = jax.random.bernoulli(key_drop, config.camera_dropout, shape)
+    dropped = jax.random.bernoulli(key_drop, config.representation.camera_dropout, shape)
     rescued = jax.random.randint(key_keep, (batch_size,), 0, config.num_cams)
     all_dropped = jnp.all(dropped, axis=-1, keepdims=True)
     rescue = jnp.arange(config.num_cams) == rescued[:, None]
@@ -291,7 +291,7 @@ def disentanglement_losses(
     """
     if camera_mask is None:
         camera_mask = jnp.ones(shared.shape[:3], jnp.float32)
-    tau = config.contrastive_temperature
+    tau = config.representation.contrastive_temperature
 
     def step_losses(v, u, m):  # [B, C, D], [B, C, D], [B, C]
         return {
@@ -350,7 +350,7 @@ def gradient_probes(config: PolicyConfig, batch_size: int) -> dict[str, jax.Arra
     lambda_ortho L_ortho``'s parts of the total (DisDP Eq. 14), from the one
     backward pass that training takes anyway.
     """
-    b, t, c, d = batch_size, config.obs_horizon, config.num_cams, config.disent_dim
+    b, t, c, d = batch_size, config.obs_horizon, config.num_cams, config.representation.disent_dim
     return {
         "cond": jnp.zeros((b, config.num_obs_tokens, config.token_dim), jnp.float32),
         "shared": jnp.zeros((b, t, c, d), jnp.float32),
@@ -419,14 +419,14 @@ def loss_fn(
     if probes is not None and not config.disentangled:
         raise ValueError("gradient probes split the embeddings of a disentangled config only")
     camera_mask, metrics = None, {}
-    if config.image_shift > 0:
+    if config.representation.image_shift > 0:
         key, key_shift = jax.random.split(key)
         obs = dict(batch["obs"])
         obs["rgb"] = augment.random_shift(
-            key_shift, obs["rgb"], config.image_shift, num_batch_dims=1
+            key_shift, obs["rgb"], config.representation.image_shift, num_batch_dims=1
         )
         batch = {**batch, "obs": obs}
-    if config.camera_dropout > 0:
+    if config.representation.camera_dropout > 0:
         key, key_cameras = jax.random.split(key)
         camera_mask = sample_camera_mask(config, key_cameras, b)
         metrics["camera_dropped"] = 1.0 - jnp.mean(camera_mask)
@@ -444,7 +444,11 @@ def loss_fn(
             loss_disent=disent,
             loss_ortho=terms["ortho"],
         )
-        loss = loss + config.lambda_disent * disent + config.lambda_ortho * terms["ortho"]
+        loss = (
+            loss
+            + config.representation.lambda_disent * disent
+            + config.representation.lambda_ortho * terms["ortho"]
+        )
     return loss, {"loss": loss, **metrics}
 
 
@@ -472,7 +476,7 @@ def update(config: PolicyConfig, state: TrainState, batch: Batch) -> tuple[Train
     with jax.named_scope("optimizer"):  # scope names: eval.bench profile's stages
         updates, opt_state = make_optimizer(config).update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-    d = config.ema_decay
+    d = config.optim.ema_decay
     with jax.named_scope("ema"):
         ema_params = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, state.ema_params, params)
     metrics = {f"train/{name}": value for name, value in aux.items()}
@@ -517,7 +521,7 @@ def act(
     """Predicts a normalised action chunk (dropout off).
 
     * bc: one forward pass.
-    * beso: ``config.sampler`` over ``karras_sigmas(num_sampling_steps,
+    * beso: ``config.diffusion.sampler`` over ``karras_sigmas(num_sampling_steps,
       sigma_min, sigma_max, rho)`` from ``N(0, sigma_max^2 I)``.
     * dp_unet: deterministic DDIM with ``num_inference_steps`` steps (clipped x0).
 
@@ -545,14 +549,17 @@ def act(
     cond = model.apply({"params": params}, obs, camera_mask, method=PolicyNet.encode)
     if config.kind == "beso":
         sigmas = edm.karras_sigmas(
-            config.num_sampling_steps, config.sigma_min, config.sigma_max, config.rho
+            config.diffusion.num_sampling_steps,
+            config.diffusion.sigma_min,
+            config.diffusion.sigma_max,
+            config.diffusion.rho,
         )
-        sampler = _EDM_SAMPLERS[config.sampler]
+        sampler = _EDM_SAMPLERS[config.diffusion.sampler]
         chunk = sampler(_denoiser(config, params, cond, False, {}), key, shape, sigmas)
     else:
         eps_fn = _eps_predictor(config, params, cond)
         chunk = ddpm.sample_ddim(
-            eps_fn, key, shape, ddpm_schedule(config), config.num_inference_steps
+            eps_fn, key, shape, ddpm_schedule(config), config.diffusion.num_inference_steps
         )
     return jnp.clip(chunk, -1.0, 1.0)
 

@@ -69,42 +69,44 @@ def make_image_encoder(config: PolicyConfig, name: str | None, **module_kw: Any)
       A ``nets.ResNet18`` or ``nets.ConvEncoder`` ending in a Dense layer to F, or a
       ``projection.FrozenDinoEncoder`` whose head ends in one.
     """
-    if config.encoder == "resnet18":
+    if config.encoder.kind == "resnet18":
         return nets.ResNet18(
-            pool=config.encoder_pool,
-            out_dim=config.feature_dim,
-            stem_pool=config.resnet_stem_pool,
-            widths=config.resnet_widths,
-            num_keypoints=config.num_keypoints,
-            dtype=precision.compute_dtype(config.compute_dtype),
+            pool=config.encoder.pool,
+            out_dim=config.encoder.feature_dim,
+            stem_pool=config.encoder.resnet_stem_pool,
+            widths=config.encoder.resnet_widths,
+            num_keypoints=config.encoder.num_keypoints,
+            dtype=precision.compute_dtype(config.encoder.compute_dtype),
             name=name,
             **module_kw,
         )
-    if config.encoder == "cnn":
+    if config.encoder.kind == "cnn":
         return nets.ConvEncoder(
-            filters=config.cnn_filters,
-            strides=config.cnn_strides,
-            head=config.encoder_pool,
-            num_keypoints=config.num_keypoints,
-            out_dim=config.feature_dim,
+            filters=config.encoder.cnn_filters,
+            strides=config.encoder.cnn_strides,
+            head=config.encoder.pool,
+            num_keypoints=config.encoder.num_keypoints,
+            out_dim=config.encoder.feature_dim,
             name=name,
             **module_kw,
         )
-    if config.encoder == "dinov2":
+    if config.encoder.kind == "dinov2":
         return projection.FrozenDinoEncoder(
             vit=vit_config(config),
-            head=projection.HeadConfig(out_dim=config.feature_dim),
-            image_size=config.vit_image_size or None,
+            head=projection.HeadConfig(out_dim=config.encoder.feature_dim),
+            image_size=config.encoder.vit_image_size or None,
             name=name,
             **module_kw,
         )
-    raise ValueError(f"encoder must be 'resnet18', 'cnn' or 'dinov2'; got {config.encoder!r}")
+    raise ValueError(f"encoder must be 'resnet18', 'cnn' or 'dinov2'; got {config.encoder.kind!r}")
 
 
 def vit_config(config: PolicyConfig) -> vit.ViTConfig:
     """The DINOv2 backbone's sizes (patch 14, DINOv2's 37x37 pre-training grid)."""
     return vit.ViTConfig(
-        embed_dim=config.vit_dim, depth=config.vit_depth, num_heads=config.vit_heads
+        embed_dim=config.encoder.vit_dim,
+        depth=config.encoder.vit_depth,
+        num_heads=config.encoder.vit_heads,
     )
 
 
@@ -142,7 +144,7 @@ class ObservationEncoder(nn.Module):
             rgb = obs["rgb"]
             if rgb.ndim != 6 or rgb.shape[2] != cfg.num_cams:
                 raise ValueError(f"rgb must be [B, To, {cfg.num_cams}, H, W, 3]; got {rgb.shape}")
-            if cfg.camera_batching == "batched" and not self.is_initializing():
+            if cfg.encoder.camera_batching == "batched" and not self.is_initializing():
                 image_features = self._batched_cameras(rgb)
             else:
                 image_features = jnp.stack(
@@ -218,7 +220,7 @@ class _EmbeddingHead(nn.Module):
 
 
 def _embedding_head(config: PolicyConfig, name: str) -> nn.Module:
-    return _EmbeddingHead(config.feature_dim, config.disent_dim, name=name)
+    return _EmbeddingHead(config.encoder.feature_dim, config.representation.disent_dim, name=name)
 
 
 def mask_cameras(rgb: jax.Array, camera_mask: jax.Array | None) -> jax.Array:
@@ -314,22 +316,22 @@ class PolicyNet(nn.Module):
                 action_dim=cfg.action_dim,
                 horizon=cfg.pred_horizon,
                 max_obs_tokens=cfg.num_obs_tokens,
-                embed_dim=cfg.embed_dim,
-                num_heads=cfg.num_heads,
-                num_encoder_layers=cfg.num_encoder_layers,
-                num_decoder_layers=cfg.num_decoder_layers,
-                dropout=cfg.dropout,
-                causal=cfg.causal,
-                noise_cond=cfg.noise_cond,
-                dtype=precision.compute_dtype(cfg.head_dtype),
+                embed_dim=cfg.head.embed_dim,
+                num_heads=cfg.head.num_heads,
+                num_encoder_layers=cfg.head.num_encoder_layers,
+                num_decoder_layers=cfg.head.num_decoder_layers,
+                dropout=cfg.head.dropout,
+                causal=cfg.head.causal,
+                noise_cond=cfg.head.noise_cond,
+                dtype=precision.compute_dtype(cfg.head.dtype),
             )
         elif cfg.kind == "dp_unet":
             self.head = nets.ConditionalUnet1D(
-                down_dims=cfg.down_dims,
-                kernel_size=cfg.kernel_size,
-                n_groups=cfg.n_groups,
-                diffusion_step_embed_dim=cfg.step_embed_dim,
-                dtype=precision.compute_dtype(cfg.head_dtype),
+                down_dims=cfg.head.down_dims,
+                kernel_size=cfg.head.kernel_size,
+                n_groups=cfg.head.n_groups,
+                diffusion_step_embed_dim=cfg.head.step_embed_dim,
+                dtype=precision.compute_dtype(cfg.head.dtype),
             )
         else:
             raise ValueError(f"kind must be 'bc', 'beso' or 'dp_unet'; got {cfg.kind!r}")
