@@ -311,11 +311,11 @@ def _rl_chunk(cfg: ProfileBench):
         env_cfg = dataclasses.replace(env_cfg, height=cfg.image_size, width=cfg.image_size)
     agent = exp.agent
     if cfg.batch_size:
-        agent = dataclasses.replace(agent, batch_size=cfg.batch_size)
+        agent = agent.replace(batch_size=cfg.batch_size)
     if cfg.cnn_strides:
-        agent = dataclasses.replace(agent, cnn_strides=cfg.cnn_strides)
+        agent = agent.replace(cnn_strides=cfg.cnn_strides)
     if cfg.compute_dtype:
-        agent = dataclasses.replace(agent, compute_dtype=cfg.compute_dtype)
+        agent = agent.replace(compute_dtype=cfg.compute_dtype)
     exp = dataclasses.replace(
         exp, env=env_cfg, agent=agent, train=dataclasses.replace(exp.train, chunk=cfg.chunk)
     )
@@ -326,14 +326,14 @@ def _rl_chunk(cfg: ProfileBench):
     run = rl_lab.strong_types(init(keys))
     chunk = rl_lab.compile_for(jax.vmap(rl_lab.make_chunk(env, exp)), exp, run, donate_argnums=0)
     # Fill the replay buffer past learning_starts, so the traced calls update.
-    while int(run.env_steps[0]) < agent_cfg.learning_starts + agent_cfg.num_envs:
+    while int(run.env_steps[0]) < agent_cfg.replay.learning_starts + agent_cfg.replay.num_envs:
         run, _ = chunk(run)
-    updates = cfg.chunk * agent_cfg.updates_per_step * cfg.seeds
+    updates = cfg.chunk * agent_cfg.replay.updates_per_step * cfg.seeds
 
     def step(r):
         return chunk(r)[0]
 
-    return step, run, chunk, updates, updates * agent_cfg.batch_size
+    return step, run, chunk, updates, updates * agent_cfg.replay.batch_size
 
 
 def run_profile_bench(cfg: ProfileBench) -> dict[str, Any]:

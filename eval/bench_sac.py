@@ -185,7 +185,7 @@ def bench_ours(cfg: SacBench, num_envs: int) -> dict[str, Any]:
     env_steps = steps * num_envs
     return {
         "env_steps_per_s": env_steps / best,
-        "updates_per_s": steps * agent_cfg.updates_per_step / best,
+        "updates_per_s": steps * agent_cfg.replay.updates_per_step / best,
         "timed_env_steps": env_steps,
         "seconds": best,
         "setup_seconds": setup,

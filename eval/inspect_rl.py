@@ -197,9 +197,9 @@ def collect_latents(
 
 def latent_name(config: rl.SACConfig) -> str:
     """What ``z`` is, for the title."""
-    if config.fusion == "concat":
+    if config.encoder.fusion == "concat":
         return "concatenated per-modality means"
-    return f"{'gPoE' if config.fusion == 'gpoe' else 'PoE'} mean"
+    return f"{'gPoE' if config.encoder.fusion == 'gpoe' else 'PoE'} mean"
 
 
 def part_label(part: int) -> str:

@@ -416,7 +416,7 @@ def make_episode_eval(env: Env, num_steps: int, pad_adaptation: bool = False) ->
 
 def eval_steps(cfg: ExperimentConfig) -> int:
     """Env steps per evaluation episode."""
-    return cfg.eval.steps or cfg.agent.episode_length
+    return cfg.eval.steps or cfg.agent.replay.episode_length
 
 
 def uses_pad(cfg: ExperimentConfig) -> bool:
@@ -490,11 +490,11 @@ def write_report(run_dir: pathlib.Path, cfg: ExperimentConfig, result: dict[str,
     obs = ("cameras " + f"{e.height}x{e.width} + " if a.uses_images else "") + ", ".join(
         a.state_keys
     )
-    fusion = a.fusion + (f", state {a.state_fusion}" if a.state_keys else "")
+    fusion = a.encoder.fusion + (f", state {a.encoder.state_fusion}" if a.state_keys else "")
     lines = [
         f"# {cfg.name}",
         "",
-        f"Objective {a.objective} ({fusion}{', symlog' if a.symlog else ''}) on insertion "
+        f"Objective {a.objective} ({fusion}{', symlog' if a.encoder.symlog else ''}) on insertion "
         f"part {e.part}, layout {e.layout}, block {e.block}; observations: {obs}. "
         f"{result['env_steps']} env steps, {result['updates']} updates ({rate}) on "
         f"{result['device']}; start height {cfg.curriculum.start * 1e3:g} -> "

@@ -2,14 +2,11 @@
 
 A config such as ``PolicyConfig`` keeps one frozen dataclass per concern (its encoder,
 head, diffusion, optimiser, representation) as fields of the whole. Earlier versions
-kept every field at one level; the rule below names each nested field by its old flat
-name, so ``replace`` takes either spelling and old saved configs load (``nest``):
-
-- a field ``x`` of section ``s`` is ``x`` (``lr`` -> ``optim.lr``),
-- or ``s_x`` when that is how it was spelt (``encoder_pool`` -> ``encoder.pool``),
-- and a section's ``kind`` is the section's own name (``encoder`` -> ``encoder.kind``).
-
-Names must be unique over the whole tree (``flat_names`` raises otherwise).
+kept every field at one level; each nested field keeps its old flat name, so
+``replace`` takes either spelling and old saved configs load (``nest``): a field ``x``
+of a section is ``x`` (``lr`` -> ``optim.lr``) unless the section's class renames it in
+its ``FLAT_NAMES`` (field -> old name: ``EncoderConfig``'s ``kind`` was ``encoder``).
+Flat names must be unique over the whole tree (``flat_names`` raises otherwise).
 """
 
 from __future__ import annotations
@@ -34,23 +31,40 @@ def sections(cls: type) -> dict[str, type]:
 
 @functools.cache
 def flat_names(cls: type) -> dict[str, Path]:
-    """Every leaf field of the section tree of ``cls`` by its flat name -> its path, by
-    the rule of the module docstring; top-level leaves map to themselves."""
+    """Every leaf field of the section tree of ``cls`` by its flat name -> its path
+    (``"lr"`` -> ``("optim", "lr")``); top-level leaves map to themselves.
+
+    Raises:
+      TypeError: when a flat name is ambiguous, or a section has sections of its own.
+    """
     subs = sections(cls)
     out: dict[str, Path] = {
         f.name: (f.name,) for f in dataclasses.fields(cls) if f.name not in subs
     }
     for section, sub in subs.items():
-        for name, path in flat_names(sub).items():
-            if len(path) != 1:
-                raise TypeError(f"{cls.__name__}.{section}: sections nest one level deep")
-            flat = section if name == "kind" else name
+        if sections(sub):
+            raise TypeError(f"{cls.__name__}.{section}: sections nest one level deep")
+        renamed = getattr(sub, "FLAT_NAMES", {})
+        for f in dataclasses.fields(sub):
+            flat = renamed.get(f.name, f.name)
             if flat in out:
                 raise TypeError(f"{cls.__name__}: flat name {flat!r} is ambiguous")
-            out[flat] = (section, name)
-            if name != "kind":
-                out.setdefault(f"{section}_{name}", (section, name))
+            out[flat] = (section, f.name)
     return out
+
+
+def get(cfg: Any, name: str) -> Any:
+    """The value of the field of flat name ``name`` in ``cfg``'s section tree."""
+    value = cfg
+    for part in flat_names(type(cfg))[name]:
+        value = getattr(value, part)
+    return value
+
+
+def dotted(cls: type, name: str) -> str:
+    """The path of the field of flat name ``name``, as its flag spells it after
+    ``--policy.`` / ``--agent.`` ("optim.lr")."""
+    return ".".join(flat_names(cls)[name])
 
 
 def nest(cls: type, data: dict[str, Any]) -> dict[str, Any]:

@@ -65,10 +65,10 @@ def test_flat_state_env_concatenates_the_state_streams(flat_env):
 def test_our_config_matches_the_benchmark(num_envs, ratio, updates):
     cfg = bench_sac.SacBench(updates_per_transition=ratio, hidden=(64, 32), batch_size=128)
     agent = bench_sac.our_config(cfg, num_envs)
-    assert agent.updates_per_step == updates
-    assert agent.num_envs == num_envs and agent.batch_size == 128
-    assert agent.hidden_dims == (64, 32) and agent.encoder_hidden_dims == (64,)
-    assert agent.image_keys == () and agent.state_fusion == "concat"
+    assert agent.replay.updates_per_step == updates
+    assert agent.replay.num_envs == num_envs and agent.replay.batch_size == 128
+    assert agent.critic.hidden_dims == (64, 32) and agent.encoder.hidden_dims == (64,)
+    assert agent.image_keys == () and agent.encoder.state_fusion == "concat"
 
 
 def test_every_env_count_is_timed_over_about_the_same_env_steps():

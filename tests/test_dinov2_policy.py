@@ -130,7 +130,7 @@ def test_missing_weights_name_the_file(tmp_path):
     [
         (dict(vit_dim=96, vit_heads=2), "vit_dim must be a multiple of 64"),
         (dict(vit_image_size=30), "vit_image_size"),
-        (dict(encoder_pool="avg"), "encoder_pool for 'dinov2'"),
+        (dict(encoder_pool="avg"), "encoder.pool for 'dinov2'"),
         (dict(vit_heads=3), "vit_heads=3 must divide"),
     ],
 )

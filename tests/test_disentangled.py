@@ -446,7 +446,7 @@ def test_camera_mask_shapes():
         ("dp_unet", {"representation": "disentangled"}, "needs kind 'bc' \\(DisBC\\) or 'beso'"),
         ("beso", {"representation": "disentangled", "num_cams": 1}, "needs num_cams >= 2"),
         ("beso", {"representation": "disentangled", "disent_dim": 0}, "disent_dim must be >= 1"),
-        ("beso", {"representation": "shared"}, "representation must be one of"),
+        ("beso", {"representation": "shared"}, "representation.kind must be one of"),
         ("bc", {"lambda_disent": -1.0}, "lambda_disent must be finite and >= 0"),
         ("bc", {"lambda_ortho": float("nan")}, "lambda_ortho must be finite and >= 0"),
         ("bc", {"contrastive_temperature": 0.0}, "contrastive_temperature must be"),

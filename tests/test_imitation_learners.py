@@ -301,7 +301,7 @@ def test_learning_signal(kind):
         ("dp_unet", {"pred_horizon": 10, "down_dims": (16, 32, 64)}, "divisible by 4"),
         ("bc", {"num_cams": 0, "proprio_dim": 0}, "observes nothing"),
         ("bc", {"embed_dim": 30, "num_heads": 4}, "num_heads=4 must divide embed_dim=30"),
-        ("beso", {"encoder": "resnet18", "encoder_pool": "flatten"}, "encoder_pool"),
+        ("beso", {"encoder": "resnet18", "encoder_pool": "flatten"}, "encoder.pool"),
         ("beso", {"sampler": "heun"}, "sampler must be one of"),
         ("beso", {"sigma_min": 2.0}, "EDM settings"),
         ("beso", {"num_sampling_steps": 1}, "num_sampling_steps"),
@@ -309,7 +309,7 @@ def test_learning_signal(kind):
         ("dp_unet", {"n_groups": 5}, "n_groups=5"),
         ("bc", {"warmup_steps": 2000, "total_steps": 1000}, "warmup_steps < total_steps"),
         ("bc", {"ema_decay": 1.0}, "ema_decay"),
-        ("bc", {"encoder": "vit"}, "encoder must be one of"),
+        ("bc", {"encoder": "vit"}, "encoder.kind must be one of"),
     ],
 )
 def test_config_validation(kind, overrides, message):

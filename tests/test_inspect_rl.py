@@ -33,7 +33,7 @@ def latents():
 def test_latents_per_part_have_the_fused_shape_and_differ(latents):
     exp, agent, z, part = latents
     # gPoE: Dz = D; at most 2 episodes x 6 steps per part (fewer if an episode ends early).
-    assert z.ndim == 2 and z.shape[1] == agent.spec.latent_size == exp.agent.latent_dim
+    assert z.ndim == 2 and z.shape[1] == agent.spec.latent_size == exp.agent.encoder.latent_dim
     assert np.isfinite(z).all() and part.shape == (z.shape[0],)
     assert set(part.tolist()) == set(PARTS) and z.shape[0] <= 2 * 6 * len(PARTS)
     # Points come in ``parts`` order; the same initial poses on another part give other z.

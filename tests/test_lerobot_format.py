@@ -293,13 +293,12 @@ def test_train_imitation_trains_on_an_imported_export(exported, tmp_path):
     """An export imported back is a store ``train.imitation`` trains on (the smoke preset
     on low-dim state, so no renderer is compiled): two steps, a checkpoint."""
     from lab import imitation
-    from lab.configs.imitation import PRESETS, PROPRIO_DIM, EvalConfig, TrainConfig
+    from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
 
     demos = lr.import_dataset(exported, tmp_path / "pusht")
-    cfg = PRESETS["smoke"]()
-    policy = dataclasses.replace(cfg.policy, num_cams=0, proprio_dim=PROPRIO_DIM["state"])
+    cfg = PRESETS["smoke"]()  # no cameras and the state's 6 features: from the env
     cfg = dataclasses.replace(
-        cfg, run_dir=tmp_path / "run", obs_mode="state", policy=policy,
+        cfg, run_dir=tmp_path / "run", obs_mode="state",
         data=dataclasses.replace(cfg.data, demos=demos, num_demos=E),
         train=TrainConfig(steps=2, batch_size=4, chunk=1, log_every=1, checkpoint_every=2),
         eval=EvalConfig(episodes=0),

@@ -173,11 +173,12 @@ def test_old_runs_of_both_launchers_load_with_their_legacy_values(tmp_path):
     assert loaded.action_mode == "absolute" and defaulted == ("action_mode",)
     assert loaded.policy == im_configs.smoke().policy
     rl = rundir.as_json(rl_configs.rl_smoke())
-    del rl["agent"]["kl_balance"]
+    del rl["agent"]["representation"]["kl_balance"]
     loaded, defaulted = rundir.load_config(
         _run_dir_with(tmp_path / "rl", rl), rl_configs.ExperimentConfig, rl_configs.LEGACY_VALUES
     )
-    assert loaded.agent.kl_balance is None and defaulted == ("agent.kl_balance",)
+    assert loaded.agent.representation.kl_balance is None
+    assert defaulted == ("agent.representation.kl_balance",)
     assert rundir.run_kind(tmp_path / "im" / "run") == "imitation"
     assert rundir.run_kind(tmp_path / "rl" / "run") == "rl"
     assert rundir.run_kind(tmp_path) is None

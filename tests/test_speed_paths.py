@@ -29,7 +29,7 @@ def test_auto_compute_dtype_is_bfloat16_on_accelerators_only():
     with pytest.raises(ValueError, match="compute dtype must be one of"):
         precision.compute_dtype("float16")
     with pytest.raises(ValueError, match="compute_dtype"):
-        dataclasses.replace(SACConfig(), compute_dtype="half").validate()
+        SACConfig().replace(compute_dtype="half").validate()
     # The default is "auto" for every encoder: "bfloat16" stays ResNet-only.
     assert im.tiny_config("beso").validate().encoder.compute_dtype == "auto"
 
@@ -103,7 +103,7 @@ def test_head_dtype_reaches_the_action_head(kind):
 
 def test_head_dtype_is_checked_and_float32_by_default():
     assert im.tiny_config("beso").validate().head.dtype == "float32"
-    with pytest.raises(ValueError, match="head_dtype must be"):
+    with pytest.raises(ValueError, match="head.dtype must be"):
         im.tiny_config("beso", head_dtype="half").validate()
 
 
@@ -243,7 +243,7 @@ def test_profile_bench_runs_rl_seeds_side_by_side_on_cpu(tmp_path):
         preset="rl-smoke", seeds=2, chunk=2, chunks=1, out=tmp_path / "p.json"
     )
     result = bench_profile.run_profile_bench(cfg)
-    updates_per_step = PRESETS_RL["rl-smoke"]().agent.updates_per_step
+    updates_per_step = PRESETS_RL["rl-smoke"]().agent.replay.updates_per_step
     assert result["updates_per_call"] == 2 * updates_per_step * 2
     assert result["updates_per_s"] > 0 and "seeds=2" in result["setting"]
     assert result["breakdown"] == {"device_events": 0}

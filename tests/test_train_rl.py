@@ -167,9 +167,9 @@ def test_every_preset_validates_and_names_its_method():
         rl_configs.PRESETS["insertion-mvdeepmdp-gpoe"](),
         rl_configs.PRESETS["insertion-mvdeepmdp-concat-symlog"](),
     )
-    assert (gpoe.agent.objective, gpoe.agent.fusion, gpoe.agent.state_fusion) == (
+    assert (gpoe.agent.objective, gpoe.agent.encoder.fusion, gpoe.agent.encoder.state_fusion) == (
         "mvdeepmdp", "gpoe", "separate")  # fmt: skip
-    assert symlog.agent.symlog and symlog.agent.state_fusion == "concat"
+    assert symlog.agent.encoder.symlog and symlog.agent.encoder.state_fusion == "concat"
 
 
 def test_bad_configs_give_clear_errors(tmp_path):

@@ -35,7 +35,7 @@ from mjxrobust.agents.rl.config import SACConfig, default_config, tiny_config
 # that reproduces those runs (``lab.rundir``: resuming and loading a run alike). Runs from
 # before the target-pose estimation error observed the exact insertion pose (error 0).
 LEGACY_VALUES = {
-    "agent.kl_balance": None,
+    "agent.representation.kl_balance": None,
     **{f"env.{name}": 0.0 for name in POSE_ERROR_FIELDS},
 }
 
@@ -81,7 +81,7 @@ class TrainConfig:
       save_buffer: whether checkpoints hold the replay buffer. "auto": when it is at most
         ``buffer_limit_gb`` (then a resumed run continues exactly as an uninterrupted
         one); "never": a resumed run starts from an empty buffer, collecting
-        ``agent.learning_starts`` random transitions again before updating.
+        ``agent.replay.learning_starts`` random transitions again before updating.
       buffer_limit_gb: the "auto" threshold, GiB.
       fast_compile: compile with XLA's backend optimisation off (level 0): CPU compiles
         about 2.5x faster, programs run slower. For smoke runs and tests.
@@ -104,7 +104,7 @@ class EvalConfig:
 
     Attributes:
       episodes: evaluation episodes (the paper: 100 trials); 0 skips it.
-      steps: env steps per episode; 0 = ``agent.episode_length``.
+      steps: env steps per episode; 0 = ``agent.replay.episode_length``.
       batch_size: episodes per jitted rollout.
       pad_adaptation: PAD agents adapt their encoder at test time (Sec. IV-C); ignored
         by the other objectives.
@@ -164,8 +164,8 @@ class ExperimentConfig:
         problems += rundir.check_seeds(self.seeds)
         if self.agent.uses_images and not self.env.render:
             problems.append("agent.image_keys needs camera frames: set --env.render True")
-        if self.train.env_steps < self.agent.num_envs:
-            problems.append("train.env_steps must cover one step of agent.num_envs envs")
+        if self.train.env_steps < self.agent.replay.num_envs:
+            problems.append("train.env_steps must cover one step of agent.replay.num_envs envs")
         for name in ("chunk", "log_every", "checkpoint_every", "keep"):
             if getattr(self.train, name) < 1:
                 problems.append(f"train.{name} must be >= 1")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from typing import ClassVar, Literal
 
 import jax
 
@@ -51,7 +51,13 @@ POOLS = {
 
 @dataclasses.dataclass(frozen=True)
 class EncoderConfig:
-    """The image encoder of every camera (one per camera, its parameters ``cam<c>``)."""
+    """The image encoder of every camera (one per camera, its parameters ``cam<c>``).
+
+    ``FLAT_NAMES``: the fields' names before the policy config had sections
+    (``mjxrobust.configtree``).
+    """
+
+    FLAT_NAMES: ClassVar[dict[str, str]] = {"kind": "encoder", "pool": "encoder_pool"}
 
     kind: Encoder = "resnet18"
     """Image encoder per camera: "resnet18" (GroupNorm), the small "cnn" or a frozen
@@ -101,6 +107,8 @@ class EncoderConfig:
 @dataclasses.dataclass(frozen=True)
 class HeadConfig:
     """The action head: BESO-ACT's transformer (bc, beso) or Diffusion Policy's 1-D UNet (dp_unet)."""
+
+    FLAT_NAMES: ClassVar[dict[str, str]] = {"dtype": "head_dtype"}
 
     embed_dim: int = 256
     """Transformer width D (bc, beso)."""
@@ -184,6 +192,8 @@ class OptimConfig:
 class RepresentationConfig:
     """The observation tokens and the training-time augmentations that make them robust
     (DisDP's disentangled embeddings, camera dropout, image shifts)."""
+
+    FLAT_NAMES: ClassVar[dict[str, str]] = {"kind": "representation"}
 
     kind: Representation = "plain"
     """Observation tokens (bc, beso): "plain", one per camera feature, or

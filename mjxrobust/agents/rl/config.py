@@ -1,6 +1,8 @@
 """Configuration of the SAC family: SAC, DrQ, SVEA, PAD, DeepMDP, DBC and MVDeepMDP.
 
-One frozen dataclass covers every learner; ``objective`` picks the
+One frozen dataclass covers every learner, one section per concern (``encoder``,
+``critic``, ``optim``, ``representation``, ``replay``; ``mjxrobust.configtree`` names
+their fields by the flat names of earlier versions too); ``objective`` picks the
 representation objective added to SAC (MVDeepMDP Sec. IV-C lists the
 baselines) and ``fusion`` how the per-modality Gaussian encoders (Sec. III-B)
 are joined. ``validate`` names every problem with the field to change.
@@ -11,9 +13,9 @@ sizes, ``tiny_config(objective)`` a model small enough for CPU tests.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import ClassVar, Literal
 
-from mjxrobust import precision
+from mjxrobust import configtree, precision
 
 Objective = Literal["none", "drq", "svea", "pad", "deepmdp", "dbc", "mvdeepmdp"]
 Fusion = Literal["concat", "poe", "gpoe"]
@@ -25,28 +27,20 @@ STATE_FUSIONS = ("separate", "concat")
 
 
 @dataclasses.dataclass(frozen=True)
-class SACConfig:
-    """Observation, network, objective, optimiser and collection settings of one agent.
+class SACEncoderConfig:
+    """The per-modality Gaussian encoders (Sec. III-B) and how their posteriors are joined.
 
-    Observations are dicts: every key of ``image_keys`` holds ``[C, H, W, 3]``
-    uint8 frames, one modality per camera; every key of ``state_keys`` a
-    ``[D_k]`` float vector, one modality each (``state_fusion="separate"``) or
-    one concatenated modality (``"concat"``, the Sec. IV-G ablation). Actions
-    are in ``[-1, 1]^A`` (tanh-squashed).
+    ``FLAT_NAMES``: the fields' names before the agent config had sections
+    (``mjxrobust.configtree``).
     """
 
-    objective: Objective = "none"
-    """Representation objective: "none" (SAC), "drq", "svea", "pad", "deepmdp", "dbc",
-    "mvdeepmdp" (MVDeepMDP Eq. 9-11)."""
+    FLAT_NAMES: ClassVar[dict[str, str]] = {"hidden_dims": "encoder_hidden_dims"}
+
     fusion: Fusion = "concat"
     """Joining the per-modality posteriors: "concat" (latents side by side), "poe"
     (Eq. 2-3) or "gpoe" (Eq. 5-6)."""
     prior_expert: bool = False
     """PoE/gPoE also multiply in the prior expert N(0, I) (Eq. 1's i = 0)."""
-    image_keys: tuple[str, ...] = ("rgb",)
-    """Observation keys holding [C, H, W, 3] uint8 camera frames (absent keys are skipped)."""
-    state_keys: tuple[str, ...] = ()
-    """Observation keys holding state vectors (pose, twist, force, ...), in this order."""
     state_fusion: StateFusion = "separate"
     """"separate": one encoder per state key (the paper); "concat": one encoder over the
     concatenated state keys (Sec. IV-G ablation)."""
@@ -71,10 +65,14 @@ class SACConfig:
     """Compute dtype of the image encoders' convs and norms ("auto": bfloat16 on an
     accelerator, float32 on a CPU; ``mjxrobust.precision``). Parameters, losses and
     everything after the convs stay float32."""
-    encoder_hidden_dims: tuple[int, ...] = (512, 512)
+    hidden_dims: tuple[int, ...] = (512, 512)
     """Dense layers of the state encoders (Sec. III-B: 2 x 512, LayerNorm + SiLU)."""
-    model_hidden_dims: tuple[int, ...] = (512, 512)
-    """Dense layers of the transition, reward and inverse-dynamics models (LayerNorm + SiLU)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CriticConfig:
+    """The actor, the critics and the entropy temperature of SAC."""
+
     hidden_dims: tuple[int, ...] = (512, 512)
     """Dense layers of the actor and of each critic (Sec. III-B: 2 x 512, ReLU)."""
     log_std_min: float = -5.0
@@ -89,6 +87,12 @@ class SACConfig:
     """Initial entropy temperature alpha."""
     target_entropy: float | None = None
     """Target entropy of the temperature loss; None: ``-|A|``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SACOptimConfig:
+    """The optimisers (AdamW for the networks, Adam for the temperature)."""
+
     lr: float = 3e-4
     """AdamW learning rate of encoder, critic, models and actor (Sec. IV-B: 3e-4)."""
     weight_decay: float = 0.01
@@ -97,6 +101,13 @@ class SACConfig:
     """Adam learning rate of log(alpha) (no weight decay: it would pull alpha to 1)."""
     grad_clip: float = 0.0
     """Clip each optimiser's gradients to this global norm (0: off)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SACRepresentationConfig:
+    """The representation objectives added to SAC and their augmentations (MVDeepMDP
+    Eq. 9-11, DeepMDP, DBC, DrQ, SVEA, PAD)."""
+
     rep_coef: float = 1.0
     """Weight of the representation loss added to the critic's (encoder-side) loss."""
     beta: float = 1.0
@@ -111,6 +122,8 @@ class SACConfig:
     On the point mass, 0.95 learned within 200-300 train steps on 3 of 3 seeds; 0.8
     (DreamerV2's) in one of four runs only at 600; 1.0 (no KL gradient into the
     encoders) as fast as SAC."""
+    model_hidden_dims: tuple[int, ...] = (512, 512)
+    """Dense layers of the transition, reward and inverse-dynamics models (LayerNorm + SiLU)."""
     num_augmentations: int = 2
     """DrQ's K = M: augmented copies averaged in the target and in the Q loss."""
     image_pad: int = 4
@@ -125,6 +138,12 @@ class SACConfig:
     """Augmented copies of each observed transition in one PAD adaptation step."""
     modality_dropout: float = 0.0
     """Training-time probability of masking each modality (one always kept)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """Collection and replay: the envs stepped together, the buffer and the updates."""
+
     batch_size: int = 256
     """Transitions per gradient update."""
     replay_capacity: int = 100_000
@@ -137,13 +156,49 @@ class SACConfig:
     """Transitions collected with uniform random actions before updates start."""
     episode_length: int = 1000
     """Steps after which an episode is truncated (bootstrapped) and reset."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """Observation, network, objective, optimiser and collection settings of one agent.
+
+    Observations are dicts: every key of ``image_keys`` holds ``[C, H, W, 3]``
+    uint8 frames, one modality per camera; every key of ``state_keys`` a
+    ``[D_k]`` float vector, one modality each (``state_fusion="separate"``) or
+    one concatenated modality (``"concat"``, the Sec. IV-G ablation). Actions
+    are in ``[-1, 1]^A`` (tanh-squashed).
+    """
+
+    objective: Objective = "none"
+    """Representation objective: "none" (SAC), "drq", "svea", "pad", "deepmdp", "dbc",
+    "mvdeepmdp" (MVDeepMDP Eq. 9-11)."""
+    image_keys: tuple[str, ...] = ("rgb",)
+    """Observation keys holding [C, H, W, 3] uint8 camera frames (absent keys are skipped)."""
+    state_keys: tuple[str, ...] = ()
+    """Observation keys holding state vectors (pose, twist, force, ...), in this order."""
     seed: int = 0
     """Seed of ``jax.random.key`` for init, collection and updates."""
+    encoder: SACEncoderConfig = SACEncoderConfig()
+    """The encoders and their fusion."""
+    critic: CriticConfig = CriticConfig()
+    """The actor-critic."""
+    optim: SACOptimConfig = SACOptimConfig()
+    """The optimisers."""
+    representation: SACRepresentationConfig = SACRepresentationConfig()
+    """The representation objective's settings."""
+    replay: ReplayConfig = ReplayConfig()
+    """Collection, replay and updates."""
 
     @property
     def uses_images(self) -> bool:
         """Whether an image key is configured (shapes come from the observations)."""
         return len(self.image_keys) > 0
+
+    def replace(self, **changes) -> SACConfig:
+        """A copy with fields replaced, each by its flat name (``lr=1e-3``,
+        ``num_envs=8``) or a whole section; ``mjxrobust.configtree.replace``. Not
+        validated."""
+        return configtree.replace(self, **changes)
 
     def validate(self) -> SACConfig:
         """Checks the config; returns it unchanged when valid.
@@ -157,16 +212,26 @@ class SACConfig:
         return self
 
 
+def _name(name: str) -> str:
+    """A field's flag path after ``--agent.`` ("replay.batch_size")."""
+    return configtree.dotted(SACConfig, name)
+
+
 def _check_choices(c: SACConfig) -> list[str]:
     problems = []
+    e = c.encoder
     if c.objective not in OBJECTIVES:
         problems.append(f"objective must be one of {OBJECTIVES}; got {c.objective!r}")
-    if c.fusion not in FUSIONS:
-        problems.append(f"fusion must be one of {FUSIONS}; got {c.fusion!r}")
-    if c.state_fusion not in STATE_FUSIONS:
-        problems.append(f"state_fusion must be one of {STATE_FUSIONS}; got {c.state_fusion!r}")
-    if c.objective == "mvdeepmdp" and c.fusion == "concat":
-        problems.append("objective='mvdeepmdp' needs a joint posterior: set fusion='poe' or 'gpoe'")
+    if e.fusion not in FUSIONS:
+        problems.append(f"encoder.fusion must be one of {FUSIONS}; got {e.fusion!r}")
+    if e.state_fusion not in STATE_FUSIONS:
+        problems.append(
+            f"encoder.state_fusion must be one of {STATE_FUSIONS}; got {e.state_fusion!r}"
+        )
+    if c.objective == "mvdeepmdp" and e.fusion == "concat":
+        problems.append(
+            "objective='mvdeepmdp' needs a joint posterior: set encoder.fusion='poe' or 'gpoe'"
+        )
     if not c.image_keys and not c.state_keys:
         problems.append("no modality: set image_keys and/or state_keys")
     if set(c.image_keys) & set(c.state_keys):
@@ -176,49 +241,63 @@ def _check_choices(c: SACConfig) -> list[str]:
 
 def _check_sizes(c: SACConfig) -> list[str]:
     problems = []
+    e, r, b = c.encoder, c.representation, c.replay
     for name in ("latent_dim", "batch_size", "replay_capacity", "num_envs", "episode_length"):
-        if getattr(c, name) < 1:
-            problems.append(f"{name} must be >= 1; got {getattr(c, name)}")
-    if c.updates_per_step < 0:
-        problems.append(f"updates_per_step must be >= 0; got {c.updates_per_step}")
-    if c.compute_dtype not in precision.COMPUTE_DTYPES:
+        if configtree.get(c, name) < 1:
+            problems.append(f"{_name(name)} must be >= 1; got {configtree.get(c, name)}")
+    if b.updates_per_step < 0:
+        problems.append(f"replay.updates_per_step must be >= 0; got {b.updates_per_step}")
+    if e.compute_dtype not in precision.COMPUTE_DTYPES:
         problems.append(
-            f"compute_dtype must be one of {precision.COMPUTE_DTYPES}; got {c.compute_dtype!r}"
+            f"encoder.compute_dtype must be one of {precision.COMPUTE_DTYPES}; "
+            f"got {e.compute_dtype!r}"
         )
-    if len(c.cnn_filters) != len(c.cnn_strides) or not c.cnn_filters:
-        problems.append("cnn_filters and cnn_strides must be non-empty and of equal length")
+    if len(e.cnn_filters) != len(e.cnn_strides) or not e.cnn_filters:
+        problems.append(
+            "encoder.cnn_filters and encoder.cnn_strides must be non-empty and of equal length"
+        )
     for name in ("encoder_hidden_dims", "model_hidden_dims", "hidden_dims"):
-        if not getattr(c, name):
-            problems.append(f"{name} must name at least one layer")
-    if c.num_augmentations < 1:
-        problems.append(f"num_augmentations must be >= 1; got {c.num_augmentations}")
-    if c.image_pad < 0 or c.pad_batch_size < 1:
-        problems.append("image_pad must be >= 0 and pad_batch_size >= 1")
-    if c.replay_capacity < c.num_envs:
-        problems.append("replay_capacity must hold at least one step of num_envs transitions")
-    if not c.log_var_min < c.log_var_max or not c.log_std_min < c.log_std_max:
-        problems.append("need log_var_min < log_var_max and log_std_min < log_std_max")
+        if not configtree.get(c, name):
+            problems.append(f"{_name(name)} must name at least one layer")
+    if r.num_augmentations < 1:
+        problems.append(f"representation.num_augmentations must be >= 1; got {r.num_augmentations}")
+    if r.image_pad < 0 or r.pad_batch_size < 1:
+        problems.append(
+            "representation.image_pad must be >= 0 and representation.pad_batch_size >= 1"
+        )
+    if b.replay_capacity < b.num_envs:
+        problems.append(
+            "replay.replay_capacity must hold at least one step of replay.num_envs transitions"
+        )
+    if not e.log_var_min < e.log_var_max or not c.critic.log_std_min < c.critic.log_std_max:
+        problems.append(
+            "need encoder.log_var_min < encoder.log_var_max and "
+            "critic.log_std_min < critic.log_std_max"
+        )
     return problems
 
 
 def _check_rates(c: SACConfig) -> list[str]:
     problems = []
-    if not 0.0 <= c.discount <= 1.0:
-        problems.append(f"discount must be in [0, 1]; got {c.discount}")
-    if not 0.0 < c.tau <= 1.0:
-        problems.append(f"tau must be in (0, 1]; got {c.tau}")
-    if not c.init_temperature > 0.0:
-        problems.append(f"init_temperature must be > 0; got {c.init_temperature}")
+    a, r = c.critic, c.representation
+    if not 0.0 <= a.discount <= 1.0:
+        problems.append(f"critic.discount must be in [0, 1]; got {a.discount}")
+    if not 0.0 < a.tau <= 1.0:
+        problems.append(f"critic.tau must be in (0, 1]; got {a.tau}")
+    if not a.init_temperature > 0.0:
+        problems.append(f"critic.init_temperature must be > 0; got {a.init_temperature}")
     for name in ("lr", "temperature_lr", "pad_lr"):
-        if not getattr(c, name) > 0.0:
-            problems.append(f"{name} must be > 0; got {getattr(c, name)}")
-    if c.kl_balance is not None and not 0.0 <= c.kl_balance <= 1.0:
-        problems.append(f"kl_balance must be in [0, 1] or None, got {c.kl_balance}")
+        if not configtree.get(c, name) > 0.0:
+            problems.append(f"{_name(name)} must be > 0; got {configtree.get(c, name)}")
+    if r.kl_balance is not None and not 0.0 <= r.kl_balance <= 1.0:
+        problems.append(f"representation.kl_balance must be in [0, 1] or None, got {r.kl_balance}")
     for name in ("weight_decay", "grad_clip", "rep_coef", "beta", "svea_alpha", "svea_beta"):
-        if getattr(c, name) < 0.0:
-            problems.append(f"{name} must be >= 0; got {getattr(c, name)}")
-    if not 0.0 <= c.modality_dropout < 1.0:
-        problems.append(f"modality_dropout must be in [0, 1); got {c.modality_dropout}")
+        if configtree.get(c, name) < 0.0:
+            problems.append(f"{_name(name)} must be >= 0; got {configtree.get(c, name)}")
+    if not 0.0 <= r.modality_dropout < 1.0:
+        problems.append(
+            f"representation.modality_dropout must be in [0, 1); got {r.modality_dropout}"
+        )
     return problems
 
 
@@ -229,11 +308,11 @@ def default_config(objective: Objective = "none", **overrides) -> SACConfig:
 
     Args:
       objective: representation objective.
-      **overrides: any other field (a misspelt name is a ``TypeError``).
+      **overrides: any other field, by its flat name (``SACConfig.replace``; a misspelt
+        name is a ``TypeError``).
     """
     fusion = "gpoe" if objective == "mvdeepmdp" else "concat"
-    fields = {"objective": objective, "fusion": fusion, **overrides}
-    return SACConfig(**fields).validate()
+    return SACConfig(objective=objective).replace(**{"fusion": fusion, **overrides}).validate()
 
 
 def tiny_config(objective: Objective = "none", **overrides) -> SACConfig:

@@ -67,8 +67,8 @@ class AgentSpec:
 
     @property
     def target_entropy(self) -> float:
-        """``config.target_entropy``, or ``-|A|``."""
-        te = self.config.target_entropy
+        """``config.critic.target_entropy``, or ``-|A|``."""
+        te = self.config.critic.target_entropy
         return -float(self.action_dim) if te is None else te
 
     @property
@@ -80,17 +80,24 @@ class AgentSpec:
     def actor(self) -> nets.Actor:
         """The tanh-Gaussian policy head."""
         c = self.config
-        return nets.Actor(c.hidden_dims, self.action_dim, c.log_std_min, c.log_std_max)
+        return nets.Actor(
+            c.critic.hidden_dims, self.action_dim, c.critic.log_std_min, c.critic.log_std_max
+        )
 
     @property
     def critic(self) -> nets.Critic:
         """The twin soft Q-functions."""
-        return nets.Critic(self.config.hidden_dims)
+        return nets.Critic(self.config.critic.hidden_dims)
 
     def gaussian_head(self, out_dim: int) -> nets.GaussianHead:
         """A transition/reward model head with ``out_dim`` Gaussian outputs."""
         c = self.config
-        return nets.GaussianHead(c.model_hidden_dims, out_dim, c.log_var_min, c.log_var_max)
+        return nets.GaussianHead(
+            c.representation.model_hidden_dims,
+            out_dim,
+            c.encoder.log_var_min,
+            c.encoder.log_var_max,
+        )
 
 
 @flax.struct.dataclass
@@ -117,8 +124,8 @@ def make_optimizer(
 
 
 def _optimizers(config: SACConfig):
-    network = make_optimizer(config.lr, config.weight_decay, config.grad_clip)
-    return network, network, optax.adam(config.temperature_lr)
+    network = make_optimizer(config.optim.lr, config.optim.weight_decay, config.optim.grad_clip)
+    return network, network, optax.adam(config.optim.temperature_lr)
 
 
 def _typed_key(key: jax.Array) -> jax.Array:
@@ -142,18 +149,18 @@ def _aux_inputs(spec: AgentSpec) -> dict[str, tuple[Any, tuple[jax.Array, ...]]]
         spec.config,
         spec.action_dim,
         spec.latent_size,
-        spec.config.latent_dim,
+        spec.config.encoder.latent_dim,
         spec.num_modalities,
     )
     if c.objective == "pad":
-        inverse = nets.InverseDynamics(c.model_hidden_dims, a)
+        inverse = nets.InverseDynamics(c.representation.model_hidden_dims, a)
         return {"inverse": (inverse, (jnp.zeros((1, dz)), jnp.zeros((1, dz))))}
     if c.objective in ("deepmdp", "dbc"):
         za = (jnp.zeros((1, dz + a)),)
         return {"transition": (spec.gaussian_head(dz), za), "reward": (spec.gaussian_head(1), za)}
     if c.objective == "mvdeepmdp":
         per_mod = nets.PerModalityGaussianHead(
-            m, c.model_hidden_dims, d, c.log_var_min, c.log_var_max
+            m, c.representation.model_hidden_dims, d, c.encoder.log_var_min, c.encoder.log_var_max
         )
         return {
             "modality_transition": (per_mod, (jnp.zeros((1, m, d + a)),)),
@@ -199,7 +206,7 @@ def init(
         "aux": aux,
     }
     critic_opt, actor_opt, alpha_opt = _optimizers(config)
-    log_alpha = jnp.log(jnp.asarray(config.init_temperature, jnp.float32))
+    log_alpha = jnp.log(jnp.asarray(config.critic.init_temperature, jnp.float32))
     return TrainState(
         params=params,
         # Copies, not aliases: callers donate the whole state.
@@ -246,7 +253,7 @@ def augment_images(config: SACConfig, fn, key: jax.Array, obs: Mapping[str, jax.
 
 
 def _shift(config: SACConfig):
-    return functools.partial(augment.random_shift, pad=config.image_pad)
+    return functools.partial(augment.random_shift, pad=config.representation.image_pad)
 
 
 def _views(config: SACConfig, key: jax.Array, batch: Batch) -> tuple[list, list, list[float]]:
@@ -260,7 +267,7 @@ def _views(config: SACConfig, key: jax.Array, batch: Batch) -> tuple[list, list,
     """
     obs, next_obs = batch["obs"], batch["next_obs"]
     if config.objective == "drq":
-        k = config.num_augmentations
+        k = config.representation.num_augmentations
         keys = jax.random.split(key, 2 * k)
         obs_views = [augment_images(config, _shift(config), keys[i], obs) for i in range(k)]
         next_views = [
@@ -272,7 +279,11 @@ def _views(config: SACConfig, key: jax.Array, batch: Batch) -> tuple[list, list,
         shifted = augment_images(config, _shift(config), key_obs, obs)
         convolved = augment_images(config, augment.random_conv, key_conv, shifted)
         next_shifted = augment_images(config, _shift(config), key_next, next_obs)
-        return [shifted, convolved], [next_shifted], [config.svea_alpha, config.svea_beta]
+        return (
+            [shifted, convolved],
+            [next_shifted],
+            [config.representation.svea_alpha, config.representation.svea_beta],
+        )
     return [obs], [next_obs], [1.0]
 
 
@@ -327,8 +338,8 @@ def _mvdeepmdp_terms(
         reward_dist=(r_mod[0][..., 0], r_mod[1][..., 0]),
         joint_reward_dist=(r_joint[0][..., 0], r_joint[1][..., 0]),
         mask=enc.mask,
-        beta=spec.config.beta,
-        kl_balance=spec.config.kl_balance,
+        beta=spec.config.representation.beta,
+        kl_balance=spec.config.representation.kl_balance,
     )
 
 
@@ -371,7 +382,7 @@ def representation_loss(
                 next_mean,
                 jnp.exp(0.5 * next_log_var),
                 perm,
-                spec.config.discount,
+                spec.config.critic.discount,
             )
             loss = loss + terms["bisim"]
         return loss, terms
@@ -402,7 +413,7 @@ def _critic_side_loss(
     spec, c = state.spec, state.spec.config
     b = batch["action"].shape[0]
     keys = jax.random.split(key, 7)
-    mask = sample_modality_mask(keys[0], b, spec.num_modalities, c.modality_dropout)
+    mask = sample_modality_mask(keys[0], b, spec.num_modalities, c.representation.modality_dropout)
     obs_views, next_views, weights = _views(c, keys[1], batch)
     tile = lambda x, n: jnp.concatenate([x] * n, axis=0)  # noqa: E731
     n_next, n_obs = len(next_views), len(obs_views)
@@ -419,7 +430,9 @@ def _critic_side_loss(
     )
     alpha = jnp.exp(state.log_alpha)
     reward, discount = tile(batch["reward"], n_next), tile(batch["discount"], n_next)
-    target = losses.soft_td_target(reward, discount, next_q, next_log_prob, alpha, c.discount)
+    target = losses.soft_td_target(
+        reward, discount, next_q, next_log_prob, alpha, c.critic.discount
+    )
     target = jnp.mean(target.reshape(n_next, b), axis=0)  # DrQ: average over the K views
     # Q loss over the observation views.
     enc = _encode(spec, trainable["encoder"], _stack(obs_views), tile(mask, n_obs), keys[5])
@@ -437,7 +450,10 @@ def _critic_side_loss(
         "target_q": jnp.mean(target),
         **{f"rep/{k}": v for k, v in rep_terms.items()},
     }
-    return q_loss + c.rep_coef * rep_loss, (metrics, jax.lax.stop_gradient(enc.latent[:b]))
+    return q_loss + c.representation.rep_coef * rep_loss, (
+        metrics,
+        jax.lax.stop_gradient(enc.latent[:b]),
+    )
 
 
 def update(state: TrainState, batch: Batch) -> tuple[TrainState, Metrics]:
@@ -489,7 +505,7 @@ def update(state: TrainState, batch: Batch) -> tuple[TrainState, Metrics]:
     }
     new_state = state.replace(
         params=params,
-        target_params=losses.polyak_update(state.target_params, online, c.tau),
+        target_params=losses.polyak_update(state.target_params, online, c.critic.tau),
         critic_opt_state=critic_opt_state,
         actor_opt_state=actor_opt_state,
         log_alpha=optax.apply_updates(state.log_alpha, alpha_update),
@@ -544,7 +560,7 @@ def init_pad_adaptation(state: TrainState) -> Any:
         raise ValueError(
             f"PAD adaptation needs objective='pad'; got {state.spec.config.objective!r}"
         )
-    return optax.adam(state.spec.config.pad_lr).init(state.params["encoder"])
+    return optax.adam(state.spec.config.representation.pad_lr).init(state.params["encoder"])
 
 
 def pad_adapt(
@@ -576,7 +592,7 @@ def pad_adapt(
     """
     spec, c = state.spec, state.spec.config
     e = action.shape[0]
-    n = c.pad_batch_size if any(k == "image" for _, k in spec.modalities) else 1
+    n = c.representation.pad_batch_size if any(k == "image" for _, k in spec.modalities) else 1
     key_obs, key_next, key_enc = jax.random.split(key, 3)
     tile = lambda tree: jax.tree.map(lambda x: jnp.concatenate([x] * n, 0), dict(tree))  # noqa: E731
     obs_aug = augment_images(c, _shift(c), key_obs, tile(obs))
@@ -590,7 +606,7 @@ def pad_adapt(
         return losses.inverse_dynamics_loss(pred, jnp.concatenate([action] * n, 0))
 
     loss, grads = jax.value_and_grad(loss_fn)(state.params["encoder"])
-    updates, opt_state = optax.adam(c.pad_lr).update(grads, opt_state)
+    updates, opt_state = optax.adam(c.representation.pad_lr).update(grads, opt_state)
     encoder = optax.apply_updates(state.params["encoder"], updates)
     return (
         state.replace(params={**state.params, "encoder": encoder}),

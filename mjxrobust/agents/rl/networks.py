@@ -75,7 +75,7 @@ def modality_names(config: SACConfig, obs: Mapping[str, Any]) -> tuple[tuple[str
             raise ValueError(f"state key {key!r} not in obs (keys {sorted(obs)})")
         if len(obs[key].shape) != 1:
             raise ValueError(f"obs[{key!r}] must be a vector [D]; got {obs[key].shape}")
-    if config.state_fusion == "concat" and config.state_keys:
+    if config.encoder.state_fusion == "concat" and config.state_keys:
         names.append(("state", "state"))
     else:
         names += [(key, "state") for key in config.state_keys]
@@ -93,7 +93,7 @@ def modality_inputs(config: SACConfig, obs: Mapping[str, jax.Array]) -> list[jax
 
     Returns:
       Images ``[..., H, W, 3]`` (dtype kept) and state vectors ``[..., D]`` float32
-      (symlog-ed when ``config.symlog``).
+      (symlog-ed when ``config.encoder.symlog``).
     """
     inputs = []
     for key in config.image_keys:
@@ -101,9 +101,9 @@ def modality_inputs(config: SACConfig, obs: Mapping[str, jax.Array]) -> list[jax
             frames = obs[key]
             inputs += [frames[..., c, :, :, :] for c in range(frames.shape[-4])]
     states = [obs[key].astype(jnp.float32) for key in config.state_keys]
-    if config.symlog:
+    if config.encoder.symlog:
         states = [symlog(s) for s in states]
-    if config.state_fusion == "concat" and states:
+    if config.encoder.state_fusion == "concat" and states:
         states = [jnp.concatenate(states, axis=-1)]
     return inputs + states
 
@@ -238,30 +238,30 @@ class ModalityEncoders(nn.Module):
           ``(mean, log_var, weight_logits)``: ``[B, M, D]`` each; the logits are
           ``[B, M (+1 with prior_expert), D]`` for gPoE and None otherwise.
         """
-        c, d = self.config, self.config.latent_dim
+        c, d = self.config, self.config.encoder.latent_dim
         features = []
         for i, (x, kind) in enumerate(zip(inputs, self.kinds, strict=True)):
             if kind == "image":
                 conv = ConvEncoder(
-                    filters=c.cnn_filters,
-                    strides=c.cnn_strides,
+                    filters=c.encoder.cnn_filters,
+                    strides=c.encoder.cnn_strides,
                     norm="layer",
-                    dtype=precision.compute_dtype(c.compute_dtype),
+                    dtype=precision.compute_dtype(c.encoder.compute_dtype),
                     name=f"cnn{i}",
                 )
                 features.append(conv(x))
             else:
-                features.append(DenseStack(c.encoder_hidden_dims, name=f"mlp{i}")(x))
+                features.append(DenseStack(c.encoder.hidden_dims, name=f"mlp{i}")(x))
         means, log_vars = [], []
         for i, f in enumerate(features):
             mean, raw = jnp.split(nn.Dense(2 * d, name=f"gaussian{i}")(f), 2, axis=-1)
             means.append(mean)
-            log_vars.append(soft_clamp(raw, c.log_var_min, c.log_var_max))
+            log_vars.append(soft_clamp(raw, c.encoder.log_var_min, c.encoder.log_var_max))
         logits = None
-        if c.fusion == "gpoe":
+        if c.encoder.fusion == "gpoe":
             present = (mask > 0).astype(jnp.float32)
             shared = jnp.concatenate([f * present[:, i, None] for i, f in enumerate(features)], -1)
-            num = len(features) + int(c.prior_expert)
+            num = len(features) + int(c.encoder.prior_expert)
             logits = nn.Dense(num * d, name="gpoe_weights")(shared)
             logits = logits.reshape(*logits.shape[:-1], num, d)
         return jnp.stack(means, -2), jnp.stack(log_vars, -2), logits
@@ -285,7 +285,7 @@ class Encoding:
 
 def fused_dim(config: SACConfig, num_modalities: int) -> int:
     """Dz, the actor/critic latent size: ``M D`` for concat, ``D`` for PoE and gPoE."""
-    return config.latent_dim * (num_modalities if config.fusion == "concat" else 1)
+    return config.encoder.latent_dim * (num_modalities if config.encoder.fusion == "concat" else 1)
 
 
 def fuse(
@@ -300,16 +300,16 @@ def fuse(
     concat: the masked experts side by side (a missing one is mean 0, log-var 0,
     the prior); poe: MVDeepMDP Eq. 2-3; gpoe: Eq. 5-6 (``poe`` module).
     """
-    if config.fusion == "concat":
+    if config.encoder.fusion == "concat":
         present = (mask > 0)[..., None]
         flat = (*mean.shape[:-2], -1)
         return (
             jnp.where(present, mean, 0.0).reshape(flat),
             jnp.where(present, log_var, 0.0).reshape(flat),
         )
-    if config.fusion == "poe":
-        return poe.product_of_experts(mean, log_var, mask, prior_expert=config.prior_expert)
-    if config.prior_expert:
+    if config.encoder.fusion == "poe":
+        return poe.product_of_experts(mean, log_var, mask, prior_expert=config.encoder.prior_expert)
+    if config.encoder.prior_expert:
         mean, log_var, mask = poe.append_prior_expert(mean, log_var, mask)
     return poe.generalized_product_of_experts(mean, log_var, weight_logits, mask)
 
@@ -333,7 +333,7 @@ def encode(
       mask: ``[B, M]`` modality presence.
       key: key of the reparameterised samples (per-modality and joint).
       sample: latent = joint sample (True) or joint mean (False); None:
-        ``config.sample_latent``.
+        ``config.encoder.sample_latent``.
 
     Returns:
       The ``Encoding``.
@@ -342,7 +342,7 @@ def encode(
     key_mod, key_joint = jax.random.split(key)
     samples = poe.sample_diag_gaussian(key_mod, mean, log_var)
     fused_mean, fused_log_var = fuse(config, mean, log_var, logits, mask)
-    use_sample = config.sample_latent if sample is None else sample
+    use_sample = config.encoder.sample_latent if sample is None else sample
     if use_sample:
         latent = poe.sample_diag_gaussian(key_joint, fused_mean, fused_log_var)
     else:

@@ -73,7 +73,7 @@ def init_run_state(env: Env, config: SACConfig, key: jax.Array) -> RunState:
     """
     config.validate()
     key_agent, key_env, key_run = jax.random.split(key, 3)
-    env_state = _reset(env, jax.random.split(key_env, config.num_envs))
+    env_state = _reset(env, jax.random.split(key_env, config.replay.num_envs))
     obs = jax.tree.map(lambda x: x[0], as_obs_dict(env_state.obs))
     agent = learner.init(config, obs, env.action_size, key_agent)
     transition = {
@@ -83,12 +83,12 @@ def init_run_state(env: Env, config: SACConfig, key: jax.Array) -> RunState:
         "discount": jnp.zeros((), jnp.float32),
         "next_obs": obs,
     }
-    e = config.num_envs
+    e = config.replay.num_envs
     return RunState(
         # Copies: an env may return one array in two places (e.g. obs and pipeline state),
         # and a jitted chunk that donates the run state must not see a buffer twice.
         agent=jax.tree.map(jnp.copy, agent),
-        buffer=replay.init_replay(transition, config.replay_capacity),
+        buffer=replay.init_replay(transition, config.replay.replay_capacity),
         env_state=jax.tree.map(jnp.copy, env_state),
         episode_step=jnp.zeros((e,), jnp.int32),
         episode_return=jnp.zeros((e,), jnp.float32),
@@ -108,15 +108,15 @@ def _collect(env: Env, config: SACConfig, run: RunState, key: jax.Array):
     """Steps the E envs once; returns (transitions, next env state, episode bookkeeping)."""
     key_policy, key_random, key_reset = jax.random.split(key, 3)
     obs = as_obs_dict(run.env_state.obs)
-    e, a = config.num_envs, env.action_size
+    e, a = config.replay.num_envs, env.action_size
     policy_action = learner.act(run.agent, obs, key_policy)
     random_action = jax.random.uniform(key_random, (e, a), minval=-1.0, maxval=1.0)
-    warmup = run.buffer.size < config.learning_starts
+    warmup = run.buffer.size < config.replay.learning_starts
     action = jnp.where(warmup, random_action, policy_action)
     stepped = jax.vmap(env.step)(run.env_state, action)
     episode_step = run.episode_step + 1
     terminated = stepped.done > 0
-    truncated = episode_step >= config.episode_length
+    truncated = episode_step >= config.replay.episode_length
     if "truncation" in stepped.info:
         truncated = truncated | (stepped.info["truncation"] > 0)
     done = terminated | truncated
@@ -151,12 +151,12 @@ def _updates(config: SACConfig, agent: learner.TrainState, buffer: replay.Replay
 
     def update_body(agent, _):
         key_batch, key_agent = jax.random.split(agent.key)
-        batch = replay.sample(buffer, key_batch, config.batch_size)
+        batch = replay.sample(buffer, key_batch, config.replay.batch_size)
         return learner.update(agent.replace(key=key_agent), batch)
 
-    if config.updates_per_step == 1:  # no loop: XLA:CPU is slow on convolutions in loops
+    if config.replay.updates_per_step == 1:  # no loop: XLA:CPU is slow on convolutions in loops
         return update_body(agent, None)
-    agent, metrics = jax.lax.scan(update_body, agent, length=config.updates_per_step)
+    agent, metrics = jax.lax.scan(update_body, agent, length=config.replay.updates_per_step)
     return agent, jax.tree.map(lambda m: jnp.mean(m, 0), metrics)
 
 
@@ -183,8 +183,8 @@ def make_train_step(
             env, config, run, key_collect
         )
         buffer = replay.insert(run.buffer, transition)
-        updating = buffer.size >= config.learning_starts
-        if config.updates_per_step > 0:
+        updating = buffer.size >= config.replay.learning_starts
+        if config.replay.updates_per_step > 0:
             zero_metrics = jax.tree.map(
                 jnp.zeros_like, jax.eval_shape(lambda: _updates(config, run.agent, buffer)[1])
             )
@@ -201,7 +201,7 @@ def make_train_step(
             env_state=env_state,
             episode_step=episode_step,
             episode_return=episode_return,
-            env_steps=run.env_steps + config.num_envs,
+            env_steps=run.env_steps + config.replay.num_envs,
             key=key_run,
         )
         metrics = {**metrics, **{f"collect/{k}": v for k, v in finished.items()}}

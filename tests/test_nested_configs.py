@@ -1,6 +1,6 @@
-"""The imitation policy's nested config: its sections, the flat names of earlier runs,
-the migration of their ``config.json`` and ``resolve``, which fills in the sizes the env
-fixes and refuses a preset value that contradicts them."""
+"""The policy and agent configs in sections: the flat names of earlier runs, the
+migration of their ``config.json``, and ``resolve``, which fills in the imitation
+policy's sizes that the env fixes and refuses a preset value that contradicts them."""
 
 from __future__ import annotations
 
@@ -13,21 +13,25 @@ import types
 import pytest
 import tyro
 
-from lab import imitation, rundir, runs
+from lab import imitation, rl, rundir, runs
 from lab.configs import imitation as configs
+from lab.configs import rl as rl_configs
 from mjxrobust import configtree
 from mjxrobust.agents.imitation import config as policy_lib
 from mjxrobust.agents.imitation import learner
+from mjxrobust.agents.rl import config as agent_lib
 
 # ``config.json`` of a smoke run (``python -m train.imitation smoke``) written before the
 # policy's fields moved into sections: every policy field at one level.
 FLAT_RUN = pathlib.Path(__file__).parent / "data" / "flat-smoke-run" / "config.json"
+# The same of ``python -m train.rl rl-smoke``.
+FLAT_RL_RUN = pathlib.Path(__file__).parent / "data" / "flat-rl-smoke-run" / "config.json"
 
 
-def _old_run_dir(tmp_path: pathlib.Path) -> pathlib.Path:
-    run = tmp_path / "smoke"
+def _old_run_dir(tmp_path: pathlib.Path, config: pathlib.Path = FLAT_RUN) -> pathlib.Path:
+    run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
-    shutil.copy(FLAT_RUN, run / "config.json")
+    shutil.copy(config, run / "config.json")
     return run
 
 
@@ -156,3 +160,37 @@ def test_nested_flags_on_the_command_line():
 def test_upgrade_leaves_todays_layout_alone(smoke_resolved):
     today = rundir.as_json(smoke_resolved)
     assert rundir.upgrade(configs.ExperimentConfig, today) == today
+
+
+def test_the_agent_config_keeps_every_flat_field_of_an_old_rl_run():
+    flat = json.loads(FLAT_RL_RUN.read_text())["agent"]
+    names = configtree.flat_names(agent_lib.SACConfig)
+    assert set(flat) == set(names) and configtree.count_leaves(agent_lib.SACConfig) == 44
+    # Two flat names of hidden layers, now in two sections.
+    assert names["encoder_hidden_dims"] == ("encoder", "hidden_dims")
+    assert names["hidden_dims"] == ("critic", "hidden_dims")
+    a = agent_lib.tiny_config("none", num_envs=3, encoder_hidden_dims=(5,), hidden_dims=(7,))
+    assert (a.replay.num_envs, a.encoder.hidden_dims, a.critic.hidden_dims) == (3, (5,), (7,))
+
+
+def test_an_old_flat_rl_run_loads_as_the_preset_and_resumes(tmp_path):
+    run = _old_run_dir(tmp_path, FLAT_RL_RUN)
+    cfg = rl.load_config(run)
+    assert cfg == dataclasses.replace(rl_configs.rl_smoke(), run_dir=pathlib.Path("runs/rl-smoke"))
+    assert cfg.agent.encoder.fusion == "gpoe" and cfg.agent.replay.num_envs == 4
+    rl.prepare_run_dir(dataclasses.replace(cfg, run_dir=run), write=False)  # resumes
+    other = dataclasses.replace(cfg, run_dir=run, agent=cfg.agent.replace(lr=1e-3))
+    with pytest.raises(ValueError, match=r"agent.optim.lr: 0.0003 in the run, 0.001 now"):
+        rl.prepare_run_dir(other, write=False)
+
+
+def test_nested_agent_flags_on_the_command_line():
+    cfg = tyro.cli(
+        rl_configs.ExperimentConfig,
+        default=rl_configs.rl_smoke(),
+        args=["--agent.replay.num-envs", "2", "--agent.encoder.fusion", "poe",
+              "--agent.encoder.hidden-dims", "8", "8"],
+    )  # fmt: skip
+    a = cfg.agent
+    assert (a.replay.num_envs, a.encoder.fusion, a.encoder.hidden_dims) == (2, "poe", (8, 8))
+    assert a.critic.hidden_dims == rl_configs.rl_smoke().agent.critic.hidden_dims
