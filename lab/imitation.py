@@ -373,11 +373,11 @@ def resolve(cfg: ExperimentConfig) -> tuple[ExperimentConfig, list]:
 def train(cfg: ExperimentConfig, progress: bool = True) -> dict[str, Any]:
     """Trains (or resumes) the experiment, evaluates it and writes the report."""
     cfg.validate()
-    cfg, envs = resolve(cfg)
     check_counts(cfg)
     check_schedule(cfg)
     if cfg.multitask:
         per_task_batch_size(cfg.train.batch_size, len(cfg.task_names))
+    cfg, envs = resolve(cfg)
     runs = cfg.seed_runs()
     run_dirs = [prepare_run_dir(c, write=False) for c in runs]
     with rundir.lock_all(run_dirs):

@@ -24,7 +24,7 @@ from envs.pusht.geometry import COVERAGE_METHOD
 from lab import collect as collect_lib
 from lab import imitation, rundir
 from lab.configs.imitation import PRESETS, EvalConfig, TrainConfig
-from mjxrobust import fileio
+from mjxrobust import configtree, fileio
 from mjxrobust.agents.imitation import learner
 from mjxrobust.checkpoint import Checkpointer
 from mjxrobust.data import StoreError, StoreWriter, save_store
@@ -83,8 +83,9 @@ def _cfg(demos, run_dir, steps, **train):
 
 
 def _replace(cfg, section, **fields):
+    """``cfg`` with fields of one section replaced (the policy's by their flat names)."""
     return dataclasses.replace(
-        cfg, **{section: dataclasses.replace(getattr(cfg, section), **fields)}
+        cfg, **{section: configtree.replace(getattr(cfg, section), **fields)}
     )
 
 
