@@ -598,7 +598,9 @@ def test_rendered_observation_shapes_and_views():
     @jax.jit
     def reset_and_seg(key):  # one compile for both
         s = env.reset(key)
-        return s, render_lib.render(env.model, s.pipeline_state, env.cameras, s.info["variation"]).seg
+        return s, render_lib.render(
+            env.model, s.pipeline_state, env.cameras, s.info["variation"]
+        ).seg
 
     s, seg = reset_and_seg(jax.random.key(1))
     assert env.observation_size["rgb"] == (2, 16, 16, 3)
