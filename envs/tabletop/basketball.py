@@ -23,10 +23,16 @@ hinge about world z from the table origin, heavily damped (the base of
 ``CloseLaptopLid`` does the same), so the randomly placed hoop is in ``qpos``.
 
 Collision: the ball touches the table, the gripper (hand box and pads) and the
-ring and net capsules; nothing else collides with the hoop (``contype``
-``HOOP_BIT``, ``conaffinity`` 0; the ball's ``conaffinity`` has the bit), and the
-backboard and post are visual. So the task adds ``1 + 3 + 2 RING_SEGMENTS``
-colliding pairs, all the ball's, to the gripper-table pairs of every scene.
+ring and net capsules (``contype`` ``HOOP_BIT``; the ball's ``conaffinity`` has
+the bit). The hoop stops the arm as RLBench's respondable hoop does
+(``basket_ball_hoop_respondable``, Colosseum's ``recv_obj_size`` target): the ring
+touches the gripper (hand box and pads), the backboard and post (``contype`` 0, so
+not the ball, as before) the gripper and the wrist (``robot.fixture_conaffinity``);
+the net, inside the ring and below it, meets only fingers that came through the
+ring and is left to the ball. So the task adds ``1 + 3 + 2 RING_SEGMENTS`` pairs of
+the ball and ``3 RING_SEGMENTS + 2 x 5`` of the arm to the gripper-table pairs of
+every scene. With ``fixture_collisions`` off the hoop touches the ball only and the
+board and post are visual (the setting before the hoop stopped the arm).
 
 Grasping in MJX: with MuJoCo's default contact softness the closed fingers
 (25 N each) press 4 mm into the ball and it creeps down out of the pads within
@@ -117,6 +123,8 @@ class BasketballInHoop:
       max_yaw: hoop yaw ~ U(-max_yaw, max_yaw), radians (the board stays behind
         the ring as the robot sees it).
       ball_rgb, hoop_rgb, board_rgb: colours (RLBench's ball is orange).
+      fixture_collisions: the hoop stops the gripper and the wrist (module doc); off,
+        it touches the ball only.
     """
 
     ball_radius: float = 0.025
@@ -139,6 +147,7 @@ class BasketballInHoop:
     ball_rgb: tuple[float, float, float] = (0.9, 0.45, 0.1)
     hoop_rgb: tuple[float, float, float] = (0.8, 0.1, 0.1)
     board_rgb: tuple[float, float, float] = (0.92, 0.92, 0.95)
+    fixture_collisions: bool = True
 
     name: ClassVar[str] = "basketball_in_hoop"
     # The Colosseum's object colour targets
@@ -230,9 +239,14 @@ class BasketballInHoop:
         )
 
     def _hoop_geoms(self) -> str:
-        """Ring and net capsules (colliding with the ball only), board and post (visual)."""
+        """Ring, net, board and post: colliding with the ball and the arm (module doc)."""
         big_r, z, d, t = self._corner_radius(), self.ring_height, self.net_depth, self.tube_radius
-        collide = f'contype="{HOOP_BIT}" conaffinity="0" group="0" condim="3" material="hoop"'
+        ring = robot.fixture_conaffinity(self.fixture_collisions, wrist=False)
+        collide = f'contype="{HOOP_BIT}" conaffinity="{ring}" group="0" condim="3" material="hoop"'
+        net = f'contype="{HOOP_BIT}" conaffinity="0" group="0" condim="3" material="hoop"'
+        # Board and post: the arm's only (visual in the old setting).
+        arm = robot.fixture_conaffinity(self.fixture_collisions)
+        board = f'conaffinity="{arm}" group="0" condim="3" ' if arm else ""
         angles = (np.arange(RING_SEGMENTS) + 0.5) * 2 * np.pi / RING_SEGMENTS
         corners = np.stack([big_r * np.cos(angles), big_r * np.sin(angles)], -1)
         out = []
@@ -245,18 +259,18 @@ class BasketballInHoop:
         for i in range(RING_SEGMENTS):
             out.append(
                 f'<geom name="{NET_GEOMS[i]}" type="capsule" size="{self.net_radius:.6g}" '
-                f'fromto="{robot.fmt(*corners[i], z, 0, 0, z - d)}" mass="0.005" {collide}/>'
+                f'fromto="{robot.fmt(*corners[i], z, 0, 0, z - d)}" mass="0.005" {net}/>'
             )
         # Backboard and post behind the ring (+x of the hoop frame), away from the robot.
         bx = big_r + 0.02
         out.append(
             f'<geom name="{BOARD}" type="box" size="{robot.fmt(0.006, 0.11, 0.08)}" '
-            f'pos="{robot.fmt(bx, 0, z + 0.05)}" mass="0.2" material="{BOARD}"/>'
+            f'pos="{robot.fmt(bx, 0, z + 0.05)}" mass="0.2" {board}material="{BOARD}"/>'
         )
         out.append(
             f'<geom name="{POST}" type="capsule" size="0.012" '
             f'fromto="{robot.fmt(bx + 0.02, 0, 0, bx + 0.02, 0, z + 0.1)}" mass="0.5" '
-            f'material="{BOARD}"/>'
+            f'{board}material="{BOARD}"/>'
         )
         return "\n  ".join(out)
 

@@ -23,9 +23,12 @@ while the gripper leans on the lid. Then the lid angle ``theta`` from shut (0) o
 a hinge about the box's y axis, opening upwards and over the back edge.
 
 Collision: the lid plate and one hidden box spanning the container's hull
-(group 3, which the cameras do not see) collide with the gripper only
-(``contype`` 0, ``conaffinity`` 2 against the hand's ``contype`` 2): 2 geoms x the
-gripper's 3, six pairs, where five colliding walls would make eighteen. The
+(group 3, which the cameras do not see) collide with the arm only, as RLBench's
+respondable box does: the gripper and the wrist (``contype`` 0, ``conaffinity``
+``robot.fixture_conaffinity``): 2 geoms x the gripper's 3 and the wrist's 2, ten
+pairs, where five colliding walls would make twenty-five. With
+``fixture_collisions`` off they touch the gripper only (six pairs, the setting
+before the box stopped the wrist). The
 walls, floor and lip are visual. A lid-on-wall or box-on-table contact would
 add pairs to every MJX step without changing anything: the box cannot fall (no
 z joint) and the lid's shut stop is its joint limit at 0.
@@ -106,6 +109,8 @@ class CloseBox:
         (RLBench's ``JointCondition`` threshold, 2.6): a lid angle below
         ``open_angle - travel``.
       box_rgb, lid_rgb: colours.
+      fixture_collisions: lid and hull stop the wrist as well as the gripper (module doc);
+        off, the gripper only.
     """
 
     box_half: tuple[float, float, float] = (0.065, 0.085, 0.04)
@@ -123,6 +128,7 @@ class CloseBox:
     travel: float = 2.6
     box_rgb: tuple[float, float, float] = (0.16, 0.34, 0.62)
     lid_rgb: tuple[float, float, float] = (0.42, 0.62, 0.86)
+    fixture_collisions: bool = True
 
     name: ClassVar[str] = "close_box"
     # The Colosseum's object colour targets (colosseum/assets/configs/close_box.yaml,
@@ -199,7 +205,8 @@ class CloseBox:
         hx, hy, hz = self.box_half
         L, t, d = self.lid_length, self.lid_thickness, self.box_damping
         lip_t = self.wall  # the lip is as thick as a wall, flush with the front wall
-        collide = 'contype="0" conaffinity="2" condim="3" friction="0.5 0.005 0.0001"'
+        arm = robot.GRIPPER_BIT | robot.fixture_conaffinity(self.fixture_collisions)
+        collide = f'contype="0" conaffinity="{arm}" condim="3" friction="0.5 0.005 0.0001"'
         lid_inertia = (
             self.lid_mass
             / 12

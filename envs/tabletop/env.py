@@ -82,6 +82,9 @@ class TabletopConfig:
       episode_steps: control steps per episode (time limit).
       variation: the task's variation (module doc) for every episode; -1 draws one per
         episode. Only for tasks with variations.
+      fixture_collisions: the task's fixtures (hoop, grill, rack, goal, box, laptop,
+        chest) stop the gripper and the wrist, as RLBench's respondable fixtures do; off,
+        the setting before (a task with a ``fixture_collisions`` field; others ignore it).
     """
 
     task: str = tasks.SlideBlockToTarget.name
@@ -93,6 +96,7 @@ class TabletopConfig:
     control_dt: float = 0.05
     episode_steps: int = 150
     variation: int = -1
+    fixture_collisions: bool = True
 
     def validate(self) -> None:
         """Raises ValueError on settings that cannot work."""
@@ -166,6 +170,8 @@ class Tabletop(Env):
         self.num_variations = getattr(self.task, "num_variations", 0)
         if self.num_variations:
             self.task = dataclasses.replace(self.task, variation=c.variation)
+        if "fixture_collisions" in getattr(self.task, "__dataclass_fields__", {}):
+            self.task = dataclasses.replace(self.task, fixture_collisions=c.fixture_collisions)
         self.task.validate()
         self.instruction = self.task.instruction
         per_variation = (

@@ -27,11 +27,14 @@ joints and a hinge about world z from the table origin, heavily damped (as the
 grill of ``MeatOnGrill``), so the randomly placed rack is in ``qpos``.
 
 Collision: the grip bar touches the table and the gripper (hand box and pads);
-the arms touch the rails only (``contype`` 0, ``conaffinity`` ``RACK_BIT``);
-nothing else collides with the rack (its rails' ``contype`` is ``RACK_BIT``,
-``conaffinity`` 0), and the frame and posts are visual. So the task adds ``1 + 3``
-pairs of the grip bar and ``2 x 2`` of the arms to the gripper-table pairs of
-every scene.
+the arms touch the rails only (``contype`` 0, ``conaffinity`` ``RACK_BIT``); the
+rails (``contype`` ``RACK_BIT``) stop the arm as RLBench's respondable rack does,
+touching the gripper and the wrist (``robot.fixture_conaffinity``). The posts,
+under the rails' ends and below the hand whenever it holds the hook over a rail,
+and the frame are visual. So the task adds ``1 + 3`` pairs of the grip bar,
+``2 x 2`` of the arms and ``2 x 5`` of the arm to the gripper-table pairs of every
+scene. With ``fixture_collisions`` off the rails touch the hanger's arms only (the
+setting before the rack stopped the arm).
 
 Grasping in MJX: the grip bar has ``MeatOnGrill``'s stiffer, harder contact
 (``hanger_solref``, ``hanger_solimp``, weighted by ``solmix``), which holds it
@@ -124,6 +127,8 @@ class MoveHanger:
       max_offset: the hanger starts U(-max_offset, max_offset) along the first rail
         from its middle, metres.
       hanger_rgb, rack_rgb: colours.
+      fixture_collisions: the rails stop the gripper and the wrist (module doc); off,
+        they touch the hanger's arms only.
     """
 
     hook_radius: float = 0.005
@@ -150,6 +155,7 @@ class MoveHanger:
     max_offset: float = 0.03
     hanger_rgb: tuple[float, float, float] = (0.2, 0.35, 0.8)
     rack_rgb: tuple[float, float, float] = (0.6, 0.45, 0.3)
+    fixture_collisions: bool = True
 
     name: ClassVar[str] = "move_hanger"
     # The Colosseum's object colour targets (colosseum/assets/configs/move_hanger.yaml,
@@ -292,15 +298,16 @@ class MoveHanger:
         return "\n  ".join(out)
 
     def _rack_geoms(self) -> str:
-        """The rails (colliding with the hanger only) along the rack's y at x = -+gap/2,
-        and a post under each rail end (visual)."""
+        """The rails (colliding with the hanger's arms and the arm) along the rack's y at
+        x = -+gap/2, and a post under each rail end (visual)."""
         r, half, z, g = self.rail_radius, self.rail_half_length, self.rail_height, self.rail_gap
+        arm = robot.fixture_conaffinity(self.fixture_collisions)
         out = []
         for i, x in enumerate((-g / 2, g / 2)):
             out.append(
                 f'<geom name="{RAILS[i]}" type="capsule" size="{r:.6g}" '
                 f'fromto="{robot.fmt(x, -half, z, x, half, z)}" mass="0.1" '
-                f'contype="{RACK_BIT}" conaffinity="0" group="0" condim="3" '
+                f'contype="{RACK_BIT}" conaffinity="{arm}" group="0" condim="3" '
                 f'friction="0.8 0.005 0.0001" material="{RACK}"/>'
             )
             for j, y in enumerate((-half, half)):

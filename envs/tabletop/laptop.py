@@ -21,8 +21,10 @@ they are heavily damped, so the base stays where the layout put it even when
 the gripper leans on the lid. Then the lid angle ``theta`` from closed (0) on a
 hinge about the base's y axis, opening upwards and over the back edge.
 
-Collision: lid and base collide with the gripper only (``contype`` 0,
-``conaffinity`` 2 against the hand's ``contype`` 2). A lid-on-base or base-on-table
+Collision: lid and base collide with the arm only, as RLBench's respondable
+laptop does: the gripper and the wrist (``contype`` 0, ``conaffinity``
+``robot.fixture_conaffinity``), 2 x 5 pairs; with ``fixture_collisions`` off the
+gripper only (2 x 3, the setting before the laptop stopped the wrist). A lid-on-base or base-on-table
 contact would add box-box and box-plane pairs to every MJX step without
 changing anything: the base cannot fall (no z joint) and the lid's closed
 stop is its joint limit at 0.
@@ -96,6 +98,8 @@ class CloseLaptopLid:
         (RLBench's ``JointCondition`` threshold, 1.79): a lid angle below
         ``open_angle - travel`` (6.3 deg with the defaults).
       base_rgb, lid_rgb: colours.
+      fixture_collisions: lid and base stop the wrist as well as the gripper (module doc);
+        off, the gripper only.
     """
 
     base_half: tuple[float, float, float] = (0.06, 0.1, 0.01)
@@ -112,6 +116,7 @@ class CloseLaptopLid:
     travel: float = 1.79
     base_rgb: tuple[float, float, float] = (0.25, 0.25, 0.28)
     lid_rgb: tuple[float, float, float] = (0.6, 0.62, 0.66)
+    fixture_collisions: bool = True
 
     name: ClassVar[str] = "close_laptop_lid"
     # The Colosseum's object colour targets (colosseum/assets/configs/close_laptop_lid.yaml,
@@ -158,7 +163,8 @@ class CloseLaptopLid:
         hx, hy, hz = self.base_half
         L, t = self.lid_length, self.lid_thickness
         d = self.base_damping
-        collide = 'contype="0" conaffinity="2" condim="3" friction="0.5 0.005 0.0001"'
+        arm = robot.GRIPPER_BIT | robot.fixture_conaffinity(self.fixture_collisions)
+        collide = f'contype="0" conaffinity="{arm}" condim="3" friction="0.5 0.005 0.0001"'
         return f"""
 <body name="{BASE}" pos="0 0 0">
   <joint name="{BASE_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>

@@ -31,11 +31,16 @@ the hoop of ``BasketballInHoop``), so the randomly placed grill is in ``qpos``;
 last the variation index.
 
 Collision: each meat touches the table, the gripper (hand box and pads), the
-grate, a hidden box (geom group 3) whose top is the bars' top, and the other
-meat; nothing else collides with the grill (``contype`` ``GRILL_BIT``,
-``conaffinity`` 0; the meats' ``conaffinity`` has the bit), and the bars, firebox
-and lid are visual. So the task adds ``2 x (1 + 3 + 1) + 1`` colliding pairs, all
-the meats', to the gripper-table pairs of every scene.
+grate, a hidden box (geom group 3) whose top is the bars' top (``contype``
+``GRILL_BIT``; the meats' ``conaffinity`` has the bit), and the other meat; the
+bars are visual. The grill stops the arm as RLBench's respondable grill does
+(``robot.fixture_conaffinity``): the grate and the firebox touch the gripper
+(hand box and pads), the lid, standing above the wrist's lowest point, the gripper
+and the wrist; firebox and lid have ``contype`` 0, so the meats do not touch them
+(as before). So the task adds ``2 x (1 + 3 + 1) + 1`` pairs of the meats and
+``2 x 3 + 5`` of the arm to the gripper-table pairs of every scene. With
+``fixture_collisions`` off the grate touches the meats only and the firebox and lid
+are visual (the setting before the grill stopped the arm).
 
 Grasping in MJX: with MuJoCo's default contact softness a grasped object creeps
 down between the closed pads (``BasketballInHoop``'s attribute doc has the
@@ -142,6 +147,8 @@ class MeatOnGrill:
       max_yaw: grill yaw ~ U(-max_yaw, max_yaw), radians (the lid stays behind the
         grate as the robot sees it).
       meat_rgb, chicken_rgb, bar_rgb, grill_rgb: colours (``meat_rgb`` the steak's).
+      fixture_collisions: the grill stops the gripper and the wrist (module doc); off,
+        its grate touches the meats only.
     """
 
     variation: int = -1
@@ -170,6 +177,7 @@ class MeatOnGrill:
     chicken_rgb: tuple[float, float, float] = (0.85, 0.62, 0.35)
     bar_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
     grill_rgb: tuple[float, float, float] = (0.12, 0.12, 0.13)
+    fixture_collisions: bool = True
 
     name: ClassVar[str] = "meat_on_grill"
     # The Colosseum's object colour targets (colosseum/assets/configs/meat_on_grill.yaml,
@@ -308,12 +316,18 @@ class MeatOnGrill:
         )
 
     def _grill_geoms(self) -> str:
-        """The grate (hidden, colliding with the meat only), bars, firebox and lid (visual)."""
+        """The grate (hidden), firebox and lid, colliding with the meats and the arm
+        (module doc), and the bars (visual)."""
         (gx, gy), h, r = self.grate_half, self.grate_height, self.bar_radius
         t = 0.005  # half thickness of the grate box
+        low = robot.fixture_conaffinity(self.fixture_collisions, wrist=False)
+        tall = robot.fixture_conaffinity(self.fixture_collisions)
+        # Firebox and lid: the arm's only (visual in the old setting).
+        firebox = f'conaffinity="{low}" group="0" condim="3" ' if low else ""
+        lid = f'conaffinity="{tall}" group="0" condim="3" ' if tall else ""
         out = [
             f'<geom name="{GRATE}" type="box" size="{robot.fmt(gx, gy, t)}" '
-            f'pos="{robot.fmt(0, 0, h - t)}" mass="0.2" contype="{GRILL_BIT}" conaffinity="0" '
+            f'pos="{robot.fmt(0, 0, h - t)}" mass="0.2" contype="{GRILL_BIT}" conaffinity="{low}" '
             f'group="3" condim="3" friction="0.8 0.005 0.0001" rgba="0 0 0 0"/>'
         ]
         for i, x in enumerate(-gx + (np.arange(NUM_BARS) + 0.5) * 2 * gx / NUM_BARS):
@@ -325,7 +339,7 @@ class MeatOnGrill:
         (bx, by), top = self.firebox_half(), h - 2 * r
         out.append(
             f'<geom name="{FIREBOX}" type="box" size="{robot.fmt(bx, by, top / 2)}" '
-            f'pos="{robot.fmt(0, 0, top / 2)}" mass="1" material="{GRILL}"/>'
+            f'pos="{robot.fmt(0, 0, top / 2)}" mass="1" {firebox}material="{GRILL}"/>'
         )
         # The open lid stands on the firebox's back edge (+x, away from the robot),
         # leaning back by lid_tilt (turned about the grill's y axis).
@@ -334,7 +348,7 @@ class MeatOnGrill:
         out.append(
             f'<geom name="{LID}" type="box" size="{robot.fmt(0.004, by, half)}" '
             f'pos="{robot.fmt(*centre)}" quat="{robot.fmt(np.cos(tilt / 2), 0, np.sin(tilt / 2), 0)}" '
-            f'mass="0.3" material="{GRILL}"/>'
+            f'mass="0.3" {lid}material="{GRILL}"/>'
         )
         return "\n  ".join(out)
 

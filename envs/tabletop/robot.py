@@ -17,12 +17,16 @@ on the body's z axis, so ``panda_fk_dh`` (matrix products) and MuJoCo's
 kinematics (``mjx.kinematics``) are two independent computations of one pose.
 
 Geometry is primitive only (capsules and boxes; no meshes, and no cylinders, which
-``mjx.ray`` does not intersect, so cameras would not see them). Only the hand
-box and the finger pads collide (``contype`` 2, ``conaffinity`` 1); the arm links,
-joint housings and the mount are visual (``contype = conaffinity = 0``), so a
-scene's contact count grows with gripper geoms x objects only. Collision bits:
-world and objects use ``contype = conaffinity = 1``, so the gripper touches the
-table and objects but never itself. Geom groups: 0 colliding, 1 visual only.
+``mjx.ray`` does not intersect, so cameras would not see them). The hand box and
+the finger pads collide (``contype`` 2, ``conaffinity`` 1) with the table, the
+objects and the fixtures; two hidden wrist capsules on links 6 and 7 (``contype``
+``ARM_BIT``, ``conaffinity`` 0) with the fixtures only; the other arm links, joint
+housings and the mount are visual (``contype = conaffinity = 0``), so a scene's
+contact count grows with gripper geoms x objects plus (gripper and wrist geoms) x
+fixture geoms. Collision bits: world and objects use ``contype = conaffinity =
+1``, so the gripper touches the table and objects but never itself; a fixture's
+conaffinity has ``fixture_conaffinity(True)``. Geom groups: 0 colliding, 1 visual
+only, 3 hidden collision geoms.
 
 Actuation: position actuators on the 7 arm joints (kp 4500 / 2000 N m/rad and
 armature 0.1, the values of MuJoCo Menagerie's Panda; joint damping near critical)
@@ -95,6 +99,25 @@ WRIST_CAMERA = "wrist"
 COLLISION_GEOMS = ("panda_hand_collision", "panda_leftfinger_pad", "panda_rightfinger_pad")
 # The contype of COLLISION_GEOMS: an object whose conaffinity has it touches the gripper.
 GRIPPER_BIT = 2
+# Hidden capsules (geom group 3) around the wrist, links 6 and 7: the arm's links that
+# reach down to the tasks' fixtures (hoop, grill, rack, box, laptop, chest) when the
+# TCP is near the table; the elbow and upper arm stay above them. Their lowest point is
+# about 5 cm above the TCP, 6 cm above the table when the fingertips touch it, and they
+# stick out 2.5 cm beyond the hand box across the fingers: a fixture part taller than
+# that, which the arm can come down beside, stops them. Their contype is ARM_BIT and
+# their conaffinity 0, so they touch only a geom whose conaffinity has ARM_BIT (a
+# fixture's, ``fixture_conaffinity``): not the table, objects or each other.
+WRIST_COLLISION_GEOMS = ("panda_link6_collision", "panda_link7_collision")
+ARM_BIT = 32
+WRIST_RADIUS = 0.05  # m, covers the link 6 and 7 housings (0.045 m)
+
+
+def fixture_conaffinity(collide: bool, wrist: bool = True) -> int:
+    """The conaffinity bits that make a fixture geom stop the arm: the gripper's
+    (hand box and pads) and, with ``wrist``, the wrist's (``WRIST_COLLISION_GEOMS``; for
+    parts tall enough to meet it); 0 with ``collide`` off (a fixture that touches the
+    task's objects only, the setting before fixtures stopped the arm)."""
+    return (GRIPPER_BIT | (ARM_BIT if wrist else 0)) if collide else 0
 
 
 # -- kinematics reference ---------------------------------------------------------------
@@ -179,6 +202,17 @@ def _link_visuals(i: int, child: np.ndarray) -> str:
                 f'fromto="{fmt(*p0, *p1)}" material="panda_white"/>'
             )
     return "\n".join(out)
+
+
+def _wrist_collision(i: int, child: np.ndarray) -> str:
+    """Link ``i``'s (6 or 7) hidden collision capsule: from the hinge's housing to the
+    next joint (link 6, across the 0.088 m offset) or to the flange (link 7)."""
+    start = np.zeros(3) if i == 6 else np.array([0.0, 0.0, -0.035])
+    return (
+        f'<geom name="{WRIST_COLLISION_GEOMS[i - 6]}" type="capsule" size="{WRIST_RADIUS:g}" '
+        f'fromto="{fmt(*start, *child)}" contype="{ARM_BIT}" conaffinity="0" group="3" '
+        'rgba="0 0 0 0" friction="1 0.005 0.0001"/>'
+    )
 
 
 def _inertial(mass: float, com: np.ndarray) -> str:
@@ -268,6 +302,8 @@ def robot_mjcf(base_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RobotM
                 f'damping="{ARM_DAMPING[i - 1]:g}" armature="0.1"/>\n'
                 f"{_link_visuals(i, child)}\n"
             )
+            if i in (6, 7):
+                body += _wrist_collision(i, child) + "\n"
             if i == 7:
                 body += (
                     f'<site name="{FLANGE_SITE}" pos="0 0 {FLANGE_D}" size="0.005" group="3"/>\n'
