@@ -19,6 +19,10 @@ its device time down by stage, module, primitive and kernel (``eval/bench_profil
 ``params`` counts the total and learnable parameters of imitation presets
 (shapes only), for comparison with DINOv2-DP's Table I.
 
+``pairs`` counts, per tabletop task, the geom pairs MJX checks for contact every
+step, the contacts and constraint rows they make, with the fixtures stopping the
+arm and without (``TabletopConfig.fixture_collisions``).
+
 ``env`` measures, on the current default device, for every pair of env count
 and resolution asked for:
 
@@ -29,9 +33,11 @@ and resolution asked for:
   bare ``mjx.ray`` casts (the rest is normals, textures and shading).
 
 Each figure is the best of ``--repeats`` timed calls of one jitted function,
-after a warm-up call that compiles it. Example::
+after a warm-up call that compiles it. A tabletop env's results also carry its
+contact counts (``contact_counts``). Example::
 
     python -m eval.bench env --env pusht --num-envs 1024 4096 --resolution 64 96
+    python -m eval.bench env --env meat_on_grill --no-fixture-collisions  # the old setting
 """
 
 from __future__ import annotations
@@ -74,6 +80,8 @@ class EnvBench:
         the renderer's cost when a variation puts the spare geoms in view.
       textures: cameras that draw procedural textures (``render.Cameras.textures``),
         the renderer's cost when a variation textures geoms; by default they draw flat.
+      fixture_collisions: a tabletop task's fixtures stop the arm
+        (``TabletopConfig.fixture_collisions``); off, the setting before, to time both.
     """
 
     env: str = "pusht"
@@ -85,15 +93,47 @@ class EnvBench:
     skip_render: bool = False
     show_groups: tuple[int, ...] = ()
     textures: bool = False
+    fixture_collisions: bool = True
+
+
+def env_overrides(name: str, fixture_collisions: bool = True) -> dict[str, Any]:
+    """Config overrides of env ``name`` for the bench: ``fixture_collisions`` where its
+    config has the field (the tabletop tasks), else none; turning it off for an env
+    without it is an error, not a silent no-op."""
+    fields = {f.name for f in dataclasses.fields(registry.spec(name).config_cls)}
+    if "fixture_collisions" in fields:
+        return {"fixture_collisions": fixture_collisions}
+    if not fixture_collisions:
+        raise ValueError(f"--no-fixture-collisions: env {name!r} has no fixture collisions")
+    return {}
+
+
+def contact_counts(mj_model: Any) -> dict[str, int]:
+    """What a model's contact detection costs MJX every step: the geom pairs that pass
+    its contype / conaffinity and body filters (``collision_driver.geom_pairs``, which
+    ``mjx.collision`` runs each step), the contacts they make (each pair's collision
+    function emits a fixed number) and the constraint rows of ``mjx.make_data``."""
+    from mujoco.mjx._src import collision_driver  # the filter MJX itself applies
+
+    d = mjx.make_data(mj_model)
+    return {
+        "geom_pairs": sum(1 for _ in collision_driver.geom_pairs(mj_model)),
+        "contacts": int(d._impl.ncon),
+        "constraint_rows": int(d._impl.nefc),
+    }
 
 
 def rendering_env(
-    name: str, res: int, show_groups: Sequence[int] = (), textures: bool = False
+    name: str,
+    res: int,
+    show_groups: Sequence[int] = (),
+    textures: bool = False,
+    overrides: dict[str, Any] | None = None,
 ) -> Any:
     """The rendering env ``name`` at ``res`` px whose cameras also see ``show_groups``
     and, with ``textures``, draw procedural textures: built once per resolution and
-    shared by the three renderer measurements."""
-    env = registry.make(name, render=True, height=res, width=res)
+    shared by the three renderer measurements. ``overrides``: more config fields."""
+    env = registry.make(name, render=True, height=res, width=res, **(overrides or {}))
     if show_groups:
         env.cameras = render_lib.show_groups(env.cameras, show_groups)
     if textures:
@@ -137,9 +177,11 @@ def _stepper(env: Any, num_envs: int, steps: int) -> Callable[[], Any]:
     return lambda: run(state, key)
 
 
-def bench_physics(name: str, num_envs: int, steps: int, repeats: int) -> dict[str, float]:
-    """Env and MJX physics steps/s with rendering off."""
-    env = registry.make(name, render=False)
+def bench_physics(
+    name: str, num_envs: int, steps: int, repeats: int, overrides: dict[str, Any] | None = None
+) -> dict[str, float]:
+    """Env and MJX physics steps/s with rendering off; ``overrides``: config fields."""
+    env = registry.make(name, render=False, **(overrides or {}))
     compile_s, best = _time(_stepper(env, num_envs, steps), repeats)
     env_steps = num_envs * steps / best
     return {
@@ -223,13 +265,20 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
         "steps": cfg.steps,
         "runs": [],
     }
+    overrides = env_overrides(cfg.env, cfg.fixture_collisions)
+    if overrides:
+        results["fixture_collisions"] = cfg.fixture_collisions
+        results["contact_counts"] = contact_counts(
+            registry.make(cfg.env, render=False, **overrides).mj_model
+        )
     for n in cfg.num_envs:
-        run = {"num_envs": n, "physics": bench_physics(cfg.env, n, cfg.steps, cfg.repeats)}
+        physics = bench_physics(cfg.env, n, cfg.steps, cfg.repeats, overrides)
+        run = {"num_envs": n, "physics": physics}
         results_lib.record(cfg.out, results, run)
         if cfg.skip_render:
             continue
         for res in cfg.resolution:
-            env = rendering_env(cfg.env, res, cfg.show_groups, cfg.textures)
+            env = rendering_env(cfg.env, res, cfg.show_groups, cfg.textures, overrides)
             run = {
                 "num_envs": n,
                 "resolution": res,
@@ -240,6 +289,47 @@ def run_env_bench(cfg: EnvBench) -> dict[str, Any]:
                 "ray_only": bench_ray_only(env, n, cfg.repeats),
             }
             results_lib.record(cfg.out, results, run)
+    return results
+
+
+@dataclasses.dataclass(frozen=True)
+class PairsBench:
+    """Contact pairs per tabletop task with the fixtures stopping the arm and without.
+
+    Attributes:
+      tasks: registered tabletop task names; empty: the ten Colosseum tasks.
+      out: JSON file to write; a Markdown table goes beside it (``.md``).
+    """
+
+    tasks: tuple[str, ...] = ()
+    out: pathlib.Path = pathlib.Path("bench_results/pairs.json")
+
+
+def run_pairs_bench(cfg: PairsBench) -> dict[str, Any]:
+    """``contact_counts`` of every task of ``cfg`` in both settings; writes the JSON and
+    a Markdown table (before -> after per column)."""
+    from envs.tabletop import tasks as tabletop_tasks
+
+    names = cfg.tasks or tuple(n for n, t in tabletop_tasks.TASKS.items() if isinstance(t, type))
+    rows = []
+    for name in names:
+        env_overrides(name)  # refuses an env without the setting
+        counts = {
+            key: contact_counts(registry.make(name, render=False, fixture_collisions=on).mj_model)
+            for key, on in (("before", False), ("after", True))
+        }
+        rows.append({"task": name, **counts})
+    results = {"benchmark": "pairs", "runs": rows}
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    cfg.out.write_text(json.dumps(results, indent=2) + "\n")
+    keys = ("geom_pairs", "contacts", "constraint_rows")
+    lines = ["| task | " + " | ".join(k.replace("_", " ") for k in keys) + " |",
+             "| --- |" + " --- |" * len(keys)]  # fmt: skip
+    for r in rows:
+        cells = [f"{r['before'][k]} -> {r['after'][k]}" for k in keys]
+        lines.append(f"| {r['task']} | " + " | ".join(cells) + " |")
+    cfg.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
     return results
 
 
@@ -329,6 +419,7 @@ def main() -> None:
             "env": EnvBench,
             "eval": EvalBench,
             "outside": OutsideBench,
+            "pairs": PairsBench,
             "params": ParamsBench,
             "profile": ProfileBench,
             "sac": SacBench,
@@ -336,6 +427,7 @@ def main() -> None:
         }  # fmt: skip
     )
     run = {EvalBench: run_eval_bench, TrainBench: run_train_bench, ParamsBench: run_params_bench,
+           PairsBench: run_pairs_bench,
            SacBench: run_sac_bench, EnvBench: run_env_bench,
            ProfileBench: run_profile_bench, OutsideBench: run_outside_bench}[type(cfg)]  # fmt: skip
     with cli.error_tail():

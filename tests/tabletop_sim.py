@@ -9,6 +9,7 @@ module compiles this once (``conftest.py`` keeps a module on one pytest-xdist wo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from types import SimpleNamespace
 
@@ -18,7 +19,7 @@ import mujoco
 import numpy as np
 
 from envs.tabletop import libero_scene
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop, TabletopConfig, build_mj_model
 
 
 def libero_sim(task: str, seed: int, num_envs: int = 3) -> tuple:
@@ -113,3 +114,10 @@ def colliding_pairs(m: mujoco.MjModel) -> set[tuple[str, str]]:
         for j in range(i + 1, m.ngeom)
         if ((ct[i] & ca[j]) or (ct[j] & ca[i])) and body[i] != body[j]
     }
+
+
+def fixtures_off(env: Tabletop) -> mujoco.MjModel:
+    """``env``'s MuJoCo model with its task's fixtures touching its objects only
+    (``fixture_collisions`` off): the pairs a task module's collision test describes;
+    ``test_tabletop_fixtures.py`` checks what the setting adds."""
+    return build_mj_model(dataclasses.replace(env.task, fixture_collisions=False))

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout, fixtures_off
 
 from envs.tabletop import basketball, robot
 from envs.tabletop import expert as tabletop_expert
@@ -113,7 +113,7 @@ def test_ring_and_net_geometry_in_mujoco(sim):
 
 
 def test_colliding_pairs(sim):
-    m = sim.env.mj_model
+    m = fixtures_off(sim.env)
 
     pairs = colliding_pairs(m)
     ball = basketball.BALL

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import expert_rollout
+from tabletop_sim import expert_rollout, fixtures_off
 
 from envs.tabletop import box, robot
 
@@ -89,7 +89,7 @@ def test_object_pose_is_the_simulated_lid_edge(sim):
 
 
 def test_only_lid_and_hull_collide_with_the_gripper_and_the_hull_is_hidden(sim):
-    m = sim.env.mj_model
+    m = fixtures_off(sim.env)
     box_body = m.body(box.BOX).id
     lid_body = m.body(box.LID).id
     geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in (box_body, lid_body)]

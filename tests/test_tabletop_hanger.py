@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout, fixtures_off
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import hanger, robot
@@ -138,7 +138,7 @@ def test_rack_and_hanger_geometry_in_mujoco(sim):
 
 
 def test_colliding_pairs(sim):
-    m = sim.env.mj_model
+    m = fixtures_off(sim.env)
 
     pairs = colliding_pairs(m)
 

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout
+from tabletop_sim import colliding_pairs, expert_rollout, fixtures_off
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import meat, robot
@@ -149,7 +149,7 @@ def test_grill_geometry_in_mujoco(sim):
 
 
 def test_colliding_pairs(sim):
-    m = sim.env.mj_model
+    m = fixtures_off(sim.env)
 
     pairs = colliding_pairs(m)
     for name, other in ((meat.CHICKEN, meat.STEAK), (meat.STEAK, meat.CHICKEN)):

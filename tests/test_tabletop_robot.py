@@ -140,9 +140,16 @@ def test_only_gripper_geoms_collide(sim):
     robot_geoms = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == robot_root]
     assert len(robot_geoms) > 10  # links, housings, hand, fingers
     colliding = {m.geom(g).name for g in robot_geoms if m.geom_contype[g] or m.geom_conaffinity[g]}
-    assert colliding == {"panda_hand_collision", "panda_leftfinger_pad", "panda_rightfinger_pad"}
+    assert colliding == set(robot.COLLISION_GEOMS) | set(robot.WRIST_COLLISION_GEOMS)
+    # The wrist capsules are hidden and meet only a fixture's conaffinity (ARM_BIT): not
+    # the table's, the gripper's or each other's.
+    wrist = [m.geom(n).id for n in robot.WRIST_COLLISION_GEOMS]
+    assert all(m.geom_group[w] == 3 and m.geom_conaffinity[w] == 0 for w in wrist)
+    assert all(
+        m.geom_contype[w] & m.geom_conaffinity[g] == 0 for w in wrist for g in range(m.ngeom)
+    )
     # The gripper meets world geoms (contype 1) but not itself: contype 2 vs conaffinity 1.
-    pads = [m.geom(n).id for n in colliding]
+    pads = [m.geom(n).id for n in robot.COLLISION_GEOMS]
     assert all((m.geom_contype[a] & m.geom_conaffinity[b]) == 0 for a in pads for b in pads)
     table = m.geom("table").id
     assert all(m.geom_conaffinity[p] & m.geom_contype[table] for p in pads)
