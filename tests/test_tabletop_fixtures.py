@@ -1,8 +1,9 @@
 """Fixtures that stop the arm (``fixture_collisions``): the pairs each setting adds, and
-the gripper driven down onto the grill's grate, which stops on it with the setting on
-and passes through with it off. (Pressed onto the hoop's 5 mm ring or the rack's 6 mm
-rail the closed pads slip off the round rod sideways, pushing the damped fixture
-aside, in either setting: ``docs/tabletop.md``.)
+the gripper driven down onto the grill's grate, the hoop's ring and the rack's rail at
+the env controller's speeds, which stops on them with the setting on and passes
+through with it off. (Driven at the joint servos' own speed, several times faster, the
+closed pads tunnel through the 5-6 mm ring and rail within one soft-contact time
+constant; the grate's box holds: ``docs/tabletop.md``.)
 
 The drive runs in MuJoCo C on the env's own MJCF: the contype / conaffinity filter is
 the one MJX applies (``mjx._src.collision_driver.geom_pairs`` mirrors it), and C steps
@@ -108,8 +109,18 @@ def _ik(m: mujoco.MjModel, target: np.ndarray, yaw: float) -> np.ndarray:
     return d.qpos[:7].copy()
 
 
-# task -> (fixture geom to press on, its top above its centre).
-DRIVES = {meat.MeatOnGrill.name: (meat.GRATE, 0.005)}
+SPEED = 0.1  # m/s, the fingertips' descent
+# task -> (fixture geom to press on, its top above its centre): the grill's grate, the
+# hoop's ring, the rack's rail.
+DRIVES = {
+    meat.MeatOnGrill.name: (meat.GRATE, 0.005),
+    # the ring segment nearest the robot, away from the backboard
+    basketball.BasketballInHoop.name: (
+        basketball.RING_GEOMS[2],
+        basketball.BasketballInHoop().tube_radius,
+    ),
+    hanger.MoveHanger.name: (hanger.RAILS[1], hanger.MoveHanger().rail_radius),  # the free one
+}
 
 
 def _drive_down(name: str, on: bool, depth: float = 0.03, seconds: float = 1.5) -> float:
@@ -131,9 +142,13 @@ def _drive_down(name: str, on: bool, depth: float = 0.03, seconds: float = 1.5) 
     above = _ik(m, centre + np.array([0.0, 0.0, half + 0.03 + tip]), yaw)
     below = _ik(m, centre + np.array([0.0, 0.0, half - depth + tip]), yaw)
     d.qpos[:7], d.qpos[7:9] = above, 0.0
-    d.ctrl[:7], d.ctrl[7:9] = below, 0.0
+    d.ctrl[7:9] = 0.0
     mujoco.mj_forward(m, d)
-    for _ in range(int(seconds / m.opt.timestep)):
+    # The joint targets move from above to below at about SPEED (the env's controller
+    # moves the TCP at most 0.2 m/s), then stay.
+    ramp = (0.03 + depth) / SPEED
+    for k in range(int(seconds / m.opt.timestep)):
+        d.ctrl[:7] = above + (below - above) * min(1.0, k * m.opt.timestep / ramp)
         mujoco.mj_step(m, d)
     return centre[2] + half - _fingertip_low(m, d)
 
