@@ -172,3 +172,33 @@ def test_gripper_stops_on_fixture(name):
     assert on < 0.006, on
     off = _drive_down(name, on=False)
     assert off > 0.025, off
+
+
+# -- the bench's counts and flag ----------------------------------------------------------
+
+
+def test_bench_contact_counts_follow_the_filter():
+    """``eval.bench.contact_counts`` (MJX's own pair list) against the contype /
+    conaffinity filter applied here by hand, in both settings; its contacts sum each
+    pair's collision function's fixed count (1 capsule-capsule, 2 capsule-box, 4 box-box)."""
+    from eval import bench
+
+    name = hanger.MoveHanger.name
+    for on in (False, True):
+        m = _model(name, on)
+        counts = bench.contact_counts(m)
+        assert counts["geom_pairs"] == len(colliding_pairs(m))
+    before, after = (bench.contact_counts(_model(name, on)) for on in (False, True))
+    # Two rails (capsules) x the hand box and two pads (capsule-box, 2 contacts each) and
+    # x the two wrist capsules (capsule-capsule, 1 each): 10 pairs, 16 contacts.
+    assert after["geom_pairs"] - before["geom_pairs"] == 10
+    assert after["contacts"] - before["contacts"] == 6 * 2 + 4 * 1
+
+
+def test_bench_fixture_flag():
+    from eval import bench
+
+    assert bench.env_overrides("meat_on_grill", False) == {"fixture_collisions": False}
+    assert bench.env_overrides("pusht") == {}
+    with pytest.raises(ValueError, match="no-fixture-collisions"):
+        bench.env_overrides("pusht", False)
