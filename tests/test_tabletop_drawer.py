@@ -97,7 +97,7 @@ def test_object_pose_is_the_simulated_handle(which):
 
 
 def test_every_handle_and_the_hull_collide_and_the_hull_is_hidden():
-    task = drawer.OpenDrawer(fixture_collisions=False)  # the wrist's pairs: test_tabletop_fixtures
+    task = drawer.OpenDrawer()
     m = build_mj_model(task)
     chest = {m.body(drawer.CHEST).id} | {m.body(drawer.drawer_body(k)).id for k in drawer.DRAWERS}
     geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in chest]

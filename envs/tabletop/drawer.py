@@ -24,13 +24,9 @@ a little dry friction so a drawer stays where it was left; last the episode's
 variation index (0 bottom, 1 middle, 2 top).
 
 Collision: the three handles and one hidden box spanning the carcass (group 3,
-which the cameras do not see) collide with the gripper (``contype`` 0,
+which the cameras do not see) collide with the gripper only (``contype`` 0,
 ``conaffinity`` 2 against the hand's ``contype`` 2): 4 geoms x the gripper's 3,
-twelve pairs (nine capsule-box, three box-box); the hull also stops the wrist, as
-RLBench's respondable chest does (``robot.fixture_conaffinity``), two
-capsule-box pairs more; the handles, which only the fingers reach into, do not.
-With ``fixture_collisions`` off the hull touches the gripper only (twelve pairs,
-the setting before the chest stopped the wrist). Fronts, trays and carcass panels
+twelve pairs (nine capsule-box, three box-box). Fronts, trays and carcass panels
 are visual; a drawer's stops are its joint limits, so a drawer-on-chest contact
 would only add pairs to every MJX step.
 
@@ -126,8 +122,6 @@ class OpenDrawer:
       region_y: (min, max) world y of the chest centre, metres.
       max_yaw: chest yaw ~ U(-max_yaw, max_yaw), radians.
       chest_rgb, front_rgb, handle_rgb: colours.
-      fixture_collisions: the hull stop the wrist as well as the gripper (module doc);
-        off, the gripper only.
     """
 
     variation: int = -1
@@ -148,7 +142,6 @@ class OpenDrawer:
     chest_rgb: tuple[float, float, float] = (0.55, 0.36, 0.2)
     front_rgb: tuple[float, float, float] = (0.72, 0.52, 0.32)
     handle_rgb: tuple[float, float, float] = (0.75, 0.75, 0.78)
-    fixture_collisions: bool = True
 
     name: ClassVar[str] = "open_drawer"
     # The Colosseum's object colour targets (colosseum/assets/configs/open_drawer.yaml,
@@ -308,7 +301,6 @@ class OpenDrawer:
         hx, hy, hz = self.chest_half
         d = self.chest_damping
         drawers = "".join(self._drawer_xml(k) for k in range(len(DRAWERS)))
-        hull = robot.GRIPPER_BIT | robot.fixture_conaffinity(self.fixture_collisions)
         return f"""
 <body name="{CHEST}" pos="0 0 0">
   <joint name="{CHEST_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" damping="{d:.6g}"/>
@@ -318,7 +310,7 @@ class OpenDrawer:
   <inertial pos="0 0 {hz:.6g}" mass="5" diaginertia="0.05 0.05 0.05"/>
 {self._carcass_xml()}
   <geom name="{HULL}" type="box" size="{robot.fmt(hx, hy, hz)}" pos="0 0 {hz:.6g}"
-        group="3" rgba="0 0 0 0" contype="0" conaffinity="{hull}" condim="3"
+        group="3" rgba="0 0 0 0" contype="0" conaffinity="2" condim="3"
         friction="0.5 0.005 0.0001"/>{drawers}
 </body>{variation_lib.body_xml()}"""
 

@@ -82,9 +82,9 @@ class TabletopConfig:
       episode_steps: control steps per episode (time limit).
       variation: the task's variation (module doc) for every episode; -1 draws one per
         episode. Only for tasks with variations.
-      fixture_collisions: the task's fixtures (hoop, grill, rack, goal, box, laptop,
-        chest) stop the gripper and the wrist, as RLBench's respondable fixtures do; off,
-        the setting before (a task with a ``fixture_collisions`` field; others ignore it).
+      fixture_collisions: the task's fixtures (hoop, grill, rack, goal, box, laptop)
+        stop the gripper and the wrist, as RLBench's respondable fixtures do; off, the
+        setting before (a task with a ``fixture_collisions`` field; others ignore it).
     """
 
     task: str = tasks.SlideBlockToTarget.name

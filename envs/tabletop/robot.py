@@ -100,7 +100,7 @@ COLLISION_GEOMS = ("panda_hand_collision", "panda_leftfinger_pad", "panda_rightf
 # The contype of COLLISION_GEOMS: an object whose conaffinity has it touches the gripper.
 GRIPPER_BIT = 2
 # Hidden capsules (geom group 3) around the wrist, links 6 and 7: the arm's links that
-# reach down to the tasks' fixtures (hoop, grill, rack, box, laptop, chest) when the
+# reach down to the tasks' fixtures (hoop, grill, rack, box, laptop) when the
 # TCP is near the table; the elbow and upper arm stay above them. Their lowest point is
 # about 5 cm above the TCP, 6 cm above the table when the fingertips touch it, and they
 # stick out 2.5 cm beyond the hand box across the fingers: a fixture part taller than
