@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from tabletop_sim import colliding_pairs
 
-from envs.tabletop import basketball, box, hanger, hockey, laptop, meat, robot, tasks
+from envs.tabletop import basketball, box, hanger, laptop, meat, robot, tasks
 from envs.tabletop.env import build_mj_model
 
 ARM = set(robot.COLLISION_GEOMS) | set(robot.WRIST_COLLISION_GEOMS)
@@ -35,7 +35,6 @@ FIXTURES = {
     ),
     meat.MeatOnGrill.name: ({meat.GRATE, meat.FIREBOX, meat.LID}, {meat.LID}),
     hanger.MoveHanger.name: (set(hanger.RAILS), set(hanger.RAILS)),
-    hockey.Hockey.name: ({n for n, _, _ in hockey.Hockey().wall_geoms()}, set()),
     box.CloseBox.name: ({box.LID, box.HULL}, {box.LID, box.HULL}),
     laptop.CloseLaptopLid.name: ({laptop.BASE, laptop.LID}, {laptop.BASE, laptop.LID}),
 }
@@ -63,11 +62,17 @@ def test_fixture_pairs(name):
 
 def test_tasks_without_fixtures_unchanged():
     """The tasks whose fixtures are flat patches on the table (slide_block_to_target's and
-    reach_and_drag's target), that have none (scoop_with_spatula), or whose chest meets
-    the gripper only (open_drawer: its expert's wrist would meet the chest's front,
-    docs/tabletop.md): the setting has no field there and their wrist capsules touch
-    nothing."""
-    names = ("slide_block_to_target", "reach_and_drag", "scoop_with_spatula", "open_drawer")
+    reach_and_drag's target), that have none (scoop_with_spatula), or whose experts would
+    meet their fixture (open_drawer's wrist the chest's front, hockey's leading pad the
+    goal's side wall; docs/tabletop.md): the setting has no field there and their wrist
+    capsules touch nothing."""
+    names = (
+        "slide_block_to_target",
+        "reach_and_drag",
+        "scoop_with_spatula",
+        "open_drawer",
+        "hockey",
+    )
     for name in names:
         task = tasks.make_task(name)
         assert "fixture_collisions" not in getattr(task, "__dataclass_fields__", {})

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from tabletop_sim import colliding_pairs, expert_rollout, fixtures_off
+from tabletop_sim import colliding_pairs, expert_rollout
 
 from envs.tabletop import hockey, robot
 
@@ -137,7 +137,7 @@ def test_ball_stick_and_goal_in_mujoco(sim):
 
 
 def test_colliding_pairs(sim):
-    m = fixtures_off(sim.env)
+    m = sim.env.mj_model
 
     pairs = colliding_pairs(m)
 

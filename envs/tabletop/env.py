@@ -82,7 +82,7 @@ class TabletopConfig:
       episode_steps: control steps per episode (time limit).
       variation: the task's variation (module doc) for every episode; -1 draws one per
         episode. Only for tasks with variations.
-      fixture_collisions: the task's fixtures (hoop, grill, rack, goal, box, laptop)
+      fixture_collisions: the task's fixtures (hoop, grill, rack, box, laptop)
         stop the gripper and the wrist, as RLBench's respondable fixtures do; off, the
         setting before (a task with a ``fixture_collisions`` field; others ignore it).
     """

@@ -26,12 +26,9 @@ Collision: the shaft touches the table, the gripper (hand box and pads) and the
 ball; the blade the table and the ball (``contype`` 4, ``conaffinity`` 1: the
 gripper's ``contype`` 2 misses it); the ball the table, the shaft, the blade and
 the goal's walls (``contype`` 0, ``conaffinity`` 5: never the gripper); the walls
-the ball (``contype`` 4) and, as RLBench's respondable goal does, the gripper
-(hand box and pads; ``conaffinity`` ``robot.fixture_conaffinity``; the 5 cm walls
-stay under the wrist's lowest point). The task adds ``1 + 3 + 1`` shaft pairs, 2
-blade pairs, the ball's table pair, 3 wall pairs of the ball and ``3 x 3`` of the
-gripper to the gripper-table pairs of every scene: 23 pairs in all. With ``fixture_collisions`` off the walls touch the ball only (the
-setting before the goal stopped the arm; 14 pairs).
+the ball only (``contype`` 4, ``conaffinity`` 0). The task adds ``1 + 3 + 1``
+shaft pairs, 2 blade pairs, the ball's table pair and 3 wall pairs to the
+gripper-table pairs of every scene: 14 pairs in all.
 
 Grasping: as ``ReachAndDrag``'s stick, the stick's geoms have a stiffer, harder
 contact than MuJoCo's default (``stick_solref``, ``stick_solimp``, weighted by
@@ -133,8 +130,6 @@ class Hockey:
       max_stick_yaw: stick yaw ~ +-pi/2 (the blade at +y or -y, either at random) +
         U(-max_stick_yaw, max_stick_yaw), radians.
       ball_rgb, stick_rgb, goal_rgb: colours.
-      fixture_collisions: the goal's walls stop the gripper (module doc); off, they
-        touch the ball only.
     """
 
     ball_radius: float = 0.02
@@ -166,7 +161,6 @@ class Hockey:
     ball_rgb: tuple[float, float, float] = (0.95, 0.45, 0.1)
     stick_rgb: tuple[float, float, float] = (0.55, 0.35, 0.2)
     goal_rgb: tuple[float, float, float] = (0.9, 0.9, 0.9)
-    fixture_collisions: bool = True
 
     name: ClassVar[str] = "hockey"
     # The Colosseum's object colour targets (colosseum/assets/configs/hockey.yaml,
@@ -318,10 +312,9 @@ class Hockey:
         blade_size = robot.fmt(
             self.blade_half_length, self.blade_half_thickness, self.blade_half_height()
         )
-        arm = robot.fixture_conaffinity(self.fixture_collisions, wrist=False)
         walls = "\n".join(
             f'  <geom name="{name}" type="box" size="{robot.fmt(*size)}" pos="{robot.fmt(*pos)}"'
-            f' mass="1" contype="4" conaffinity="{arm}" group="0" condim="3" material="{GOAL}"/>'
+            f' mass="1" contype="4" conaffinity="0" group="0" condim="3" material="{GOAL}"/>'
             for name, pos, size in self.wall_geoms()
         )
         return f"""
