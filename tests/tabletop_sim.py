@@ -9,6 +9,7 @@ module compiles this once (``conftest.py`` keeps a module on one pytest-xdist wo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from types import SimpleNamespace
 
@@ -18,7 +19,7 @@ import mujoco
 import numpy as np
 
 from envs.tabletop import libero_scene
-from envs.tabletop.env import Tabletop, TabletopConfig
+from envs.tabletop.env import Tabletop, TabletopConfig, build_mj_model
 
 
 def libero_sim(task: str, seed: int, num_envs: int = 3) -> tuple:
@@ -144,3 +145,8 @@ def check_whole_layout(
         world[:, has_yaw, 2], yaw[:, None] + pieces[None, has_yaw, 2], atol=1e-5
     )
     return np.concatenate([xy, yaw[:, None]], axis=1)
+def fixtures_off(env: Tabletop) -> mujoco.MjModel:
+    """``env``'s MuJoCo model with its task's fixtures touching its objects only
+    (``fixture_collisions`` off): the pairs a task module's collision test describes;
+    ``test_tabletop_fixtures.py`` checks what the setting adds."""
+    return build_mj_model(dataclasses.replace(env.task, fixture_collisions=False))
