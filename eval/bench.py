@@ -103,6 +103,7 @@ class EnvBench:
     show_groups: tuple[int, ...] = ()
     textures: bool = False
     physics: bool = False
+    fixture_collisions: bool = True
 
 
 def with_physics_factors(env: Any) -> Any:
@@ -130,7 +131,6 @@ def physics_factor_names(name: str) -> list[str]:
     from lab import suites
 
     return sorted(suites.COLOSSEUM_PHYSICS.get(name, {}))
-    fixture_collisions: bool = True
 
 
 def env_overrides(name: str, fixture_collisions: bool = True) -> dict[str, Any]:

@@ -145,6 +145,8 @@ def check_whole_layout(
         world[:, has_yaw, 2], yaw[:, None] + pieces[None, has_yaw, 2], atol=1e-5
     )
     return np.concatenate([xy, yaw[:, None]], axis=1)
+
+
 def fixtures_off(env: Tabletop) -> mujoco.MjModel:
     """``env``'s MuJoCo model with its task's fixtures touching its objects only
     (``fixture_collisions`` off): the pairs a task module's collision test describes;
