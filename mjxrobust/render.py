@@ -607,6 +607,10 @@ def render(
         raise ValueError(
             f"Cameras.rays_cam: expected shape {(num_cams, h, w, 3)}, got {cameras.rays_cam.shape}"
         )
+    if model.mat_rgba.shape[0] == 0:
+        # MJX's ray cast reads mat_rgba[geom_matid] for every geom, -1 included, which an
+        # empty table cannot give: one stand-in row (no geom names it) lets it trace.
+        model = model.replace(mat_rgba=jnp.zeros((1, 4), jnp.float32))
     pos, rot = _camera_poses(data, cameras, variation)
     data = data.replace(geom_xpos=data.geom_xpos + variation.geom_pos_offset)  # rendering only
     cam_fn = functools.partial(

@@ -696,3 +696,22 @@ def test_orthographic_and_cylinder_handling():
         render.make_cameras(mj_model, ["ortho"], 8, 8)
     with pytest.warns(UserWarning, match=r"geoms \[1\] are of type cylinder"):
         render.make_cameras(mj_model, ["persp"], 8, 8)
+
+
+def test_a_model_without_materials_renders():
+    """A model with no material at all renders (MJX's ray cast indexes an empty
+    ``mat_rgba`` with ``geom_matid`` -1 otherwise and fails to trace); the sphere in
+    front of the camera is hit at its near surface."""
+    xml = """<mujoco><worldbody>
+      <camera name="c" pos="0 -1 0.1" xyaxes="1 0 0 0 0 1"/>
+      <body pos="0 0 0.1"><freejoint/><geom type="sphere" size="0.05" rgba="1 0 0 1"/></body>
+    </worldbody></mujoco>"""
+    mj_model = mujoco.MjModel.from_xml_string(xml)
+    assert mj_model.nmat == 0
+    model = mjx.put_model(mj_model)
+    data = mjx.kinematics(model, mjx.make_data(model))
+    data = mjx.camlight(model, data)
+    cams = render.make_cameras(mj_model, ["c"], 5, 5)
+    frames = jax.jit(render.render)(model, data, cams, render.default_variation(mj_model, 1))
+    assert int(frames.seg[0, 2, 2]) == 0
+    np.testing.assert_allclose(float(frames.depth[0, 2, 2]), 0.95, atol=1e-4)
