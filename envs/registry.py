@@ -17,6 +17,7 @@ from envs.pusht import expert as pusht_expert
 from envs.tabletop import boxplace as tabletop_boxplace
 from envs.tabletop import env as tabletop_env
 from envs.tabletop import expert as tabletop_expert
+from envs.tabletop import libero_env as tabletop_libero_env
 from envs.tabletop import libero_scene as tabletop_libero_scene
 from envs.tabletop import tasks as tabletop_tasks
 
@@ -85,7 +86,7 @@ def _tabletop(task: Any, expert: Any) -> TaskSpec:
     )
 
 
-LIBERO_CONFIG = tabletop_libero_scene.make_config_cls()
+LIBERO_CONFIG = tabletop_libero_env.LiberoConfig
 
 TASKS: dict[str, TaskSpec] = {
     "insertion": TaskSpec(

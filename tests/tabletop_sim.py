@@ -18,14 +18,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.tabletop import libero_scene
+from envs.tabletop import libero_env
 from envs.tabletop.env import Tabletop, TabletopConfig, build_mj_model
 
 
 def libero_sim(task: str, seed: int, num_envs: int = 3) -> tuple:
     """``(env, reset, step, keys)``: the non-rendering LIBERO ``task`` env, its jitted
     batched reset and step, and ``num_envs`` episode keys from ``PRNGKey(seed)``."""
-    env = Tabletop(libero_scene.make_config_cls()(task=task, render=False))
+    env = Tabletop(libero_env.LiberoConfig(task=task, render=False))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
     return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), keys
 

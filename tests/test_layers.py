@@ -12,10 +12,6 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LAYER = {"mjxrobust": 0, "envs": 1, "lab": 2, "train": 3, "eval": 3}
-# Cycles that the envs' own code keeps on purpose: the tabletop env imports its tasks,
-# one of which builds its config class from the env's inside a function
-# (``envs/tabletop/libero_scene.py`` says why).
-KNOWN_CYCLES = [["envs.tabletop.env", "envs.tabletop.libero_scene", "envs.tabletop.tasks"]]
 
 
 def _module_name(path: pathlib.Path) -> str:
@@ -77,8 +73,7 @@ def test_the_layers_import_only_downwards_and_train_and_eval_not_each_other(grap
 
 
 def test_no_module_imports_itself_back(graph):
-    """No cycle (Tarjan's strongly connected components of more than one module) but
-    ``KNOWN_CYCLES``."""
+    """No cycle (Tarjan's strongly connected components of more than one module)."""
     index, low, stack, on, cycles = {}, {}, [], set(), []
 
     def visit(v):
@@ -105,8 +100,7 @@ def test_no_module_imports_itself_back(graph):
     for v in sorted(graph):
         if v not in index:
             visit(v)
-    new = [c for c in cycles if c not in KNOWN_CYCLES]
-    assert not new, f"import cycles: {new}"
+    assert not cycles, f"import cycles: {cycles}"
 
 
 def test_the_graph_reader_sees_lazy_and_relative_imports(tmp_path):

@@ -7,7 +7,7 @@ slow, the experts.
 
 One module fixture builds "open the top drawer and put the bowl inside" (no rendering)
 and compiles its batched reset and step once; another compiles the experts' rollouts
-once per scene (``ls.scene_groups``: four programs for the ten tasks).
+once per scene (``le.scene_groups``: four programs for the ten tasks).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from tabletop_sim import colliding_pairs, hold_actions, libero_sim
 
 from envs import registry
 from envs.tabletop import bddl, boxplace, robot, tasks
+from envs.tabletop import libero_env as le
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
 from envs.tabletop.env import Tabletop, build_mj_model
@@ -354,14 +355,14 @@ def test_goals_of_one_scene_share_a_program_each_with_its_own_goal():
     success, reward, done and poses as that task's own env does (``Tabletop._finish``),
     on a state that meets that task's goal (success), on one that meets the next task's
     goal, and at reset."""
-    groups = ls.scene_groups([t.name for t in SUITE])
+    groups = le.scene_groups([t.name for t in SUITE])
     shared = tuple(f"libero-goal-{i:02d}" for i in (1, 2, 4, 5, 6, 8, 9))
     assert groups == [("libero-goal-00",), shared, ("libero-goal-03",), ("libero-goal-07",)]
     members = tuple(ls.TASKS[n] for n in shared)
-    envs = [Tabletop(ls.make_config_cls()(task=n, render=False)) for n in shared]
+    envs = [Tabletop(le.LiberoConfig(task=n, render=False)) for n in shared]
     state = jax.jit(envs[0].reset)(jax.random.PRNGKey(1))
     zero = jnp.zeros_like(state.done)
-    as_member = jax.jit(lambda s, i: ls._as_member(envs[0], s, zero, i, members))
+    as_member = jax.jit(lambda s, i: le._as_member(envs[0], s, zero, i, members))
     q0 = envs[0].task_q(state.pipeline_state.qpos)
     n = len(members)
     for i, t in enumerate(members):
@@ -382,14 +383,14 @@ def test_goals_of_one_scene_share_a_program_each_with_its_own_goal():
 @pytest.fixture(scope="module")
 def goal_programs():
     """``goal_programs(name)``: the compiled expert rollout of ``name``'s scene
-    (``ls.compile_experts``, 4 episodes a batch), compiled once for every task of it."""
-    groups = ls.scene_groups([t.name for t in SUITE])
-    compiled: dict[tuple[str, ...], ls.ExpertPrograms] = {}
+    (``le.compile_experts``, 4 episodes a batch), compiled once for every task of it."""
+    groups = le.scene_groups([t.name for t in SUITE])
+    compiled: dict[tuple[str, ...], le.ExpertPrograms] = {}
 
-    def get(name: str) -> ls.ExpertPrograms:
+    def get(name: str) -> le.ExpertPrograms:
         group = next(g for g in groups if name in g)
         if group not in compiled:
-            compiled[group] = ls.compile_experts(group, 4)
+            compiled[group] = le.compile_experts(group, 4)
         return compiled[group]
 
     return get
@@ -401,7 +402,7 @@ def test_expert_solves_each_goal_task(index, goal_programs):
     """Each kind's expert (open, turn on, push, pick-and-place onto the burner, the
     cabinet's top, the plate, the bowl, the wine rack, open then place in the drawer):
     at least 3 of 4 episodes (seed 3; the measured rates are in docs/libero.md). The
-    seven goals of one scene run in their shared program (``ls.scene_groups``)."""
+    seven goals of one scene run in their shared program (``le.scene_groups``)."""
     name = SUITE[index].name
-    r = ls.run_expert(goal_programs(name), episodes=4, seed=3, name=name)
+    r = le.run_expert(goal_programs(name), episodes=4, seed=3, name=name)
     assert r["task"] == name and r["successes"] >= 3, r

@@ -324,4 +324,4 @@ def test_task_kinds_and_the_table_in_docs():
     table = lp.tasks_markdown()
     assert table.count("\n") == 32
     # docs/libero.md holds this table with the experts' column:
-    # tests/test_libero_scene.py checks it (regenerate: python -m envs.tabletop.libero_scene --table).
+    # tests/test_libero_scene.py checks it (regenerate: python -m envs.tabletop.libero_env --table).

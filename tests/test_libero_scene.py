@@ -22,6 +22,7 @@ from tabletop_sim import colliding_pairs, expert_rollout, hold_actions, libero_s
 
 from envs import registry
 from envs.tabletop import bddl, boxplace, robot, tasks
+from envs.tabletop import libero_env as le
 from envs.tabletop import libero_placement as lpl
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
@@ -180,7 +181,7 @@ def test_expert_puts_the_object_in_the_basket(name):
 
 
 def test_measured_success_is_recorded_for_every_built_task():
-    """The figures in docs/libero.md come from ``python -m envs.tabletop.libero_scene``'s
+    """The figures in docs/libero.md come from ``python -m envs.tabletop.libero_env``'s
     output, kept under docs/results/libero-experts/ (one JSON line per task and range,
     one file per suite)."""
     rows = []
@@ -195,7 +196,7 @@ def test_measured_success_is_recorded_for_every_built_task():
     for r in rows:
         assert 0 <= r["successes"] <= r["episodes"] and r["episodes"] >= 50
         assert r["success_rate"] == pytest.approx(r["successes"] / r["episodes"])
-    table = lp.tasks_markdown(ls.expert_table(rows))
+    table = lp.tasks_markdown(le.expert_table(rows))
     doc = (pathlib.Path(__file__).parents[1] / "docs" / "libero.md").read_text()
     assert table in doc
 
@@ -205,7 +206,7 @@ def test_libero_mask_suite_runs_on_libero_object():
     dropped) builds on a LIBERO-Object env: the same two cameras as the stand-ins."""
     from lab import suites
 
-    env = Tabletop(ls.make_config_cls()(task=MILK, height=8, width=8))
+    env = Tabletop(le.LiberoConfig(task=MILK, height=8, width=8))
     suite = suites.libero_mask(env)
     assert suite.task == MILK
     assert [c.name for c in suite.conditions] == ["nominal", "mask:front", "mask:wrist"]

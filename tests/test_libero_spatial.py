@@ -20,6 +20,7 @@ from tabletop_sim import colliding_pairs, hold_actions, libero_sim
 
 from envs import registry
 from envs.tabletop import bddl, boxplace, robot, tasks
+from envs.tabletop import libero_env as le
 from envs.tabletop import libero_predicates as lp
 from envs.tabletop import libero_scene as ls
 from envs.tabletop.env import build_mj_model
@@ -220,7 +221,7 @@ def test_expert_puts_the_named_bowl_on_the_plate(name):
     """From the open drawer and from the stove: at least 3 of 4 episodes (seed 3; the
     measured rate, docs/libero.md, is 648 of 650 episodes of seed 0, and one of
     these four stove episodes fails, not yet traced)."""
-    r = ls.measure_expert(name, episodes=4, seed=3, batch=4)
+    r = le.measure_expert(name, episodes=4, seed=3, batch=4)
     assert r["successes"] >= 3
 
 

@@ -15,6 +15,7 @@ import pytest
 
 from envs import registry
 from envs.tabletop import boxplace
+from envs.tabletop import libero_env as le
 from envs.tabletop import libero_scene as ls
 from eval import robustness
 from lab import imitation, suites
@@ -172,24 +173,24 @@ def test_collect_demos_below_num_demos_is_refused():
 
 
 def test_the_command_line_picks_tasks_by_suite_index_or_name():
-    everything = ls.chosen_tasks("all", "")
+    everything = le.chosen_tasks("all", "")
     # Every task once, suite by suite, each suite's in LIBERO's order.
     assert sorted(everything) == sorted(LIBERO_NAMES)
     for first in (0, 10, 20):
         part = everything[first : first + 10]
         assert part == [f"{part[0][:-3]}-{i:02d}" for i in range(10)]
-    assert ls.chosen_tasks("libero_goal,libero_object", "3,7") == [
+    assert le.chosen_tasks("libero_goal,libero_object", "3,7") == [
         "libero-goal-03", "libero-goal-07", "libero-object-03", "libero-object-07",
     ]  # fmt: skip
-    assert ls.chosen_tasks("libero_object", "libero-goal-07,libero-spatial-00") == [
+    assert le.chosen_tasks("libero_object", "libero-goal-07,libero-spatial-00") == [
         "libero-goal-07", "libero-spatial-00",
     ]  # fmt: skip
     with pytest.raises(ValueError, match="--suite \\['libero_long'\\]"):
-        ls.chosen_tasks("libero_long", "")
+        le.chosen_tasks("libero_long", "")
     with pytest.raises(ValueError, match="--tasks 'libero_object_milk'"):
-        ls.chosen_tasks("libero_object", "libero_object_milk")
+        le.chosen_tasks("libero_object", "libero_object_milk")
     with pytest.raises(ValueError, match="not LIBERO tasks: \\['boxplace_object_milk'\\]"):
-        ls.measure_experts(["boxplace_object_milk"], 2)
+        le.measure_experts(["boxplace_object_milk"], 2)
 
 
 def test_experts_markdown_has_a_row_per_task():
@@ -201,7 +202,7 @@ def test_experts_markdown_has_a_row_per_task():
          "kind": "open", "success_rate": 0.0, "successes": 0, "episodes": 4,
          "mean_steps_to_success": float("nan")},
     ]  # fmt: skip
-    lines = ls.experts_markdown(rows).splitlines()
+    lines = le.experts_markdown(rows).splitlines()
     assert len(lines) == 4 and lines[0].startswith("| task | instruction | kind | success |")
     assert (
         lines[2] == "| `libero-goal-07` | turn on the stove | turn-on | 0.995 | 995 / 1,000 | 74 |"
@@ -211,12 +212,12 @@ def test_experts_markdown_has_a_row_per_task():
 
 @pytest.mark.slow
 def test_expert_rate_command_writes_json_and_markdown(tmp_path):
-    """``python -m envs.tabletop.libero_scene`` at N = 3 on "turn on the stove" (about 75
+    """``python -m envs.tabletop.libero_env`` at N = 3 on "turn on the stove" (about 75
     steps an episode; 50 of 50 episodes in docs/libero.md): the JSON, the JSON lines and
     the markdown table say the same, the expert solves the episodes, and a second call
     with the same ``--out`` reuses the row."""
     out = {k: tmp_path / f"experts.{k}" for k in ("json", "jsonl", "md")}
-    ls.main([
+    le.main([
         "--tasks", "libero-goal-07", "--episodes", "3", "--batch", "3", "--workers", "1",
         "--json", str(out["json"]), "--markdown", str(out["md"]), "--out", str(out["jsonl"]),
     ])  # fmt: skip
@@ -231,16 +232,16 @@ def test_expert_rate_command_writes_json_and_markdown(tmp_path):
     assert row["successes"] >= 2 and row["success_rate"] == row["successes"] / 3
     assert 0 < row["mean_steps_to_success"] < 260
     assert json.loads(out["jsonl"].read_text()) == row
-    assert out["md"].read_text() == ls.experts_markdown([row])
+    assert out["md"].read_text() == le.experts_markdown([row])
     # Run again with the same --out: the task is reused, not measured (nor appended) again.
     out["md"].unlink()
-    ls.main([
+    le.main([
         "--tasks", "libero-goal-07", "--episodes", "3", "--json", str(out["json"]),
         "--markdown", str(out["md"]), "--out", str(out["jsonl"]),
     ])  # fmt: skip
     assert json.loads(out["json"].read_text())["tasks"] == [row]
     assert len(out["jsonl"].read_text().splitlines()) == 1
-    assert out["md"].read_text() == ls.experts_markdown([row])
+    assert out["md"].read_text() == le.experts_markdown([row])
 
 
 # -- pictures ----------------------------------------------------------------------------------

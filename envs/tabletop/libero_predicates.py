@@ -528,7 +528,7 @@ def goal_fixtures(problem: bddl.Problem) -> tuple[str, ...]:
 
 def tasks_markdown(expert: Mapping[tuple[str, int], str] | None = None) -> str:
     """The table of the 30 tasks of ``docs/libero.md``, from their BDDL files; with
-    ``expert`` ((suite, index) -> text, e.g. ``libero_scene.expert_table``) a last column of
+    ``expert`` ((suite, index) -> text, e.g. ``libero_env.expert_table``) a last column of
     the experts' measured success ("not built" where it has no entry)."""
     head = "| suite | # | LIBERO's instruction (benchmark) | file's `:language` | kind | goal | goal involves | scene fixtures |"
     rule = "| --- | --- | --- | --- | --- | --- | --- | --- |"
