@@ -488,7 +488,8 @@ def legacy_runs():
     from lab.rl import with_model
 
     saved = json.loads(LEGACY_RUN.read_text())
-    cfg = rundir.from_json(rl_configs.ExperimentConfig, saved, rl_configs.LEGACY_VALUES)
+    cls = rl_configs.ExperimentConfig
+    cfg = rundir.from_json(cls, rundir.upgrade(cls, saved), rl_configs.LEGACY_VALUES)
     env = Insertion(dataclasses.replace(cfg.env, render=False))
     models, axes = stack_models([dataclasses.replace(env.config, layout=lo) for lo in (1, 3)])
     layout = [lo for lo, _ in CLEARANCE_CASES] + [1] * NUM_LEGACY_EPISODES
@@ -550,7 +551,7 @@ def test_runs_from_before_the_error_model_observe_the_exact_pose(legacy_runs):
     saved = json.loads(LEGACY_RUN.read_text())
     assert not any(k.startswith("pose_error") or "_pose_error" in k for k in saved["env"])
     assert all(getattr(cfg.env, f) == 0.0 for f in POSE_ERROR_FIELDS)
-    now = rundir.from_json(type(cfg), saved, {})  # without the legacy values
+    now = rundir.from_json(type(cfg), rundir.upgrade(type(cfg), saved), {})  # no legacy values
     assert now.env.pose_error_xy == InsertionConfig().pose_error_xy > 0
     bits = np.asarray(rec["pose_error"]).view(np.uint32)
     assert not bits.any()  # +0.0 exactly

@@ -90,6 +90,7 @@ def _replace(cfg, section, **fields):
 
 
 def _params(run_dir, cfg, step=None):
+    cfg, _ = imitation.resolve(cfg)  # a preset's policy takes its sizes from the env
     template = learner.init(cfg.policy, jax.random.key(0))
     ckpt = Checkpointer(run_dir / "checkpoints")
     try:
