@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,3 +85,20 @@ def test_placement_and_bounds_refused():
         geometry.check_bounds("base_yaw", (0.5, -0.5))
     with pytest.raises(ValueError, match="base_yaw"):
         geometry.check_bounds("base_yaw", (-4.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    "task",
+    ["basketball_in_hoop", "reach_and_drag", "hockey", "meat_on_grill", "scoop_with_spatula"],
+)
+def test_tasks_refuse_a_reversed_base_region(task):
+    """``geometry.check_ranges`` in each task's ``validate``: a base region given as
+    (max, min) is refused, naming the field and both values."""
+    from envs.tabletop.tasks import make_task
+
+    good = make_task(task)
+    good.validate()
+    lo, hi = good.base_region_y
+    bad = dataclasses.replace(good, base_region_y=(hi + 0.01, lo))
+    with pytest.raises(ValueError, match=r"base_region_y must be \(min, max\) with min <= max"):
+        bad.validate()

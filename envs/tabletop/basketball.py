@@ -64,7 +64,7 @@ from flax import struct
 
 from envs.tabletop import expert as tabletop_expert
 from envs.tabletop import robot
-from envs.tabletop.geometry import check_bounds, check_placement, place_layout
+from envs.tabletop.geometry import check_bounds, check_placement, check_ranges, place_layout
 
 BALL = "ball"  # body (free joint of the same name) and geom of the ball
 HOOP = "hoop"  # body of the hoop, on the slide/hinge joints HOOP_JOINTS
@@ -238,12 +238,7 @@ class BasketballInHoop:
             raise ValueError(f"max_yaw must be in [0, pi/3], got {self.max_yaw}")
         check_placement(self.placement, self.name)
         check_bounds("base_yaw", self.base_yaw)
-        for label, (lo, hi) in (
-            ("base_region_x", self.base_region_x),
-            ("base_region_y", self.base_region_y),
-        ):
-            if not lo <= hi:
-                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        check_ranges(base_region_x=self.base_region_x, base_region_y=self.base_region_y)
         if self.spacing < self.ring_radius + 2 * self.tube_radius + self.ball_radius:
             raise ValueError(
                 f"spacing must keep the ball clear of the ring (at least "

@@ -71,6 +71,7 @@ from envs.tabletop import variation as variation_lib
 from envs.tabletop.geometry import (
     check_bounds,
     check_placement,
+    check_ranges,
     grasp_yaw_in_reach,
     place_layout,
     wrap_half_turn,
@@ -312,12 +313,7 @@ class ReachAndDrag:
 
         check_placement(self.placement, self.name)
         check_bounds("base_yaw", self.base_yaw)
-        for label, (lo, hi) in (
-            ("base_region_x", self.base_region_x),
-            ("base_region_y", self.base_region_y),
-        ):
-            if not lo <= hi:
-                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        check_ranges(base_region_x=self.base_region_x, base_region_y=self.base_region_y)
 
     @property
     def instruction(self) -> str:

@@ -71,6 +71,14 @@ def check_bounds(label: str, bounds: tuple[float, float], max_abs: float = np.pi
         )
 
 
+def check_ranges(**ranges: tuple[float, float]) -> None:
+    """ValueError naming the first of ``ranges`` (label -> (min, max)) whose min exceeds
+    its max."""
+    for label, (lo, hi) in ranges.items():
+        if not lo <= hi:
+            raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+
+
 def transform_layout(base: jax.Array, pieces: jax.Array) -> jax.Array:
     """The poses (x, y, yaw) [n, 3] in the world of ``pieces`` [n, 3], poses (x, y, yaw)
     in a base frame, the base at ``base`` (x, y, yaw) [3]: positions rotated by the base's

@@ -68,6 +68,7 @@ from envs.tabletop.drag import stick_axis
 from envs.tabletop.geometry import (
     check_bounds,
     check_placement,
+    check_ranges,
     grasp_yaw_in_reach,
     place_layout,
     wrap_half_turn,
@@ -299,12 +300,7 @@ class Hockey:
 
         check_placement(self.placement, self.name)
         check_bounds("base_yaw", self.base_yaw)
-        for label, (lo, hi) in (
-            ("base_region_x", self.base_region_x),
-            ("base_region_y", self.base_region_y),
-        ):
-            if not lo <= hi:
-                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        check_ranges(base_region_x=self.base_region_x, base_region_y=self.base_region_y)
 
     @property
     def instruction(self) -> str:

@@ -78,6 +78,7 @@ from envs.tabletop import variation as variation_lib
 from envs.tabletop.geometry import (
     check_bounds,
     check_placement,
+    check_ranges,
     place_layout,
     yaw_of_quat,
     yaw_quat,
@@ -303,12 +304,7 @@ class MeatOnGrill:
             raise ValueError(f"max_meat_yaw must be in [0, pi/2], got {self.max_meat_yaw}")
         check_placement(self.placement, self.name)
         check_bounds("base_yaw", self.base_yaw)
-        for label, (lo, hi) in (
-            ("base_region_x", self.base_region_x),
-            ("base_region_y", self.base_region_y),
-        ):
-            if not lo <= hi:
-                raise ValueError(f"{label} must be (min, max) with min <= max, got {(lo, hi)}")
+        check_ranges(base_region_x=self.base_region_x, base_region_y=self.base_region_y)
         # The meats lie clear of the firebox in the fixed layout.
         need = self.firebox_half()[0] + self.chicken_length + 0.02
         if self.grill_offset - self.meat_offset < need:
