@@ -14,6 +14,7 @@ An env subclasses it, calls ``init_sim`` in its constructor and writes ``reset``
 
 from __future__ import annotations
 
+import abc
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
@@ -136,9 +137,9 @@ class MjxEnv(Env):
         del key  # deterministic; perturbation suites sample their own
         return render_lib.default_variation(self.mj_model, len(self.camera_names))
 
+    @abc.abstractmethod
     def observe(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
         """The observation dict of a state (the env's own)."""
-        raise NotImplementedError
 
 
 @runtime_checkable
